@@ -1,0 +1,113 @@
+"""Input validation shared by every public entry point.
+
+Shape and dtype checks use static shapes, so they run at trace time inside `jit` too. Value checks
+(NaN, all-masked, too few valid points) need concrete values: they run only when the array is not a
+tracer, i.e. at eager call sites, and are skipped silently under `jit`/`vmap`, where the functions'
+documented fallbacks apply instead.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def is_concrete(x) -> bool:
+    """True when `x` holds values (not a tracer), so value checks can run."""
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _shape_str(shape: Sequence[int | None]) -> str:
+    return "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+
+
+def check_array(
+    name: str,
+    x,
+    shape: Sequence[int | None],
+    kind: str = "float",
+) -> jax.Array:
+    """Converts `x` to a jax array and checks its rank, static shape and dtype kind.
+
+    Args:
+      name: argument name used in the error message.
+      x: array-like.
+      shape: expected shape; `None` entries match any size.
+      kind: 'float' (any floating dtype, cast to float32), 'int' (integer, cast to int32),
+        'bool' (bool only) or 'any'.
+
+    Returns:
+      The array, float32 / int32 / bool as requested.
+
+    Raises:
+      ValueError: naming `name`, the shape or dtype it got and what was expected.
+    """
+    try:
+        arr = x if isinstance(x, jax.Array) else jnp.asarray(x)
+    except TypeError as err:
+        raise ValueError(f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}") from err
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise ValueError(f"{name}: expected shape {_shape_str(shape)}, got {list(arr.shape)}")
+    dt = arr.dtype
+    if kind == "float":
+        if not jnp.issubdtype(dt, jnp.floating):
+            raise ValueError(f"{name}: expected a floating dtype, got {dt}")
+        arr = arr.astype(jnp.float32)
+    elif kind == "int":
+        if not jnp.issubdtype(dt, jnp.integer):
+            raise ValueError(f"{name}: expected an integer dtype, got {dt}")
+        arr = arr.astype(jnp.int32)
+    elif kind == "bool":
+        if dt != jnp.bool_:
+            raise ValueError(f"{name}: expected dtype bool (True = real point), got {dt}")
+    return arr
+
+
+def check_finite(name: str, x: jax.Array, mask: jax.Array | None = None) -> None:
+    """Raises ValueError when a (valid) entry of `x` is NaN or inf; no-op on tracers."""
+    if not (is_concrete(x) and (mask is None or is_concrete(mask))):
+        return
+    values = np.asarray(x)
+    bad = ~np.isfinite(values)
+    if mask is not None:
+        m = np.asarray(mask)
+        bad &= m.reshape(m.shape + (1,) * (values.ndim - m.ndim))
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name}: contains NaN or inf (first at index {first})")
+
+
+def check_mask(name: str, mask, n: int, min_valid: int = 1, what: str = "point") -> jax.Array:
+    """Returns a bool mask of shape [n] (all True when `mask` is None) and checks its count.
+
+    Raises:
+      ValueError: wrong shape/dtype, or (when concrete) fewer than `min_valid` True entries.
+    """
+    if mask is None:
+        return jnp.ones((n,), bool)
+    mask = check_array(name, mask, (n,), kind="bool")
+    if is_concrete(mask):
+        count = int(np.asarray(mask).sum())
+        if count < min_valid:
+            detail = "all entries are masked" if count == 0 else f"only {count} valid"
+            raise ValueError(f"{name}: {detail}; need at least {min_valid} valid {what}(s)")
+    return mask
+
+
+def check_points(name: str, points, n: int | None = None) -> jax.Array:
+    """Checks a cloud `[N, 3]` float (N = n when given) and returns it as float32."""
+    return check_array(name, points, (n, 3), kind="float")
+
+
+def check_positive_int(name: str, value, maximum: int | None = None) -> int:
+    """Checks a static positive Python int, optionally at most `maximum`."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name}: expected a positive Python int (static), got {value!r}")
+    if value < 1:
+        raise ValueError(f"{name}: expected a positive int, got {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name}: {value} is larger than the {maximum} available")
+    return int(value)

@@ -1,0 +1,229 @@
+"""Point-cloud ops with the semantics of the reference PointNet++ CUDA kernels (SPEC section 2).
+
+Every op works on one cloud (no batch axis) and is pure, so `jax.vmap` batches it. Padded points
+are marked by a bool `mask` (True = real point): they are never sampled, never returned as a
+neighbour and never counted.
+
+Distances are computed from coordinate differences, never as `|a|^2 + |b|^2 - 2 a.b`, which
+cancels badly in float32 when the points are far from the origin; XLA fuses the difference into
+the reduction so the `[P, Q, 3]` intermediate is not materialised.
+
+The public functions validate shapes (at trace time) and values (on concrete arrays only, see
+`jaxgrasp._checks`); the `_`-prefixed kernels skip validation and are what modules call inside
+their own jitted code.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxgrasp import _checks
+
+_FAR = jnp.inf
+
+
+def sq_distances(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Squared Euclidean distances.
+
+    Args:
+      a: [P, 3] float32.
+      b: [Q, 3] float32.
+
+    Returns:
+      [P, Q] float32, `out[p, q] = ||a_p - b_q||^2`.
+    """
+    return jnp.sum(jnp.square(a[:, None, :] - b[None, :, :]), axis=-1)
+
+
+def gather_points(values: jax.Array, idx: jax.Array) -> jax.Array:
+    """`values[idx]` along the first axis: values [N, ...], idx [...] int -> [..., ...]."""
+    return jnp.take(values, idx, axis=0)
+
+
+def batched_gather(values: jax.Array, idx: jax.Array) -> jax.Array:
+    """Per-batch gather: values [Bt, N, ...], idx [Bt, ...] -> [Bt, ..., ...]."""
+    return jax.vmap(gather_points)(values, idx)
+
+
+def _all_valid(n: int) -> jax.Array:
+    return jnp.ones((n,), bool)
+
+
+# ---------------------------------------------------------------------------------------------
+# Farthest point sampling
+
+
+def _farthest_point_sampling(points: jax.Array, n: int, mask: jax.Array) -> jax.Array:
+    """Unchecked FPS kernel: points [N,3], mask [N] -> int32 [n]."""
+    first = jnp.argmax(mask).astype(jnp.int32)  # first valid point
+    # Padded points hold -1 so they never win the argmax; real points start at +inf.
+    min_sq = jnp.where(mask, _FAR, -1.0)
+
+    def step(i, state):
+        chosen, min_sq, last = state
+        d = jnp.sum(jnp.square(points - points[last]), axis=-1)
+        min_sq = jnp.where(mask, jnp.minimum(min_sq, d), -1.0)
+        nxt = jnp.argmax(min_sq).astype(jnp.int32)  # ties: lowest index
+        return chosen.at[i].set(nxt), min_sq, nxt
+
+    chosen = jnp.zeros((n,), jnp.int32).at[0].set(first)
+    chosen, _, _ = lax.fori_loop(1, n, step, (chosen, min_sq, first))
+    return chosen
+
+
+def farthest_point_sampling(points, n: int, mask=None) -> jax.Array:
+    """Farthest point sampling (SPEC 2).
+
+    Starts at the first valid point; each step picks the valid point farthest from the chosen set
+    (ties: lowest index). Memory is O(N) per step (a `lax.fori_loop`).
+
+    Args:
+      points: [N, 3] float.
+      n: number of samples, a static int.
+      mask: optional [N] bool, True = real point.
+
+    Returns:
+      int32 [n] indices into `points`. Under `jit`, if `n` exceeds the number of valid points the
+      extra slots repeat already chosen points (eager calls raise instead).
+
+    Raises:
+      ValueError: bad shapes, NaN/inf points, all-masked cloud, or `n` > valid points (eager).
+    """
+    points = _checks.check_points("points", points)
+    count = points.shape[0]
+    n = _checks.check_positive_int("n", n)
+    mask = _checks.check_mask("mask", mask, count, min_valid=n)
+    _checks.check_finite("points", points, mask)
+    return _farthest_point_sampling(points, n, mask)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ball query
+
+
+def _ball_query(points, centers, radius, k: int, mask) -> jax.Array:
+    """Unchecked ball query kernel: points [N,3], centers [S,3], mask [N] -> int32 [S,k]."""
+    count = points.shape[0]
+    sq = sq_distances(centers, points)  # [S, N]
+    hit = (sq < jnp.square(radius)) & mask[None, :]
+    # Hits keep their index, misses become the sentinel `count`; the k smallest values are the
+    # first k hits in index order.
+    order = jnp.where(hit, jnp.arange(count, dtype=jnp.int32)[None, :], count)
+    if k > count:
+        order = jnp.pad(order, ((0, 0), (0, k - count)), constant_values=count)
+    first_k = -lax.top_k(-order, k)[0]  # [S, k] ascending
+    nearest = jnp.argmin(jnp.where(mask[None, :], sq, _FAR), axis=1).astype(jnp.int32)
+    first = jnp.where(first_k[:, 0] < count, first_k[:, 0], nearest)
+    return jnp.where(first_k < count, first_k, first[:, None])
+
+
+def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
+    """Ball query (SPEC 2).
+
+    For each centre, the first `k` point indices in index order with squared distance < r^2.
+    Missing slots repeat the first hit; a centre with no hit returns its nearest valid point in
+    every slot (an empty neighbourhood never yields a padded or out-of-range index).
+
+    Args:
+      points: [N, 3] float.
+      centers: [S, 3] float.
+      radius: scalar (may be traced).
+      k: static int, slots per centre (may exceed N; slots are then repeats).
+      mask: optional [N] bool.
+
+    Returns:
+      int32 [S, k] indices into `points`.
+    """
+    points = _checks.check_points("points", points)
+    centers = _checks.check_points("centers", centers)
+    k = _checks.check_positive_int("k", k)
+    mask = _checks.check_mask("mask", mask, points.shape[0])
+    _checks.check_finite("points", points, mask)
+    _checks.check_finite("centers", centers)
+    radius = _checks.check_array("radius", radius, (), kind="float")
+    if _checks.is_concrete(radius) and not float(radius) > 0:
+        raise ValueError(f"radius: expected a positive finite value, got {float(radius)}")
+    return _ball_query(points, centers, radius, k, mask)
+
+
+# ---------------------------------------------------------------------------------------------
+# k nearest neighbours and three-NN interpolation
+
+
+def _knn(query, points, k: int, mask):
+    """Unchecked kNN kernel: query [Q,3], points [N,3], mask [N] -> ([Q,k], int32 [Q,k])."""
+    sq = jnp.where(mask[None, :], sq_distances(query, points), _FAR)
+    neg_sq, idx = lax.top_k(-sq, k)  # ties: lower index first
+    sq = -neg_sq
+    # Slots beyond the valid count keep sq = inf; point them at the nearest valid point rather
+    # than at padding so a caller's gather never reads a padded row.
+    idx = jnp.where(jnp.isinf(sq), idx[:, :1], idx).astype(jnp.int32)
+    return sq, idx
+
+
+def knn(query, points, k: int, mask=None):
+    """k nearest valid neighbours of each query point (SPEC 2), ascending, ties by lower index.
+
+    Args:
+      query: [Q, 3] float.
+      points: [N, 3] float.
+      k: static int, at most N (and at most the number of valid points on eager calls).
+      mask: optional [N] bool.
+
+    Returns:
+      (sq_dist [Q, k] float32, idx [Q, k] int32). Under `jit`, slots beyond the valid count have
+      sq_dist = inf and repeat the nearest index.
+    """
+    query = _checks.check_points("query", query)
+    points = _checks.check_points("points", points)
+    k = _checks.check_positive_int("k", k, maximum=points.shape[0])
+    mask = _checks.check_mask("mask", mask, points.shape[0], min_valid=k)
+    _checks.check_finite("points", points, mask)
+    _checks.check_finite("query", query)
+    return _knn(query, points, k, mask)
+
+
+def _three_nn_weights(query, points, mask):
+    """Indices [Q,3] and inverse-distance weights [Q,3] (sum 1) of the 3 nearest valid points."""
+    sq, idx = _knn(query, points, min(3, points.shape[0]), mask)
+    # The floor keeps the gradient of sqrt finite for a query sitting on a source point; it is far
+    # below float32 resolution of any real distance. inf (missing neighbour) gives weight 0.
+    dist = jnp.sqrt(jnp.maximum(sq, 1e-20))
+    inv = 1.0 / (dist + 1e-8)
+    return idx, inv / jnp.sum(inv, axis=-1, keepdims=True)
+
+
+def _three_nn_interpolate(query, points, values, mask):
+    """Unchecked kernel: query [Q,3], points [N,3], values [N,C], mask [N] -> [Q,C]."""
+    idx, weights = _three_nn_weights(query, points, mask)
+    return jnp.einsum("qk,qkc->qc", weights, gather_points(values, idx))
+
+
+def three_nn_interpolate(query, points, values, mask=None) -> jax.Array:
+    """Inverse-distance interpolation from the 3 nearest valid source points (SPEC 2).
+
+    Weights are `1 / (d + 1e-8)` normalised to sum 1. With fewer than 3 valid source points the
+    missing neighbours get weight 0. (Feature propagation concatenates the skip features itself.)
+
+    Args:
+      query: [Q, 3] float.
+      points: [N, 3] float, the source points.
+      values: [N, C] float (a [N] vector is accepted and gives [Q]).
+      mask: optional [N] bool over the source points.
+
+    Returns:
+      [Q, C] float32 (or [Q] for vector `values`).
+    """
+    query = _checks.check_points("query", query)
+    points = _checks.check_points("points", points)
+    count = points.shape[0]
+    vector = jnp.ndim(values) == 1
+    values = _checks.check_array("values", values, (count,) if vector else (count, None))
+    mask = _checks.check_mask("mask", mask, count)
+    _checks.check_finite("points", points, mask)
+    _checks.check_finite("values", values, mask)
+    _checks.check_finite("query", query)
+    out = _three_nn_interpolate(query, points, values[:, None] if vector else values, mask)
+    return out[:, 0] if vector else out
