@@ -108,15 +108,14 @@ def _ball_query(points, centers, radius, k: int, mask) -> jax.Array:
     count = points.shape[0]
     sq = sq_distances(centers, points)  # [S, N]
     hit = (sq < jnp.square(radius)) & mask[None, :]
-    # Hits keep their index, misses become the sentinel `count`; the k smallest values are the
-    # first k hits in index order.
-    order = jnp.where(hit, jnp.arange(count, dtype=jnp.int32)[None, :], count)
-    if k > count:
-        order = jnp.pad(order, ((0, 0), (0, k - count)), constant_values=count)
-    first_k = -lax.top_k(-order, k)[0]  # [S, k] ascending
+    # The j-th hit in index order is where the running hit count first reaches j + 1: a binary
+    # search per slot (log N steps), much cheaper on CPU than a top-k over N, and exact.
+    running = jnp.cumsum(hit, axis=1, dtype=jnp.int32)
+    slots = jnp.arange(1, k + 1, dtype=jnp.int32)
+    first_k = jax.vmap(lambda r: jnp.searchsorted(r, slots, side="left"))(running)  # count = miss
     nearest = jnp.argmin(jnp.where(mask[None, :], sq, _FAR), axis=1).astype(jnp.int32)
     first = jnp.where(first_k[:, 0] < count, first_k[:, 0], nearest)
-    return jnp.where(first_k < count, first_k, first[:, None])
+    return jnp.where(first_k < count, first_k, first[:, None]).astype(jnp.int32)
 
 
 def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
@@ -153,14 +152,29 @@ def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
 
 
 def _knn(query, points, k: int, mask):
-    """Unchecked kNN kernel: query [Q,3], points [N,3], mask [N] -> ([Q,k], int32 [Q,k])."""
-    sq = jnp.where(mask[None, :], sq_distances(query, points), _FAR)
-    neg_sq, idx = lax.top_k(-sq, k)  # ties: lower index first
-    sq = -neg_sq
+    """Unchecked kNN kernel: query [Q,3], points [N,3], mask [N] -> ([Q,k], int32 [Q,k]).
+
+    k passes of a masked argmin, each taking the nearest point that comes after the previous one
+    in (distance, index) order. Distances are recomputed in every pass and fused into the
+    reduction, so memory is O(Q) rather than O(Q N); for the small k of PointNet++ heads this is
+    several times faster than `lax.top_k` over N on CPU, with the same tie order.
+    """
+    order = jnp.arange(points.shape[0], dtype=jnp.int32)
+
+    def next_nearest(previous, _):
+        prev_sq, prev_idx = previous
+        sq = sq_distances(query, points)
+        later = (sq > prev_sq[:, None]) | ((sq == prev_sq[:, None]) & (order[None, :] > prev_idx[:, None]))
+        candidates = jnp.where(later & mask[None, :], sq, _FAR)
+        found = (jnp.min(candidates, axis=1), jnp.argmin(candidates, axis=1).astype(jnp.int32))
+        return found, found
+
+    start = (jnp.full(query.shape[:1], -_FAR), jnp.full(query.shape[:1], -1, jnp.int32))
+    _, (sq, idx) = lax.scan(next_nearest, start, None, length=k)
+    sq, idx = sq.T, idx.T
     # Slots beyond the valid count keep sq = inf; point them at the nearest valid point rather
     # than at padding so a caller's gather never reads a padded row.
-    idx = jnp.where(jnp.isinf(sq), idx[:, :1], idx).astype(jnp.int32)
-    return sq, idx
+    return sq, jnp.where(jnp.isinf(sq), idx[:, :1], idx)
 
 
 def knn(query, points, k: int, mask=None):
