@@ -1,0 +1,122 @@
+"""Affordance-VP view scoring: jitted JAX vs the plain NumPy reference of SPEC 7.
+
+Run from the repo root (package installed, or PYTHONPATH=.):
+  JAX_PLATFORMS=cpu .venv/bin/python benchmarks/bench_planner.py [--quick]
+
+Workloads (views x targets x obstacles): W1 = 1024 x 256 x 4096, W2 = 4096 x 1024 x 16384, and
+for the memory claim only (compiled, not run) W3 = 4096 x 2048 x 16384. NumPy is timed on a
+subset of the views and scaled linearly (its cost is exactly linear in V); accuracy is checked
+against float64 NumPy on a subset of views. Prints one table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from planner import PlannerConfig, candidate_views, reference
+from planner.losses import _view_losses
+
+WORKLOADS = {"W1": (1024, 256, 4096), "W2": (4096, 1024, 16384)}
+NUMPY_VIEWS = {"W1": 64, "W2": 4}
+_jit = jax.jit(_view_losses)
+
+
+def make_scene(v, t, m, seed=0):
+    """Views on the default band; targets a blob; obstacles: the object's other points + clutter."""
+    rng = np.random.default_rng(seed)
+    cfg = PlannerConfig()
+    pos = np.asarray(candidate_views(v, 0.5, cfg.min_elevation, cfg.max_elevation, density=8))
+    x = rng.normal(scale=0.02, size=(t, 3)) + [0.04, 0, 0.03]
+    z = rng.random(t)
+    obs = np.concatenate([rng.normal(scale=0.05, size=(m // 2, 3)),
+                          rng.uniform(-0.25, 0.25, size=(m - m // 2, 3))])
+    f32 = lambda a: a.astype(np.float32)  # noqa: E731
+    return (f32(pos), f32(x), f32(z), np.ones(t, bool), f32(obs), np.ones(m, bool),
+            np.zeros(3, np.float32))
+
+
+def matmul_flops(n=2048, reps=5):
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    f(a).block_until_ready()
+    start = time.perf_counter()
+    for _ in range(reps):
+        f(a).block_until_ready()
+    return 2 * n**3 * reps / (time.perf_counter() - start)
+
+
+def compiled(args, cfg):
+    start = time.perf_counter()
+    exe = _jit.lower(*args, cfg).compile()
+    seconds = time.perf_counter() - start
+    mem = exe.memory_analysis()
+    peak = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
+    return exe, seconds, peak
+
+
+def bench(name, cfg, reps):
+    v, t, m = WORKLOADS[name]
+    args = make_scene(v, t, m)
+    exe, compile_s, peak = compiled(args, cfg)
+    out = exe(*args, cfg)
+    jax.block_until_ready(out)
+    start = time.perf_counter()
+    for _ in range(reps):
+        jax.block_until_ready(exe(*args, cfg))
+    jax_s = (time.perf_counter() - start) / reps
+
+    k = NUMPY_VIEWS[name]
+    sub = (args[0][:k],) + args[1:]
+    start = time.perf_counter()
+    reference.view_losses(*sub)
+    numpy_s = (time.perf_counter() - start) * v / k
+
+    f64 = [a.astype(np.float64) if a.dtype.kind == "f" else a for a in sub]
+    want = reference.view_losses(*f64)
+    err = [float(np.max(np.abs(np.asarray(g)[:k] - w))) for g, w in zip(out, want)]
+    return dict(name=name, shape=f"{v}x{t}x{m}", compile_s=compile_s, jax_s=jax_s,
+                numpy_s=numpy_s, numpy_views=k, speedup=numpy_s / jax_s,
+                rate=v * t * m / jax_s, peak_mb=peak / 2**20, err=err)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="W1 only")
+    opts = parser.parse_args()
+    cfg = PlannerConfig()
+    flops = matmul_flops()
+    print(f"devices: {jax.devices()}  cpu cores visible: {os.cpu_count()} "
+          f"(shared with other users: timings are noisy)")
+    print(f"float32 matmul 2048^2: {flops / 1e9:.1f} GFLOP/s; config view_chunk="
+          f"{cfg.view_chunk} obstacle_chunk={cfg.obstacle_chunk}")
+    rows = [bench("W1", cfg, reps=3)]
+    if not opts.quick:
+        rows.append(bench("W2", cfg, reps=1))
+    head = (f"{'load':4} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "
+            f"{'speedup':>8} {'Geval/s':>8} {'peak MB':>8} {'err orient':>10} {'err occ':>9} "
+            f"{'err elev':>9}")
+    print(head)
+    for r in rows:
+        print(f"{r['name']:4} {r['shape']:>16} {r['compile_s']:9.2f} {r['jax_s']:8.3f} "
+              f"{r['numpy_s']:9.1f} {r['speedup']:7.1f}x {r['rate'] / 1e9:8.2f} "
+              f"{r['peak_mb']:8.1f} {r['err'][0]:10.1e} {r['err'][1]:9.1e} {r['err'][2]:9.1e}")
+    print("* numpy (float32, loop over views, vectorised over points) timed on "
+          + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows)
+          + " and scaled to all views; errors: max |jax - float64 numpy| on those views.")
+    print("  Geval/s = (view, target, obstacle) cylinder tests per second; ~20 flops each, so "
+          f"{rows[0]['rate'] * 20 / flops:.1%} of the matmul rate on W1.")
+    if not opts.quick:
+        args = make_scene(4096, 2048, 16384)
+        _, seconds, peak = compiled(args, cfg)
+        print(f"W3 4096x2048x16384 (compiled only): compile {seconds:.2f} s, "
+              f"peak memory {peak / 2**20:.1f} MB (< 4 GB)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,245 @@
+"""Views, losses, plan, sweeps and refinement against the NumPy float64 reference (SPEC 7)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import planner
+from planner import reference
+
+V, T, M, N = 10, 40, 60, 160
+CFG = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)  # exercises chunk padding
+_losses = jax.jit(planner.losses._view_losses)
+
+
+def _scene(seed, top_down=False, obstacles=True):
+    """Random views around a target blob, obstacles scattered near the lines of sight."""
+    rng = np.random.default_rng(seed)
+    c = rng.normal(scale=0.05, size=3)
+    dirs = rng.normal(size=(V, 3))
+    dirs[:, 2] = np.abs(dirs[:, 2])
+    if top_down:
+        dirs[0] = [0, 0, 1]
+        dirs[1] = [1e-5, 0, 1]
+    pos = c + 0.5 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    x = c + rng.normal(scale=0.04, size=(T, 3))
+    z = rng.random(T)
+    tmask = rng.random(T) > 0.2
+    # Obstacles on random view-target segments plus jitter: many fall inside the cylinders.
+    a, b = rng.integers(0, V, M), rng.integers(0, T, M)
+    s = rng.uniform(0.05, 0.95, M)[:, None]
+    o = pos[a] + s * (x[b] - pos[a]) + rng.normal(scale=0.01, size=(M, 3))
+    omask = (rng.random(M) > 0.2) & obstacles
+    return [np.asarray(v, np.float32) if v.dtype.kind == "f" else v
+            for v in (pos, x, z, tmask, o, omask, c)]
+
+
+@pytest.mark.parametrize("seed,top_down,obstacles", [(0, False, True), (1, True, True),
+                                                     (2, False, False)])
+def test_view_losses_match_float64(seed, top_down, obstacles):
+    args = _scene(seed, top_down, obstacles)
+    got = _losses(*args, CFG)
+    want = reference.view_losses(*[a.astype(np.float64) if a.dtype.kind == "f" else a
+                                   for a in args])
+    for name, g, w, tol in zip(got._fields, got, want, (1e-5, 2e-3, 1e-5, 2e-3)):
+        np.testing.assert_allclose(np.asarray(g), w, atol=tol, rtol=1e-5, err_msg=name)
+    if obstacles:
+        assert np.asarray(got.occ).max() > 0.05  # the test exercises the cylinder query
+    else:
+        np.testing.assert_array_equal(got.occ, 0.0)
+    if top_down:
+        assert np.isinf(got.elev[0]) and np.isinf(got.total[0])
+
+
+def test_view_losses_public_entry_and_no_obstacles():
+    pos, x, z, tmask, o, omask, c = _scene(3)
+    got = planner.view_losses(pos, x, z, tmask, np.zeros((0, 3), np.float32),
+                              np.zeros(0, bool), c, CFG)
+    np.testing.assert_array_equal(got.occ, 0.0)
+    with pytest.raises(ValueError, match="0 candidate views"):
+        planner.view_losses(pos[:0], x, z, tmask, o, omask, c, CFG)
+    with pytest.raises(ValueError, match="target_weights"):
+        planner.view_losses(pos, x, z[:-1], tmask, o, omask, c, CFG)
+
+
+@settings(deadline=None, max_examples=20)
+@given(seed=st.integers(0, 10**6), radius=st.floats(0.005, 0.05))
+def test_occlusion_property_matches_float64(seed, radius):
+    args = _scene(seed)
+    got = _losses(*args, CFG.replace(cylinder_radius=radius))
+    want = reference.view_losses(*[a.astype(np.float64) if a.dtype.kind == "f" else a
+                                   for a in args], radius=radius)
+    np.testing.assert_allclose(got.occ, want[1], atol=2e-3)
+
+
+def test_occluder_raises_occlusion_for_that_view_only():
+    pos, x, z, tmask, _, _, c = _scene(4)
+    tmask[:] = True
+    base = np.full((M, 3), 5.0, np.float32)     # far away: never in a cylinder
+    blocked = base.copy()
+    blocked[:T] = pos[2] + 0.5 * (x - pos[2])   # midway on view 2's lines of sight
+    omask = np.ones(M, bool)
+    before = _losses(pos, x, z, tmask, base, omask, c, CFG).occ
+    after = _losses(pos, x, z, tmask, blocked, omask, c, CFG).occ
+    np.testing.assert_array_equal(before, 0.0)
+    assert after[2] > 0.99
+    others = np.delete(np.asarray(after), 2)
+    np.testing.assert_allclose(others, reference.view_losses(
+        np.delete(pos, 2, 0).astype(np.float64), x.astype(np.float64), z, tmask,
+        blocked.astype(np.float64), omask, c.astype(np.float64))[1], atol=2e-3)
+    assert others.max() < after[2] / 2
+
+
+def test_look_at_top_down_and_level():
+    r = np.asarray(planner.look_at(jnp.array([0.0, 0, 1]), jnp.zeros(3)))
+    np.testing.assert_allclose(r, [[1, 0, 0], [0, -1, 0], [0, 0, -1]], atol=1e-6)
+    r = np.asarray(planner.look_at(jnp.array([-1.0, 0, 0]), jnp.zeros(3)))
+    np.testing.assert_allclose(r[:, 2], [1, 0, 0], atol=1e-6)      # optical axis
+    np.testing.assert_allclose(r[:, 1], [0, 0, -1], atol=1e-6)     # image down = world down
+
+
+@settings(deadline=None, max_examples=30)
+@given(st.lists(st.floats(-1, 1), min_size=6, max_size=6))
+def test_look_at_is_rotation_towards_target(xs):
+    p, target = np.array(xs[:3], np.float32), np.array(xs[3:], np.float32)
+    if np.linalg.norm(p - target) < 1e-2:
+        return
+    r = np.asarray(planner.views._look_at(jnp.asarray(p), jnp.asarray(target)))
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-5)
+    assert abs(np.linalg.det(r) - 1) < 1e-5
+    np.testing.assert_allclose(r[:, 2], (target - p) / np.linalg.norm(target - p), atol=1e-5)
+    assert r[2, 0] == pytest.approx(0, abs=1e-5)                   # camera x is horizontal
+
+
+def test_candidate_views_band_and_spread():
+    lo, hi = math.radians(20), math.radians(70)
+    views = np.asarray(planner.candidate_views(32, 0.4, lo, hi))
+    np.testing.assert_allclose(np.linalg.norm(views, axis=1), 0.4, rtol=1e-5)
+    elevation = np.arcsin(views[:, 2] / 0.4)
+    assert (elevation >= lo - 1e-5).all() and (elevation <= hi + 1e-5).all()
+    np.testing.assert_array_equal(views, planner.candidate_views(32, 0.4, lo, hi))
+    gaps = np.linalg.norm(views[:, None] - views[None], axis=-1) + np.eye(32)
+    assert gaps.min() > 0.5 * 0.4 * math.sqrt(4 * math.pi * 0.42 / 32)  # about even spread
+    with pytest.raises(ValueError, match="n"):
+        planner.candidate_views(0, 0.4, lo, hi)
+
+
+def test_in_field_of_view():
+    r = planner.look_at(jnp.array([0.5, 0, 0.2]), jnp.zeros(3))
+    pts = jnp.array([[0.0, 0, 0], [0.5, 0, -2.0], [1.0, 0, 0.2]])
+    np.testing.assert_array_equal(planner.in_field_of_view(r, jnp.array([0.5, 0, 0.2]), pts),
+                                  [True, False, False])
+
+
+def _object(seed):
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(scale=0.04, size=(N, 3)) * [1, 1, 2]
+    hot = pts[int(rng.integers(N))]
+    aff = np.exp(-np.sum((pts - hot) ** 2, 1) / 0.002) + 0.01 * rng.random(N)
+    mask = rng.random(N) > 0.1
+    scene = rng.normal(scale=0.1, size=(24, 3)) + [0.1, 0, 0]
+    smask = rng.random(24) > 0.2
+    c = pts[mask].mean(0)
+    cand = np.asarray(planner.candidate_views(V, 0.5, CFG.min_elevation, CFG.max_elevation)) + c
+    return [np.asarray(a, np.float32) if a.dtype.kind == "f" else a
+            for a in (pts, aff, mask, scene, smask, cand)]
+
+
+def test_plan_matches_reference_pipeline():
+    pts, aff, mask, scene, smask, cand = _object(0)
+    res = planner.plan(pts, aff, mask, scene, smask, cand, CFG)
+    _, target = reference.target_region(pts, aff, mask)
+    np.testing.assert_array_equal(res.target_mask, target)
+    c = pts[mask].astype(np.float64).mean(0)
+    want = reference.view_losses(cand.astype(np.float64), pts.astype(np.float64), aff, target,
+                                 np.concatenate([pts, scene]).astype(np.float64),
+                                 np.concatenate([mask & ~target, smask]), c)
+    np.testing.assert_allclose(res.losses.total, want[3], atol=2e-3)
+    assert int(res.best_index) == int(np.argmin(want[3]))
+    np.testing.assert_allclose(res.position, cand[res.best_index])
+    np.testing.assert_allclose(res.rotation, planner.look_at(res.position, res.centroid),
+                               atol=1e-6)
+    # A capacity that holds C* gives the same answer, faster.
+    small = planner.plan(pts, aff, mask, scene, smask, cand, CFG.replace(target_capacity=48))
+    assert not small.target_overflow and int(small.best_index) == int(res.best_index)
+    np.testing.assert_allclose(small.losses.total, res.losses.total, atol=1e-5)
+
+
+def test_plan_batch_equals_loop_and_sweep_equals_configs():
+    scenes = [_object(s) for s in (1, 2, 3)]
+    stacked = [np.stack(a) for a in zip(*scenes)]
+    batch = planner.plan_batch(*stacked[:5], stacked[5][0], CFG)
+    for b, scene in enumerate(scenes):
+        one = planner.plan(*scene[:5], stacked[5][0], CFG)  # shared candidates
+        assert int(batch.best_index[b]) == int(one.best_index)
+        np.testing.assert_allclose(batch.losses.total[b], one.losses.total, atol=1e-6)
+        np.testing.assert_array_equal(batch.target_mask[b], one.target_mask)
+    w1, w2 = np.array([0.0, 0.6, 3.0], np.float32), np.array([0.0, 0.2, 1.0], np.float32)
+    swept = planner.plan_batch(*stacked, CFG.replace(w1=w1, w2=w2),
+                               sweep=("w1", "w2"))
+    assert swept.best_index.shape == (3, 3)
+    for k in range(3):
+        one = planner.plan(*scenes[1], CFG.replace(w1=float(w1[k]), w2=float(w2[k])))
+        assert int(swept.best_index[1, k]) == int(one.best_index)
+        np.testing.assert_allclose(swept.losses.total[1, k], one.losses.total, atol=1e-6)
+
+
+def test_new_settings_do_not_retrace():
+    traces = []
+
+    @jax.jit
+    def run(config, *arrays):
+        traces.append(1)
+        return planner.pipeline._plan(*arrays, config).best_index
+
+    arrays = _object(4)
+    for w1, w2, q, r in [(0.6, 0.2, 90.0, 0.03), (1.0, 0.0, 80.0, 0.05), (0.1, 2.0, 95.0, 0.01)]:
+        run(CFG.replace(w1=w1, w2=w2, percentile=q, cylinder_radius=r), *arrays)
+    assert len(traces) == 1
+
+
+def test_bad_inputs():
+    pts, aff, mask, scene, smask, cand = _object(5)
+    with pytest.raises(ValueError, match="empty"):
+        planner.plan(pts[:0], aff[:0], mask[:0], scene, smask, cand, CFG)
+    with pytest.raises(ValueError, match="mask"):
+        planner.plan(pts, aff, np.zeros(N, bool), scene, smask, cand, CFG)
+    with pytest.raises(ValueError, match="affordance.*NaN"):
+        planner.plan(pts, np.where(mask, np.nan, aff).astype(np.float32), mask, scene, smask,
+                     cand, CFG)
+    with pytest.raises(ValueError, match="affordance.*0"):
+        planner.plan(pts, np.zeros(N, np.float32), mask, scene, smask, cand, CFG)
+    with pytest.raises(ValueError, match="inside the object"):
+        planner.plan(pts, aff, mask, scene, smask, cand * 0.01, CFG)
+    with pytest.raises(ValueError, match="V = 0"):
+        planner.plan(pts, aff, mask, scene, smask, cand[:0], CFG)
+    with pytest.raises(ValueError, match="affordance"):
+        planner.plan(pts, aff[:-1], mask, scene, smask, cand, CFG)
+    # Under jit the documented fallbacks apply: finite losses and a valid argmin.
+    for bad in (np.zeros(N, np.float32), np.full(N, np.nan, np.float32)):
+        res = planner.pipeline._plan_jit(pts, bad, mask, scene, smask, cand, CFG)
+        assert np.isfinite(res.losses.total).all() and 0 <= int(res.best_index) < V
+
+
+def test_refine_reports_exact_loss():
+    pts, aff, mask, scene, smask, cand = _object(6)
+    res = planner.plan(pts, aff, mask, scene, smask, cand, CFG)
+    ref = planner.refine(res, pts, aff, mask, scene, smask, cand, CFG, k=2, steps=4)
+    exact = planner.view_losses(ref.refined, pts[res.target_mask], aff[res.target_mask],
+                                np.ones(int(res.target_mask.sum()), bool),
+                                np.concatenate([pts, scene]),
+                                np.concatenate([mask & ~np.asarray(res.target_mask), smask]),
+                                res.centroid, CFG).total
+    np.testing.assert_allclose(ref.refined_totals, exact, atol=1e-5)
+    assert bool(ref.improved) == bool(ref.total < res.losses.total[res.best_index])
+    assert int(ref.start_indices[0]) == int(res.best_index)
+    offset = np.asarray(ref.refined) - np.asarray(res.centroid)
+    np.testing.assert_allclose(np.linalg.norm(offset, axis=1), 0.5, rtol=1e-4)
+    elevation = np.arcsin(offset[:, 2] / np.linalg.norm(offset, axis=1))
+    assert (elevation >= CFG.min_elevation - 1e-4).all()
+    assert (elevation <= CFG.max_elevation + 1e-4).all()
+    assert np.isfinite(ref.smooth_totals).all()
