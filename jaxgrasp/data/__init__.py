@@ -1,0 +1,18 @@
+"""TaskGrasp data: the reader (`load_taskgrasp`) and the synthetic-world writer (`make_dataset`).
+
+Names resolve lazily so that `jaxgrasp.data.commands` (imported by `jaxgrasp --help`) stays light.
+"""
+
+import importlib
+
+_EXPORTS = {
+    "GraspLine": "taskgrasp", "TaskGraspData": "taskgrasp", "load_taskgrasp": "taskgrasp",
+    "make_dataset": "writer", "object_mesh": "writer",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"jaxgrasp.data.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'jaxgrasp.data' has no attribute {name!r}")

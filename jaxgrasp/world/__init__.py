@@ -1,0 +1,1 @@
+"""The synthetic task-grasp world: part-labelled objects, grasps, cameras, rendering, scenes."""

@@ -1,0 +1,274 @@
+"""Scenes (a target object on a table, optional occluders), observation, fusion, candidate views.
+
+Typical use (the planner demo and the view-planning benchmark):
+
+    obj = shapes.make_object('pan', seed=3)
+    scene = make_scene(obj, np.random.default_rng(0), num_occluders=2)
+    poses = candidate_poses(scene, count=32)                 # the scene's recorded views
+    region = task_region_points(scene, 'pour')               # ground truth of the task region
+    first = pick_hidden_view(scene, poses, region)           # < 30 % of the region visible
+    view = observe(scene, poses[first])                      # partial cloud with parts and ids
+    cloud = fuse([view, observe(scene, poses[7])])           # multi-view fusion, voxel grid
+
+Frames: the world is the table frame (z up, table at z = 0, target near the origin). Clouds are
+returned in the world frame; `Cloud.centred()` gives SPEC's object frame (centred on the mean of the
+observed target points).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import trimesh
+
+from jaxgrasp.world import camera, catalog, render, shapes
+from jaxgrasp.world.grasps import spread
+from jaxgrasp.world.render import TABLE
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """Objects in the world frame; `objects[0]` is the target.
+
+    Attributes:
+      objects: placed PartMeshes.
+      table_z: table height (0).
+      table_half_extent: the table is the square |x|, |y| <= this.
+    """
+
+    objects: tuple
+    table_z: float = 0.0
+    table_half_extent: float = 0.5
+
+    @property
+    def target(self) -> shapes.PartMesh:
+        return self.objects[0]
+
+    @property
+    def merged(self):
+        """(mesh, face_object [F] int16, face_part [F] int16) of all objects, cached."""
+        cached = self.__dict__.get("_merged")
+        if cached is None:
+            mesh = trimesh.util.concatenate([o.mesh for o in self.objects])
+            face_object = np.concatenate(
+                [np.full(len(o.mesh.faces), i, np.int16) for i, o in enumerate(self.objects)])
+            face_part = np.concatenate([o.face_part for o in self.objects]).astype(np.int16)
+            cached = (mesh, face_object, face_part)
+            object.__setattr__(self, "_merged", cached)
+        return cached
+
+    @property
+    def centre(self) -> np.ndarray:
+        """[3] centre of the target's bounding box."""
+        return self.target.mesh.bounds.mean(0)
+
+
+def place(obj: shapes.PartMesh, yaw: float, xy=(0.0, 0.0)) -> shapes.PartMesh:
+    """`obj` rotated by `yaw` about z and moved to `xy` on the table."""
+    t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+    t[:2, 3] = xy
+    return obj.transformed(t)
+
+
+def make_scene(target: shapes.PartMesh, rng: np.random.Generator, num_occluders: int = 0,
+               occluder_classes=None, ring=(0.05, 0.12), table_half_extent: float = 0.5) -> Scene:
+    """The target at the origin (random yaw) and `num_occluders` (0-4) random other objects.
+
+    Occluders stand on the table around the target, their footprint circles `ring[0]` to `ring[1]`
+    metres clear of the target's, and not overlapping one another.
+    """
+    if not 0 <= num_occluders <= 4:
+        raise ValueError(f"num_occluders: expected 0-4, got {num_occluders}")
+    names = occluder_classes or [c.name for c in catalog.CLASSES]
+    objs = [place(target, rng.uniform(0, 2 * np.pi))]
+    circles = [(np.zeros(2), _footprint(objs[0]))]
+    tries = 0
+    while len(objs) < num_occluders + 1:
+        tries += 1
+        if tries > 200:
+            raise RuntimeError("could not place the occluders without overlap")
+        occ = shapes.make_object(str(rng.choice(names)), int(rng.integers(1 << 31)))
+        occ = place(occ, rng.uniform(0, 2 * np.pi))
+        r = _footprint(occ)
+        ang = rng.uniform(0, 2 * np.pi)
+        dist = circles[0][1] + r + rng.uniform(*ring)
+        xy = dist * np.array([np.cos(ang), np.sin(ang)])
+        if all(np.linalg.norm(xy - c) > rc + r + 0.005 for c, rc in circles[1:]):
+            circles.append((xy, r))
+            objs.append(place(occ, 0.0, xy))
+    return Scene(tuple(objs), 0.0, table_half_extent)
+
+
+def _footprint(obj: shapes.PartMesh) -> float:
+    v = obj.mesh.vertices
+    return float(np.linalg.norm(v[:, :2] - v[:, :2].mean(0), axis=1).max())
+
+
+def candidate_eyes(centre, count: int, radius: float = 0.6, elevation=(15.0, 75.0),
+                   dense: int = 4000) -> np.ndarray:
+    """`count` camera positions spread evenly over a spherical band around `centre`.
+
+    Deterministic: farthest point sampling over a dense Fibonacci sphere restricted to the
+    elevation band (degrees above the table plane), as SPEC section 7 describes.
+    """
+    i = np.arange(dense) + 0.5
+    z = 1 - 2 * i / dense
+    phi = np.pi * (1 + 5 ** 0.5) * i
+    pts = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], -1)
+    elev = np.degrees(np.arcsin(pts[:, 2]))
+    pts = pts[(elev >= elevation[0]) & (elev <= elevation[1])]
+    return np.asarray(centre) + radius * pts[spread(pts, count)]
+
+
+def candidate_poses(scene: Scene, count: int = 32, radius: float = 0.6,
+                    elevation=(15.0, 75.0)) -> np.ndarray:
+    """[count, 4, 4] look-at poses toward the target from `candidate_eyes`."""
+    c = scene.centre
+    return np.stack([camera.look_at(e, c) for e in candidate_eyes(c, count, radius, elevation)])
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    """The back-projected points of one depth image (world frame), table and target included.
+
+    Attributes:
+      points: [N, 3] float32.
+      object_index: [N] int16 (0 = target, TABLE = table).
+      part: [N] int16 part index within its object (-1 on the table).
+      viewpoint: [3] camera position.
+      image: the DepthImage.
+    """
+
+    points: np.ndarray
+    object_index: np.ndarray
+    part: np.ndarray
+    viewpoint: np.ndarray
+    image: render.DepthImage
+
+
+def observe(scene: Scene, pose: np.ndarray, intr: camera.Intrinsics = camera.Intrinsics(), *,
+            noise_rng: np.random.Generator | None = None, use_embree: bool | None = None) -> View:
+    """Renders `scene` from camera `pose` and back-projects to labelled points."""
+    mesh, face_object, face_part = scene.merged
+    img = render.render_depth(mesh, pose, intr, face_object=face_object, face_part=face_part,
+                              table_z=scene.table_z, table_half_extent=scene.table_half_extent,
+                              use_embree=use_embree, noise_rng=noise_rng)
+    pts, flat = camera.backproject(img.depth, intr, pose)
+    return View(pts.astype(np.float32), img.object_index.ravel()[flat], img.part.ravel()[flat],
+                np.asarray(pose[:3, 3], np.float32), img)
+
+
+@dataclasses.dataclass(frozen=True)
+class Cloud:
+    """A fused cloud (world frame).
+
+    Attributes:
+      points: [N, 3] float32.
+      object_index: [N] int16.
+      part: [N] int16.
+      viewpoints: [N, 3] float32 camera position of each point's first observation.
+    """
+
+    points: np.ndarray
+    object_index: np.ndarray
+    part: np.ndarray
+    viewpoints: np.ndarray
+
+    def select(self, mask) -> "Cloud":
+        return Cloud(self.points[mask], self.object_index[mask], self.part[mask],
+                     self.viewpoints[mask])
+
+    def target(self) -> "Cloud":
+        """Only the target object's points."""
+        return self.select(self.object_index == 0)
+
+    def centred(self):
+        """(points [N, 3] minus the mean of the target's points, that mean [3])."""
+        mean = self.points[self.object_index == 0].mean(0)
+        return self.points - mean, mean
+
+
+def fuse(views, voxel: float = 0.003, keep_table: bool = False) -> Cloud:
+    """Concatenates views and keeps one point per `voxel`-sized cell (the cell's mean position and
+    the labels of its first point). Table points are dropped unless `keep_table`."""
+    pts = np.concatenate([v.points for v in views])
+    obj = np.concatenate([v.object_index for v in views])
+    part = np.concatenate([v.part for v in views])
+    vp = np.concatenate([np.broadcast_to(v.viewpoint, v.points.shape) for v in views])
+    if not keep_table:
+        keep = obj != TABLE
+        pts, obj, part, vp = pts[keep], obj[keep], part[keep], vp[keep]
+    if len(pts) == 0:
+        return Cloud(pts, obj, part, vp)
+    cell = np.floor(pts / voxel).astype(np.int64)
+    _, first, inverse, counts = np.unique(cell, axis=0, return_index=True, return_inverse=True,
+                                          return_counts=True)
+    inverse = inverse.ravel()
+    mean = np.zeros((len(first), 3))
+    np.add.at(mean, inverse, pts)
+    mean /= counts[:, None]
+    return Cloud(mean.astype(np.float32), obj[first], part[first], vp[first])
+
+
+def task_region_points(scene: Scene, task: str, count: int = 500, seed: int = 0) -> np.ndarray:
+    """[P, 3] exterior surface points of the target's parts that the task's grasps must touch.
+
+    Raises ValueError when the target's class does not afford `task` (no region).
+    """
+    obj = scene.target
+    parts = catalog.allowed_parts(obj.class_name, task)
+    if not parts:
+        raise ValueError(f"{obj.class_name} does not afford {task!r}: no task region")
+    pts, _, part, _ = obj.sample_surface(count * 4, np.random.default_rng(seed))
+    ids = [obj.part_names.index(p) for p in parts]
+    return pts[np.isin(part, ids)][:count]
+
+
+def visible_mask(scene: Scene, pose: np.ndarray, points: np.ndarray,
+                 intr: camera.Intrinsics = camera.Intrinsics(), tol: float = 0.003,
+                 use_embree: bool | None = None) -> np.ndarray:
+    """[P] bool: each surface point [P, 3] is seen from `pose`: inside the image, in front of the
+    camera, and first along its camera ray (within `tol`), the table and occluders blocking."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    pose = camera.check_pose(pose)
+    uv, z = camera.project(points, intr, pose)
+    inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) & \
+             (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
+    eye = pose[:3, 3]
+    vec = points - eye
+    dist = np.linalg.norm(vec, axis=-1)
+    d = vec / dist[:, None]
+    t, _ = render.first_hits(scene.merged[0], np.broadcast_to(eye, points.shape), d, use_embree)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tt = (scene.table_z - eye[2]) / d[:, 2]
+    table_block = (tt > 0) & (tt < dist - tol)
+    return inside & (t >= dist - tol) & ~table_block
+
+
+def visible_fraction(scene: Scene, pose: np.ndarray, points: np.ndarray,
+                     intr: camera.Intrinsics = camera.Intrinsics(), tol: float = 0.003,
+                     use_embree: bool | None = None) -> float:
+    """Share of surface `points` [P, 3] seen from `pose` (see `visible_mask`); 0 for none."""
+    seen = visible_mask(scene, pose, points, intr, tol, use_embree)
+    return float(seen.mean()) if len(seen) else 0.0
+
+
+def pick_hidden_view(scene: Scene, poses: np.ndarray, region: np.ndarray, max_visible: float = 0.3,
+                     min_target_pixels: int = 200, rng: np.random.Generator | None = None,
+                     intr: camera.Intrinsics = camera.Intrinsics()) -> int:
+    """Index of a candidate pose that sees under `max_visible` of the task `region` but still sees
+    the target (at least `min_target_pixels` pixels). Picks the most hidden one, or a random
+    qualifying one when `rng` is given; ValueError when no candidate qualifies."""
+    frac = np.array([visible_fraction(scene, p, region, intr) for p in poses])
+    ok = frac < max_visible
+    if min_target_pixels:
+        small = intr.scaled(0.25)
+        for i in np.flatnonzero(ok):
+            seen = np.count_nonzero(observe(scene, poses[i], small).object_index == 0) * 16
+            ok[i] = seen >= min_target_pixels
+    if not ok.any():
+        raise ValueError(f"no candidate view sees under {max_visible:.0%} of the task region "
+                         f"(lowest {frac.min():.0%})")
+    idx = np.flatnonzero(ok)
+    return int(rng.choice(idx)) if rng is not None else int(idx[np.argmin(frac[idx])])

@@ -1,0 +1,76 @@
+"""The demo's PNG: what the planner saw, what it targeted, how it scored the views, where it looked.
+
+Left, a 3D view; right, the same scene from above. The observed cloud is coloured by affordance,
+the target cluster C* is ringed in red, candidates are coloured by L_nbv (darker = lower = better),
+the chosen view is a red star with its line of sight, the initial view a black square; the points
+the planned view added are light grey.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def draw_demo(result, path) -> Path:
+    """Writes the figure of a `planner.demo.DemoResult` to `path` (PNG, Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = result
+    initial = r.initial_pose_world[:3, 3] - r.origin_world
+    chosen = r.planned_pose_world[:3, 3] - r.origin_world
+    centroid = r.points.mean(0)
+    total = r.losses["total"]
+    fig = plt.figure(figsize=(14, 6.5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+
+    def layers(ax, dims):
+        pick = (lambda a: [a[..., d] for d in dims])
+        ax.scatter(*pick(r.obstacles), s=1, c="tan", alpha=0.4, label="obstacles (other objects)")
+        ax.scatter(*pick(r.new_points), s=1, c="0.8", alpha=0.5, label="seen from the planned view")
+        cloud = ax.scatter(*pick(r.points), s=2, c=r.affordance, cmap="magma", label="cloud (affordance)")
+        ax.scatter(*pick(r.points[r.target_mask]), s=14, facecolors="none", edgecolors="red",
+                   linewidths=0.6, label="target cluster C*")
+        views = ax.scatter(*pick(r.candidates), s=18, c=total, cmap="viridis_r", edgecolors="k",
+                           linewidths=0.2, label="candidates (L_nbv)")
+        ax.scatter(*pick(chosen), s=260, marker="*", c="red", edgecolors="k", label="chosen view")
+        ax.scatter(*pick(initial), s=90, marker="s", c="k", label="initial view")
+        for eye, style in ((chosen, "r-"), (initial, "k--")):
+            ax.plot(*pick(np.stack([eye, centroid])), style, lw=1.2)
+        return cloud, views
+
+    cloud, views = layers(ax3, (0, 1, 2))
+    ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title="object frame (z up)")
+    span = np.abs(np.concatenate([r.candidates, initial[None]])).max()
+    ax3.set(xlim=(-span, span), ylim=(-span, span), zlim=(-0.2 * span, span))
+    ax3.view_init(elev=25, azim=-60)
+
+    layers(ax2, (0, 1))
+    ax2.set(xlabel="x (m)", ylabel="y (m)", title="from above", aspect="equal")
+    legend = ax2.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    for handle in legend.legend_handles:
+        handle.set_sizes([30])
+    fig.colorbar(cloud, ax=ax3, fraction=0.03, pad=0.08, shrink=0.7, label="affordance z")
+    fig.colorbar(views, ax=ax2, fraction=0.04, pad=0.03, label="L_nbv (lower is better)")
+
+    o = r.options
+    fig.suptitle(
+        f"{o.class_name} / {o.task} (seed {o.seed}, {r.score_source} scores)   "
+        f"AP {r.ap_before:.3f} -> {r.ap_after:.3f}   "
+        f"top grasp correct {_yes(r.top_correct_before)} -> {_yes(r.top_correct_after)}   "
+        f"task region visible {r.visible_before:.0%} -> {r.visible_after:.0%}", fontsize=12)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _yes(flag: bool) -> str:
+    return "yes" if flag else "no"

@@ -1,0 +1,262 @@
+"""TaskGrasp reader and the synthetic-world writer."""
+
+import argparse
+import os
+import pickle
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from jaxgrasp.data import commands, load_taskgrasp, make_dataset, object_mesh, writer
+from jaxgrasp.world import camera, catalog, grasps
+
+TINY = camera.Intrinsics().scaled(0.25)
+NAME2WN = {"039_brush": "scrub_brush.n.01", "007_mug": "mug.n.04"}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("world"))
+    sizes = make_dataset(root, instances_per_class=1, seed=0, progress=False, views=2,
+                         intrinsics=TINY)
+    return root, sizes
+
+
+def test_round_trip_sizes_frames_and_labels(tiny):
+    root, sizes = tiny
+    d = load_taskgrasp(root)
+    n = len(catalog.CLASSES)
+    assert sizes["objects"] == len(d.objects) == n
+    assert len(d.tasks) == len(catalog.TASKS) and "pick up" in d.tasks
+    assert len(d.task1) == n * len(catalog.TASKS) == sizes["task1_lines"]
+    assert len(d.lines) == sizes["task2_lines"] == 25 * len(d.stage2_pairs)
+    assert d.trailing_line == "\n"
+    assert len(d.synthetic_lines()) == sizes["synthetic_lines"]
+    assert all(s.synthetic and s.label == -1 for s in d.synthetic_lines())
+    assert d.classes == [c.synset for c in catalog.CLASSES]
+    assert isinstance(d.graph, nx.DiGraph)
+    for obj in d.objects:
+        name = obj.split("_", 1)[1]
+        cls = catalog.get_class(name)
+        assert d.object_class[obj] == cls.synset
+        assert d.graph.edges[cls.synset, cls.hypernym]["relation"] == "IsA"
+        pc = d.cloud(obj)
+        assert pc.shape[1] == 6 and 100 < len(pc) and np.abs(pc[:, :3].mean(0)).max() < 1e-5
+        assert pc[:, 3:].min() >= 0 and pc[:, 3:].max() <= 255
+        raw = np.load(os.path.join(root, "taskgrasp", "scans", obj, "fused_pc_clean.npy"))
+        assert np.abs(raw[:, :3].mean(0)).max() > 1e-3  # the written frame is not centred
+        fused = np.load(os.path.join(root, "taskgrasp", "scans", obj, "fused_grasps_clean.npy"))
+        assert fused.shape == (25, 4, 4) and d.grasp_ids(obj) == list(range(25))
+        for g in (0, 24):
+            pose = d.grasp_pose(obj, g)
+            np.testing.assert_allclose(pose[:3, 3], fused[g, :3, 3] - d.cloud_mean(obj), atol=1e-5)
+            np.testing.assert_allclose(pose[:3, :3], fused[g, :3, :3], atol=1e-6)
+        assert d.control_points(obj, 0).shape == (6, 3)
+    # Stage-2 labels are those of the part table on the rebuilt mesh.
+    obj = next(o for o in d.objects if o.endswith("_mug"))
+    mesh = object_mesh(root, obj)
+    mean = d.cloud_mean(obj)
+    poses = np.stack([d.grasp_pose(obj, g) for g in range(25)]).astype(np.float64)
+    poses[:, :3, 3] += mean
+    centre = mesh.nearest_part(poses[:, :3, 3])
+    for task in ("drink", "handover"):
+        gids, labels = d.pair_labels(obj, task)
+        assert list(gids) == list(range(25))
+        ids = [mesh.part_names.index(p) for p in catalog.allowed_parts("mug", task)]
+        assert ((labels == 1) <= np.isin(centre, ids)).all()
+        rep = d.representative_point(obj, task)
+        if (labels == 1).any() and (labels != 1).any():
+            assert rep.shape == (3,)
+
+
+def test_splits_disjoint_and_covering(tiny):
+    root, _ = tiny
+    d = load_taskgrasp(root)
+    everything = sorted((ln.obj, ln.grasp_id, ln.task) for ln in d.training_lines())
+    key = {"i": lambda ln: ln.obj, "o": lambda ln: d.object_class[ln.obj], "t": lambda ln: ln.task}
+    for mode in "iot":
+        tested = []
+        for fold in range(4):
+            parts = d.split(mode, fold)
+            sets = [{(ln.obj, ln.grasp_id, ln.task) for ln in p} for p in parts]
+            assert sum(len(s) for s in sets) == sum(len(p) for p in parts)  # no duplicates
+            assert not (sets[0] & sets[1] or sets[0] & sets[2] or sets[1] & sets[2])
+            assert sorted(sets[0] | sets[1] | sets[2]) == everything
+            items = [{key[mode](ln) for ln in p} for p in parts]
+            assert not (items[0] & items[2] or items[1] & items[2] or items[0] & items[1])
+            tested += sorted(items[2])
+            for p in parts:
+                for ln in p:
+                    assert ln.synthetic == (d.task1[(ln.obj, ln.task)] in ("False", "Weak False"))
+        assert len(tested) == len(set(tested))  # each item is held out in exactly one fold
+
+
+def test_writer_is_deterministic(tmp_path):
+    kw = dict(instances_per_class=1, progress=False, views=1,
+              intrinsics=camera.Intrinsics().scaled(0.15),
+              classes=["mug", "knife", "cup", "spoon", "hammer", "bottle"])
+    make_dataset(str(tmp_path / "a"), seed=3, **kw)
+    make_dataset(str(tmp_path / "b"), seed=3, **kw)
+    for rel in ("taskgrasp/task2_results.txt", "taskgrasp/splits_final/o/2/test_split.txt",
+                "taskgrasp/scans/001_knife/fused_pc_clean.npy",
+                "taskgrasp/scans/001_knife/grasps/7/grasp.npy"):
+        with open(tmp_path / "a" / rel, "rb") as fa, open(tmp_path / "b" / rel, "rb") as fb:
+            assert fa.read() == fb.read(), rel
+
+
+def _save(path, obj):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    if path.endswith(".npy"):
+        np.save(path, obj)
+    elif path.endswith(".pkl"):
+        with open(path, "wb") as f:
+            pickle.dump(obj, f)
+    else:
+        with open(path, "w") as f:
+            f.write(obj)
+
+
+def _pose(x):
+    p = np.eye(4)
+    p[:3, 3] = x
+    return p
+
+
+def _fixture(root, trailing="039_brush-1-pick up:1\n"):
+    """Two objects: 039_brush (per-grasp files, centred) and 007_mug (only the fused array)."""
+    tg = os.path.join(root, "taskgrasp")
+    _save(os.path.join(root, "class_list.pkl"), ["scrub_brush.n.01", "mug.n.04"])
+    g = nx.DiGraph()
+    g.add_edge("scrub_brush.n.01", "tool.n.01", relation="IsA")
+    g.add_edge("scrub_brush.n.01", "pick up", relation="UsedForTask")
+    _save(os.path.join(root, "knowledge_graph", "kb2_task_wn_noi", "graph_data.pkl"),
+          [g, [("039_brush", "scrub_brush.n.01", "brush")]])
+    _save(os.path.join(tg, "misc.pkl"), [{}, {}, {}, NAME2WN])
+    _save(os.path.join(tg, "task1_results.txt"),
+          "039_brush-pick up-True\n039_brush-brush-Weak True\n039_brush-cut-False\n"
+          "007_mug-drink-True\n007_mug-cut-Weak False\n")
+    _save(os.path.join(tg, "task2_results.txt"),
+          "039_brush-0-pick up:1\n039_brush-1-pick up:0\n039_brush-0-brush:-1\n"
+          "039_brush-1-brush:-2\n007_mug-0-drink:1\n007_mug-1-drink:-1\n" + trailing)
+    rng = np.random.default_rng(0)
+    for obj, offset in (("039_brush", [1.0, 2.0, 0.5]), ("007_mug", [-0.3, 0.1, 0.2])):
+        xyz = rng.normal(size=(50, 3)) * 0.02 + offset
+        pc = np.concatenate([xyz, rng.integers(0, 256, (50, 3))], 1)
+        d = os.path.join(tg, "scans", obj)
+        _save(os.path.join(d, "fused_pc_clean.npy"), pc)
+        mean = pc[:, :3].mean(0)
+        fused = np.stack([_pose(mean + [0.01 * k, 0, 0]) for k in range(2)])
+        _save(os.path.join(d, "fused_grasps_clean.npy"), fused)
+        if obj == "039_brush":
+            for k in range(2):
+                _save(os.path.join(d, "grasps", str(k), "grasp.npy"), _pose([0.01 * k, 0, 0]))
+    split = os.path.join(tg, "splits_final", "i", "0")
+    _save(os.path.join(split, "train_split.txt"),
+          "039_brush-0-pick up:1\n039_brush-1-pick up:0\n039_brush-3-cut:-1\n")
+    _save(os.path.join(split, "val_split.txt"), "039_brush-0-brush:-1\n")
+    _save(os.path.join(split, "test_split.txt"), "007_mug-0-drink:1\n007_mug-4-cut:-1\n")
+    return root
+
+
+def test_hand_written_fixture(tmp_path):
+    with pytest.warns(UserWarning, match="task2_results.txt:7"):
+        d = load_taskgrasp(_fixture(str(tmp_path)))
+    assert d.objects == ["007_mug", "039_brush"]
+    assert d.tasks == ["pick up", "brush", "cut", "drink"]
+    assert len(d.lines) == 6 and d.trailing_line.strip() == "039_brush-1-pick up:1"
+    assert [ln.label for ln in d.lines] == [1, 0, -1, -2, 1, -1]
+    assert [ln.positive for ln in d.lines] == [True, False, False, False, True, False]
+    assert d.lines[0].task == "pick up" and d.lines[0].source.endswith("task2_results.txt:1")
+    assert d.stage2_pairs == {
+        ("039_brush", "pick up"), ("039_brush", "brush"), ("007_mug", "drink")}
+    syn = d.synthetic_lines()
+    assert len(syn) == 50
+    assert {(s.obj, s.task) for s in syn} == {("039_brush", "cut"), ("007_mug", "cut")}
+    assert len(d.training_lines()) == 56
+    assert d.object_class["039_brush"] == "scrub_brush.n.01"
+    for obj in d.objects:
+        assert np.abs(d.cloud(obj)[:, :3].mean(0)).max() < 1e-6
+        for k in range(2):  # both frames give the same centred pose
+            np.testing.assert_allclose(d.grasp_pose(obj, k)[:3, 3], [0.01 * k, 0, 0], atol=1e-6)
+    train, val, test = d.split("i", 0)
+    assert [len(train), len(val), len(test)] == [3, 1, 2]
+    assert [ln.synthetic for ln in train] == [False, False, True]
+    assert [ln.synthetic for ln in test] == [False, True]
+    ids, labels = d.pair_labels("039_brush", "brush")
+    assert list(ids) == [0, 1] and list(labels) == [-1, -2]
+    assert d.representative_point("039_brush", "brush") is None  # no positive
+    np.testing.assert_allclose(d.representative_point("039_brush", "pick up"), [0, 0, 0], atol=1e-6)
+
+
+def test_blank_trailing_line_is_dropped_silently(tmp_path):
+    d = load_taskgrasp(_fixture(str(tmp_path), trailing="\n"))
+    assert len(d.lines) == 6
+
+
+def _write(path, text):
+    with open(path, "w") as f:
+        f.write(text)
+
+
+def test_bad_inputs_name_file_and_line(tmp_path):
+    root = _fixture(str(tmp_path), trailing="\n")
+    tg = os.path.join(root, "taskgrasp")
+    t2 = os.path.join(tg, "task2_results.txt")
+    good = open(t2).read()
+    _write(t2, good.replace("039_brush-1-brush:-2", "039_brush-x-brush:-2"))
+    with pytest.raises(ValueError, match=r"task2_results.txt:4: malformed"):
+        load_taskgrasp(root)
+    _write(t2, good.replace("007_mug-0-drink:1", "007_mug-0-drink:7"))
+    with pytest.raises(ValueError, match=r"task2_results.txt:5: malformed"):
+        load_taskgrasp(root)
+    _write(t2, good)
+    t1 = os.path.join(tg, "task1_results.txt")
+    t1_good = open(t1).read()
+    _write(t1, t1_good.replace("Weak True", "Maybe"))
+    with pytest.raises(ValueError, match=r"task1_results.txt:2: malformed"):
+        load_taskgrasp(root)
+    _write(t1, t1_good)
+    os.remove(os.path.join(tg, "misc.pkl"))
+    with pytest.raises(ValueError, match=r"misc.pkl: file not found"):
+        load_taskgrasp(root)
+    _save(os.path.join(tg, "misc.pkl"), [{}, {}, {}, NAME2WN])
+    d = load_taskgrasp(root)
+    split = os.path.join(tg, "splits_final", "i", "0")
+    _write(os.path.join(split, "val_split.txt"), "")
+    with pytest.raises(ValueError, match=r"val_split.txt: empty split"):
+        d.split("i", 0)
+    _write(os.path.join(split, "val_split.txt"), "039_brush-0-brush:-1\n099_cup-0-drink:1\n")
+    with pytest.raises(ValueError, match=r"val_split.txt:2: object '099_cup' has no scan"):
+        d.split("i", 0)
+    with pytest.raises(ValueError, match=r"splits_final/i/1/train_split.txt: file not found"):
+        d.split("i", 1)
+    with pytest.raises(ValueError, match=r"grasps/5/grasp.npy: file not found"):
+        d.grasp_pose("039_brush", 5)
+    with pytest.raises(ValueError, match="mode"):
+        d.split("x", 0)
+
+
+def test_split_items_partition():
+    folds = writer.split_items([f"o{i}" for i in range(13)], seed=1)
+    tests = [x for _, _, te in folds for x in te]
+    assert sorted(tests) == sorted(f"o{i}" for i in range(13))
+    for tr, va, te in folds:
+        assert not (set(tr) & set(va) or set(tr) & set(te) or set(va) & set(te)) and va
+
+
+def test_make_dataset_command_parses():
+    parser = argparse.ArgumentParser()
+    commands.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["make-dataset", "--out", "x", "--instances-per-class", "2", "--seed", "5"])
+    assert (args.out, args.instances_per_class, args.seed, args.func) == ("x", 2, 5, commands.run)
+
+
+def test_grasp_labels_written_match_sampler(tiny):
+    root, _ = tiny
+    d = load_taskgrasp(root)
+    counts = {y: sum(ln.label == y for ln in d.lines) for y in (1, 0, -1)}
+    assert counts[1] > 0 and counts[-1] > 0
+    assert counts[0] < 0.2 * len(d.lines)  # "unclear" stays a small share
+    assert grasps.UNCLEAR == 0

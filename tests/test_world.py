@@ -1,0 +1,195 @@
+"""The synthetic world: catalog, shapes, rendering, grasps, scenes."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from jaxgrasp.world import camera, catalog, grasps, render, scene, shapes
+
+SMALL = camera.Intrinsics().scaled(0.125)  # 80 x 60
+EMBREE = [True, False] if render.HAS_EMBREE else [False]
+
+
+def test_catalog_table_is_consistent_and_task_dependent():
+    assert len(catalog.CLASSES) >= 12 and len(catalog.TASKS) >= 12
+    assert "pick up" in catalog.TASKS
+    for c in catalog.CLASSES:
+        assert c.hypernym in catalog.HYPERNYMS
+        for task, (label, parts) in c.tasks.items():
+            assert task in catalog.TASKS and label in catalog.TASK1_LABELS
+            assert set(parts) <= set(c.parts)
+            assert bool(parts) == (label in catalog.TASK1_POSITIVE)
+    # Handover grasps a different region than the class's main task.
+    assert catalog.allowed_parts("knife", "handover") == ("blade",)
+    assert catalog.allowed_parts("knife", "cut") == ("handle",)
+    assert catalog.allowed_parts("mug", "handover") == ("body",)
+    assert catalog.allowed_parts("mug", "drink") == ("handle",)
+    affording = {t: sum(bool(catalog.allowed_parts(c.name, t)) for c in catalog.CLASSES)
+                 for t in catalog.TASKS}
+    assert sum(n >= 2 for n in affording.values()) >= 8
+    assert catalog.task1_label("hammer", "drink") == "False"
+    assert catalog.object_id(13, "mug") == "013_mug"
+
+
+@pytest.mark.parametrize("name", [c.name for c in catalog.CLASSES])
+def test_shapes_are_watertight_labelled_and_seeded(name):
+    obj = shapes.make_object(name, 7)
+    assert all(c.is_watertight and c.is_volume for c in obj.components)
+    assert obj.face_part.shape == (len(obj.mesh.faces),)
+    assert set(np.unique(obj.face_part[obj.face_exterior])) == set(range(len(obj.part_names)))
+    lo, hi = obj.mesh.bounds
+    assert abs(lo[2]) < 1e-9 and 0.03 < (hi - lo).max() < 0.5
+    assert len(obj.mesh.faces) < 8000
+    again = shapes.make_object(name, 7)
+    np.testing.assert_array_equal(obj.mesh.vertices, again.mesh.vertices)
+    assert not np.allclose(obj.mesh.extents, shapes.make_object(name, 8).mesh.extents)
+
+
+def test_look_at_is_opencv():
+    for eye in ([0.5, 0.2, 0.4], [0.0, 0.0, 0.6]):
+        pose = camera.look_at(eye, [0, 0, 0])
+        r = pose[:3, :3]
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        assert np.isclose(np.linalg.det(r), 1.0)
+        np.testing.assert_allclose(r[:, 2], -np.asarray(eye) / np.linalg.norm(eye), atol=1e-12)
+        assert r[2, 1] <= 1e-12  # camera y (down) never points up
+
+
+@pytest.mark.parametrize("use_embree", EMBREE)
+def test_depth_matches_ray_plane(use_embree):
+    # A box's top face and the analytic table: both are planes.
+    eye = np.array([0.3, -0.2, 0.5])
+    pose = camera.look_at(eye, [0, 0, 0])
+    top = 0.05
+    box = trimesh.creation.box([0.2, 0.2, 2 * top])
+    img = render.render_depth(box, pose, SMALL, table_z=0.0, use_embree=use_embree)
+    dirs = camera.pixel_directions(SMALL) @ pose[:3, :3].T
+    z_hit = np.where(img.object_index.ravel() == 0, top, 0.0)
+    t = (z_hit - eye[2]) / dirs[:, 2]
+    hit_pts = eye + t[:, None] * dirs
+    on_top = (img.object_index.ravel() == 0) & (np.abs(hit_pts[:, :2]) < 0.099).all(1)
+    on_table = img.object_index.ravel() == render.TABLE
+    assert on_top.sum() > 50 and on_table.sum() > 50
+    depth = img.depth.ravel()
+    np.testing.assert_allclose(depth[on_top], t[on_top], atol=2e-5)
+    np.testing.assert_allclose(depth[on_table], t[on_table], atol=2e-5)
+    pts, flat = camera.backproject(img.depth, SMALL, pose)
+    np.testing.assert_allclose(pts[on_table[flat], 2], 0.0, atol=2e-5)
+
+
+@pytest.mark.parametrize("use_embree", EMBREE)
+def test_depth_matches_ray_sphere(use_embree):
+    radius, centre = 0.1, np.array([0.0, 0.0, 0.1])
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=radius).apply_translation(centre)
+    eye = np.array([0.0, -0.45, 0.35])
+    pose = camera.look_at(eye, centre)
+    img = render.render_depth(sphere, pose, SMALL, use_embree=use_embree)
+    d = camera.pixel_directions(SMALL) @ pose[:3, :3].T  # camera z = 1: t is the depth
+    oc = eye - centre
+    a, b, c = np.sum(d * d, 1), 2 * d @ oc, oc @ oc - radius ** 2
+    disc = b * b - 4 * a * c
+    t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+    normal = (eye + t[:, None] * d - centre) / radius
+    facing = -np.sum(normal * d, 1) / np.sqrt(a) > 0.3  # away from grazing silhouettes
+    hit = disc > 0
+    assert ((img.depth.ravel() > 0) == hit)[facing | ~hit].all()
+    sel = hit & facing
+    assert sel.sum() > 200
+    np.testing.assert_allclose(img.depth.ravel()[sel], t[sel], atol=3e-4)
+
+
+def test_depth_noise_is_smooth_and_keeps_holes():
+    depth = np.zeros((60, 80))
+    depth[10:50, 10:70] = 0.6
+    noisy = render.apply_depth_noise(depth, np.random.default_rng(0))
+    assert (noisy[depth == 0] == 0).all()
+    assert 0 < np.abs(noisy - depth)[depth > 0].mean() < 0.06
+
+
+@pytest.fixture(scope="module")
+def mug_grasps():
+    obj = shapes.make_object("mug", 3)
+    return obj, grasps.sample_grasps(obj, 25, np.random.default_rng(0), candidates=600)
+
+
+def test_mesh_grasps_are_antipodal_and_collision_free(mug_grasps):
+    obj, gs = mug_grasps
+    assert len(gs) == 25
+    assert (gs.widths <= grasps.MAX_OPENING + 1e-6).all()
+    dist, tri = trimesh.proximity.closest_point(obj.exterior_mesh, gs.contacts.reshape(-1, 3))[1:]
+    assert dist.max() < 1e-4
+    normals = obj.exterior_mesh.face_normals[tri].reshape(-1, 2, 3)
+    assert grasps.friction_cone_ok(gs.contacts.astype(np.float64), normals).all()
+    assert not grasps.mesh_collisions(obj, gs.poses.astype(np.float64), gs.widths).any()
+    # Independent check: dense points along every probe segment are outside the solid.
+    segs = grasps._world_segments(gs.poses.astype(np.float64), gs.widths)
+    t = np.linspace(0, 1, 25)[:, None]
+    pts = segs[:, :, None, 0] + t * (segs[:, :, None, 1] - segs[:, :, None, 0])
+    assert not obj.contains(pts.reshape(-1, 3)).any()
+    assert (segs[..., 2] >= 0).all()
+    # The grasp centre is the pose origin, midway between the contacts along y.
+    local = np.einsum("gji,gkj->gki", gs.poses[:, :3, :3], gs.contacts - gs.poses[:, None, :3, 3])
+    np.testing.assert_allclose(local[:, 0, 1], gs.widths / 2, atol=1e-5)
+    np.testing.assert_allclose(local[:, 1, 1], -gs.widths / 2, atol=1e-5)
+
+
+def test_labels_follow_part_table(mug_grasps):
+    obj, gs = mug_grasps
+    cparts = obj.nearest_part(gs.contacts.reshape(-1, 3)).reshape(-1, 2)
+    np.testing.assert_array_equal(cparts, gs.contact_parts)
+    for task in catalog.TASKS:
+        allowed = catalog.allowed_parts("mug", task)
+        labels = grasps.task_labels(gs, obj.part_names, allowed)
+        ids = [obj.part_names.index(p) for p in allowed]
+        for y, c, m in zip(labels, gs.contact_parts, gs.centre_parts):
+            on = np.isin([*c, m], ids)
+            assert y == (1 if on.all() else 0 if on.any() else -1)
+        if not allowed:
+            assert (labels == -1).all()
+    drink = grasps.task_labels(gs, obj.part_names, catalog.allowed_parts("mug", "drink"))
+    handover = grasps.task_labels(gs, obj.part_names, catalog.allowed_parts("mug", "handover"))
+    assert (drink == 1).any() and (handover == 1).any()
+    assert not ((drink == 1) & (handover == 1)).any()
+
+
+def test_scene_views_fusion_and_hidden_view():
+    obj = shapes.make_object("mug", 1)
+    sc = scene.make_scene(obj, np.random.default_rng(0), num_occluders=2)
+    assert len(sc.objects) == 3
+    poses = scene.candidate_poses(sc, 12)
+    views = [scene.observe(sc, p, SMALL.scaled(4.0)) for p in poses[:4]]
+    v = views[0]
+    assert set(np.unique(v.object_index)) <= {render.TABLE, 0, 1, 2}
+    assert ((v.part >= 0) == (v.object_index >= 0)).all()
+    cloud = scene.fuse(views, voxel=0.004)
+    assert render.TABLE not in cloud.object_index
+    assert len(cloud.points) < sum(len(x.points) for x in views)
+    cells = np.floor(cloud.points / 0.004)
+    assert len(np.unique(cells, axis=0)) >= 0.9 * len(cells)
+    # Target points carry the parts of the mesh surface they lie on.
+    tgt = cloud.target()
+    agree = sc.target.nearest_part(tgt.points) == tgt.part
+    assert agree.mean() > 0.95
+    region = scene.task_region_points(sc, "drink", count=200)
+    i = scene.pick_hidden_view(sc, poses, region, intr=SMALL.scaled(4.0))
+    assert scene.visible_fraction(sc, poses[i], region, SMALL.scaled(4.0)) < 0.3
+    seen = scene.visible_mask(sc, poses[i], region, SMALL.scaled(4.0))
+    big = SMALL.scaled(4.0)
+    one_by_one = [scene.visible_fraction(sc, poses[i], p[None], big) for p in region[:20]]
+    np.testing.assert_array_equal(seen[:20], np.array(one_by_one) > 0)
+
+
+def test_cloud_grasps_get_mesh_labels():
+    obj = scene.place(shapes.make_object("hammer", 2), 0.3)
+    sc = scene.Scene((obj,))
+    poses = scene.candidate_poses(sc, 6)
+    cloud = scene.fuse([scene.observe(sc, p, SMALL.scaled(4.0)) for p in poses]).target()
+    gs = grasps.sample_grasps_on_cloud(cloud.points, cloud.viewpoints, 10, np.random.default_rng(0),
+                                       obj=obj, candidates=800)
+    assert len(gs) == 10 and (gs.widths <= grasps.MAX_OPENING).all()
+    # Contacts are cloud points; parts come from the mesh.
+    d = np.min(np.linalg.norm(gs.contacts.reshape(-1, 1, 3) - cloud.points[None], axis=-1), 1)
+    assert d.max() < 1e-6
+    assert (gs.contact_parts >= 0).all()
+    labels = grasps.task_labels(gs, obj.part_names, ("handle",))
+    assert set(labels.tolist()) <= {1, 0, -1}
