@@ -34,7 +34,9 @@ def sq_distances(a: jax.Array, b: jax.Array) -> jax.Array:
     Returns:
       [P, Q] float32, `out[p, q] = ||a_p - b_q||^2`.
     """
-    return jnp.sum(jnp.square(a[:, None, :] - b[None, :, :]), axis=-1)
+    # One coordinate at a time: XLA:CPU vectorises this about 5x better than a reduction over a
+    # trailing axis of size 3.
+    return sum(jnp.square(a[:, None, i] - b[None, :, i]) for i in range(3))
 
 
 def gather_points(values: jax.Array, idx: jax.Array) -> jax.Array:
@@ -152,29 +154,15 @@ def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
 
 
 def _knn(query, points, k: int, mask):
-    """Unchecked kNN kernel: query [Q,3], points [N,3], mask [N] -> ([Q,k], int32 [Q,k]).
-
-    k passes of a masked argmin, each taking the nearest point that comes after the previous one
-    in (distance, index) order. Distances are recomputed in every pass and fused into the
-    reduction, so memory is O(Q) rather than O(Q N); for the small k of PointNet++ heads this is
-    several times faster than `lax.top_k` over N on CPU, with the same tie order.
-    """
-    order = jnp.arange(points.shape[0], dtype=jnp.int32)
-
-    def next_nearest(previous, _):
-        prev_sq, prev_idx = previous
-        sq = sq_distances(query, points)
-        later = (sq > prev_sq[:, None]) | ((sq == prev_sq[:, None]) & (order[None, :] > prev_idx[:, None]))
-        candidates = jnp.where(later & mask[None, :], sq, _FAR)
-        found = (jnp.min(candidates, axis=1), jnp.argmin(candidates, axis=1).astype(jnp.int32))
-        return found, found
-
-    start = (jnp.full(query.shape[:1], -_FAR), jnp.full(query.shape[:1], -1, jnp.int32))
-    _, (sq, idx) = lax.scan(next_nearest, start, None, length=k)
-    sq, idx = sq.T, idx.T
+    """Unchecked kNN kernel: query [Q,3], points [N,3], mask [N] -> ([Q,k], int32 [Q,k])."""
+    sq = jnp.where(mask[None, :], sq_distances(query, points), _FAR)
+    # The barrier keeps XLA:CPU on its fast top-k: any use of the indices fused after it makes
+    # XLA fall back to a full sort of every row (about 30x slower at 6144 x 1024, k = 16).
+    neg_sq, idx = lax.optimization_barrier(lax.top_k(-sq, k))  # ties: lower index first
+    sq = -neg_sq
     # Slots beyond the valid count keep sq = inf; point them at the nearest valid point rather
     # than at padding so a caller's gather never reads a padded row.
-    return sq, jnp.where(jnp.isinf(sq), idx[:, :1], idx)
+    return sq, jnp.where(jnp.isinf(sq), idx[:, :1], idx).astype(jnp.int32)
 
 
 def knn(query, points, k: int, mask=None):

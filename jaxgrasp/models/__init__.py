@@ -1,0 +1,31 @@
+"""GCNGrasp-v1 (classifier baseline, O(B)) and GCNGrasp-v2 (the paper's model, O(1) in B).
+
+Call contract (docs/DESIGN.md):
+
+    model = GCNGraspV2(tiny_config(), num_nodes=graph.num_nodes)
+    variables = model.init(rng, batch, train=False)
+    out = model.apply(variables, batch, train=False)                      # ModelOutput
+    out, updates = model.apply(variables, batch, train=True, rngs={'dropout': key},
+                               mutable=['batch_stats'])
+"""
+
+from jaxgrasp.models.config import ModelConfig, SAConfig, get_config, paper_config, small_config, tiny_config
+from jaxgrasp.models.types import ModelInput, ModelOutput, check_input, dummy_input
+from jaxgrasp.models.v1 import GCNGraspV1
+from jaxgrasp.models.v2 import Encoding, GCNGraspV2
+
+__all__ = [
+    "Encoding",
+    "GCNGraspV1",
+    "GCNGraspV2",
+    "ModelConfig",
+    "ModelInput",
+    "ModelOutput",
+    "SAConfig",
+    "check_input",
+    "dummy_input",
+    "get_config",
+    "paper_config",
+    "small_config",
+    "tiny_config",
+]

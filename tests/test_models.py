@@ -1,0 +1,144 @@
+"""GCNGrasp-v1/v2: configs, call contract, O(1) decoupling, task dependence, masks, validation."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp.models import (
+    GCNGraspV1,
+    GCNGraspV2,
+    ModelConfig,
+    check_input,
+    dummy_input,
+    get_config,
+    paper_config,
+    tiny_config,
+)
+
+K = 5
+CONFIG = tiny_config()
+
+
+@pytest.fixture(scope="module")
+def v2():
+    model = GCNGraspV2(CONFIG, num_nodes=K)
+    variables = jax.jit(model.init)(jax.random.key(0), dummy_input(CONFIG.num_points, K, grasps=2))
+    return model, variables
+
+
+def apply_fn(model):
+    return jax.jit(lambda v, b: model.apply(v, b))
+
+
+@pytest.mark.parametrize("name", ["paper", "small", "tiny"])
+def test_config_json_round_trip(name):
+    config = get_config(name)
+    assert ModelConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_bad_config_and_input_raise():
+    with pytest.raises(ValueError, match="fp_mlps"):
+        CONFIG.replace(fp_mlps=((4,),))
+    batch = dummy_input(CONFIG.num_points, K)
+    with pytest.raises(ValueError, match=r"points: expected shape \[\*, \*, 3\], got \[1, 128, 2\]"):
+        check_input(batch.replace(points=batch.points[..., :2]), K, 32)
+    with pytest.raises(ValueError, match="grasp_mask"):
+        check_input(batch.replace(grasp_mask=batch.grasp_mask.astype(jnp.int32)), K, 32)
+    with pytest.raises(ValueError, match="adjacency"):
+        check_input(batch, K + 1, 32)
+    with pytest.raises(ValueError, match="point_mask: cloud 0 has 0 valid"):
+        check_input(batch.replace(point_mask=jnp.zeros_like(batch.point_mask)), K, 32)
+    with pytest.raises(ValueError, match="task_index"):
+        check_input(batch.replace(task_index=jnp.array([K])), K, 32)
+    with pytest.raises(ValueError, match="NaN"):
+        check_input(batch.replace(points=batch.points.at[0, 3, 0].set(jnp.nan)), K, 32)
+
+
+def test_v2_outputs_and_training_mode(v2):
+    model, variables = v2
+    batch = dummy_input(CONFIG.num_points, K, batch=2, grasps=3, seed=1)
+    out = apply_fn(model)(variables, batch)
+    assert out.logits.shape == (2, 3) and np.isfinite(np.asarray(out.logits)).all()
+    n2 = CONFIG.affordance_sa.npoint
+    assert out.affordance_points.shape == (2, n2, 3) and out.affordance.shape == (2, n2)
+    np.testing.assert_allclose(np.asarray(out.affordance.sum(-1)), 1.0, rtol=1e-5)
+
+    def train_step(v, b, key):
+        return model.apply(v, b, train=True, rngs={"dropout": key}, mutable=["batch_stats"])
+
+    out_t, updates = jax.jit(train_step)(variables, batch, jax.random.key(2))
+    assert np.isfinite(np.asarray(out_t.logits)).all()
+    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), updates["batch_stats"], variables["batch_stats"])
+    assert all(jax.tree.leaves(changed))
+
+
+def test_v2_score_is_decoupled_from_other_grasps(v2):
+    """The O(1) decoupling: one encoding, a grasp's logit ignores its companions (eval mode),
+    including across the chunked path (B > score_chunk)."""
+    model, variables = v2
+    batch = dummy_input(CONFIG.num_points, K, batch=1, grasps=9, seed=3)
+    enc = jax.jit(lambda v, b: model.apply(v, b, method=GCNGraspV2.encode))(variables, batch)
+    score = jax.jit(lambda v, e, p, m: model.apply(v, e, p, m, method=GCNGraspV2.score))
+    many = score(variables, enc, batch.grasp_poses, batch.grasp_mask)  # 9 > score_chunk: chunked
+    few = score(variables, enc, batch.grasp_poses[:, :2], batch.grasp_mask[:, :2])
+    np.testing.assert_allclose(np.asarray(many[:, :2]), np.asarray(few), rtol=1e-5, atol=1e-6)
+    assert CONFIG.score_chunk < 9
+
+
+def test_v2_depends_on_task(v2):
+    model, variables = v2
+    batch = dummy_input(CONFIG.num_points, K, batch=2, grasps=2, seed=4)
+    same_cloud = batch.replace(
+        points=jnp.broadcast_to(batch.points[:1], batch.points.shape),
+        grasp_poses=jnp.broadcast_to(batch.grasp_poses[:1], batch.grasp_poses.shape),
+        task_index=jnp.array([K - 1, K - 2], jnp.int32),
+    )
+    out = apply_fn(model)(variables, same_cloud)
+    assert np.abs(np.asarray(out.logits[0] - out.logits[1])).max() > 1e-4
+    assert np.abs(np.asarray(out.affordance[0] - out.affordance[1])).max() > 1e-6
+
+
+def pad_with_garbage(batch, extra):
+    bt, n = batch.point_mask.shape
+    garbage = jnp.asarray(np.random.default_rng(5).uniform(-30, 30, (bt, extra, 3)), jnp.float32)
+    return batch.replace(
+        points=jnp.concatenate([batch.points, garbage], axis=1),
+        point_mask=jnp.concatenate([batch.point_mask, jnp.zeros((bt, extra), bool)], axis=1),
+    )
+
+
+def test_v2_padding_points_never_change_outputs(v2):
+    model, variables = v2
+    batch = dummy_input(CONFIG.num_points, K, batch=1, grasps=3, seed=6)
+    # Mask the last 20 real points: they become padding too, mixed with appended garbage.
+    batch = batch.replace(point_mask=batch.point_mask.at[:, -20:].set(False))
+    reference = apply_fn(model)(variables, batch)
+    padded = apply_fn(model)(variables, pad_with_garbage(batch, 24))
+    for a, b in zip(jax.tree.leaves(reference), jax.tree.leaves(padded)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+
+
+def test_v1_contract_chunking_and_padding():
+    emb = np.random.default_rng(7).normal(size=(K, CONFIG.embedding_dim)).astype(np.float32)
+    model = GCNGraspV1(CONFIG, num_nodes=K, node_embeddings=emb)
+    batch = dummy_input(CONFIG.num_points, K, batch=1, grasps=5, seed=8)  # 5 > v1_chunk: scanned
+    variables = jax.jit(model.init)(jax.random.key(1), batch)
+    assert "node_embedding" not in variables["params"]["grasp_net"]["KnowledgeGCN_0"]  # frozen
+    out = apply_fn(model)(variables, batch)
+    assert out.logits.shape == (1, 5) and out.affordance is None and out.affordance_points is None
+    assert np.isfinite(np.asarray(out.logits)).all()
+    padded = pad_with_garbage(batch, 8).replace(grasp_poses=batch.grasp_poses[:, :2], grasp_mask=batch.grasp_mask[:, :2])
+    direct = apply_fn(model)(variables, padded)  # 2 grasps: unchunked path, padded cloud
+    np.testing.assert_allclose(np.asarray(direct.logits), np.asarray(out.logits[:, :2]), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("model_cls", [GCNGraspV2, GCNGraspV1])
+def test_paper_config_gives_finite_logits(model_cls):
+    config = paper_config()
+    model = model_cls(config, num_nodes=K)
+    batch = dummy_input(config.num_points, K, batch=1, grasps=2)
+    out = jax.jit(lambda key, b: model.apply(model.init(key, b), b))(jax.random.key(0), batch)
+    assert out.logits.shape == (1, 2) and np.isfinite(np.asarray(out.logits)).all()
