@@ -46,7 +46,8 @@ class SharedMLP(nn.Module):
     features: Sequence[int]
 
     @nn.compact
-    def __call__(self, x: jax.Array, mask: jax.Array | None = None, train: bool = False) -> jax.Array:
+    def __call__(self, x: jax.Array, mask: jax.Array | None = None, train: bool = False,
+                 regroup=None) -> jax.Array:
         """Applies the layers to the last axis.
 
         Args:
@@ -54,12 +55,17 @@ class SharedMLP(nn.Module):
           mask: optional bool broadcastable to x's leading axes (e.g. [Bt, S] for x [Bt, S, k, C]);
             only True entries enter the BatchNorm statistics in training.
           train: use (and update) batch statistics instead of the running averages.
+          regroup: optional function applied right after the first (linear, bias-free) layer. It
+            lets a caller run that layer on ungrouped rows and group its outputs instead of its
+            inputs, which is exact because the layer is linear (see `ContactGraspHead`).
 
         Returns:
           [..., features[-1]] float32, >= 0.
         """
-        for width in self.features:
+        for layer, width in enumerate(self.features):
             x = nn.Dense(width, use_bias=False)(x)
+            if layer == 0 and regroup is not None:
+                x = regroup(x)
             x = _batch_norm()(x, use_running_average=not train, mask=_broadcast_mask(mask, x))
             x = nn.relu(x)
         return x
@@ -312,13 +318,21 @@ class ContactGraspHead(nn.Module):
           logits [Bt, B] float32.
         """
         idx = jax.vmap(lambda p, m, c: contact_query(p, m, c, self.k))(xyz, mask, control)
+        bt, b, n = control.shape[0], control.shape[1], xyz.shape[1]
+        # The first shared-MLP layer W is linear, so W [x_j - c, F_j] = W [x_j, F_j] - W [c, 0]:
+        # it runs once per point of X' and once per control point, not once per (grasp,
+        # neighbour) pair, and only the grouped outputs are formed per grasp.
+        control_rows = jnp.concatenate(
+            [control.reshape(bt, 6 * b, 3), jnp.zeros((bt, 6 * b, features.shape[-1]), features.dtype)], axis=-1
+        )
+        rows = jnp.concatenate([jnp.concatenate([xyz, features], axis=-1), control_rows], axis=1)
 
-        def group(p, f, c, i):  # one cloud: [B, 6, 3], [B, 6, k] -> [B, 6, k, 3 + C']
-            centres = c.reshape(-1, 3)
-            return group_points(p, f, centres, i.reshape(-1, self.k)).reshape(i.shape + (-1,))
+        def regroup(y):  # [Bt, N' + 6B, W] -> [Bt, B, 6, k, W]
+            per_point, per_control = y[:, :n], y[:, n:]
+            grouped = ops.batched_gather(per_point, idx.reshape(bt, -1)).reshape(idx.shape + y.shape[-1:])
+            return grouped - per_control.reshape(bt, b, 6, 1, -1)
 
-        grouped = jax.vmap(group)(xyz, features, control, idx)
-        h = SharedMLP(self.mlp)(grouped, grasp_mask, train)  # [Bt, B, 6, k, C'']
+        h = SharedMLP(self.mlp)(rows, grasp_mask, train, regroup=regroup)  # [Bt, B, 6, k, C'']
         pooled = jnp.max(h, axis=3).reshape(h.shape[:2] + (-1,))  # [Bt, B, 6 C'']
         return MLPHead(self.hidden, 1, self.dropout)(pooled, grasp_mask, train)[..., 0]
 

@@ -202,6 +202,37 @@ def test_contact_grasp_head_padding_grasps_do_not_matter_in_eval():
     np.testing.assert_allclose(np.asarray(logits[:, :1]), np.asarray(single), rtol=1e-5, atol=1e-6)
 
 
+def np_mlp_head(params, stats, x):
+    """Eval-mode MLPHead by hand (dropout is off in eval)."""
+    hidden = len([k for k in params if k.startswith("BatchNorm")])
+    for i in range(hidden):
+        x = x @ np.asarray(params[f"Dense_{i}"]["kernel"])
+        bn, st = params[f"BatchNorm_{i}"], stats[f"BatchNorm_{i}"]
+        x = np.maximum((x - st["mean"]) / np.sqrt(st["var"] + EPS) * bn["scale"] + bn["bias"], 0.0)
+    last = params[f"Dense_{hidden}"]
+    return x @ np.asarray(last["kernel"]) + np.asarray(last["bias"])
+
+
+def test_contact_grasp_head_matches_numpy():
+    # Brute force of SPEC 5's head: group [x_j - c, F_j] around each control point's k nearest
+    # valid points, shared MLP, max-pool, concatenate the 6, MLP to a logit.
+    xyz, feats, mask = cloud(24, c=3, seed=11, pad=4)
+    control = np.random.default_rng(12).uniform(-1, 1, (1, 5, 6, 3)).astype(np.float32)
+    head = modules.ContactGraspHead(k=4, mlp=(5, 7), hidden=(6,))
+    gmask = np.ones((1, 5), bool)
+    variables = randomize_stats(head.init(jax.random.key(3), xyz, feats, mask, control, gmask), seed=4)
+    logits = np.asarray(head.apply(variables, xyz, feats, mask, control, gmask))
+    params, stats = variables["params"], variables["batch_stats"]
+    expected = []
+    for grasp in control[0]:
+        d = ((grasp[:, None].astype(np.float64) - xyz[0][None]) ** 2).sum(-1)
+        idx = np.argsort(np.where(mask[0][None], d, np.inf), axis=1, kind="stable")[:, :4]
+        grouped = np.concatenate([xyz[0][idx] - grasp[:, None], feats[0][idx]], axis=-1)  # [6, k, 6]
+        pooled = np_shared_mlp(params["SharedMLP_0"], stats["SharedMLP_0"], grouped).max(axis=1)
+        expected.append(np_mlp_head(params["MLPHead_0"], stats["MLPHead_0"], pooled.reshape(-1))[0])
+    np.testing.assert_allclose(logits[0], expected, rtol=1e-4, atol=1e-5)
+
+
 def test_affordance_softmax_sums_to_one_over_valid_points():
     xyz, feats, mask = cloud(20, c=3, seed=9, pad=8)
     head = modules.AffordanceHead(16, (0.5,), (4,), ((4,),), (4,))
