@@ -1,0 +1,91 @@
+"""Training on a fixed tiny data set: the loss falls, resume is exact, bad input fails clearly.
+
+All tests share one config, so the train step compiles once per process.
+"""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+from test_train_fakes import FakeTaskGrasp, graph_of, tiny_config
+
+from train import loop, scoring
+from train.checkpoint import Checkpoints
+from train.losses import masked_bce
+
+STEPS = 200
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    data = FakeTaskGrasp()
+    graph = graph_of(data)
+    cfg = tiny_config(STEPS)
+    workdir = tmp_path_factory.mktemp("run")
+    result = loop.train(cfg, workdir, data=data, graph=graph, progress=False)
+    return data, graph, cfg, workdir, result
+
+
+def _train_bce(state, data, graph, cfg):
+    (arrays, _), _ = loop.split_arrays(data, graph, cfg)
+    model = loop.build_model(cfg, graph)
+    s = scoring.score_pairs(scoring.make_score_fn(model), {"params": state["params"], "batch_stats": state["batch_stats"]},
+                            arrays, graph.adjacency(), cfg.model.num_points, loop.make_input)
+    return float(masked_bce(s.logits, arrays.labels, arrays.grasp_mask))
+
+
+def test_ci_tiny_lowers_the_loss(run):
+    data, graph, cfg, workdir, result = run
+    before = _train_bce(loop.init_state(loop.build_model(cfg, graph), cfg, graph), data, graph, cfg)
+    after = _train_bce(result["state"], data, graph, cfg)
+    assert result["step"] == STEPS
+    assert after < before - 0.02, (before, after)
+    lines = (workdir / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) >= STEPS // 10 and '"samples_per_s"' in lines[0]
+
+
+def test_interrupted_and_resumed_run_matches_uninterrupted(run, tmp_path):
+    data, graph, cfg, _, result = run
+    first = loop.train(cfg, tmp_path, data=data, graph=graph, progress=False, stop_after=STEPS // 2)
+    assert first["step"] == STEPS // 2
+    resumed = loop.train(cfg, tmp_path, data=data, graph=graph, progress=False)
+    assert resumed["step"] == STEPS
+    for a, b in zip(jax.tree.leaves(result["state"]), jax.tree.leaves(resumed["state"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_nan_loss_stops_with_step_and_batch_and_keeps_last_good_checkpoint(run, tmp_path):
+    data, graph, cfg, _, _ = run
+    loop.train(cfg, tmp_path, data=data, graph=graph, progress=False, stop_after=10)
+    bad = FakeTaskGrasp()
+    for obj in bad.objects:
+        bad._clouds[obj][:, :3] = np.nan
+    with pytest.raises(loop.NonFiniteLossError, match="step 10") as err:
+        loop.train(cfg, tmp_path, data=bad, graph=graph, progress=False)
+    assert err.value.step == 10 and err.value.pairs and all(len(p) == 2 for p in err.value.pairs)
+    ckpts = Checkpoints(tmp_path, cfg)
+    assert ckpts.latest_step() == 10
+    ckpts.close()
+    assert "non_finite_loss" in (tmp_path / "metrics.jsonl").read_text()
+
+
+@pytest.mark.parametrize("layout", ["missing", "empty", "wrong"])
+def test_bad_data_folder_fails_clearly_before_compiling(tmp_path, layout):
+    root = tmp_path / "data"
+    if layout != "missing":
+        root.mkdir()
+    if layout == "wrong":
+        (root / "taskgrasp").mkdir()
+        (root / "taskgrasp" / "task2_results.txt").write_text("")
+    words = {"missing": "does not exist", "empty": "is empty", "wrong": "missing .*splits_final"}[layout]
+    with pytest.raises(FileNotFoundError, match=words):
+        loop.load_data(root)
+
+
+def test_schedule_v1_decays_every_2e4_samples_with_floor():
+    t = dataclasses.replace(tiny_config().train, pairs_per_batch=4, grasps_per_pair=25, lr=1e-3)
+    sched = loop.lr_schedule(t)
+    assert float(sched(199)) == pytest.approx(1e-3)
+    assert float(sched(200)) == pytest.approx(7e-4)
+    assert float(sched(200 * 40)) == pytest.approx(1e-5)

@@ -1,0 +1,87 @@
+"""Helpers, no tests: a tiny in-memory TaskGrasp-like data set for the training tests (no files).
+
+Objects are boxes elongated along x; the grasp at x > 0 is right for task 'pour' and the one at
+x < 0 for 'cut', so a model can learn both from the geometry and the task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import networkx as nx
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Line:
+    obj: str
+    grasp_id: int
+    task: str
+    label: int
+    synthetic: bool = False
+
+    @property
+    def positive(self) -> bool:
+        return self.label == 1
+
+
+class FakeTaskGrasp:
+    def __init__(self, instances_per_class: int = 2, grasps: int = 10, seed: int = 0):
+        rng = np.random.default_rng(seed)
+        self.classes = ["mug.n.01", "knife.n.01"]
+        self.tasks = ["pour", "cut"]
+        self.objects, self.object_class, self._clouds, self._grasps = [], {}, {}, {}
+        for ci, cls in enumerate(self.classes):
+            for k in range(instances_per_class):
+                obj = f"{ci * 10 + k:03d}_{cls.split('.')[0]}"
+                self.objects.append(obj)
+                self.object_class[obj] = cls
+                half = np.array([0.12, 0.03 + 0.01 * ci, 0.02])
+                pts = rng.uniform(-1, 1, size=(600, 3)) * half
+                self._clouds[obj] = np.concatenate([pts, rng.uniform(0, 255, (600, 3))], 1).astype(np.float32)
+                poses = np.tile(np.eye(4, dtype=np.float32), (grasps, 1, 1))
+                poses[:, 0, 3] = np.linspace(-0.1, 0.1, grasps)
+                poses[:, 2, 3] = 0.03
+                self._grasps[obj] = poses
+        self.name2wn = dict(self.object_class)
+        self.lines = []
+        for obj in self.objects:
+            for t in self.tasks:
+                for g in range(grasps):
+                    x = self._grasps[obj][g, 0, 3]
+                    pos = x > 0 if t == "pour" else x < 0
+                    self.lines.append(Line(obj, g, t, 1 if pos else -1))
+        self.graph = nx.DiGraph()
+        for cls in self.classes:
+            self.graph.add_edge(cls, "artifact.n.01")
+            for t in self.tasks:
+                self.graph.add_edge(cls, t)
+        self.graph.add_edge("artifact.n.01", "entity.n.01")
+
+    def cloud(self, obj):
+        return self._clouds[obj]
+
+    def grasp_pose(self, obj, gid):
+        return self._grasps[obj][gid]
+
+    def split(self, mode, fold):
+        test_objs = {o for i, o in enumerate(self.objects) if i % 2 == 1}
+        train = [r for r in self.lines if r.obj not in test_objs]
+        test = [r for r in self.lines if r.obj in test_objs]
+        return train, test, test
+
+
+def tiny_config(steps: int = 40):
+    """ci_tiny with settings the tests share (so that all of them hit one compiled train step)."""
+    from train.config import apply_overrides, load_config
+
+    return apply_overrides(
+        load_config("configs/ci_tiny.py"),
+        [f"train.steps={steps}", "train.eval_every=1000", "train.checkpoint_every=10", "train.log_every=10", "augment.enabled=false"],
+    )
+
+
+def graph_of(data):
+    from jaxgrasp.graph import from_networkx
+
+    return from_networkx(data.graph, tasks=data.tasks, classes=data.classes)

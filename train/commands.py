@@ -1,0 +1,72 @@
+"""`jaxgrasp train` and `jaxgrasp evaluate`: parse, then call `train.loop` / `train.evaluate`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train", help="train GCNGrasp-v2 / v1 (SPEC 4-5)")
+    p.add_argument("--config", required=True, help="configs/<name>.py with get_config()")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. train.steps=100 (repeatable)")
+    p.add_argument("--workdir", default=None, help="run folder (default runs/<config name>); resumes if it holds checkpoints")
+    p.add_argument("--export", default=None, metavar="DIR",
+                   help="after training, write the best weights + config + graph here (a model folder)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+    e = subparsers.add_parser("evaluate", help="TaskGrasp-protocol mAP / E_peak (SPEC 6)")
+    e.add_argument("--checkpoint", action="append", default=[], metavar="DIR",
+                   help="model folder or training workdir (repeatable); each is evaluated on its own "
+                        "training split and fold unless --split / --fold are given")
+    e.add_argument("--split", choices=("i", "o", "t"), default=None)
+    e.add_argument("--fold", type=int, choices=(0, 1, 2, 3), default=None)
+    e.add_argument("--setting", nargs="+", choices=("complete", "partial"), default=["complete"])
+    e.add_argument("--data", default=None, help="data root (default: the checkpoint's config)")
+    e.add_argument("--no-random", action="store_true", help="skip the random-score baseline")
+    e.add_argument("--out", default=None, help="write results.json and tables.md here")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--merge", nargs="+", default=None, metavar="RESULTS_JSON",
+                   help="only join earlier results.json files into one set of tables (with --out: write them)")
+    e.set_defaults(func=_evaluate)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from train.checkpoint import export_model
+    from train.config import apply_overrides, load_config
+    from train.loop import build_model, init_state, load_data, train
+
+    config = apply_overrides(load_config(args.config), args.set)
+    workdir = Path(args.workdir or Path("runs") / Path(args.config).stem)
+    data, graph = load_data(config.data.root)
+    result = train(config, workdir, data=data, graph=graph, progress=not args.no_progress)
+    print(f"trained {result['step']} steps in {result['seconds']:.0f} s "
+          f"({result['samples_per_s']:.0f} samples/s); best val mAP {result['best_val_mAP']:.4f} "
+          f"at step {result['best_step']}; workdir {workdir}")
+    if args.export:
+        out = export_model(workdir, args.export, init_state(build_model(config, graph), config, graph))
+        print(f"exported to {out}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from train.evaluate import merge_results, run_evaluation
+
+    if args.merge:
+        records, md = merge_results(args.merge)
+        if args.out:
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "results.json").write_text(json.dumps(records, indent=1))
+            (out / "tables.md").write_text(md + "\n")
+        print(md)
+        return 0
+    if not args.checkpoint and args.no_random:
+        raise SystemExit("evaluate: nothing to evaluate (give --checkpoint or drop --no-random)")
+    _, md = run_evaluation(args.checkpoint, data_root=args.data, split=args.split, fold=args.fold,
+                           settings=args.setting, random=not args.no_random, out_dir=args.out, seed=args.seed)
+    print(md)
+    return 0

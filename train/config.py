@@ -1,0 +1,200 @@
+"""Experiment configuration: frozen dataclasses, loaded from `configs/<name>.py`, overridable.
+
+An experiment is `ExperimentConfig(model, train, data, augment)`. Configs are Python files with a
+`get_config() -> ExperimentConfig`; `--set train.steps=100 --set model.num_points=512` overrides
+nested fields (values parsed as Python literals, checked against the field's type); an unknown key is
+an error that names it.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import importlib.util
+import json
+import types
+import typing
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from train.augment import AugmentConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and loop settings.
+
+    Attributes:
+      model: 'v2' (GCNGraspV2, BCE + omega x affordance loss) or 'v1' (GCNGraspV1, BCE).
+      steps: optimizer steps.
+      pairs_per_batch: Bt, object-task pairs per step (one encoder pass each for v2).
+      grasps_per_pair: B, grasp slots per pair; a pair with more grasps gets a random subset each
+        step, one with fewer is padded (grasp_mask).
+      lr: peak learning rate of Adam.
+      schedule: 'v1' (lr x lr_decay every lr_decay_samples grasp samples, floor lr_floor) or 'cosine'
+        (warmup_steps linear warmup, then cosine to lr_floor).
+      clip_norm: global gradient-norm clip.
+      omega: weight of the affordance loss (v2 only).
+      balance_classes: class-balanced pair sampling (each object class equally likely).
+      seed: everything random (init, data order, augmentation, dropout) derives from it.
+      eval_every: steps between validation mAP evaluations (and best-checkpoint updates).
+      checkpoint_every: steps between latest-checkpoint saves.
+      log_every: steps between JSONL metric records.
+      val_pairs: at most this many validation pairs are scored at each evaluation (0 = all).
+    """
+
+    model: str = "v2"
+    steps: int = 1000
+    pairs_per_batch: int = 4
+    grasps_per_pair: int = 25
+    lr: float = 1e-3
+    schedule: str = "v1"
+    lr_decay: float = 0.7
+    lr_decay_samples: int = 20000
+    lr_floor: float = 1e-5
+    warmup_steps: int = 0
+    clip_norm: float = 1.0
+    omega: float = 0.1
+    balance_classes: bool = True
+    seed: int = 0
+    eval_every: int = 200
+    checkpoint_every: int = 100
+    log_every: int = 10
+    val_pairs: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Where the TaskGrasp-format data lives and which split trains.
+
+    Attributes:
+      root: data folder (the one holding `taskgrasp/` and `knowledge_graph/`).
+      split: 'i', 'o' or 't'; fold: 0..3.
+      cloud_points: points stored per object on device; each step draws `model.num_points` of them.
+      synthetic_negatives: train on task1 False/Weak False pairs as all-negative pairs.
+    """
+
+    root: str = "data/world"
+    split: str = "i"
+    fold: int = 0
+    cloud_points: int = 2048
+    synthetic_negatives: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """model: `jaxgrasp.models.ModelConfig`; the rest as above."""
+
+    model: Any
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)
+    augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
+
+    def to_dict(self) -> dict:
+        return {
+            "model": _model_to_dict(self.model),
+            "train": dataclasses.asdict(self.train),
+            "data": dataclasses.asdict(self.data),
+            "augment": dataclasses.asdict(self.augment),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ExperimentConfig:
+        from jaxgrasp.models import ModelConfig
+
+        known = {"model", "train", "data", "augment"}
+        if unknown := set(d) - known:
+            raise ValueError(f"unknown config section(s) {sorted(unknown)}; expected {sorted(known)}")
+        return cls(
+            model=ModelConfig.from_dict(d["model"]),
+            train=_from_dict(TrainConfig, d.get("train", {}), "train"),
+            data=_from_dict(DataConfig, d.get("data", {}), "data"),
+            augment=_from_dict(AugmentConfig, d.get("augment", {}), "augment"),
+        )
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _model_to_dict(model) -> dict:
+    return model.to_dict() if hasattr(model, "to_dict") else dataclasses.asdict(model)
+
+
+def _from_dict(cls, d: dict, prefix: str):
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    if unknown := set(d) - set(names):
+        raise ValueError(f"unknown config key(s) {[f'{prefix}.{k}' for k in sorted(unknown)]}")
+    hints = typing.get_type_hints(cls)
+    return cls(**{k: _coerce(f"{prefix}.{k}", v, hints[k]) for k, v in d.items()})
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Imports `path` (a configs/<name>.py file) and returns its `get_config()`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {path} does not exist")
+    spec = importlib.util.spec_from_file_location(f"_jaxgrasp_config_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if not hasattr(module, "get_config"):
+        raise ValueError(f"config file {path} has no get_config()")
+    return module.get_config()
+
+
+def apply_overrides(cfg, overrides: Sequence[str]):
+    """Returns `cfg` with each 'a.b.c=value' in `overrides` applied to the nested dataclasses.
+
+    Raises:
+      ValueError: malformed override, unknown key (named), or a value of the wrong type.
+    """
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"override {item!r}: expected key=value, e.g. train.steps=100")
+        cfg = _set(cfg, key.strip().split("."), raw.strip(), key.strip())
+    return cfg
+
+
+def _set(node, path: list[str], raw: str, full_key: str):
+    if not dataclasses.is_dataclass(node):
+        raise ValueError(f"unknown config key {full_key!r}: {type(node).__name__} has no fields")
+    fields = {f.name: f for f in dataclasses.fields(node)}
+    name = path[0]
+    if name not in fields:
+        raise ValueError(f"unknown config key {full_key!r} (valid here: {sorted(fields)})")
+    if len(path) > 1:
+        return dataclasses.replace(node, **{name: _set(getattr(node, name), path[1:], raw, full_key)})
+    hint = typing.get_type_hints(type(node))[name]
+    return dataclasses.replace(node, **{name: _coerce(full_key, _parse(raw), hint)})
+
+
+def _parse(raw: str):
+    try:
+        return ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        if raw in ("true", "false"):
+            return raw == "true"
+        return raw
+
+
+def _coerce(key: str, value, hint):
+    """Checks `value` against the field type `hint`; ints pass for floats, lists for tuples."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        hint = next(a for a in args if a is not type(None))
+        origin = typing.get_origin(hint)
+    if hint is Any:
+        return value
+    if origin is tuple or hint is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"config key {key!r}: expected a tuple, got {value!r}")
+        return tuple(value)
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(hint, type) and not isinstance(value, hint) or (hint is int and isinstance(value, bool)):
+        raise ValueError(f"config key {key!r}: expected {hint.__name__}, got {value!r}")
+    return value
