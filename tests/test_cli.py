@@ -1,0 +1,26 @@
+"""The console script: bad input ends in one clear line and a non-zero exit code."""
+
+from pathlib import Path
+
+from jaxgrasp import cli
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def test_unknown_config_key_names_itself(capsys):
+    rc = cli.main(["train", "--config", str(CONFIGS / "ci_tiny.py"), "--set", "train.stepz=1"])
+    assert rc == 1
+    assert "unknown config key 'train.stepz'" in capsys.readouterr().err
+
+
+def test_missing_data_folder_is_reported_before_compiling(tmp_path, capsys):
+    missing = tmp_path / "nowhere"
+    rc = cli.main(["train", "--config", str(CONFIGS / "ci_tiny.py"), "--set", f"data.root='{missing}'",
+                   "--workdir", str(tmp_path / "run")])
+    assert rc == 1
+    assert str(missing) in capsys.readouterr().err
+
+
+def test_no_command_prints_help(capsys):
+    assert cli.main([]) == 2
+    assert "make-dataset" in capsys.readouterr().out
