@@ -73,6 +73,8 @@ class DemoOptions:
       min_target_pixels: fewest target pixels (at 640x480; scaled with `image_scale`) the
         initial view must show, so that the object is seen while its task region is hidden.
       max_attempts: scene draws tried before giving up on a hidden initial view.
+      baselines: also take the next view by the baseline policies of SPEC 9 ('random': a random
+        planner candidate; 'top': straight above the centroid) and score them the same way.
     """
 
     class_name: str = "pan"
@@ -93,6 +95,7 @@ class DemoOptions:
     seen_sigma: float = 0.01
     min_target_pixels: int = 6000
     max_attempts: int = 40
+    baselines: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +123,7 @@ class DemoResult:
       target_overflow: the target cluster exceeded the planner's target capacity.
       latency: stage -> seconds, in run order ('... compile' entries are the first jitted calls).
       figure: the PNG written, or None.
+      baselines: policy -> `ViewOutcome` of the baseline views (empty unless `options.baselines`).
     """
 
     options: DemoOptions
@@ -151,6 +155,18 @@ class DemoResult:
     target_overflow: bool
     latency: dict
     figure: str | None
+    baselines: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewOutcome:
+    """One next view, scored like the planned one: AP and top-grasp correctness of the grasp
+    scores on the fused (initial + this) cloud, and the share of the task region either view sees."""
+
+    pose_world: np.ndarray
+    ap: float
+    top_correct: bool
+    visible: float
 
 
 def oracle_affordance(points, region, sigma: float) -> np.ndarray:
@@ -258,8 +274,13 @@ def _average_precision(labels, scores) -> float:
     return float(average_precision_score(labels == 1, scores))
 
 
-def run_demo(opts: DemoOptions = DemoOptions()) -> DemoResult:
+def run_demo(opts: DemoOptions = DemoOptions(), scorer: "ModelScorer | None" = None) -> DemoResult:
     """Runs the demo (see the module docstring); deterministic per `opts.seed`.
+
+    Args:
+      opts: the settings.
+      scorer: an already loaded `ModelScorer` to reuse across calls (its compiled model is kept);
+        default: load `opts.checkpoint` (unless `opts.oracle_affordance`).
 
     Raises:
       ModelNotFoundError: no model folder and not `oracle_affordance`.
@@ -267,8 +288,10 @@ def run_demo(opts: DemoOptions = DemoOptions()) -> DemoResult:
     """
 
     latency: dict[str, float] = {}
-    scorer = None if opts.oracle_affordance else _timed(latency, "model load",
-                                                        ModelScorer, opts.checkpoint)
+    if opts.oracle_affordance:
+        scorer = None
+    elif scorer is None:
+        scorer = _timed(latency, "model load", ModelScorer, opts.checkpoint)
     intr = camera.Intrinsics().scaled(opts.image_scale)
     attempt, sc, ring, region, first = hidden_scene(opts, intr)
     rng = np.random.default_rng([opts.seed, attempt, 1])
@@ -335,6 +358,23 @@ def run_demo(opts: DemoOptions = DemoOptions()) -> DemoResult:
 
     seen_before = visible_mask(sc, initial_pose, region, intr)
     seen_planned = visible_mask(sc, planned_pose, region, intr)
+
+    def outcome(pose):
+        """The grasps re-scored after fusing a baseline policy's view (untimed)."""
+        fused_b = world_scene.fuse([view, world_scene.observe(sc, pose, intr)]).target()
+        scores_b = score(fused_b.points, "baseline re-score")[0]
+        seen = seen_before | visible_mask(sc, pose, region, intr)
+        return ViewOutcome(pose, _average_precision(labels, scores_b),
+                           bool(labels[np.argmax(scores_b)] == 1), float(seen.mean()))
+
+    baselines = {}
+    if opts.baselines:
+        above = centroid + np.array([0.0, 0.0, config.view_radius], np.float32)
+        for name, eye in (("random", candidates[rng.integers(len(candidates))]), ("top", above)):
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = np.asarray(planner.look_at(eye, centroid)), eye + origin
+            baselines[name] = outcome(pose)
+        latency.pop("baseline re-score", None)
     new_points = fused.points[np.all(fused.viewpoints == new_view.viewpoint, axis=1)] - origin
     losses = {k: np.asarray(getattr(result.losses, k)) for k in ("orient", "occ", "elev", "total")}
     out = DemoResult(
@@ -353,7 +393,8 @@ def run_demo(opts: DemoOptions = DemoOptions()) -> DemoResult:
         high_mask=np.asarray(result.high_mask)[mask], obstacles=obstacles[obstacle_mask],
         new_points=new_points, candidates=candidates, losses=losses,
         best_index=int(result.best_index), refined=refined,
-        target_overflow=bool(result.target_overflow), latency=latency, figure=None)
+        target_overflow=bool(result.target_overflow), latency=latency, figure=None,
+        baselines=baselines)
     if opts.out:
 
         out = dataclasses.replace(out, figure=str(draw_demo(out, opts.out)))
@@ -393,6 +434,11 @@ def format_report(r: DemoResult) -> str:
         f"{_yes(r.top_correct_after):>10s}",
         f"{'task region visible':24s}{r.visible_before:10.1%}{r.visible_after:10.1%}"
         f"   (planned view alone {r.visible_planned:.1%})",
+    ]
+    lines += [f"{'  with a ' + name + ' view':24s}{'':10s}{b.ap:10.4f}   top grasp "
+              f"{_yes(b.top_correct)}, task region visible {b.visible:.1%}"
+              for name, b in r.baselines.items()]
+    lines += [
         "",
         "latency (s): " + ", ".join(f"{k} {v:.3f}" for k, v in r.latency.items()),
     ]

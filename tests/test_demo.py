@@ -12,7 +12,7 @@ from planner.demo import DemoOptions, format_report, run_demo
 def test_demo_with_oracle_reveals_the_task_region(tmp_path):
     out = tmp_path / "demo.png"
     opts = DemoOptions(seed=0, oracle_affordance=True, out=str(out), num_grasps=16, num_views=16,
-                       image_scale=0.25, cloud_points=512, obstacle_points=512)
+                       image_scale=0.25, cloud_points=512, obstacle_points=512, baselines=True)
     r = run_demo(opts)
     text = format_report(r)
 
@@ -28,6 +28,14 @@ def test_demo_with_oracle_reveals_the_task_region(tmp_path):
     assert "ORACLE" in text and set(r.latency) >= {"render", "plan compile", "plan", "re-render"}
     assert r.target_mask.any() and not r.target_overflow
     assert out.is_file() and out.stat().st_size > 10_000
+    # Baseline policies: the top view looks straight down, each sees at least what the first did.
+    assert set(r.baselines) == {"random", "top"}
+    top = r.baselines["top"].pose_world
+    np.testing.assert_allclose(top[:3, 2], [0, 0, -1], atol=1e-5)
+    np.testing.assert_allclose(top[:3, 3] - r.origin_world, r.points.mean(0) + [0, 0, 0.5], atol=1e-4)
+    for b in r.baselines.values():
+        assert r.visible_before <= b.visible <= 1 and 0 < b.ap <= 1
+        assert f"{b.ap:10.4f}" in text
 
 
 def test_cli_without_a_model_says_so_and_returns_2(tmp_path, capsys):
