@@ -13,7 +13,6 @@ improvement the exact loss does not show.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
