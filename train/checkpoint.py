@@ -95,7 +95,7 @@ class Checkpoints:
     """
 
     def __init__(self, workdir: str | Path, config: ExperimentConfig):
-        self.workdir = Path(workdir)
+        self.workdir = Path(workdir).absolute()  # orbax refuses relative paths
         self.config = config
         policy = ocm.AnyPreservationPolicy(
             [ocm.LatestN(n=1), ocm.BestN(get_metric_fn=lambda m: m["val_mAP"], n=1, keep_checkpoints_without_metrics=False)]

@@ -23,9 +23,12 @@ SPLIT_NAMES = {"i": "Object Instance Generalization", "o": "Object Class General
 
 
 def method_name(config) -> str:
-    """Table row name: the model, omega, and a non-default rotation augmentation."""
+    """Table row name: the model, omega, and a non-default (rotation) augmentation."""
     rot = tuple(config.augment.rotate_axes)
-    extra = "" if rot == (0, 1, 2) else f", rotate {''.join('xyz'[a] for a in rot)} only"
+    if not config.augment.enabled:
+        extra = ", no augmentation"
+    else:
+        extra = "" if rot == (0, 1, 2) else f", rotate {''.join('xyz'[a] for a in rot)} only"
     if config.train.model == "v1":
         return "GCNGrasp-v1" + (f" ({extra[2:]})" if extra else "")
     if config.train.omega <= 0:
