@@ -36,7 +36,7 @@ def make_scene(v, t, m, seed=0):
     z = rng.random(t)
     obs = np.concatenate([rng.normal(scale=0.05, size=(m // 2, 3)),
                           rng.uniform(-0.25, 0.25, size=(m - m // 2, 3))])
-    f32 = lambda a: a.astype(np.float32)  # noqa: E731
+    f32 = lambda a: a.astype(np.float32)
     return (f32(pos), f32(x), f32(z), np.ones(t, bool), f32(obs), np.ones(m, bool),
             np.zeros(3, np.float32))
 

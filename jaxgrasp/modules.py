@@ -13,7 +13,7 @@ BatchNorm follows PyTorch's defaults (momentum 0.1, i.e. Flax momentum 0.9; epsi
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax

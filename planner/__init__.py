@@ -4,8 +4,13 @@ from planner.config import PlannerConfig, sweep_axes
 from planner.losses import ViewLosses, min_perp_distance, view_losses
 from planner.pipeline import PlanResult, plan, plan_batch
 from planner.refine import RefineResult, refine
-from planner.target import (dbscan, largest_cluster, masked_percentile, target_region,
-                            upsample_affordance)
+from planner.target import (
+                            dbscan,
+                            largest_cluster,
+                            masked_percentile,
+                            target_region,
+                            upsample_affordance,
+)
 from planner.views import candidate_views, in_field_of_view, look_at
 
 __all__ = [

@@ -274,7 +274,7 @@ def _average_precision(labels, scores) -> float:
     return float(average_precision_score(labels == 1, scores))
 
 
-def run_demo(opts: DemoOptions = DemoOptions(), scorer: "ModelScorer | None" = None) -> DemoResult:
+def run_demo(opts: DemoOptions = DemoOptions(), scorer: ModelScorer | None = None) -> DemoResult:
     """Runs the demo (see the module docstring); deterministic per `opts.seed`.
 
     Args:

@@ -20,8 +20,14 @@ import jax.numpy as jnp
 from jax import lax
 
 from planner.config import PlannerConfig
-from planner.losses import (_pad_to, _view_losses, combine, elevation_loss, normalized_weights,
-                            orientation_loss)
+from planner.losses import (
+    _pad_to,
+    _view_losses,
+    combine,
+    elevation_loss,
+    normalized_weights,
+    orientation_loss,
+)
 from planner.pipeline import PlanResult, scene_arrays
 from planner.views import _look_at
 

@@ -16,7 +16,7 @@ def test_demo_with_oracle_reveals_the_task_region(tmp_path):
     r = run_demo(opts)
     text = format_report(r)
 
-    printed = re.search(r"^AP\s+([\d.]+)\s+([\d.]+)$", text, re.M)
+    printed = re.search(r"^AP\s+([\d.]+)\s+([\d.]+)$", text, re.MULTILINE)
     positive = r.labels == 1
     assert 0 < positive.sum() < len(r.labels)
     assert float(printed[1]) == round(average_precision_score(positive, r.scores_before), 4)

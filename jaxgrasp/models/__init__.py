@@ -9,7 +9,14 @@ Call contract (docs/DESIGN.md):
                                mutable=['batch_stats'])
 """
 
-from jaxgrasp.models.config import ModelConfig, SAConfig, get_config, paper_config, small_config, tiny_config
+from jaxgrasp.models.config import (
+    ModelConfig,
+    SAConfig,
+    get_config,
+    paper_config,
+    small_config,
+    tiny_config,
+)
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input, dummy_input
 from jaxgrasp.models.v1 import GCNGraspV1
 from jaxgrasp.models.v2 import Encoding, GCNGraspV2

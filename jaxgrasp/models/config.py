@@ -37,7 +37,7 @@ class SAConfig:
         return sum(m[-1] for m in self.mlps)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SAConfig":
+    def from_dict(cls, d: dict[str, Any]) -> SAConfig:
         return cls(
             npoint=d["npoint"],
             radii=tuple(float(r) for r in d["radii"]),
@@ -106,9 +106,9 @@ class ModelConfig:
         return json_ready(dataclasses.asdict(self))
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
         """Inverse of `to_dict` (accepts JSON lists for tuples)."""
-        ints = lambda xs: tuple(int(x) for x in xs)  # noqa: E731
+        ints = lambda xs: tuple(int(x) for x in xs)
         return cls(
             num_points=int(d["num_points"]),
             sa=tuple(SAConfig.from_dict(s) for s in d["sa"]),
@@ -128,7 +128,7 @@ class ModelConfig:
             v1_chunk=int(d["v1_chunk"]),
         )
 
-    def replace(self, **changes) -> "ModelConfig":
+    def replace(self, **changes) -> ModelConfig:
         return dataclasses.replace(self, **changes)
 
 

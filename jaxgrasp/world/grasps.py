@@ -53,7 +53,7 @@ class GraspSet:
     def __len__(self) -> int:
         return len(self.poses)
 
-    def take(self, index) -> "GraspSet":
+    def take(self, index) -> GraspSet:
         return GraspSet(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
 
 

@@ -175,11 +175,11 @@ class Cloud:
     part: np.ndarray
     viewpoints: np.ndarray
 
-    def select(self, mask) -> "Cloud":
+    def select(self, mask) -> Cloud:
         return Cloud(self.points[mask], self.object_index[mask], self.part[mask],
                      self.viewpoints[mask])
 
-    def target(self) -> "Cloud":
+    def target(self) -> Cloud:
         """Only the target object's points."""
         return self.select(self.object_index == 0)
 

@@ -49,7 +49,7 @@ class PartMesh:
                 inside[box] = comp.contains(points[box])
         return inside
 
-    def transformed(self, transform: np.ndarray) -> "PartMesh":
+    def transformed(self, transform: np.ndarray) -> PartMesh:
         """The same object moved by a rigid 4x4 transform."""
         comps = tuple(c.copy().apply_transform(transform) for c in self.components)
         return dataclasses.replace(
