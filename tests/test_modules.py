@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
+from np_reference import np_ball_query, np_fps
 
 from jaxgrasp import graph, modules
 
@@ -28,26 +29,6 @@ def np_shared_mlp(params, stats, x):
         x = (x - st["mean"]) / np.sqrt(st["var"] + EPS) * bn["scale"] + bn["bias"]
         x = np.maximum(x, 0.0)
     return x
-
-
-def np_fps(p, n, mask):
-    chosen = [int(np.argmax(mask))]
-    d = np.where(mask, np.inf, -1.0)
-    for _ in range(n - 1):
-        d = np.where(mask, np.minimum(d, ((p - p[chosen[-1]]) ** 2).sum(-1)), -1.0)
-        chosen.append(int(np.argmax(d)))
-    return np.array(chosen)
-
-
-def np_ball_query(p, centres, r, k, mask):
-    out = []
-    for c in centres:
-        d2 = ((p - c) ** 2).sum(-1)
-        hits = [j for j in range(len(p)) if mask[j] and d2[j] < r * r][:k]
-        if not hits:
-            hits = [int(np.argmin(np.where(mask, d2, np.inf)))]
-        out.append(hits + [hits[0]] * (k - len(hits)))
-    return np.array(out)
 
 
 def cloud(n, c=2, seed=0, pad=0):

@@ -6,47 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from np_reference import np_ball_query, np_fps, np_knn, np_three_nn
 
 from jaxgrasp import ops
-
-# --------------------------------------------------------------------------- NumPy references
-
-
-def np_fps(points, n, mask):
-    valid = np.flatnonzero(mask)
-    chosen = [valid[0]]
-    min_sq = np.full(len(points), np.inf)
-    for _ in range(1, n):
-        d = ((points - points[chosen[-1]]) ** 2).sum(-1)
-        min_sq = np.minimum(min_sq, d)
-        cand = np.where(mask, min_sq, -1.0)
-        chosen.append(int(np.argmax(cand)))  # first max = lowest index
-    return np.array(chosen)
-
-
-def np_ball_query(points, centers, radius, k, mask):
-    out = np.zeros((len(centers), k), int)
-    for s, c in enumerate(centers):
-        sq = ((points - c) ** 2).sum(-1)
-        hits = [i for i in range(len(points)) if mask[i] and sq[i] < radius**2][:k]
-        if not hits:
-            hits = [int(np.argmin(np.where(mask, sq, np.inf)))]
-        out[s] = hits + [hits[0]] * (k - len(hits))
-    return out
-
-
-def np_knn(query, points, k, mask):
-    sq = ((query[:, None] - points[None]) ** 2).sum(-1)
-    sq = np.where(mask[None], sq, np.inf)
-    idx = np.argsort(sq, axis=1, kind="stable")[:, :k]
-    return np.take_along_axis(sq, idx, 1), idx
-
-
-def np_three_nn(query, points, values, mask):
-    sq, idx = np_knn(query.astype(np.float64), points.astype(np.float64), 3, mask)
-    w = 1.0 / (np.sqrt(sq) + 1e-8)
-    w /= w.sum(1, keepdims=True)
-    return (values[idx] * w[..., None]).sum(1)
 
 
 def cloud(seed, n, scale=1.0):
