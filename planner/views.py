@@ -12,9 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import _checks, ops
-
-# Below this ||v x z|| the view is treated as top-down (v within ~0.06 degrees of vertical).
-_TOP_DOWN = 1e-3
+from jaxgrasp.world.camera import TOP_DOWN_TOLERANCE
 
 
 def _fibonacci_sphere(n: int) -> np.ndarray:
@@ -76,7 +74,7 @@ def _look_at(position: jax.Array, target: jax.Array) -> jax.Array:
     # Top-down: v x z vanishes; use world x projected orthogonal to v instead.
     ex = jnp.array([1.0, 0.0, 0.0], v.dtype)
     fallback = ex - jnp.dot(ex, v) * v
-    rx = jnp.where(jnp.linalg.norm(rx) < _TOP_DOWN, fallback, rx)
+    rx = jnp.where(jnp.linalg.norm(rx) < TOP_DOWN_TOLERANCE, fallback, rx)
     rx = _safe_normalize(rx)
     ry = _safe_normalize(jnp.cross(v, rx))
     return jnp.stack([rx, ry, v], axis=1)

@@ -11,6 +11,10 @@ import dataclasses
 
 import numpy as np
 
+#: SPEC 7.2's "||rx|| ~ 0" (top-down view): below this, x is world x projected orthogonal to the
+#: view direction. `planner.look_at` (the JAX twin used inside the jitted planner) uses it too.
+TOP_DOWN_TOLERANCE = 1e-3
+
 
 @dataclasses.dataclass(frozen=True)
 class Intrinsics:
@@ -57,7 +61,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     z = target - eye
     z /= np.linalg.norm(z)
     x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:
+    if np.linalg.norm(x) < TOP_DOWN_TOLERANCE:
         x = np.array([1.0, 0.0, 0.0]) - z[0] * z
     x /= np.linalg.norm(x)
     pose = np.eye(4)
