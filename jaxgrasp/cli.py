@@ -1,16 +1,30 @@
 """The `jaxgrasp` console script: a thin parser; every subcommand calls library functions.
 
-Subcommands are registered by `jaxgrasp.data.commands` (make-dataset), `train.commands` (train,
-evaluate) and `planner.commands` (plan); each imports its heavy modules only when it runs.
+Subcommands are plugins, found the way pytest finds its plugins: each entry point of the group
+`jaxgrasp.commands` (declared in pyproject.toml, `[project.entry-points."jaxgrasp.commands"]`) names
+a `register(subparsers)` function. So the base package knows nothing of the layers above it
+(`train`, `planner`), and a package installed beside jaxgrasp can add its own commands. Each
+`register` imports its heavy modules only when its command runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+from importlib.metadata import entry_points
 
-_COMMAND_MODULES = ("jaxgrasp.data.commands", "train.commands", "planner.commands")
+COMMAND_GROUP = "jaxgrasp.commands"
+
+
+def _registrars():
+    """The entry points of `COMMAND_GROUP`, sorted by name (so `--help` lists them stably)."""
+    found = sorted(entry_points(group=COMMAND_GROUP), key=lambda ep: ep.name)
+    if not found:
+        raise RuntimeError(
+            f"no '{COMMAND_GROUP}' entry points are installed: reinstall the package "
+            "(pip install -e .) so that its subcommands are registered"
+        )
+    return found
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,8 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Task-oriented grasping with affordance-guided view planning (GCNGrasp-VP).",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in _COMMAND_MODULES:
-        importlib.import_module(name).register(subparsers)
+    for ep in _registrars():
+        ep.load()(subparsers)
     return parser
 
 
