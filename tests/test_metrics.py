@@ -56,3 +56,48 @@ def test_e_peak_hand_made_field():
     np.testing.assert_allclose(errs[:2], [0.3 / np.sqrt(3), 2 / np.sqrt(3)], rtol=1e-5)
     e = metrics.e_peak(aff, np.stack([pts] * 3), rep, [True, True, False], x, m)
     assert e == pytest.approx((0.3 + 2) / 2 / np.sqrt(3), rel=1e-5)
+
+
+def _ap_numpy(labels, scores):
+    """Average precision from its definition, independently of sklearn: sum over the distinct
+    score thresholds (descending) of (recall step) x (precision at that threshold)."""
+    labels = np.asarray(labels, bool)
+    scores = np.asarray(scores, np.float64)
+    ap, prev_recall = 0.0, 0.0
+    for t in np.unique(scores)[::-1]:
+        sel = scores >= t
+        recall = labels[sel].sum() / labels.sum()
+        ap += (recall - prev_recall) * labels[sel].mean()
+        prev_recall = recall
+    return ap
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pair_table_against_a_numpy_ap_with_ties_and_base_rates(seed):
+    rng = np.random.default_rng(seed)
+    n = 120
+    scores = np.round(rng.uniform(size=n), 1)  # many ties
+    labels = rng.uniform(size=n) < 0.3
+    classes = rng.choice(["mug", "knife"], n)
+    tasks = rng.choice(["pour", "cut", "none"], n)
+    labels[tasks == "none"] = False  # a pair without positives is skipped
+    table = metrics.pair_table(scores, labels, classes, tasks)
+    assert all(k.endswith(("/pour", "/cut")) for k in table)
+    for key, row in table.items():
+        c, t = key.split("/")
+        sel = (classes == c) & (tasks == t)
+        ap = _ap_numpy(labels[sel], scores[sel])
+        base = labels[sel].mean()
+        assert row["AP"] == pytest.approx(ap, abs=1e-12)
+        assert row["base"] == pytest.approx(base)
+        assert row["lift"] == pytest.approx((ap - base) / (1 - base))
+        assert row["samples"] == sel.sum()
+
+
+def test_pair_table_perfect_and_reversed_rankings():
+    labels = np.array([1, 1, 0, 0, 0])
+    scores = np.array([0.9, 0.8, 0.3, 0.2, 0.1])
+    perfect = metrics.pair_table(scores, labels, ["a"] * 5, ["t"] * 5)["a/t"]
+    assert perfect["AP"] == pytest.approx(1.0) and perfect["lift"] == pytest.approx(1.0)
+    worst = metrics.pair_table(-scores, labels, ["a"] * 5, ["t"] * 5)["a/t"]
+    assert worst["AP"] == pytest.approx(_ap_numpy(labels, -scores)) and worst["lift"] < 0

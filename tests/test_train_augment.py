@@ -43,34 +43,102 @@ def test_similarity_is_a_rotation_scale_translation_and_consistent():
         np.testing.assert_allclose(rep2, float(s) * rot @ rep + t, atol=1e-6)
 
 
+def _object(rng, n=400, radius=0.12, offset=(0.4, -0.3, 0.05)):
+    """A metre-scale object away from the origin, with padding (the unit frame must use the mask)."""
+    pts = rng.normal(size=(n, 3)) * radius / 2.5 + np.asarray(offset)
+    mask = np.ones(n, bool)
+    mask[-50:] = False
+    pts[-50:] = 10.0  # padding far away: it must not move the frame
+    return jnp.asarray(pts, jnp.float32), jnp.asarray(mask)
+
+
+def _unit_frame_numpy(pts, mask):
+    p = np.asarray(pts, np.float64)[np.asarray(mask)]
+    c = p.mean(0)
+    return c, np.linalg.norm(p - c, axis=1).max()
+
+
 def test_rotation_only_preserves_distances_and_disabled_is_identity():
     rng = np.random.default_rng(1)
-    pts = jnp.asarray(rng.normal(size=(64, 3)), jnp.float32)
+    pts, mask = _object(rng)
     poses = _random_poses(rng, 3)
-    rep = jnp.zeros(3)
-    rigid = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0, max_dropout=0.0)
-    p2, _, _ = augment(jax.random.PRNGKey(3), pts, poses, rep, rigid)
-    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
-    np.testing.assert_allclose(np.linalg.norm(p2[:, None] - p2[None], axis=-1), d, atol=1e-4)
-    out = augment(jax.random.PRNGKey(3), pts, poses, rep, AugmentConfig(enabled=False))
-    assert out[0] is pts and out[1] is poses
+    rep = jnp.asarray([0.4, -0.3, 0.1])
+    rigid = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0, max_dropout=0.0,
+                          rotate_axes=(0, 1, 2))
+    p2, m2, poses2, rep2 = augment(jax.random.PRNGKey(3), pts, mask, poses, rep, rigid)
+    np.testing.assert_array_equal(np.asarray(m2), np.asarray(mask))
+    v = np.asarray(mask)
+    d = np.linalg.norm(pts[v][:, None] - pts[v][None], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(p2[v][:, None] - p2[v][None], axis=-1), d, atol=1e-5)
+    # The rotation is about the valid points' centre: the centre stays, in metres.
+    c, _ = _unit_frame_numpy(pts, mask)
+    np.testing.assert_allclose(np.asarray(p2)[v].mean(0), c, atol=1e-5)
+    # Points keep their place relative to each grasp and to the representative point.
+    local = jnp.einsum("bji,bnj->bni", poses[:, :3, :3], pts[None] - poses[:, None, :3, 3])
+    local2 = jnp.einsum("bji,bnj->bni", poses2[:, :3, :3], p2[None] - poses2[:, None, :3, 3])
+    np.testing.assert_allclose(local2[:, v], local[:, v], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(p2[v] - rep2, axis=1), np.linalg.norm(pts[v] - rep, axis=1), atol=1e-5)
+    out = augment(jax.random.PRNGKey(3), pts, mask, poses, rep, AugmentConfig(enabled=False))
+    assert out[0] is pts and out[1] is mask and out[2] is poses
 
 
-def test_jitter_is_clipped_and_dropout_copies_point_zero():
-    pts = jnp.zeros((500, 3)).at[:, 0].set(jnp.arange(500.0) * 0.01 + 0.01)
-    cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
-                        jitter_sigma=1.0, jitter_clip=0.05, max_dropout=0.0)
-    p2, _, _ = augment(jax.random.PRNGKey(0), pts, _random_poses(np.random.default_rng(0), 1), jnp.zeros(3), cfg)
-    assert float(jnp.max(jnp.abs(p2 - pts))) <= 0.05 + 1e-6
+def test_default_rotation_is_about_z_only():
+    rng = np.random.default_rng(4)
+    pts, mask = _object(rng)
+    cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0, max_dropout=0.0,
+                        perturb_sigma=0.0)
+    assert cfg.rotate_axes == (2,)
+    p2, *_ = augment(jax.random.PRNGKey(5), pts, mask, _random_poses(rng, 1), jnp.zeros(3), cfg)
+    np.testing.assert_allclose(np.asarray(p2)[np.asarray(mask), 2], np.asarray(pts)[np.asarray(mask), 2], atol=1e-6)
+
+
+def test_jitter_is_relative_to_the_unit_radius():
+    """SPEC §4's sigma 0.01 / clip 0.05 are fractions of the cloud's max radius, not metres: the
+    regression the affordance issue found (jitter 7x too large in the model's frame)."""
+    rng = np.random.default_rng(0)
+    for radius in (0.05, 0.3):
+        pts, mask = _object(rng, n=2000, radius=radius)
+        _, r = _unit_frame_numpy(pts, mask)
+        cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
+                            max_dropout=0.0)
+        p2, *_ = augment(jax.random.PRNGKey(1), pts, mask, _random_poses(rng, 1), jnp.zeros(3), cfg)
+        delta = (np.asarray(p2, np.float64) - np.asarray(pts, np.float64))[np.asarray(mask)] / r
+        assert np.std(delta) == pytest.approx(0.01, rel=0.05)
+        assert np.abs(delta).max() <= 0.05 + 1e-4
+        big = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
+                            max_dropout=0.0, jitter_sigma=1.0, jitter_clip=0.05)
+        p3, *_ = augment(jax.random.PRNGKey(2), pts, mask, _random_poses(rng, 1), jnp.zeros(3), big)
+        delta = (np.asarray(p3, np.float64) - np.asarray(pts, np.float64))[np.asarray(mask)] / r
+        assert np.abs(delta).max() == pytest.approx(0.05, rel=1e-3)
+
+
+def test_dropout_masks_points_and_keeps_the_normalisation():
+    rng = np.random.default_rng(3)
+    pts, mask = _object(rng, n=1024)
+    c, r = _unit_frame_numpy(pts, mask)
     drop = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
                          jitter_sigma=0.0, max_dropout=0.875)
     fractions = []
     for seed in range(8):
-        p3, _, _ = augment(jax.random.PRNGKey(seed), pts, _random_poses(np.random.default_rng(0), 1), jnp.zeros(3), drop)
-        moved = np.asarray(p3[:, 0] != pts[:, 0])
-        np.testing.assert_array_equal(np.asarray(p3[moved]), np.tile(np.asarray(pts[0]), (moved.sum(), 1)))
-        fractions.append(moved.mean())
-    assert 0.0 < max(fractions) <= 0.9
+        p3, m3, _, _ = augment(jax.random.PRNGKey(seed), pts, mask, _random_poses(rng, 1), jnp.zeros(3), drop)
+        m3 = np.asarray(m3)
+        np.testing.assert_allclose(np.asarray(p3), np.asarray(pts), atol=1e-5)  # nothing moves
+        assert not (m3 & ~np.asarray(mask)).any() and m3[0]  # padding stays out, point 0 stays in
+        fractions.append(1 - m3.sum() / np.asarray(mask).sum())
+        c3 = np.asarray(pts, np.float64)[m3].mean(0)
+        assert np.linalg.norm(c3 - c) / r < 0.12  # copies of point 0 moved it by up to 0.58
+    assert 0.05 < max(fractions) <= 0.9
+
+
+def test_augment_config_rejects_settings_outside_the_unit_frame():
+    with pytest.raises(ValueError, match="augment.jitter_clip"):
+        AugmentConfig(jitter_clip=1.0)
+    with pytest.raises(ValueError, match="augment.scale_lo"):
+        AugmentConfig(scale_lo=0.0)
+    with pytest.raises(ValueError, match="augment.rotate_axes"):
+        AugmentConfig(rotate_axes=(3,))
+    with pytest.raises(ValueError, match="augment.max_dropout"):
+        AugmentConfig(max_dropout=1.0)
 
 
 def _rep_numpy(c, y, m):
@@ -107,5 +175,12 @@ def test_losses_respect_masks():
     aff = jnp.array([[0.5, 0.5], [1.0, 0.0]])
     pts = jnp.array([[[0.0, 0, 0], [2, 0, 0]], [[0, 0, 0], [1, 1, 1]]])
     rep = jnp.array([[1.0, 1, 0], [5, 5, 5]])
-    assert float(affordance_loss(aff, pts, rep, jnp.array([True, False]))) == pytest.approx(1.0)
-    assert float(affordance_loss(aff, pts, rep, jnp.array([False, False]))) == 0.0
+    ones = jnp.ones(2)
+    assert float(affordance_loss(aff, pts, rep, jnp.array([True, False]), ones)) == pytest.approx(1.0)
+    assert float(affordance_loss(aff, pts, rep, jnp.array([False, False]), ones)) == 0.0
+    # In the unit frame: squared distances scale with the cloud's 1 / radius, squared.
+    scale = jnp.array([4.0, 1.0])
+    both = jnp.array([True, True])
+    centroids = np.einsum("pn,pnc->pc", np.asarray(aff), np.asarray(pts))
+    ref = np.mean(np.sum((centroids - np.asarray(rep)) ** 2, axis=1) * np.asarray(scale) ** 2)
+    assert float(affordance_loss(aff, pts, rep, both, scale)) == pytest.approx(ref, rel=1e-6)

@@ -1,14 +1,25 @@
-"""TaskGrasp training augmentation (SPEC §4) in JAX, for one object-task sample; vmap over the batch.
+"""TaskGrasp training augmentation (SPEC §4) in the model's unit frame, for one object-task sample.
 
-One similarity transform `x -> s R x + t` is drawn per sample and applied to the object points, the
-grasp poses and the representative point alike, so labels stay valid:
-- scale `s ~ U(scale_lo, scale_hi)` (one scalar);
-- rotation `R = Rz Ry Rx`, each a uniform angle in [0, 2pi) about its axis (axes switchable) followed
-  by a perturbation N(0, 0.06) clipped to 0.18 rad per axis;
-- translation `t`: one scalar U(-0.1, 0.1) on all three axes (as pointnet2's PointcloudTranslate).
-Grasp poses keep a rigid rotation (the gripper is not scaled; its position scales with the object).
-Then, on the object points only: jitter N(0, 0.01) clipped 0.05, and point dropout with a ratio
-U(0, 0.875), dropped points replaced by point 0 (which the batcher guarantees is valid).
+SPEC §4's sizes (translation 0.1, jitter sigma 0.01 clipped at 0.05) are in the frame the reference
+loader augments in: the cloud centred on its mean and divided by its max radius. GCNGrasp's models
+normalise their input the same way (`jaxgrasp.models.encoders.normalize_cloud`), so this module
+maps a sample into that frame, augments there, and maps back. Applied in metres instead, the
+jitter is 4-16x too large for our 5-30 cm objects (against a first ball radius of 0.2) and washes
+out the small task parts that the affordance field has to find.
+
+One similarity `x -> s R x + t` is drawn per sample and applied to the points, the grasp positions
+and the representative point alike, so labels stay valid:
+- scale `s ~ U(scale_lo, scale_hi)`: the object grows or shrinks against the (fixed-size) gripper;
+- rotation `R = Rz Ry Rx`: a uniform angle about each axis in `rotate_axes`, then a perturbation
+  N(0, perturb_sigma) clipped at perturb_clip on every axis. Our world is gravity-aligned (objects
+  rest on a table, the planner's frame has z up), so the default rotates about z only, a departure
+  from SPEC §4's x, y, z; `rotate_axes=(0, 1, 2)` restores it;
+- translation `t`: one scalar U(-translate, translate) on all axes (pointnet2's PointcloudTranslate).
+  The model re-centres its input, so this moves nothing the model sees; it is kept for fidelity.
+Grasp rotations stay rigid. Then, on the points only: jitter N(0, jitter_sigma) clipped at
+jitter_clip, and point dropout with a ratio U(0, max_dropout). Dropped points become *masked*
+(the reference replaces them by copies of point 0, which for a masked model would pile weight on
+one point and drag the normalisation's centre toward it); the first valid point is never dropped.
 """
 
 from __future__ import annotations
@@ -18,21 +29,44 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jaxgrasp.models.encoders import normalize_cloud
+
 
 @dataclasses.dataclass(frozen=True)
 class AugmentConfig:
-    """Augmentation parameters (SPEC §4 defaults)."""
+    """Augmentation parameters: SPEC §4's, in the unit-radius frame; z rotation by default.
+
+    Raises:
+      ValueError: a setting that would leave the unit frame or has no meaning (names the field).
+    """
 
     enabled: bool = True
     scale_lo: float = 0.8
     scale_hi: float = 1.25
-    rotate_axes: tuple[int, ...] = (0, 1, 2)
+    rotate_axes: tuple[int, ...] = (2,)
     perturb_sigma: float = 0.06
     perturb_clip: float = 0.18
     translate: float = 0.1
     jitter_sigma: float = 0.01
     jitter_clip: float = 0.05
     max_dropout: float = 0.875
+
+    def __post_init__(self):
+        object.__setattr__(self, "rotate_axes", tuple(int(a) for a in self.rotate_axes))
+        checks = [
+            ("scale_lo", self.scale_lo > 0, "> 0"),
+            ("scale_hi", self.scale_hi >= self.scale_lo, f">= scale_lo ({self.scale_lo})"),
+            ("rotate_axes", all(a in (0, 1, 2) for a in self.rotate_axes), "axes among 0, 1, 2"),
+            ("perturb_sigma", self.perturb_sigma >= 0, ">= 0"),
+            ("perturb_clip", self.perturb_clip >= 0, ">= 0"),
+            ("translate", 0 <= self.translate < 1, "in [0, 1) of the unit radius"),
+            ("jitter_sigma", self.jitter_sigma >= 0, ">= 0"),
+            ("jitter_clip", 0 <= self.jitter_clip < 1, "in [0, 1) of the unit radius"),
+            ("max_dropout", 0 <= self.max_dropout < 1, "in [0, 1)"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ValueError(f"augment.{name}: expected {expected}, got {getattr(self, name)!r}")
 
 
 def axis_rotation(axis: int, angle: jax.Array) -> jax.Array:
@@ -44,7 +78,7 @@ def axis_rotation(axis: int, angle: jax.Array) -> jax.Array:
 
 
 def random_similarity(key: jax.Array, cfg: AugmentConfig):
-    """Draws (s [], R [3,3], t [3]) for `x -> s R x + t`."""
+    """Draws (s [], R [3,3], t [3]) for `x -> s R x + t` (in the unit frame)."""
     k_scale, k_rot, k_pert, k_trans = jax.random.split(key, 4)
     s = jax.random.uniform(k_scale, (), minval=cfg.scale_lo, maxval=cfg.scale_hi)
     angles = jax.random.uniform(k_rot, (3,), maxval=2 * jnp.pi)
@@ -66,27 +100,45 @@ def apply_similarity(s, rot, t, points, poses, rep_point):
     return points, poses, rep_point
 
 
-def augment(key: jax.Array, points, poses, rep_point, cfg: AugmentConfig):
-    """Augments one sample.
+def unit_frame(points: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(centre [3], radius []) of one cloud's valid points, exactly as the model normalises.
+
+    Args:
+      points: [N, 3]; mask: [N] bool.
+    """
+    centre, scale = normalize_cloud(points[None], mask[None])
+    return centre[0], 1.0 / scale[0]
+
+
+def augment(key: jax.Array, points, mask, poses, rep_point, cfg: AugmentConfig):
+    """Augments one sample in its unit frame (see the module docstring).
 
     Args:
       key: PRNG key.
-      points: [N, 3] object points, point 0 valid (padded points are moved but stay masked).
+      points: [N, 3] object points (metres, any frame); mask: [N] bool, at least one True.
       poses: [B, 4, 4] grasp poses in the same frame.
       rep_point: [3] representative point.
       cfg: AugmentConfig; `enabled=False` returns the inputs unchanged.
 
     Returns:
-      (points [N,3], poses [B,4,4], rep_point [3]).
+      (points [N,3], mask [N] bool, poses [B,4,4], rep_point [3]), in the input's frame and units.
     """
     if not cfg.enabled:
-        return points, poses, rep_point
+        return points, mask, poses, rep_point
     k_sim, k_jit, k_ratio, k_drop = jax.random.split(key, 4)
+    centre, radius = unit_frame(points, mask)
+    to_unit = lambda x: (x - centre) / radius
+    unit_poses = poses.at[:, :3, 3].set(to_unit(poses[:, :3, 3]))
     s, rot, t = random_similarity(k_sim, cfg)
-    points, poses, rep_point = apply_similarity(s, rot, t, points, poses, rep_point)
-    jitter = jnp.clip(cfg.jitter_sigma * jax.random.normal(k_jit, points.shape), -cfg.jitter_clip, cfg.jitter_clip)
-    points = points + jitter
+    pts, unit_poses, rep = apply_similarity(s, rot, t, to_unit(points), unit_poses, to_unit(rep_point))
+    jitter = jax.random.normal(k_jit, pts.shape) * cfg.jitter_sigma
+    pts = pts + jnp.clip(jitter, -cfg.jitter_clip, cfg.jitter_clip)
+
     ratio = jax.random.uniform(k_ratio, (), maxval=cfg.max_dropout)
-    drop = jax.random.uniform(k_drop, points.shape[:1]) <= ratio
-    points = jnp.where(drop[:, None], points[0], points)
-    return points, poses, rep_point
+    drop = jax.random.uniform(k_drop, mask.shape) < ratio
+    first_valid = jnp.argmax(mask)
+    new_mask = (mask & ~drop).at[first_valid].set(mask[first_valid])
+
+    from_unit = lambda x: x * radius + centre
+    poses = unit_poses.at[:, :3, 3].set(from_unit(unit_poses[:, :3, 3]))
+    return from_unit(pts), new_mask, poses, from_unit(rep)

@@ -6,12 +6,15 @@ jitted train step compiles once:
 
 - `clouds [O, C, 3]`, `cloud_mask [O, C]`: each object's centred cloud, a fixed random subset of at
   most C points (valid points first);
+- `views [O, V, C, 3]`, `view_mask [O, V, C]`: V partial views of each object (rendered single views,
+  in the frame of its cloud; V = 0 when training on complete shapes only);
 - per pair p: `obj [P]`, `class_node [P]`, `task_node [P]`, `grasps [P, G, 4, 4]`, `grasp_mask`,
   `labels [P, G]`, `rep_point [P, 3]`, `has_rep [P]` (SPEC §5, from the grasp centres of all the
   pair's grasps), `weight [P]` (sampling probability, class-balanced or uniform).
 
-`sample_batch(key, arrays, ...)` draws Bt pairs, B grasp slots per pair and N points per object on
-device, then applies the SPEC §4 augmentation.
+`sample_batch(key, arrays, ...)` draws Bt pairs, B grasp slots per pair, for each pair its complete
+cloud or (with probability `partial_prob`) one of its partial views, N points of it, all on device,
+then applies the SPEC §4 augmentation in the model's unit frame (`train.augment`).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import gripper
+from jaxgrasp.models.encoders import normalize_cloud
 from train.augment import AugmentConfig, augment
 from train.losses import representative_point
 
@@ -37,6 +41,8 @@ class PairArrays:
 
     clouds: jax.Array
     cloud_mask: jax.Array
+    views: jax.Array
+    view_mask: jax.Array
     obj: jax.Array
     class_node: jax.Array
     task_node: jax.Array
@@ -102,6 +108,7 @@ def build_pairs(
     max_grasps: int | None = None,
     seed: int = 0,
     clouds: dict[str, np.ndarray] | None = None,
+    views: dict[str, Sequence[np.ndarray]] | None = None,
 ) -> tuple[PairArrays, PairIndex]:
     """Groups TaskGrasp lines by (object, task) into fixed-shape arrays.
 
@@ -115,6 +122,8 @@ def build_pairs(
       max_grasps: G; default the largest number of grasps of a pair.
       seed: fixes each object's point subset.
       clouds: optional obj -> [M, >=3] cloud overriding `data.cloud(obj)` (partial views).
+      views: optional obj -> V partial clouds [M_v, 3] of it (training on partial views); every
+        object of the records needs the same number V.
 
     Returns:
       (PairArrays on device, PairIndex).
@@ -143,6 +152,15 @@ def build_pairs(
     for i, o in enumerate(objects):
         src = clouds[o] if clouds is not None else data.cloud(o)
         cloud_arr[i], cloud_mask[i] = subsample_cloud(src, cloud_points, seed + i)
+
+    num_views = max(len(v) for v in views.values()) if views else 0
+    view_arr = np.zeros((len(objects), num_views, cloud_points, 3), np.float32)
+    view_mask = np.zeros((len(objects), num_views, cloud_points), bool)
+    for i, o in enumerate(objects):
+        if num_views and len(views.get(o, ())) != num_views:
+            raise ValueError(f"views: object {o!r} has {len(views.get(o, ()))} partial views, expected {num_views}")
+        for v in range(num_views):
+            view_arr[i, v], view_mask[i, v] = subsample_cloud(views[o][v], cloud_points, seed + 7919 * (v + 1) + i)
 
     n = len(pairs)
     grasps = np.tile(np.eye(4, dtype=np.float32), (n, g, 1, 1))
@@ -178,6 +196,8 @@ def build_pairs(
     arrays = PairArrays(
         clouds=jnp.asarray(cloud_arr),
         cloud_mask=jnp.asarray(cloud_mask),
+        views=jnp.asarray(view_arr),
+        view_mask=jnp.asarray(view_mask),
         obj=jnp.asarray([obj_row[o] for o, _ in pairs], jnp.int32),
         class_node=jnp.asarray(class_node),
         task_node=jnp.asarray(task_node),
@@ -211,13 +231,16 @@ class Batch:
     """One training batch: the model input plus what the losses need.
 
     inputs: the model's `ModelInput`; labels [Bt, B]; rep_point [Bt, 3]; has_rep [Bt];
-    pair: [Bt] pair indices (to name the batch when a loss is not finite).
+    frame_scale: [Bt] the model's normalisation scale of each input cloud (1 / max radius), for the
+    affordance loss in the unit frame; pair: [Bt] pair indices (to name the batch when a loss is not
+    finite).
     """
 
     inputs: Any
     labels: jax.Array
     rep_point: jax.Array
     has_rep: jax.Array
+    frame_scale: jax.Array
     pair: jax.Array
 
 
@@ -231,6 +254,7 @@ def sample_batch(
     num_points: int,
     augment_cfg: AugmentConfig,
     make_input,
+    partial_prob: float = 0.0,
 ) -> Batch:
     """Draws one augmented batch on device (jit-safe; shapes depend only on the static sizes).
 
@@ -240,9 +264,11 @@ def sample_batch(
       adjacency: [K, K] knowledge-graph adjacency.
       pairs_per_batch, grasps_per_pair, num_points: Bt, B, N.
       augment_cfg: SPEC §4 augmentation.
+      partial_prob: probability that a pair's cloud is one of its partial views instead of the
+        complete cloud (ignored when `arrays` holds no views).
       make_input: the model package's `ModelInput` constructor (keyword arguments).
     """
-    k_pair, k_grasp, k_point, k_aug = jax.random.split(key, 4)
+    k_pair, k_grasp, k_point, k_aug, k_view = jax.random.split(key, 5)
     pair = jax.random.choice(k_pair, arrays.num_pairs, (pairs_per_batch,), p=arrays.weight)
     gmask_all = arrays.grasp_mask[pair]
     gidx = jax.vmap(_top_k_valid, in_axes=(0, 0, None))(
@@ -254,16 +280,17 @@ def sample_batch(
     labels = take(arrays.labels)
 
     obj = arrays.obj[pair]
-    cmask = arrays.cloud_mask[obj]
+    clouds, cmask = _pick_clouds(k_view, arrays, obj, partial_prob)
     pidx = jax.vmap(_top_k_valid, in_axes=(0, 0, None))(
         jax.random.split(k_point, pairs_per_batch), cmask, num_points
     )
-    points = jnp.take_along_axis(arrays.clouds[obj], pidx[..., None], axis=1)
+    points = jnp.take_along_axis(clouds, pidx[..., None], axis=1)
     pmask = jnp.take_along_axis(cmask, pidx, axis=1)
 
-    points, poses, rep = jax.vmap(augment, in_axes=(0, 0, 0, 0, None))(
-        jax.random.split(k_aug, pairs_per_batch), points, poses, arrays.rep_point[pair], augment_cfg
+    points, pmask, poses, rep = jax.vmap(augment, in_axes=(0, 0, 0, 0, 0, None))(
+        jax.random.split(k_aug, pairs_per_batch), points, pmask, poses, arrays.rep_point[pair], augment_cfg
     )
+    frame_scale = normalize_cloud(points, pmask)[1]
     inputs = make_input(
         points=points,
         point_mask=pmask,
@@ -273,7 +300,21 @@ def sample_batch(
         grasp_mask=gmask,
         adjacency=adjacency,
     )
-    return Batch(inputs, labels, rep, arrays.has_rep[pair], pair)
+    return Batch(inputs, labels, rep, arrays.has_rep[pair], frame_scale, pair)
+
+
+def _pick_clouds(key, arrays: PairArrays, obj: jax.Array, partial_prob: float):
+    """Each sample's complete cloud, or with probability `partial_prob` one of its object's partial
+    views (uniformly): (points [Bt, C, 3], mask [Bt, C])."""
+    clouds, cmask = arrays.clouds[obj], arrays.cloud_mask[obj]
+    num_views = arrays.views.shape[1]
+    if num_views == 0 or partial_prob <= 0:
+        return clouds, cmask
+    k_use, k_which = jax.random.split(key)
+    use = jax.random.uniform(k_use, obj.shape) < partial_prob
+    which = jax.random.randint(k_which, obj.shape, 0, num_views)
+    views, vmask = arrays.views[obj, which], arrays.view_mask[obj, which]
+    return jnp.where(use[:, None, None], views, clouds), jnp.where(use[:, None], vmask, cmask)
 
 
 def eval_inputs(arrays: PairArrays, adjacency: jax.Array, pairs: jax.Array, num_points: int, make_input):

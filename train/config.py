@@ -73,6 +73,9 @@ class DataConfig:
       split: 'i', 'o' or 't'; fold: 0..3.
       cloud_points: points stored per object on device; each step draws `model.num_points` of them.
       synthetic_negatives: train on task1 False/Weak False pairs as all-negative pairs.
+      partial_views: rendered partial views per training object (`train.views.training_views`);
+        0 trains on complete shapes only.
+      partial_prob: probability that a training sample uses one of its object's partial views.
     """
 
     root: str = "data/world"
@@ -80,6 +83,14 @@ class DataConfig:
     fold: int = 0
     cloud_points: int = 2048
     synthetic_negatives: bool = True
+    partial_views: int = 0
+    partial_prob: float = 0.5
+
+    def __post_init__(self):
+        if self.partial_views < 0:
+            raise ValueError(f"data.partial_views: expected >= 0, got {self.partial_views}")
+        if not 0.0 <= self.partial_prob <= 1.0:
+            raise ValueError(f"data.partial_prob: expected a probability in [0, 1], got {self.partial_prob}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,7 @@ Protocol: score every test line of the split whose (object, task) pair is a Stag
 synthetic negatives are training-only); group by instance, by class (`name2wn`) and by task;
 sklearn average precision per group, groups without a positive skipped; plain means.
 Settings: 'complete' feeds the object's full (fused) cloud; 'partial' one rendered view of it
-(`partial_cloud`), with the same grasps and labels.
+(`train.views.partial_cloud`), with the same grasps and labels.
 """
 
 from __future__ import annotations
@@ -17,47 +17,29 @@ from pathlib import Path
 import numpy as np
 
 from train import batches, metrics, scoring
+from train.views import partial_cloud
 
 SETTINGS = ("complete", "partial")
 SPLIT_NAMES = {"i": "Object Instance Generalization", "o": "Object Class Generalization", "t": "Task Generalization"}
 
 
 def method_name(config) -> str:
-    """Table row name: the model, omega, and a non-default (rotation) augmentation."""
+    """Table row name: the model, omega, partial-view training and a non-default augmentation."""
+    from train.augment import AugmentConfig
+
     rot = tuple(config.augment.rotate_axes)
+    extras = []
     if not config.augment.enabled:
-        extra = ", no augmentation"
-    else:
-        extra = "" if rot == (0, 1, 2) else f", rotate {''.join('xyz'[a] for a in rot)} only"
+        extras.append("no augmentation")
+    elif rot != AugmentConfig().rotate_axes:
+        extras.append(f"rotate {''.join('xyz'[a] for a in rot) or 'none'}")
+    if getattr(config.data, "partial_views", 0):
+        extras.append("+ partial views")
     if config.train.model == "v1":
-        return "GCNGrasp-v1" + (f" ({extra[2:]})" if extra else "")
+        return "GCNGrasp-v1" + (f" ({', '.join(extras)})" if extras else "")
     if config.train.omega <= 0:
-        return "GCNGrasp-v2" + (f" ({extra[2:]})" if extra else "")
-    return f"GCNGrasp-v2 + affordance (omega={config.train.omega:g}{extra})"
-
-
-def partial_cloud(data, obj: str, seed: int = 0) -> np.ndarray:
-    """One rendered partial view of `obj`: [M, 3] in the centred frame of `data.cloud(obj)`.
-
-    The object's mesh is rebuilt from its scan's meta.json (`jaxgrasp.data.object_mesh`, synthetic
-    world only) and rendered alone on the table from one camera drawn from a band of eyes around it
-    (radius 0.55 m, elevation 20-70 degrees), the eye chosen by (seed, object id). The grasps and
-    labels stay those of the complete object.
-    """
-    import zlib
-
-    from jaxgrasp.data import object_mesh
-    from jaxgrasp.world import camera, scene
-
-    mesh = object_mesh(data.root, obj)
-    sc = scene.Scene((mesh,))
-    eyes = scene.candidate_eyes(sc.centre, 16, 0.55, (20.0, 70.0))
-    eye = eyes[np.random.default_rng([seed, zlib.crc32(obj.encode())]).integers(len(eyes))]
-    view = scene.observe(sc, camera.look_at(eye, sc.centre))
-    points = view.points[view.object_index == 0]
-    if len(points) == 0:
-        raise ValueError(f"{obj}: the partial view saw no point of the object")
-    return (points - data.cloud_mean(obj)).astype(np.float32)
+        return "GCNGrasp-v2" + (f" ({', '.join(extras)})" if extras else "")
+    return f"GCNGrasp-v2 + affordance (omega={config.train.omega:g}{''.join(', ' + e for e in extras)})"
 
 
 def test_arrays(data, graph, split: str, fold: int, setting: str, cloud_points: int, seed: int = 0):
@@ -163,6 +145,56 @@ def markdown_table(results: Sequence[dict], setting: str) -> str:
     return "\n".join(lines)
 
 
+METRICS = ("mAP_ins", "mAP_cls", "mAP_task", "E_peak")
+
+
+def fold_table(results: Sequence[dict], setting: str) -> str:
+    """Tables I / II over folds: per method and split, mean +- std over the folds present (and
+    how many), mAP x 100, E_peak as a fraction of the bounding-box diagonal."""
+    rows = [r for r in results if r["setting"] == setting]
+    splits = [s for s in ("i", "o", "t") if any(r["split"] == s for r in rows)]
+    order = ["Random", "GCNGrasp-v1", "GCNGrasp-v2"]
+    methods = sorted(dict.fromkeys(r["method"] for r in rows),
+                     key=lambda m: (next((i for i, o in enumerate(order) if m.startswith(o)), 9), m))
+    what = "complete shape" if setting == "complete" else "partial view (one rendered view)"
+    lines = [f"Task-oriented grasping, {what}; mean +- std over folds (n = folds); mAP x 100.", "",
+             "| Method | " + " | ".join(f"{s}: {c}" for s in splits for c in METRICS + ("n",)) + " |",
+             "|---|" + "---|" * (5 * len(splits))]
+    for m in methods:
+        cells = []
+        for s in splits:
+            got = [r for r in rows if r["method"] == m and r["split"] == s]
+            for c in METRICS:
+                vals = np.array([r[c] for r in got if r.get(c) is not None and np.isfinite(r[c])], float)
+                scale, digits = (1.0, 3) if c == "E_peak" else (100.0, 1)
+                cells.append("-" if not len(vals) else
+                             f"{vals.mean() * scale:.{digits}f} +- {vals.std() * scale:.{digits}f}")
+            cells.append(str(len(got)) if got else "-")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def pair_markdown(results: Sequence[dict], min_lift: float = 0.3) -> str:
+    """Per-(class, task) AP and base rate of each model record (one table per split, fold and
+    setting), so that a pair at chance cannot hide in a mean; pairs whose lift
+    (AP - base) / (1 - base) is below `min_lift` are flagged."""
+    blocks = []
+    for r in results:
+        pairs = r.get("pairs")
+        if not pairs or r["method"] == "Random":
+            continue
+        low = [k for k, v in pairs.items() if not v["lift"] >= min_lift]
+        lines = [f"Per (class, task): {r['method']}, split {r['split']} fold {r['fold']}, {r['setting']}; "
+                 f"mean AP {_fmt(r['mAP_pair'])}, {len(low)} of {len(pairs)} pairs with lift < {min_lift:g}"
+                 + (f" ({', '.join(low)})" if low else ""), "",
+                 "| class/task | AP | base rate | lift | samples |", "|---|---|---|---|---|"]
+        for k, v in pairs.items():
+            flag = " **(low)**" if k in low else ""
+            lines.append(f"| {k}{flag} | {_fmt(v['AP'])} | {_fmt(v['base'])} | {_fmt(v['lift'], 1.0, 2)} | {v['samples']} |")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
 def merge_results(paths: Sequence[str], settings: Sequence[str] = SETTINGS) -> tuple[list[dict], str]:
     """Joins results.json files (a later record replaces an earlier one of the same method, split,
     fold and setting) and renders their tables."""
@@ -206,6 +238,8 @@ def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None, 
         for setting in settings:
             results.append(evaluate_random(data, graph, split or "i", fold or 0, setting, seed, cache=cache))
     md = "\n\n".join(markdown_table(results, s) for s in settings)
+    if pairs_md := pair_markdown(results):
+        md += "\n\n" + pairs_md
     if out_dir:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

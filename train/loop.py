@@ -23,6 +23,7 @@ from train import batches, scoring
 from train.checkpoint import Checkpoints, write_metadata
 from train.config import ExperimentConfig, TrainConfig
 from train.losses import affordance_loss, masked_bce
+from train.views import training_views
 
 
 class NonFiniteLossError(RuntimeError):
@@ -121,7 +122,8 @@ def make_train_step(config: ExperimentConfig, num_nodes: int):
         bce = masked_bce(out.logits, batch.labels, batch.inputs.grasp_mask)
         aff = jnp.zeros(())
         if use_aff and out.affordance is not None:
-            aff = affordance_loss(out.affordance, out.affordance_points, batch.rep_point, batch.has_rep)
+            aff = affordance_loss(out.affordance, out.affordance_points, batch.rep_point, batch.has_rep,
+                                  batch.frame_scale)
         return bce + t.omega * aff, (updates.get("batch_stats", batch_stats), bce, aff)
 
     def step(state, arrays, adjacency):
@@ -130,7 +132,7 @@ def make_train_step(config: ExperimentConfig, num_nodes: int):
         batch = batches.sample_batch(
             k_batch, arrays, adjacency, pairs_per_batch=t.pairs_per_batch,
             grasps_per_pair=t.grasps_per_pair, num_points=config.model.num_points,
-            augment_cfg=config.augment, make_input=make_input,
+            augment_cfg=config.augment, make_input=make_input, partial_prob=config.data.partial_prob,
         )
         (loss, (new_stats, bce, aff)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state["params"], state["batch_stats"], batch, k_drop
@@ -190,12 +192,19 @@ def split_arrays(data, graph, config: ExperimentConfig):
         keep = set(keep[: t.val_pairs])
         val_recs = [r for r in val_recs if pair(r) in keep]
     common = {"cloud_points": max(d.cloud_points, config.model.num_points), "seed": t.seed}
+    if d.partial_views:
+        objects = dict.fromkeys(batches.field(r, "obj") for r in train_recs)
+        cache = Path(d.root) / "cache" / "partial_views"
+        common_train = {"views": training_views(data, objects, d.partial_views, t.seed, progress=True, cache_dir=cache)}
+    else:
+        common_train = {}
     train = batches.build_pairs(data, train_recs, graph, balance_classes=t.balance_classes,
-                                include_synthetic=d.synthetic_negatives, **common)
+                                include_synthetic=d.synthetic_negatives, **common, **common_train)
     val = batches.build_pairs(data, val_recs, graph, include_synthetic=False, **common) if val_recs else None
     if train[0].grasps.shape[1] < t.grasps_per_pair:
         train = batches.build_pairs(data, train_recs, graph, balance_classes=t.balance_classes,
-                                    include_synthetic=d.synthetic_negatives, max_grasps=t.grasps_per_pair, **common)
+                                    include_synthetic=d.synthetic_negatives, max_grasps=t.grasps_per_pair,
+                                    **common, **common_train)
     return train, val
 
 
@@ -255,6 +264,7 @@ def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=Non
         s = scoring.score_pairs(score_fn, variables, arrays, adjacency, config.model.num_points, make_input)
         m = scoring.split_metrics(s.logits, arrays, index, data.object_class, getattr(data, "name2wn", None))
         m["E_peak"] = scoring.peak_error(s, arrays, index)
+        m.pop("pairs")  # the per-(class, task) table is for `jaxgrasp evaluate`, not every log line
         return m
 
     end = t.steps if stop_after is None else min(t.steps, stop_after)

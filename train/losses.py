@@ -6,32 +6,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from jaxgrasp.supervision import representative_point  # noqa: F401  (re-exported)
 from train.metrics import affordance_centroid
-
-
-def representative_point(centres: jax.Array, labels: jax.Array, mask: jax.Array):
-    """Representative point of one object-task pair (SPEC §5).
-
-    `j = argmin_i ||Gc_i - mean(Gc[y=1])|| - ||Gc_i - mean(Gc[y=0])||` over the valid grasps,
-    `u = Gc_j`. We use the grasp centre (palm-to-tip midpoint, `jaxgrasp.gripper.grasp_centres`).
-
-    Args:
-      centres: [B, 3] grasp centres; labels: [B] {0, 1}; mask: [B] bool (True = real grasp).
-
-    Returns:
-      (u [3], has_rep [] bool). `has_rep` is False when the pair lacks a positive or a negative
-      grasp; u is then zeros.
-    """
-    y = labels.astype(bool)
-    pos = mask & y
-    neg = mask & ~y
-    n_pos, n_neg = pos.sum(), neg.sum()
-    mean_pos = jnp.sum(centres * pos[:, None], 0) / jnp.maximum(n_pos, 1)
-    mean_neg = jnp.sum(centres * neg[:, None], 0) / jnp.maximum(n_neg, 1)
-    cost = jnp.linalg.norm(centres - mean_pos, axis=-1) - jnp.linalg.norm(centres - mean_neg, axis=-1)
-    j = jnp.argmin(jnp.where(mask, cost, jnp.inf))
-    has_rep = (n_pos > 0) & (n_neg > 0)
-    return jnp.where(has_rep, centres[j], 0.0), has_rep
 
 
 def masked_bce(logits: jax.Array, labels: jax.Array, mask: jax.Array) -> jax.Array:
@@ -44,13 +20,19 @@ def masked_bce(logits: jax.Array, labels: jax.Array, mask: jax.Array) -> jax.Arr
     return jnp.sum(per * mask) / jnp.maximum(mask.sum(), 1)
 
 
-def affordance_loss(affordance, affordance_points, rep_point, has_rep) -> jax.Array:
-    """`||sum_i z''_i X''_i - u||^2` averaged over the pairs that have a representative point.
+def affordance_loss(affordance, affordance_points, rep_point, has_rep, frame_scale) -> jax.Array:
+    """`||sum_i z''_i X''_i - u||^2` in the model's unit frame, averaged over the pairs that have a
+    representative point.
+
+    The squared distance is multiplied by `frame_scale^2` (1 / the cloud's max radius, squared), so
+    it is measured in the unit-radius frame the model normalises to: omega then means what it
+    means in the paper (0.1), and a 30 cm kettle weighs the same as a 10 cm knife.
 
     Args:
-      affordance: [Bt, N'']; affordance_points: [Bt, N'', 3]; rep_point: [Bt, 3]; has_rep: [Bt] bool.
-      Pairs without one contribute nothing; a batch without any gives 0.
+      affordance: [Bt, N'']; affordance_points: [Bt, N'', 3] (metres); rep_point: [Bt, 3];
+      has_rep: [Bt] bool; frame_scale: [Bt], the model's `normalize_cloud` scale of each input.
+      Pairs without a representative point contribute nothing; a batch without any gives 0.
     """
     centroid = affordance_centroid(affordance, affordance_points)
-    sq = jnp.sum((centroid - rep_point) ** 2, axis=-1)
+    sq = jnp.sum((centroid - rep_point) ** 2, axis=-1) * frame_scale**2
     return jnp.sum(sq * has_rep) / jnp.maximum(has_rep.sum(), 1)

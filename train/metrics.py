@@ -45,10 +45,37 @@ def grouped_ap(scores, labels, groups: Sequence[Hashable]) -> dict[Hashable, flo
     return out
 
 
+def _mean_of(aps: dict) -> float:
+    return float(np.mean(list(aps.values()))) if aps else float("nan")
+
+
 def mean_ap(scores, labels, groups: Sequence[Hashable]) -> float:
     """Plain mean of `grouped_ap` over groups with a positive; NaN when there is none."""
-    aps = grouped_ap(scores, labels, groups)
-    return float(np.mean(list(aps.values()))) if aps else float("nan")
+    return _mean_of(grouped_ap(scores, labels, groups))
+
+
+def pair_table(scores, labels, classes, tasks) -> dict[str, dict]:
+    """Per-(class, task) AP next to its base rate, so that a pair at chance cannot hide in a mean.
+
+    Args:
+      scores, labels: [S]; classes, tasks: [S] the object class and task of each sample.
+
+    Returns:
+      {"class/task": {"AP", "base" (positive rate: a random ranking's expected AP), "lift"
+      ((AP - base) / (1 - base): 0 at chance, 1 perfect), "samples"}} over the pairs with a
+      positive, sorted by name.
+    """
+    keys = [f"{c}/{t}" for c, t in zip(classes, tasks)]
+    aps = grouped_ap(scores, labels, keys)
+    labels = np.asarray(labels).astype(bool)
+    keys = np.asarray(keys, dtype=object)
+    out = {}
+    for k in sorted(aps):
+        sel = keys == k
+        base = float(labels[sel].mean())
+        lift = (aps[k] - base) / (1.0 - base) if base < 1 else float("nan")
+        out[k] = {"AP": aps[k], "base": base, "lift": lift, "samples": int(sel.sum())}
+    return out
 
 
 def taskgrasp_map(scores, labels, instances, classes, tasks) -> dict[str, float]:
@@ -64,7 +91,7 @@ def taskgrasp_map(scores, labels, instances, classes, tasks) -> dict[str, float]
     out = {}
     for name, groups in (("ins", instances), ("cls", classes), ("task", tasks)):
         aps = grouped_ap(scores, labels, groups)
-        out[f"mAP_{name}"] = float(np.mean(list(aps.values()))) if aps else float("nan")
+        out[f"mAP_{name}"] = _mean_of(aps)
         out[f"groups_{name}"] = len(aps)
     return out
 

@@ -59,10 +59,18 @@ def score_pairs(score_fn, variables, arrays: PairArrays, adjacency, num_points: 
     )
 
 
-def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, object_class: dict, name2wn: dict | None = None) -> dict:
-    """SPEC §6 metrics of per-grasp scores [P, G] over the Stage-2 pairs of a split.
+MIN_SELECTION_GROUPS = 3
 
-    Classes come from `name2wn` when given (SPEC §6), else `object_class`.
+
+def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, object_class: dict, name2wn: dict | None = None) -> dict:
+    """SPEC §6 metrics of per-grasp scores [P, G] over the Stage-2 pairs of a split, the
+    per-(class, task) table (`metrics.pair_table`, classes by `object_class`) and its mean
+    `mAP_pair`, and `mAP`, the checkpoint-selection score.
+
+    mAP_cls groups by `name2wn` when given (SPEC §6), else `object_class`. `mAP` is the mean of
+    those of mAP_ins / mAP_cls / mAP_task that average over at least `MIN_SELECTION_GROUPS` groups:
+    the t-split's validation set holds a single task, and a one-group mAP_task would let one
+    task's ranking pick the checkpoint.
     """
     gmask = np.asarray(arrays.grasp_mask) & index.stage2[:, None]
     labels = np.asarray(arrays.labels)
@@ -70,9 +78,14 @@ def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, obje
     objs = [index.pairs[p][0] for p in p_idx]
     tasks = [index.pairs[p][1] for p in p_idx]
     cls_of = (lambda o: name2wn.get(o, object_class[o])) if name2wn else (lambda o: object_class[o])
-    out = metrics.taskgrasp_map(scores[p_idx, g_idx], labels[p_idx, g_idx], objs, [cls_of(o) for o in objs], tasks)
+    s, y = scores[p_idx, g_idx], labels[p_idx, g_idx]
+    out = metrics.taskgrasp_map(s, y, objs, [cls_of(o) for o in objs], tasks)
     out["samples"] = len(p_idx)
-    out["mAP"] = float(np.mean([out["mAP_ins"], out["mAP_cls"], out["mAP_task"]]))
+    kinds = [k for k in ("ins", "cls", "task") if out[f"groups_{k}"] >= MIN_SELECTION_GROUPS]
+    kinds = kinds or ["ins", "cls", "task"]
+    out["mAP"] = float(np.mean([out[f"mAP_{k}"] for k in kinds]))
+    out["pairs"] = metrics.pair_table(s, y, [object_class[o] for o in objs], tasks)
+    out["mAP_pair"] = float(np.mean([v["AP"] for v in out["pairs"].values()])) if out["pairs"] else float("nan")
     return out
 
 

@@ -231,14 +231,14 @@ class TaskGraspData:
     def representative_point(self, obj: str, task: str):
         """SPEC section 5 representative point [3] (centred frame) of a pair, None without both a
         positive and a negative grasp. Grasp centres are the pose origins (palm-tip midpoint)."""
+        from jaxgrasp.supervision import representative_point
+
         gids, labels = self.pair_labels(obj, task)
-        pos = labels == 1
-        if not pos.any() or pos.all():
+        if not len(gids):
             return None
-        centres = np.stack([self.grasp_pose(obj, int(g))[:3, 3] for g in gids])
-        score = (np.linalg.norm(centres - centres[pos].mean(0), axis=1)
-                 - np.linalg.norm(centres - centres[~pos].mean(0), axis=1))
-        return centres[int(np.argmin(score))]
+        centres = np.stack([self.grasp_pose(obj, int(g))[:3, 3] for g in gids]).astype(np.float32)
+        u, has_rep = representative_point(centres, (labels == 1).astype(np.float32), np.ones(len(gids), bool))
+        return np.asarray(u) if bool(has_rep) else None
 
     def split(self, mode: str, fold: int):
         """(train, val, test) lists of GraspLine from splits_final/<mode>/<fold>/*_split.txt.

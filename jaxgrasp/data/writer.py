@@ -22,7 +22,7 @@ from tqdm import tqdm
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
 
 #: The default size: 13 classes x 5 instances = 65 objects, about 2-3 minutes on 2 cores.
-DEFAULT_INSTANCES_PER_CLASS = 5
+DEFAULT_INSTANCES_PER_CLASS = 10
 GRASPS_PER_OBJECT = 25
 NUM_FOLDS = 4
 VAL_FRACTION = 0.10

@@ -1,0 +1,131 @@
+"""GCNGrasp-v2 + affordance against GCNGrasp-v1 at an equal number of grasp samples, and the
+test mAP of both against samples seen and against training wall-clock (a figure).
+
+    python -m benchmarks.bench_sample_budget [--data data/world10] [--split i] [--fold 0] \
+        [--samples 12000] [--v2-samples 120000] [--points 6] [--out results/sample_budget]
+
+Both models train from the same config (`configs/small.py`, augmentation in the unit frame), with
+the same data, split and seed. v2 sees 4 pairs x 25 grasps per step (one encoder pass per pair),
+v1 4 pairs x 8 grasps (one encoder pass per grasp, the reason it costs ~30x more per sample). At
+`--points` evenly spaced sample counts each run stops (a checkpoint), its latest state is scored on
+the test split (complete shapes), and training continues; v2 then goes on alone to
+`--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
+evaluations are excluded. Writes `curves.json` and `curves.png` under `--out`, prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import machine_line, print_table
+from train import evaluate, loop, scoring
+from train.config import apply_overrides, load_config
+
+GRASPS_PER_PAIR = {"v2": 25, "v1": 8}
+
+
+def run_config(name: str, args) -> tuple:
+    overrides = [f"data.root={args.data!r}", f"data.split={args.split!r}", f"data.fold={args.fold}",
+                 f"train.model={name!r}", f"train.grasps_per_pair={GRASPS_PER_PAIR[name]}",
+                 "train.eval_every=1000000000", "train.checkpoint_every=1000000000"]
+    cfg = load_config(args.config)
+    per_step = cfg.train.pairs_per_batch * GRASPS_PER_PAIR[name]
+    total = args.v2_samples if name == "v2" else args.samples
+    steps = max(1, total // per_step)
+    return apply_overrides(cfg, overrides + [f"train.steps={steps}"]), per_step
+
+
+def score_state(cfg, state, data, graph, test) -> dict:
+    model = loop.build_model(cfg, graph)
+    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    arrays, index = test
+    s = scoring.score_pairs(scoring.make_score_fn(model), variables, arrays, jnp.asarray(graph.adjacency()),
+                            cfg.model.num_points, loop.make_input)
+    m = scoring.split_metrics(s.logits, arrays, index, data.object_class, getattr(data, "name2wn", None))
+    m["E_peak"] = scoring.peak_error(s, arrays, index)
+    return {k: m[k] for k in ("mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak")}
+
+
+def curve(name: str, args, data, graph, test, workdir: Path) -> list[dict]:
+    cfg, per_step = run_config(name, args)
+    shared_steps = max(1, args.samples // per_step)
+    marks = sorted(set(np.linspace(0, shared_steps, args.points + 1)[1:].astype(int).tolist()
+                       + ([cfg.train.steps] if cfg.train.steps > shared_steps else [])))
+    if name == "v2" and cfg.train.steps > shared_steps:
+        marks += np.geomspace(shared_steps, cfg.train.steps, 4)[1:].astype(int).tolist()
+        marks = sorted(set(marks))
+    loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=1)  # compile, untimed
+    rows, seconds = [], 0.0
+    for step in marks:
+        out = loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=step)
+        seconds += out["seconds"]
+        rows.append({"model": name, "step": step, "samples": step * per_step, "train_s": seconds,
+                     **score_state(cfg, out["state"], data, graph, test)})
+        print(f"{name}: {rows[-1]['samples']} samples, {seconds:.0f} s, mAP_ins {rows[-1]['mAP_ins']:.3f}", flush=True)
+    return rows
+
+
+def figure(rows: list[dict], out: Path, shared: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for name, colour in (("v2", "tab:blue"), ("v1", "tab:red")):
+        r = [x for x in rows if x["model"] == name]
+        mean = [np.mean([x["mAP_ins"], x["mAP_cls"], x["mAP_task"]]) for x in r]
+        label = {"v2": "GCNGrasp-v2 + affordance", "v1": "GCNGrasp-v1"}[name]
+        axes[0].plot([x["samples"] for x in r], mean, "o-", color=colour, label=label)
+        axes[1].plot([x["train_s"] for x in r], mean, "o-", color=colour, label=label)
+    axes[0].axvline(shared, color="grey", ls="--", lw=1, label="shared sample budget")
+    axes[0].set(xscale="log", xlabel="grasp samples seen", ylabel="test mAP (mean of ins/cls/task)")
+    axes[1].set(xscale="log", xlabel="training wall-clock (s, 2-core CPU)", ylabel="test mAP")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", default="configs/small.py")
+    p.add_argument("--data", default="data/world10")
+    p.add_argument("--split", default="i")
+    p.add_argument("--fold", type=int, default=0)
+    p.add_argument("--samples", type=int, default=12000, help="shared budget of grasp samples")
+    p.add_argument("--v2-samples", type=int, default=120000, help="v2 continues alone to this many")
+    p.add_argument("--points", type=int, default=6, help="evaluations within the shared budget")
+    p.add_argument("--out", default="results/sample_budget")
+    args = p.parse_args()
+    print(machine_line())
+    data, graph = loop.load_data(args.data)
+    test = evaluate.test_arrays(data, graph, args.split, args.fold, "complete", 2048)
+    rows = []
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("v2", "v1"):
+            rows += curve(name, args, data, graph, test, Path(tmp) / name)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples, "data": args.data,
+            "machine": machine_line(), "total_s": time.perf_counter() - t0}
+    (out / "curves.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    figure(rows, out / "curves.png", args.samples)
+    print_table(["model", "samples", "train s", "mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak"],
+                [[r["model"], r["samples"], f"{r['train_s']:.0f}", f"{r['mAP_ins'] * 100:.1f}", f"{r['mAP_cls'] * 100:.1f}",
+                  f"{r['mAP_task'] * 100:.1f}", f"{r['mAP_pair'] * 100:.1f}",
+                  "-" if not np.isfinite(r["E_peak"]) else f"{r['E_peak']:.3f}"] for r in rows])
+    print(f"wrote {out / 'curves.json'} and {out / 'curves.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""The evaluation behind Tables I / II (train/evaluate.py) against an independent computation:
+a model trained on the fake data set is scored pair by pair with `model.apply` (no chunking, no
+padding), and mAP per instance / task and the per-(class, task) table are recomputed with a NumPy
+average precision."""
+
+import json
+
+import numpy as np
+import pytest
+from test_metrics import _ap_numpy
+from test_train_fakes import FakeTaskGrasp, graph_of, tiny_config
+
+from jaxgrasp.models import ModelInput
+from train import evaluate, loop
+from train.checkpoint import load_model
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    data = FakeTaskGrasp()
+    graph = graph_of(data)
+    cfg = tiny_config(30)
+    workdir = tmp_path_factory.mktemp("evalrun")
+    loop.train(cfg, workdir, data=data, graph=graph, progress=False)
+    return data, graph, workdir
+
+
+def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
+    data, graph, workdir = trained
+    rec = evaluate.evaluate_model(workdir, data, "i", 0, "complete")
+    arrays, index = evaluate.test_arrays(data, graph, "i", 0, "complete", 2048)
+    model, variables, config, _ = load_model(workdir)
+    n = config.model.num_points
+    scores, labels, objs, tasks, classes = [], [], [], [], []
+    adjacency = graph.adjacency()
+    for p, (obj, task) in enumerate(index.pairs):
+        row = int(arrays.obj[p])
+        valid = np.asarray(arrays.grasp_mask[p])
+        batch = ModelInput(
+            points=np.asarray(arrays.clouds[row, :n])[None], point_mask=np.asarray(arrays.cloud_mask[row, :n])[None],
+            class_index=np.asarray(arrays.class_node[p : p + 1]), task_index=np.asarray(arrays.task_node[p : p + 1]),
+            grasp_poses=np.asarray(arrays.grasps[p])[valid][None], grasp_mask=np.ones((1, valid.sum()), bool),
+            adjacency=adjacency)
+        logits = np.asarray(model.apply(variables, batch, train=False).logits[0])
+        scores += logits.tolist()
+        labels += np.asarray(arrays.labels[p])[valid].tolist()
+        objs += [obj] * len(logits)
+        tasks += [task] * len(logits)
+        classes += [data.object_class[obj]] * len(logits)
+    scores, labels = np.asarray(scores), np.asarray(labels, bool)
+    objs, tasks, classes = np.asarray(objs), np.asarray(tasks), np.asarray(classes)
+
+    def grouped(groups):
+        return np.mean([_ap_numpy(labels[groups == g], scores[groups == g]) for g in np.unique(groups)
+                        if labels[groups == g].any()])
+
+    assert rec["mAP_ins"] == pytest.approx(grouped(objs), abs=1e-5)
+    assert rec["mAP_task"] == pytest.approx(grouped(tasks), abs=1e-5)
+    keys = np.char.add(np.char.add(classes.astype(str), "/"), tasks.astype(str))
+    assert set(rec["pairs"]) == {k for k in np.unique(keys) if labels[keys == k].any()}
+    for k, row in rec["pairs"].items():
+        assert row["AP"] == pytest.approx(_ap_numpy(labels[keys == k], scores[keys == k]), abs=1e-5)
+        assert row["base"] == pytest.approx(labels[keys == k].mean())
+    assert rec["mAP_pair"] == pytest.approx(np.mean([v["AP"] for v in rec["pairs"].values()]))
+
+
+def test_random_baseline_and_uniform_field_reference(trained):
+    data, graph, _ = trained
+    rec = evaluate.evaluate_random(data, graph, "i", 0, "complete", seed=3)
+    arrays, index = evaluate.test_arrays(data, graph, "i", 0, "complete", 2048)
+    # The uniform field's centroid is the cloud mean; E_peak from its definition, in NumPy.
+    errs = []
+    for p in range(arrays.num_pairs):
+        if not bool(arrays.has_rep[p]):
+            continue
+        row = int(arrays.obj[p])
+        pts = np.asarray(arrays.clouds[row])[np.asarray(arrays.cloud_mask[row])]
+        diag = np.linalg.norm(pts.max(0) - pts.min(0))
+        errs.append(np.linalg.norm(pts.mean(0) - np.asarray(arrays.rep_point[p])) / diag)
+    assert rec["E_peak"] == pytest.approx(np.mean(errs), rel=1e-4)
+    assert 0.0 < rec["mAP_ins"] < 1.0 and rec["method"] == "Random"
+
+
+def test_tables_and_merge_keep_every_record(trained, tmp_path):
+    data, graph, workdir = trained
+    a = [evaluate.evaluate_model(workdir, data, "i", 0, "complete"),
+         evaluate.evaluate_random(data, graph, "i", 0, "complete")]
+    md = evaluate.markdown_table(a, "complete")
+    model_row = next(line for line in md.splitlines() if line.startswith(f"| {a[0]['method']}"))
+    assert f"{a[0]['mAP_ins'] * 100:.2f}" in model_row and f"{a[0]['E_peak']:.3f}" in model_row
+    pairs = evaluate.pair_markdown(a)
+    for k, v in a[0]["pairs"].items():
+        assert f"| {k}" in pairs and f"{v['AP'] * 100:.2f}" in pairs
+    (tmp_path / "r1.json").write_text(json.dumps(a[:1]))
+    (tmp_path / "r2.json").write_text(json.dumps(a[1:]))
+    records, merged = evaluate.merge_results([str(tmp_path / "r1.json"), str(tmp_path / "r2.json")])
+    assert len(records) == 2 and "Random" in merged and a[0]["method"] in merged
