@@ -80,13 +80,20 @@ def check_finite(name: str, x: jax.Array, mask: jax.Array | None = None) -> None
         raise ValueError(f"{name}: contains NaN or inf (first at index {first})")
 
 
-def check_mask(name: str, mask, n: int, min_valid: int = 1, what: str = "point") -> jax.Array:
+def check_mask(name: str, mask, n: int, min_valid: int = 1, what: str = "point",
+               points_name: str = "points") -> jax.Array:
     """Returns a bool mask of shape [n] (all True when `mask` is None) and checks its count.
 
+    Without a mask the count is the static `n`, so that check runs under `jit` too and names
+    `points_name` (the array the mask would cover).
+
     Raises:
-      ValueError: wrong shape/dtype, or (when concrete) fewer than `min_valid` True entries.
+      ValueError: wrong shape/dtype, or fewer than `min_valid` valid entries (with a mask: only
+        when it is concrete).
     """
     if mask is None:
+        if n < min_valid:
+            raise ValueError(f"{points_name}: holds {n} {what}(s); need at least {min_valid}")
         return jnp.ones((n,), bool)
     mask = check_array(name, mask, (n,), kind="bool")
     if is_concrete(mask):

@@ -16,6 +16,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+__all__ = [
+    "NODE_TYPES",
+    "ROOT",
+    "KnowledgeGraph",
+    "from_edges",
+    "from_networkx",
+    "normalized_adjacency",
+]
+
 ROOT = "entity.n.01"
 NODE_TYPES = ("class", "hypernym", "task", "root")
 _SYNSET = re.compile(r".+\.[nvasr]\.\d+$")

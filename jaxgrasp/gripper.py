@@ -35,6 +35,16 @@ MAX_OPENING = 0.08
 #: midpoint [0.03,0,0], i.e. the origin.
 CENTRE = np.zeros(3, np.float32)
 
+__all__ = [
+    "CENTRE",
+    "CONTROL_POINTS",
+    "MAX_OPENING",
+    "control_points",
+    "grasp_centres",
+    "transform_points",
+    "v1_control_points",
+]
+
 
 def _check_poses(poses) -> jax.Array:
     poses = jnp.asarray(poses)

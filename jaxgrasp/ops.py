@@ -4,76 +4,35 @@ Every op works on one cloud (no batch axis) and is pure, so `jax.vmap` batches i
 are marked by a bool `mask` (True = real point): they are never sampled, never returned as a
 neighbour and never counted.
 
-Distances are computed from coordinate differences, never as `|a|^2 + |b|^2 - 2 a.b`, which
-cancels badly in float32 when the points are far from the origin; XLA fuses the difference into
-the reduction so the `[P, Q, 3]` intermediate is not materialised.
-
-The public functions validate shapes (at trace time) and values (on concrete arrays only, see
-`jaxgrasp._checks`); the `_`-prefixed kernels skip validation and are what modules call inside
-their own jitted code.
+These public functions validate shapes (at trace time) and values (on concrete arrays only, see
+`jaxgrasp._checks`) and call the unchecked kernels of `jaxgrasp._point_kernels`, which jaxgrasp's
+own modules call directly inside their jitted code.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from jaxgrasp import _checks
+from jaxgrasp import _point_kernels as _k
+from jaxgrasp._point_kernels import batched_gather, gather_points, sq_distances
 
-_FAR = jnp.inf
+__all__ = [
+    "ball_query", "batched_gather", "farthest_point_sampling", "gather_points", "knn",
+    "sq_distances", "three_nn_interpolate",
+]
 
-
-def sq_distances(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Squared Euclidean distances.
-
-    Args:
-      a: [P, 3] float32.
-      b: [Q, 3] float32.
-
-    Returns:
-      [P, Q] float32, `out[p, q] = ||a_p - b_q||^2`.
-    """
-    # One coordinate at a time: XLA:CPU vectorises this about 5x better than a reduction over a
-    # trailing axis of size 3.
-    return sum(jnp.square(a[:, None, i] - b[None, :, i]) for i in range(3))
-
-
-def gather_points(values: jax.Array, idx: jax.Array) -> jax.Array:
-    """`values[idx]` along the first axis: values [N, ...], idx [...] int -> [..., ...]."""
-    return jnp.take(values, idx, axis=0)
-
-
-def batched_gather(values: jax.Array, idx: jax.Array) -> jax.Array:
-    """Per-batch gather: values [Bt, N, ...], idx [Bt, ...] -> [Bt, ..., ...]."""
-    return jax.vmap(gather_points)(values, idx)
-
-
-def _all_valid(n: int) -> jax.Array:
-    return jnp.ones((n,), bool)
+# The kernels under their former private names, for callers outside the base layer (models/,
+# planner/, benchmarks/) until they import `jaxgrasp._point_kernels` themselves.
+_farthest_point_sampling = _k.farthest_point_sampling
+_ball_query = _k.ball_query
+_knn = _k.knn
+_three_nn_interpolate = _k.three_nn_interpolate
 
 
 # ---------------------------------------------------------------------------------------------
 # Farthest point sampling
-
-
-def _farthest_point_sampling(points: jax.Array, n: int, mask: jax.Array) -> jax.Array:
-    """Unchecked FPS kernel: points [N,3], mask [N] -> int32 [n]."""
-    first = jnp.argmax(mask).astype(jnp.int32)  # first valid point
-    # Padded points hold -1 so they never win the argmax; real points start at +inf.
-    min_sq = jnp.where(mask, _FAR, -1.0)
-
-    def step(i, state):
-        chosen, min_sq, last = state
-        d = jnp.sum(jnp.square(points - points[last]), axis=-1)
-        min_sq = jnp.where(mask, jnp.minimum(min_sq, d), -1.0)
-        nxt = jnp.argmax(min_sq).astype(jnp.int32)  # ties: lowest index
-        return chosen.at[i].set(nxt), min_sq, nxt
-
-    chosen = jnp.zeros((n,), jnp.int32).at[0].set(first)
-    chosen, _, _ = lax.fori_loop(1, n, step, (chosen, min_sq, first))
-    return chosen
-
 
 def farthest_point_sampling(points, n: int, mask=None) -> jax.Array:
     """Farthest point sampling (SPEC 2).
@@ -87,37 +46,23 @@ def farthest_point_sampling(points, n: int, mask=None) -> jax.Array:
       mask: optional [N] bool, True = real point.
 
     Returns:
-      int32 [n] indices into `points`. Under `jit`, if `n` exceeds the number of valid points the
-      extra slots repeat already chosen points (eager calls raise instead).
+      int32 [n] indices into `points`. Under `jit`, if `n` exceeds the number of points the mask
+      marks valid, the extra slots repeat already chosen points (eager calls raise instead).
 
     Raises:
-      ValueError: bad shapes, NaN/inf points, all-masked cloud, or `n` > valid points (eager).
+      ValueError: bad shapes, NaN/inf points, an empty or all-masked cloud, or `n` > N (always)
+        or > the valid points of a concrete mask.
     """
     points = _checks.check_points("points", points)
     count = points.shape[0]
     n = _checks.check_positive_int("n", n)
     mask = _checks.check_mask("mask", mask, count, min_valid=n)
     _checks.check_finite("points", points, mask)
-    return _farthest_point_sampling(points, n, mask)
+    return _k.farthest_point_sampling(points, n, mask)
 
 
 # ---------------------------------------------------------------------------------------------
 # Ball query
-
-
-def _ball_query(points, centers, radius, k: int, mask) -> jax.Array:
-    """Unchecked ball query kernel: points [N,3], centers [S,3], mask [N] -> int32 [S,k]."""
-    count = points.shape[0]
-    sq = sq_distances(centers, points)  # [S, N]
-    hit = (sq < jnp.square(radius)) & mask[None, :]
-    # The j-th hit in index order is where the running hit count first reaches j + 1: a binary
-    # search per slot (log N steps), much cheaper on CPU than a top-k over N, and exact.
-    running = jnp.cumsum(hit, axis=1, dtype=jnp.int32)
-    slots = jnp.arange(1, k + 1, dtype=jnp.int32)
-    first_k = jax.vmap(lambda r: jnp.searchsorted(r, slots, side="left"))(running)  # count = miss
-    nearest = jnp.argmin(jnp.where(mask[None, :], sq, _FAR), axis=1).astype(jnp.int32)
-    first = jnp.where(first_k[:, 0] < count, first_k[:, 0], nearest)
-    return jnp.where(first_k < count, first_k, first[:, None]).astype(jnp.int32)
 
 
 def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
@@ -146,23 +91,11 @@ def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
     radius = _checks.check_array("radius", radius, (), kind="float")
     if _checks.is_concrete(radius) and not float(radius) > 0:
         raise ValueError(f"radius: expected a positive finite value, got {float(radius)}")
-    return _ball_query(points, centers, radius, k, mask)
+    return _k.ball_query(points, centers, radius, k, mask)
 
 
 # ---------------------------------------------------------------------------------------------
 # k nearest neighbours and three-NN interpolation
-
-
-def _knn(query, points, k: int, mask):
-    """Unchecked kNN kernel: query [Q,3], points [N,3], mask [N] -> ([Q,k], int32 [Q,k])."""
-    sq = jnp.where(mask[None, :], sq_distances(query, points), _FAR)
-    # The barrier keeps XLA:CPU on its fast top-k: any use of the indices fused after it makes
-    # XLA fall back to a full sort of every row (about 30x slower at 6144 x 1024, k = 16).
-    neg_sq, idx = lax.optimization_barrier(lax.top_k(-sq, k))  # ties: lower index first
-    sq = -neg_sq
-    # Slots beyond the valid count keep sq = inf; point them at the nearest valid point rather
-    # than at padding so a caller's gather never reads a padded row.
-    return sq, jnp.where(jnp.isinf(sq), idx[:, :1], idx).astype(jnp.int32)
 
 
 def knn(query, points, k: int, mask=None):
@@ -184,23 +117,7 @@ def knn(query, points, k: int, mask=None):
     mask = _checks.check_mask("mask", mask, points.shape[0], min_valid=k)
     _checks.check_finite("points", points, mask)
     _checks.check_finite("query", query)
-    return _knn(query, points, k, mask)
-
-
-def _three_nn_weights(query, points, mask):
-    """Indices [Q,3] and inverse-distance weights [Q,3] (sum 1) of the 3 nearest valid points."""
-    sq, idx = _knn(query, points, min(3, points.shape[0]), mask)
-    # The floor keeps the gradient of sqrt finite for a query sitting on a source point; it is far
-    # below float32 resolution of any real distance. inf (missing neighbour) gives weight 0.
-    dist = jnp.sqrt(jnp.maximum(sq, 1e-20))
-    inv = 1.0 / (dist + 1e-8)
-    return idx, inv / jnp.sum(inv, axis=-1, keepdims=True)
-
-
-def _three_nn_interpolate(query, points, values, mask):
-    """Unchecked kernel: query [Q,3], points [N,3], values [N,C], mask [N] -> [Q,C]."""
-    idx, weights = _three_nn_weights(query, points, mask)
-    return jnp.einsum("qk,qkc->qc", weights, gather_points(values, idx))
+    return _k.knn(query, points, k, mask)
 
 
 def three_nn_interpolate(query, points, values, mask=None) -> jax.Array:
@@ -227,5 +144,5 @@ def three_nn_interpolate(query, points, values, mask=None) -> jax.Array:
     _checks.check_finite("points", points, mask)
     _checks.check_finite("values", values, mask)
     _checks.check_finite("query", query)
-    out = _three_nn_interpolate(query, points, values[:, None] if vector else values, mask)
+    out = _k.three_nn_interpolate(query, points, values[:, None] if vector else values, mask)
     return out[:, 0] if vector else out

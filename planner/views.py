@@ -5,23 +5,14 @@ Positions are in the object frame (origin at the centroid c, z up); add c for an
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from jaxgrasp import _checks, ops
-from jaxgrasp.world.camera import TOP_DOWN_TOLERANCE
-
-
-def _fibonacci_sphere(n: int) -> np.ndarray:
-    """[n, 3] nearly uniform unit vectors (golden-angle spiral, z from +1 to -1)."""
-    i = np.arange(n, dtype=np.float64) + 0.5
-    z = 1.0 - 2.0 * i / n
-    rho = np.sqrt(1.0 - z * z)
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * i
-    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+from jaxgrasp import _checks
+from jaxgrasp.geometry import band_directions
+from jaxgrasp.geometry import look_at_rotation as _look_at
+from jaxgrasp.geometry import safe_normalize as _safe_normalize
+from jaxgrasp.world.camera import Intrinsics
 
 
 def candidate_views(n: int, radius: float, min_elevation: float, max_elevation: float,
@@ -45,39 +36,9 @@ def candidate_views(n: int, radius: float, min_elevation: float, max_elevation: 
       ValueError: n < 1, bad band, or a band too thin to hold n dense points.
     """
     n = _checks.check_positive_int("n", n)
-    if not -math.pi / 2 <= min_elevation <= max_elevation <= math.pi / 2:
-        raise ValueError(f"elevation band: need -pi/2 <= min <= max <= pi/2, got "
-                         f"[{min_elevation}, {max_elevation}]")
     if not radius > 0:
         raise ValueError(f"radius: expected > 0, got {radius}")
-    dense = _fibonacci_sphere(density * n)
-    elevation = np.arcsin(np.clip(dense[:, 2], -1.0, 1.0))
-    band = dense[(elevation >= min_elevation) & (elevation <= max_elevation)]
-    if len(band) < n:
-        raise ValueError(f"elevation band [{min_elevation}, {max_elevation}] holds only "
-                         f"{len(band)} of {len(dense)} dense points; need {n} (raise density)")
-    band = jnp.asarray(band, jnp.float32)
-    idx = ops._farthest_point_sampling(band, n, jnp.ones((len(band),), bool))
-    return radius * band[idx]
-
-
-def _safe_normalize(x: jax.Array, axis: int = -1) -> jax.Array:
-    """x / ||x|| with 0 for a zero vector (and a finite gradient there)."""
-    sq = jnp.sum(jnp.square(x), axis=axis, keepdims=True)
-    safe = jnp.where(sq > 0, sq, 1.0)
-    return jnp.where(sq > 0, x / jnp.sqrt(safe), 0.0)
-
-
-def _look_at(position: jax.Array, target: jax.Array) -> jax.Array:
-    v = _safe_normalize(target - position)
-    rx = jnp.cross(v, jnp.array([0.0, 0.0, 1.0], v.dtype))
-    # Top-down: v x z vanishes; use world x projected orthogonal to v instead.
-    ex = jnp.array([1.0, 0.0, 0.0], v.dtype)
-    fallback = ex - jnp.dot(ex, v) * v
-    rx = jnp.where(jnp.linalg.norm(rx) < TOP_DOWN_TOLERANCE, fallback, rx)
-    rx = _safe_normalize(rx)
-    ry = _safe_normalize(jnp.cross(v, rx))
-    return jnp.stack([rx, ry, v], axis=1)
+    return radius * band_directions(n, min_elevation, max_elevation, density * n)
 
 
 def look_at(position, target) -> jax.Array:
@@ -99,16 +60,16 @@ def look_at(position, target) -> jax.Array:
     return _look_at(position, target)
 
 
-def in_field_of_view(rotation, position, points, mask=None, width: int = 640, height: int = 480,
-                     fx: float = 540.0, fy: float = 540.0) -> jax.Array:
-    """Which points project inside the image of a pinhole camera (principal point at the centre).
+def in_field_of_view(rotation, position, points, mask=None,
+                     intrinsics: Intrinsics = Intrinsics()) -> jax.Array:
+    """Which points project inside the image of `intrinsics` (`world.camera.project`'s rule).
 
     Args:
       rotation: [3, 3] world <- camera rotation (columns camera x, y, z).
       position: [3] camera centre.
       points: [N, 3] world points.
       mask: optional [N] bool.
-      width, height, fx, fy: intrinsics in pixels.
+      intrinsics: the pinhole camera (principal point cx, cy; integer pixels are pixel centres).
 
     Returns:
       [N] bool: in front of the camera and inside the image (False for masked points).
@@ -116,7 +77,8 @@ def in_field_of_view(rotation, position, points, mask=None, width: int = 640, he
     cam = (points - position) @ rotation
     z = cam[:, 2]
     safe = jnp.where(z > 0, z, 1.0)
-    u = fx * cam[:, 0] / safe + 0.5 * width
-    v = fy * cam[:, 1] / safe + 0.5 * height
-    inside = (z > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    u = intrinsics.fx * cam[:, 0] / safe + intrinsics.cx
+    v = intrinsics.fy * cam[:, 1] / safe + intrinsics.cy
+    inside = ((z > 0) & (u >= -0.5) & (u < intrinsics.width - 0.5)
+              & (v >= -0.5) & (v < intrinsics.height - 0.5))
     return inside if mask is None else inside & mask

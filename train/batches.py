@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import gripper
+from jaxgrasp.data.clouds import subsample_and_pad
 from train.augment import AugmentConfig, augment
 from train.losses import representative_point
 
@@ -142,7 +143,7 @@ def build_pairs(
     cloud_mask = np.zeros((len(objects), cloud_points), bool)
     for i, o in enumerate(objects):
         src = clouds[o] if clouds is not None else data.cloud(o)
-        cloud_arr[i], cloud_mask[i] = subsample_cloud(src, cloud_points, seed + i)
+        cloud_arr[i], cloud_mask[i] = subsample_and_pad(src[:, :3], cloud_points, seed + i)
 
     n = len(pairs)
     grasps = np.tile(np.eye(4, dtype=np.float32), (n, g, 1, 1))

@@ -7,7 +7,7 @@ import importlib
 
 _EXPORTS = {
     "GraspLine": "taskgrasp", "TaskGraspData": "taskgrasp", "load_taskgrasp": "taskgrasp",
-    "make_dataset": "writer", "object_mesh": "writer",
+    "make_dataset": "writer", "object_mesh": "writer", "subsample_and_pad": "clouds",
 }
 __all__ = list(_EXPORTS)
 

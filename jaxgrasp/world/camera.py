@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 
-#: SPEC 7.2's "||rx|| ~ 0" (top-down view): below this, x is world x projected orthogonal to the
-#: view direction. `planner.look_at` (the JAX twin used inside the jitted planner) uses it too.
-TOP_DOWN_TOLERANCE = 1e-3
+from jaxgrasp import geometry
+
+_look_at_rotation = jax.jit(geometry.look_at_rotation)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,21 +52,13 @@ def check_pose(pose, name: str = "pose") -> np.ndarray:
     return pose
 
 
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-to-world pose [4, 4] at `eye` looking at `target` with the image 'up' toward `up`.
-
-    Matches SPEC section 7: z = v = (target - eye) / |.|, x = v x up (normalised), y = z x x. A view
-    along `up` (top-down) uses x = [1, 0, 0] projected orthogonal to v.
-    """
-    eye, target, up = (np.asarray(a, np.float64) for a in (eye, target, up))
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < TOP_DOWN_TOLERANCE:
-        x = np.array([1.0, 0.0, 0.0]) - z[0] * z
-    x /= np.linalg.norm(x)
+def look_at(eye, target) -> np.ndarray:
+    """Camera-to-world pose [4, 4] float64 at `eye` [3] looking at `target` [3], image 'up' toward
+    world +z: SPEC 7.2's rule, `jaxgrasp.geometry.look_at_rotation` (the planner's too)."""
+    eye, target = (np.asarray(a, np.float32).reshape(3) for a in (eye, target))
     pose = np.eye(4)
-    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, np.cross(z, x), z, eye
+    pose[:3, :3] = np.asarray(_look_at_rotation(eye, target))
+    pose[:3, 3] = eye
     return pose
 
 

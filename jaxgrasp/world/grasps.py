@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jaxgrasp import gripper
+from jaxgrasp import _point_kernels, gripper
 from jaxgrasp.world import render
 from jaxgrasp.world.shapes import PartMesh
 
@@ -30,6 +31,8 @@ FINGER_THICKNESS = 0.01
 FINGER_CLEARANCE = 0.002
 #: Label of a grasp whose contacts/centre straddle allowed and other parts (TaskGrasp "unclear").
 UNCLEAR = 0
+
+_fps = jax.jit(_point_kernels.farthest_point_sampling, static_argnums=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,14 +169,13 @@ def poses_from_contacts(contacts: np.ndarray, rng: np.random.Generator, angles: 
 
 
 def spread(points: np.ndarray, count: int, start: int = 0) -> np.ndarray:
-    """Farthest point sampling of `count` indices of points [P, 3], starting at `start`."""
-    chosen = [start]
-    dist = np.linalg.norm(points - points[start], axis=-1)
-    for _ in range(count - 1):
-        nxt = int(np.argmax(dist))
-        chosen.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=-1))
-    return np.array(chosen)
+    """Farthest point sampling (`jaxgrasp.ops`' kernel) of `count` indices of points [P, 3],
+    starting at `start`; int [count]."""
+    n = len(points)
+    # Padding to a power of two bounds the compiles to a handful over varying P.
+    size = 1 << (n - 1).bit_length()
+    padded = np.pad(np.asarray(points, np.float32), ((0, size - n), (0, 0)))
+    return np.asarray(_fps(padded, count, np.arange(size) < n, start)).astype(np.int64)
 
 
 def _finish(obj, contacts, poses, pair, valid, count, rng, parts_from_mesh=True) -> GraspSet:

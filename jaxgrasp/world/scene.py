@@ -22,8 +22,8 @@ import dataclasses
 import numpy as np
 import trimesh
 
+from jaxgrasp import geometry
 from jaxgrasp.world import camera, catalog, render, shapes
-from jaxgrasp.world.grasps import spread
 from jaxgrasp.world.render import TABLE
 
 
@@ -105,27 +105,23 @@ def _footprint(obj: shapes.PartMesh) -> float:
     return float(np.linalg.norm(v[:, :2] - v[:, :2].mean(0), axis=1).max())
 
 
-def candidate_eyes(centre, count: int, radius: float = 0.6, elevation=(15.0, 75.0),
+def candidate_eyes(centre, count: int, radius: float = 0.6, elevation_deg=(15.0, 75.0),
                    dense: int = 4000) -> np.ndarray:
-    """`count` camera positions spread evenly over a spherical band around `centre`.
+    """[count, 3] camera positions spread evenly over a spherical band around `centre`.
 
-    Deterministic: farthest point sampling over a dense Fibonacci sphere restricted to the
-    elevation band (degrees above the table plane), as SPEC section 7 describes.
+    `jaxgrasp.geometry.band_directions` (SPEC section 7, the planner's sampler) over `dense`
+    spiral points, the band given in degrees above the table plane. Deterministic.
     """
-    i = np.arange(dense) + 0.5
-    z = 1 - 2 * i / dense
-    phi = np.pi * (1 + 5 ** 0.5) * i
-    pts = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], -1)
-    elev = np.degrees(np.arcsin(pts[:, 2]))
-    pts = pts[(elev >= elevation[0]) & (elev <= elevation[1])]
-    return np.asarray(centre) + radius * pts[spread(pts, count)]
+    lo, hi = (np.radians(e) for e in elevation_deg)
+    return np.asarray(centre) + radius * np.asarray(geometry.band_directions(count, lo, hi, dense),
+                                                    np.float64)
 
 
 def candidate_poses(scene: Scene, count: int = 32, radius: float = 0.6,
-                    elevation=(15.0, 75.0)) -> np.ndarray:
+                    elevation_deg=(15.0, 75.0)) -> np.ndarray:
     """[count, 4, 4] look-at poses toward the target from `candidate_eyes`."""
     c = scene.centre
-    return np.stack([camera.look_at(e, c) for e in candidate_eyes(c, count, radius, elevation)])
+    return np.stack([camera.look_at(e, c) for e in candidate_eyes(c, count, radius, elevation_deg)])
 
 
 @dataclasses.dataclass(frozen=True)
