@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import planner
@@ -103,24 +103,11 @@ def test_look_at_top_down_and_level():
     np.testing.assert_allclose(r[:, 1], [0, 0, -1], atol=1e-6)     # image down = world down
 
 
-def test_look_at_matches_the_world_cameras():
-    # The planner's traced look-at and the renderer's float64 one implement the same SPEC 7.2
-    # rule; the demo renders planner poses, so they must agree (top-down fallback included).
-    from jaxgrasp.world import camera
-
-    eyes = np.concatenate([np.random.default_rng(3).normal(size=(20, 3)), [[0, 0, 0.7], [0, 0, -0.4]]])
-    target = np.array([0.05, -0.02, 0.1])
-    for eye in eyes:
-        world = camera.look_at(eye, target)[:3, :3]
-        np.testing.assert_allclose(np.asarray(planner.look_at(eye, target)), world, atol=2e-6)
-
-
 @settings(deadline=None, max_examples=30)
 @given(st.lists(st.floats(-1, 1), min_size=6, max_size=6))
 def test_look_at_is_rotation_towards_target(xs):
     p, target = np.array(xs[:3], np.float32), np.array(xs[3:], np.float32)
-    if np.linalg.norm(p - target) < 1e-2:
-        return
+    assume(np.linalg.norm(p - target) >= 1e-2)
     r = np.asarray(planner.views._look_at(jnp.asarray(p), jnp.asarray(target)))
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-5)
     assert abs(np.linalg.det(r) - 1) < 1e-5

@@ -49,10 +49,11 @@ def test_look_at_is_opencv():
     for eye in ([0.5, 0.2, 0.4], [0.0, 0.0, 0.6]):
         pose = camera.look_at(eye, [0, 0, 0])
         r = pose[:3, :3]
-        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        # float32 rotation (one JAX implementation, jaxgrasp.geometry, shared with the planner)
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)
         assert np.isclose(np.linalg.det(r), 1.0)
-        np.testing.assert_allclose(r[:, 2], -np.asarray(eye) / np.linalg.norm(eye), atol=1e-12)
-        assert r[2, 1] <= 1e-12  # camera y (down) never points up
+        np.testing.assert_allclose(r[:, 2], -np.asarray(eye) / np.linalg.norm(eye), atol=1e-6)
+        assert r[2, 1] <= 1e-7  # camera y (down) never points up
 
 
 @pytest.mark.parametrize("use_embree", EMBREE)
