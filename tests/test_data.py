@@ -1,6 +1,7 @@
 """TaskGrasp reader and the synthetic-world writer."""
 
 import argparse
+import itertools
 import os
 import pickle
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp.data import commands, load_taskgrasp, make_dataset, object_mesh, writer
-from jaxgrasp.world import camera, catalog, grasps
+from jaxgrasp.world import camera, catalog
 
 TINY = camera.Intrinsics().scaled(0.25)
 NAME2WN = {"039_brush": "scrub_brush.n.01", "007_mug": "mug.n.04"}
@@ -253,10 +254,32 @@ def test_make_dataset_command_parses():
     assert (args.out, args.instances_per_class, args.seed, args.func) == ("x", 2, 5, commands.run)
 
 
-def test_grasp_labels_written_match_sampler(tiny):
+def test_grasp_labels_written_match_the_part_table(tiny):
+    # Independent of the sampler: a grasp touches one set S of parts (both contacts, the centre);
+    # its label for a task must be 1 when S lies within the task's allowed parts, -1 when S misses
+    # them and 0 otherwise. So across the tasks of one grasp some S must explain every written
+    # label, and S must hold the part nearest to the grasp centre on the rebuilt mesh.
     root, _ = tiny
     d = load_taskgrasp(root)
-    counts = {y: sum(ln.label == y for ln in d.lines) for y in (1, 0, -1)}
-    assert counts[1] > 0 and counts[-1] > 0
-    assert counts[0] < 0.2 * len(d.lines)  # "unclear" stays a small share
-    assert grasps.UNCLEAR == 0
+    labels = {}
+    for ln in d.lines:
+        labels.setdefault((ln.obj, ln.grasp_id), {})[ln.task] = ln.label
+    assert {y for per in labels.values() for y in per.values()} >= {1, -1}
+    for obj in d.objects[::3]:
+        name = obj.split("_", 1)[1]
+        parts = catalog.get_class(name).parts
+        mesh = object_mesh(root, obj)
+        poses = np.stack([d.grasp_pose(obj, g) for g in range(25)]).astype(np.float64)
+        centre_part = mesh.nearest_part(poses[:, :3, 3] + d.cloud_mean(obj))
+        for g in range(25):
+            per = labels.get((obj, g), {})
+            explaining = [set(touched) for size in (1, 2, 3)
+                          for touched in itertools.combinations(range(len(parts)), size)
+                          if all(_table_label(name, parts, touched, t) == y for t, y in per.items())]
+            assert any(int(centre_part[g]) in t for t in explaining), (obj, g, per)
+
+
+def _table_label(name, parts, touched, task):
+    allowed = {parts.index(p) for p in catalog.allowed_parts(name, task)}
+    inside = sum(t in allowed for t in touched)
+    return 1 if inside == len(touched) else (-1 if inside == 0 else 0)

@@ -147,13 +147,46 @@ def test_graph_conv_matches_kipf_welling():
     np.testing.assert_allclose(np.asarray(out), d @ a @ d @ x @ w + b, rtol=1e-5, atol=1e-5)
 
 
-def test_gcn_stack_shapes_and_dropout():
-    x = jnp.ones((3, 5, 4))
-    adj = graph.normalized_adjacency(jnp.zeros((5, 5)))
+def test_gcn_stack_train_mode_and_dropout_match_numpy():
+    # Train mode by hand: graph conv, batch-statistics BatchNorm, ReLU, then dropout, whose output
+    # must be 0 or relu / keep entrywise, drop about half, differ between keys and feed the next
+    # layer.
+    rng = np.random.default_rng(12)
+    x = rng.normal(size=(3, 5, 4)).astype(np.float32)
+    adj = np.zeros((5, 5), np.float32)
+    for a, b in ((0, 1), (1, 2), (3, 4)):
+        adj[a, b] = adj[b, a] = 1
+    a_hat = np.asarray(graph.normalized_adjacency(jnp.asarray(adj)), np.float64)
     gcn = modules.GCN((8, 8, 2), dropout=0.5)
-    variables = gcn.init(jax.random.key(0), x, adj)
-    out, _ = gcn.apply(variables, x, adj, None, True, rngs={"dropout": jax.random.key(1)}, mutable=["batch_stats"])
-    assert out.shape == (3, 5, 2) and np.isfinite(np.asarray(out)).all()
+    variables = gcn.init(jax.random.key(0), x, a_hat)
+    params = jax.tree.map(np.asarray, variables["params"])
+
+    def run(key):
+        out, state = gcn.apply(variables, x, a_hat, None, True, rngs={"dropout": key},
+                               mutable=["batch_stats", "intermediates"], capture_intermediates=True)
+        drops = [np.asarray(state["intermediates"][f"Dropout_{i}"]["__call__"][0]) for i in (0, 1)]
+        return np.asarray(out), drops
+
+    def conv(h, i):
+        p = params[f"GraphConv_{i}"]
+        return a_hat @ h @ p["Dense_0"]["kernel"] + p["bias"]
+
+    out, drops = run(jax.random.key(1))
+    h, dropped_share = x.astype(np.float64), []
+    for i in (0, 1):
+        h = conv(h, i)
+        bn = params[f"BatchNorm_{i}"]
+        mean, var = h.mean((0, 1)), h.var((0, 1))
+        relu = np.maximum((h - mean) / np.sqrt(var + EPS) * bn["scale"] + bn["bias"], 0.0)
+        kept = np.isclose(drops[i], 2.0 * relu, rtol=1e-4, atol=1e-5)
+        dropped = np.isclose(drops[i], 0.0, atol=1e-7)
+        assert (kept | dropped).all()
+        dropped_share.append(dropped[relu > 1e-3].mean())
+        h = drops[i].astype(np.float64)
+    np.testing.assert_allclose(out, conv(h, 2), rtol=1e-4, atol=1e-5)
+    assert all(0.25 < share < 0.75 for share in dropped_share)   # 120 Bernoulli(0.5) draws each
+    _, other = run(jax.random.key(2))
+    assert not np.array_equal(drops[0] == 0, other[0] == 0)
     assert set(variables["params"]) == {"GraphConv_0", "GraphConv_1", "GraphConv_2", "BatchNorm_0", "BatchNorm_1"}
 
 

@@ -12,25 +12,38 @@ Quirks handled:
 - clouds are centred on their mean; `grasps/<gid>/grasp.npy` is already in that frame, while
   `fused_grasps_clean.npy` is in the original frame (its translation has the mean subtracted).
 A missing or malformed file or line raises a ValueError naming the file (and line number); a split
-that is empty or names an object without a scan is an error, never silently dropped.
+that is empty or names an object without a scan is an error, never silently dropped. So are text
+that is not UTF-8, a truncated or non-numeric `.npy`, NaN/inf in a cloud or pose, a grasp rotation
+that is not orthonormal, an object id that is not a plain folder name (`../x`), a task name holding
+':' and two task1 lines that label one pair differently.
+
+The pickles are read by `safe_pickle.load`, which refuses any global outside builtin containers,
+networkx graphs and NumPy arrays: a data set cannot run code on the machine that loads it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import pickle
 import warnings
 from typing import NamedTuple
 
 import numpy as np
+
+from jaxgrasp.data import safe_pickle
 
 TASK1_LABELS = ("True", "Weak True", "False", "Weak False")
 STAGE2_LABELS = ("True", "Weak True")
 GRASP_LABELS = (1, 0, -1, -2)
 SYNTHETIC_GRASPS = 25
 SPLIT_MODES = ("i", "o", "t")
-SPLIT_NAMES = ("train", "val", "test")
+#: What each split mode holds out (the paper's names).
+SPLIT_MODE_NAMES = {"i": "Object Instance Generalization", "o": "Object Class Generalization",
+                    "t": "Task Generalization"}
+#: The parts of one fold, `splits_final/<mode>/<fold>/<part>_split.txt`.
+SPLIT_PARTS = ("train", "val", "test")
+#: Tolerance on `R^T R = I` for a grasp rotation (poses are stored as float32).
+ORTHONORMAL_TOL = 1e-3
 
 
 class GraspLine(NamedTuple):
@@ -62,7 +75,17 @@ def parse_task2_line(line: str, source: str = "?") -> GraspLine:
     if not obj or not task.strip() or label not in GRASP_LABELS or gid < 0:
         raise ValueError(f"{source}: malformed grasp line {text!r} (label must be one of "
                          f"{GRASP_LABELS}, grasp id >= 0, non-empty object and task)")
+    _check_names(obj, task, text, source)
     return GraspLine(obj, gid, task, label, label == 1, False, source)
+
+
+def _check_names(obj: str, task: str, text: str, source: str) -> None:
+    # Object ids become folder names under scans/: a separator or '..' would read outside the
+    # data root. A ':' in a task is a mis-split label ('pour:1').
+    if "/" in obj or "\\" in obj or "\0" in obj or obj in (".", ".."):
+        raise ValueError(f"{source}: object id {obj!r} in {text!r} is not a plain folder name")
+    if ":" in task:
+        raise ValueError(f"{source}: task {task!r} in {text!r} contains ':'")
 
 
 def parse_task1_line(line: str, source: str = "?"):
@@ -72,16 +95,25 @@ def parse_task1_line(line: str, source: str = "?"):
     if len(parts) == 2 and "-" in parts[1]:
         task, label = parts[1].rsplit("-", 1)
         if parts[0] and task.strip() and label in TASK1_LABELS:
+            _check_names(parts[0], task, text, source)
             return parts[0], task, label
     raise ValueError(f"{source}: malformed task1 line {text!r} "
                      f"(expected '{{obj}}-{{task}}-{{label}}', label in {TASK1_LABELS})")
 
 
-def _read_lines(path: str):
+def _read_lines(path: str) -> list:
+    """The lines of a UTF-8 text file, newlines kept; ValueError naming `path:line` otherwise."""
     if not os.path.isfile(path):
         raise ValueError(f"{path}: file not found")
-    with open(path) as f:
-        return f.readlines()
+    with open(path, "rb") as f:
+        raw = f.read().splitlines(keepends=True)
+    lines = []
+    for n, line in enumerate(raw, 1):
+        try:
+            lines.append(line.decode("utf-8"))
+        except UnicodeDecodeError as e:
+            raise ValueError(f"{path}:{n}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    return lines
 
 
 def _load_pickle(path: str):
@@ -89,9 +121,34 @@ def _load_pickle(path: str):
         raise ValueError(f"{path}: file not found")
     try:
         with open(path, "rb") as f:
-            return pickle.load(f)
-    except Exception as e:  # any unpickling failure is a malformed file
+            return safe_pickle.load(f)
+    except Exception as e:  # any unpickling failure, a refused global included, is a bad file
         raise ValueError(f"{path}: cannot unpickle ({type(e).__name__}: {e})") from None
+
+
+def _load_npy(path: str, kind: str) -> np.ndarray:
+    """A finite numeric array from `path` (never unpickled); ValueError naming the file."""
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:  # truncated, not .npy, or an object array
+        raise ValueError(f"{path}: cannot read {kind} ({type(e).__name__}: {e})") from None
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise ValueError(f"{path}: expected a numeric {kind}, got dtype {arr.dtype}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{path}: {kind} contains NaN or inf (first at index {first})")
+    return arr
+
+
+def _check_rigid(pose: np.ndarray, where: str) -> None:
+    r = pose[:3, :3].astype(np.float64)
+    err = float(np.abs(r.T @ r - np.eye(3)).max())
+    if err > ORTHONORMAL_TOL or np.linalg.det(r) < 0:
+        raise ValueError(f"{where}: grasp rotation is not orthonormal with det +1 "
+                         f"(max |R^T R - I| = {err:.3g})")
+    if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6):
+        raise ValueError(f"{where}: last row of the pose must be [0, 0, 0, 1], got {pose[3]}")
 
 
 @dataclasses.dataclass
@@ -157,10 +214,11 @@ class TaskGraspData:
             path = os.path.join(self.scans_dir, obj, "fused_pc_clean.npy")
             if not os.path.isfile(path):
                 raise ValueError(f"{path}: file not found (no scan for object {obj!r})")
-            pc = np.load(path)
-            if pc.ndim != 2 or pc.shape[1] < 6 or len(pc) == 0:
-                raise ValueError(f"{path}: expected an (N, 6) cloud, got shape {pc.shape}")
-            self._cache[key] = pc[:, :6].astype(np.float64)
+            pc = _load_npy(path, "cloud")
+            if pc.ndim != 2 or pc.shape[1] != 6 or len(pc) == 0:
+                raise ValueError(f"{path}: expected an (N, 6) cloud (x, y, z, r, g, b), got shape "
+                                 f"{pc.shape}")
+            self._cache[key] = pc.astype(np.float64)
         return self._cache[key]
 
     def cloud_mean(self, obj: str) -> np.ndarray:
@@ -181,15 +239,18 @@ class TaskGraspData:
         """
         path = os.path.join(self.scans_dir, obj, "grasps", str(grasp_id), "grasp.npy")
         if os.path.isfile(path):
-            pose = np.load(path)
+            pose = _load_npy(path, "pose")
             if pose.shape != (4, 4):
                 raise ValueError(f"{path}: expected a (4, 4) pose, got shape {pose.shape}")
+            _check_rigid(pose, path)
             return pose.astype(np.float32)
         fused = self._fused_grasps(obj)
         if fused is None or not 0 <= grasp_id < len(fused):
             raise ValueError(f"{path}: file not found, and fused_grasps_clean.npy of {obj!r} "
                              f"has no grasp {grasp_id}")
         pose = fused[grasp_id].astype(np.float64).copy()
+        _check_rigid(pose, f"{os.path.join(self.scans_dir, obj, 'fused_grasps_clean.npy')}"
+                           f"[{grasp_id}]")
         pose[:3, 3] -= self.cloud_mean(obj)
         return pose.astype(np.float32)
 
@@ -197,7 +258,7 @@ class TaskGraspData:
         key = ("fused", obj)
         if key not in self._cache:
             path = os.path.join(self.scans_dir, obj, "fused_grasps_clean.npy")
-            arr = np.load(path) if os.path.isfile(path) else None
+            arr = _load_npy(path, "poses") if os.path.isfile(path) else None
             if arr is not None and (arr.ndim != 3 or arr.shape[1:] != (4, 4)):
                 raise ValueError(f"{path}: expected (G, 4, 4) poses, got shape {arr.shape}")
             self._cache[key] = arr
@@ -250,7 +311,7 @@ class TaskGraspData:
             raise ValueError(f"mode: expected one of {SPLIT_MODES}, got {mode!r}")
         d = os.path.join(self.root, "taskgrasp", "splits_final", mode, str(fold))
         out = []
-        for name in SPLIT_NAMES:
+        for name in SPLIT_PARTS:
             path = os.path.join(d, f"{name}_split.txt")
             recs = []
             for n, line in enumerate(_read_lines(path), 1):
@@ -258,6 +319,9 @@ class TaskGraspData:
                 if not self.has_scan(rec.obj):
                     scan = os.path.join(self.scans_dir, rec.obj, "fused_pc_clean.npy")
                     raise ValueError(f"{path}:{n}: object {rec.obj!r} has no scan ({scan})")
+                if rec.obj not in self.name2wn:
+                    misc = os.path.join(self.root, "taskgrasp", "misc.pkl")
+                    raise ValueError(f"{path}:{n}: object {rec.obj!r} has no class in {misc}")
                 synthetic = self.task1.get((rec.obj, rec.task)) in ("False", "Weak False")
                 recs.append(rec._replace(synthetic=synthetic))
             if not recs:
@@ -287,11 +351,15 @@ def load_taskgrasp(root: str) -> TaskGraspData:
         graph, seeds = loaded[0], list(loaded[1])
 
     t1_path = os.path.join(tg, "task1_results.txt")
-    task1, tasks = {}, []
+    task1, tasks, first_line = {}, [], {}
     for n, line in enumerate(_read_lines(t1_path), 1):
         if not line.strip():
             raise ValueError(f"{t1_path}:{n}: blank line")
         obj, task, label = parse_task1_line(line, f"{t1_path}:{n}")
+        if task1.get((obj, task), label) != label:
+            raise ValueError(f"{t1_path}:{n}: ({obj!r}, {task!r}) labelled {label!r}, but "
+                             f"{task1[(obj, task)]!r} on line {first_line[(obj, task)]}")
+        first_line.setdefault((obj, task), n)
         task1[(obj, task)] = label
         if task not in tasks:
             tasks.append(task)

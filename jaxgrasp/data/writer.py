@@ -19,6 +19,7 @@ import networkx as nx
 import numpy as np
 from tqdm import tqdm
 
+from jaxgrasp.data.taskgrasp import SPLIT_MODES, SPLIT_PARTS, parse_task1_line, parse_task2_line
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
 
 #: The default size: 13 classes x 5 instances = 65 objects, about 2-3 minutes on 2 cores.
@@ -48,8 +49,13 @@ def make_dataset(out_dir: str, instances_per_class: int = DEFAULT_INSTANCES_PER_
     Returns:
       sizes: {'objects', 'grasps', 'task1_lines', 'task2_lines', 'synthetic_lines'}.
     """
-    if instances_per_class < 1:
-        raise ValueError(f"instances_per_class: expected >= 1, got {instances_per_class}")
+    for name, value, least in (("instances_per_class", instances_per_class, 1),
+                               ("views", views, 1), ("grasps_per_object", grasps_per_object, 1),
+                               ("max_points", max_points, 20)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise ValueError(f"{name}: expected an int >= {least}, got {value!r}")
+    if not voxel > 0:
+        raise ValueError(f"voxel: expected a positive size in metres, got {voxel!r}")
     names = list(classes) if classes is not None else [c.name for c in catalog.CLASSES]
     cls = [catalog.get_class(n) for n in names]
     tg = os.path.join(out_dir, "taskgrasp")
@@ -71,18 +77,12 @@ def make_dataset(out_dir: str, instances_per_class: int = DEFAULT_INSTANCES_PER_
     # The reference loader drops the file's last line, so the file ends with a blank one.
     _write_lines(os.path.join(tg, "task2_results.txt"), task2 + ["\n"])
     synthetic = [f"{o}-{g}-{t}:-1\n" for line in task1
-                 for o, t, lab in [_split_task1(line)] if lab not in catalog.TASK1_POSITIVE
+                 for o, t, lab in [parse_task1_line(line)] if lab not in catalog.TASK1_POSITIVE
                  for g in range(grasps_per_object)]
     _write_metadata(out_dir, cls, obj_ids, jobs)
     _write_splits(tg, synthetic + task2, {o: c.synset for o, (c, _) in zip(obj_ids, jobs)}, seed)
     return {"objects": len(obj_ids), "grasps": len(obj_ids) * grasps_per_object,
             "task1_lines": len(task1), "task2_lines": len(task2), "synthetic_lines": len(synthetic)}
-
-
-def _split_task1(line: str):
-    desc, label = line.rstrip("\n").rsplit("-", 1)
-    obj, task = desc.split("-", 1)
-    return obj, task, label
 
 
 def _write_lines(path: str, lines) -> None:
@@ -203,15 +203,14 @@ def split_items(items, seed: int, folds: int = NUM_FOLDS, val_fraction: float = 
 def _write_splits(tg, lines, name2wn, seed) -> None:
     parsed = []
     for line in lines:
-        desc, _ = line.rsplit(":", 1)
-        obj, _, task = desc.split("-", 2)
-        parsed.append({"i": obj, "o": name2wn[obj], "t": task})
-    for mode_i, mode in enumerate("iot"):
+        rec = parse_task2_line(line)
+        parsed.append({"i": rec.obj, "o": name2wn[rec.obj], "t": rec.task})
+    for mode_i, mode in enumerate(SPLIT_MODES):
         folds = split_items([p[mode] for p in parsed], seed * 31 + mode_i)
         for k, (train, val, test) in enumerate(folds):
             d = os.path.join(tg, "splits_final", mode, str(k))
             os.makedirs(d, exist_ok=True)
-            for name, items in (("train", train), ("val", val), ("test", test)):
+            for name, items in zip(SPLIT_PARTS, (train, val, test), strict=True):
                 keep = set(items)
                 _write_lines(os.path.join(d, f"{name}_split.txt"),
                              [ln for ln, p in zip(lines, parsed) if p[mode] in keep])

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 
-#: TaskGrasp's Stage-1 labels. The first two make a Stage-2 pair (grasps are labelled); the last two
-#: become synthetic negatives for training.
-TASK1_LABELS = ("True", "Weak True", "False", "Weak False")
-TASK1_POSITIVE = ("True", "Weak True")
-
-ROOT = "entity.n.01"
+# TaskGrasp's Stage-1 labels (the format's): the positive ones make a Stage-2 pair (grasps are
+# labelled); the others become synthetic negatives for training. The graph's root synset.
+from jaxgrasp.data.taskgrasp import STAGE2_LABELS as TASK1_POSITIVE
+from jaxgrasp.data.taskgrasp import TASK1_LABELS
+from jaxgrasp.graph import ROOT
 
 #: Hypernym -> its parent. A small pruned WordNet-like hierarchy under the root.
 HYPERNYMS = {
