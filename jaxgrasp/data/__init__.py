@@ -5,6 +5,10 @@ Names resolve lazily so that `jaxgrasp.data.commands` (imported by `jaxgrasp --h
 
 import importlib
 
+#: `make_dataset`'s default size: 13 classes x 5 instances = 65 objects, about 2-3 minutes on 2
+#: cores. Here so that `jaxgrasp --help` does not import the world.
+DEFAULT_INSTANCES_PER_CLASS = 5
+
 _EXPORTS = {
     "GraspLine": "taskgrasp", "TaskGraspData": "taskgrasp", "load_taskgrasp": "taskgrasp",
     "make_dataset": "writer", "object_mesh": "writer", "subsample_and_pad": "clouds",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 def register(subparsers) -> None:
     """Adds the `make-dataset` subcommand."""
-    from jaxgrasp.data.writer import DEFAULT_INSTANCES_PER_CLASS
+    from jaxgrasp.data import DEFAULT_INSTANCES_PER_CLASS
 
     p = subparsers.add_parser("make-dataset",
                               help="generate the synthetic world in TaskGrasp layout")
@@ -19,7 +19,11 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from jaxgrasp.data.writer import make_dataset
+    try:
+        from jaxgrasp.data.writer import make_dataset
+    except ModuleNotFoundError as err:
+        raise ValueError(f"make-dataset needs the world extra, pip install 'jaxgrasp[world]' "
+                         f"({err})") from None
 
     sizes = make_dataset(args.out, args.instances_per_class, args.seed, not args.no_progress,
                          views=args.views, noise=args.noise)

@@ -19,11 +19,10 @@ import networkx as nx
 import numpy as np
 from tqdm import tqdm
 
+from jaxgrasp.data import DEFAULT_INSTANCES_PER_CLASS
 from jaxgrasp.data.taskgrasp import SPLIT_MODES, SPLIT_PARTS, parse_task1_line, parse_task2_line
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
 
-#: The default size: 13 classes x 5 instances = 65 objects, about 2-3 minutes on 2 cores.
-DEFAULT_INSTANCES_PER_CLASS = 5
 GRASPS_PER_OBJECT = 25
 NUM_FOLDS = 4
 VAL_FRACTION = 0.10
