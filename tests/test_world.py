@@ -34,15 +34,39 @@ def test_catalog_table_is_consistent_and_task_dependent():
 @pytest.mark.parametrize("name", [c.name for c in catalog.CLASSES])
 def test_shapes_are_watertight_labelled_and_seeded(name):
     obj = shapes.make_object(name, 7)
-    assert all(c.is_watertight and c.is_volume for c in obj.components)
+    assert obj.mesh.is_watertight and obj.mesh.is_volume and obj.mesh.body_count == 1
     assert obj.face_part.shape == (len(obj.mesh.faces),)
-    assert set(np.unique(obj.face_part[obj.face_exterior])) == set(range(len(obj.part_names)))
+    assert set(np.unique(obj.face_part)) == set(range(len(obj.part_names)))
     lo, hi = obj.mesh.bounds
     assert abs(lo[2]) < 1e-9 and 0.03 < (hi - lo).max() < 0.5
     assert len(obj.mesh.faces) < 8000
     again = shapes.make_object(name, 7)
     np.testing.assert_array_equal(obj.mesh.vertices, again.mesh.vertices)
     assert not np.allclose(obj.mesh.extents, shapes.make_object(name, 8).mesh.extents)
+
+
+@pytest.mark.parametrize("name", ["kettle", "mug", "bottle", "brush"])
+def test_union_is_the_outer_surface_of_the_solids_and_keeps_their_labels(name):
+    # Independent of manifold3d's provenance: each face of the union lies on a solid's surface,
+    # outside every other solid, and carries the label of the solid face nearest to it; the volume
+    # is at most the solids' sum and at least their largest.
+    comps, labels = shapes.solids(name, 4)
+    mesh, part = shapes.union(comps, labels)
+    centres = mesh.triangles_center
+    dist = np.stack([trimesh.proximity.closest_point(c, centres)[1] for c in comps])
+    owner = np.argmin(dist, axis=0)
+    assert dist.min(0).max() < 1e-6
+    probe = centres + 1e-4 * mesh.face_normals
+    hidden = np.any([c.contains(probe) for c in comps], axis=0)
+    assert hidden.mean() < 0.005  # only slivers along the seams, where the probe crosses it
+    expected = np.empty(len(centres), np.int32)
+    for i, c in enumerate(comps):
+        on = owner == i
+        expected[on] = labels[i][trimesh.proximity.closest_point(c, centres[on])[2]]
+    # A face on the seam of two labelled faces of one solid may go either way.
+    assert (expected == part).mean() > 0.995
+    volumes = [c.volume for c in comps]
+    assert max(volumes) - 1e-9 <= mesh.volume <= sum(volumes) + 1e-9
 
 
 def test_look_at_is_opencv():
@@ -117,9 +141,9 @@ def test_mesh_grasps_are_antipodal_and_collision_free(mug_grasps):
     obj, gs = mug_grasps
     assert len(gs) == 25
     assert (gs.widths <= grasps.MAX_OPENING + 1e-6).all()
-    dist, tri = trimesh.proximity.closest_point(obj.exterior_mesh, gs.contacts.reshape(-1, 3))[1:]
+    dist, tri = trimesh.proximity.closest_point(obj.mesh, gs.contacts.reshape(-1, 3))[1:]
     assert dist.max() < 1e-4
-    normals = obj.exterior_mesh.face_normals[tri].reshape(-1, 2, 3)
+    normals = obj.mesh.face_normals[tri].reshape(-1, 2, 3)
     assert grasps.friction_cone_ok(gs.contacts.astype(np.float64), normals).all()
     assert not grasps.mesh_collisions(obj, gs.poses.astype(np.float64), gs.widths).any()
     # Independent check: dense points along every probe segment are outside the solid.

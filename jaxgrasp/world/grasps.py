@@ -253,7 +253,7 @@ def _mesh_candidates(obj, n, rng, angles, friction, table_z, use_embree):
 
 
 def exit_points(obj: PartMesh, origins, directions, max_t: float, use_embree=None):
-    """Where rays from inside the solid leave the union of its components, within `max_t`.
+    """Where rays from inside the solid leave it, within `max_t`.
 
     Returns:
       (first exit points [R, 3], face [R]) and (last exit points [R, 3], face [R]); face -1 where

@@ -1,17 +1,18 @@
 """Procedural, part-labelled object meshes at real sizes (metres), resting on the table z = 0.
 
-Each object is a union of closed, watertight primitive solids (lathed profiles, tubes swept along
-paths, boxes, prisms). They are kept as separate `components` rather than merged by a boolean
-union (no CSG engine is installed); the concatenated `mesh` is what rays hit and what the renderer
-draws, and point-in-solid tests use the union of the components (`contains`). Faces that lie inside
-another component are flagged by `face_exterior` so that surface sampling never returns hidden
-faces. Every instance's proportions come from an explicit seed.
+Each object is built from closed, watertight primitive solids (lathed profiles, tubes swept along
+paths, boxes, prisms), each face labelled with a part, and merged by a boolean union
+(manifold3d, trimesh's boolean engine) into one watertight solid whose faces keep the part label
+of the primitive face they come from. So rays, surface samples, nearest-surface queries and
+point-in-solid tests all use the one mesh, and no face is hidden inside another. Every instance's
+proportions come from an explicit seed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import manifold3d
 import numpy as np
 import trimesh
 
@@ -23,47 +24,33 @@ class PartMesh:
     """A part-labelled object.
 
     Attributes:
-      mesh: all components concatenated, F faces, world or object frame (see `transformed`).
+      mesh: one watertight solid, F faces, world or object frame (see `transformed`).
       face_part: [F] int32 index into `part_names`.
-      face_exterior: [F] bool, False for faces inside another component.
-      components: the closed solids whose union is the object.
       part_names: the class's part names.
       class_name: catalog class name ('mug').
     """
 
     mesh: trimesh.Trimesh
     face_part: np.ndarray
-    face_exterior: np.ndarray
-    components: tuple
     part_names: tuple
     class_name: str
 
     def contains(self, points: np.ndarray) -> np.ndarray:
-        """[P, 3] -> [P] bool: inside the union of the components."""
-        points = np.asarray(points, np.float64).reshape(-1, 3)
-        inside = np.zeros(len(points), bool)
-        for comp in self.components:
-            lo, hi = comp.bounds
-            box = np.all((points >= lo) & (points <= hi), axis=1) & ~inside
-            if box.any():
-                inside[box] = comp.contains(points[box])
-        return inside
+        """[P, 3] -> [P] bool: inside the solid."""
+        return self.mesh.contains(np.asarray(points, np.float64).reshape(-1, 3))
 
     def transformed(self, transform: np.ndarray) -> PartMesh:
         """The same object moved by a rigid 4x4 transform."""
-        comps = tuple(c.copy().apply_transform(transform) for c in self.components)
-        return dataclasses.replace(
-            self, mesh=self.mesh.copy().apply_transform(transform), components=comps)
+        return dataclasses.replace(self, mesh=self.mesh.copy().apply_transform(transform))
 
     def sample_surface(self, count: int, rng: np.random.Generator):
-        """Area-weighted points on the exterior surface.
+        """Area-weighted points on the surface.
 
         Returns:
           points [count, 3], normals [count, 3] (outward), part [count] int32, face [count] int64.
         """
-        faces = np.flatnonzero(self.face_exterior)
-        area = self.mesh.area_faces[faces]
-        face = faces[rng.choice(len(faces), size=count, p=area / area.sum())]
+        area = self.mesh.area_faces
+        face = rng.choice(len(area), size=count, p=area / area.sum())
         tri = self.mesh.triangles[face]
         u, v = rng.random((2, count))
         flip = u + v > 1
@@ -73,17 +60,9 @@ class PartMesh:
         return pts, self.mesh.face_normals[face], self.face_part[face], face
 
     def nearest_part(self, points: np.ndarray) -> np.ndarray:
-        """[P, 3] -> [P] int32: part of the nearest exterior surface point."""
-        _, _, face = self.exterior_mesh.nearest.on_surface(np.asarray(points).reshape(-1, 3))
-        return self.face_part[np.flatnonzero(self.face_exterior)[face]]
-
-    @property
-    def exterior_mesh(self) -> trimesh.Trimesh:
-        cached = self.__dict__.get("_exterior")
-        if cached is None:
-            cached = self.mesh.submesh([np.flatnonzero(self.face_exterior)], append=True)
-            object.__setattr__(self, "_exterior", cached)
-        return cached
+        """[P, 3] -> [P] int32: part of the nearest surface point."""
+        _, _, face = self.mesh.nearest.on_surface(np.asarray(points).reshape(-1, 3))
+        return self.face_part[face]
 
 
 #: Longest triangle edge after refinement (metres): face labels are decided per face.
@@ -226,7 +205,9 @@ def _cup(r):
 def _brush(r):
     length, width = r.uniform(0.09, 0.13), r.uniform(0.045, 0.06)
     bristle_h, head_h = r.uniform(0.015, 0.025), r.uniform(0.015, 0.025)
-    bristles = box([length * 0.95, width * 0.9, bristle_h], [0, 0, bristle_h / 2])
+    # The bristles reach 2 mm into the head: solids that only touch on a shared plane would stay
+    # two shells after the union.
+    bristles = box([length * 0.95, width * 0.9, bristle_h + 0.002], [0, 0, bristle_h / 2 + 0.001])
     head = box([length, width, head_h], [0, 0, bristle_h + head_h / 2])
     hl, tilt = r.uniform(0.1, 0.16), np.deg2rad(r.uniform(15, 35))
     start = np.array([length / 2 - 0.02, 0, bristle_h + head_h * 0.6])
@@ -352,9 +333,21 @@ def make_object(class_name: str, seed: int) -> PartMesh:
     The object rests on z = 0 with its bounding-box centre over the origin, z up.
     """
     cls = catalog.get_class(class_name)
-    pieces = BUILDERS[class_name](np.random.default_rng(seed))
+    mesh, face_part = union(*solids(class_name, seed))
+    lo, hi = mesh.bounds
+    mesh.apply_translation([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    return PartMesh(mesh, face_part, cls.parts, class_name)
+
+
+def solids(class_name: str, seed: int):
+    """The primitive solids of an instance and their labels, before the union.
+
+    Returns:
+      (solids: list of watertight trimesh.Trimesh, face_part: list of [F_i] int32 part indices).
+    """
+    cls = catalog.get_class(class_name)
     comps, face_part = [], []
-    for mesh, part in pieces:
+    for mesh, part in BUILDERS[class_name](np.random.default_rng(seed)):
         mesh = _refine(mesh)
         if not mesh.is_watertight:
             raise AssertionError(f"{class_name}: component for {part} is not watertight")
@@ -365,36 +358,43 @@ def make_object(class_name: str, seed: int) -> PartMesh:
         else:
             ids = np.full(len(mesh.faces), cls.parts.index(part))
         comps.append(mesh)
-        face_part.append(ids)
-    lo = np.min([c.bounds[0] for c in comps], axis=0)
-    hi = np.max([c.bounds[1] for c in comps], axis=0)
-    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
-    comps = tuple(c.apply_translation(shift) for c in comps)
-    mesh = trimesh.util.concatenate(list(comps))
-    face_part = np.concatenate(face_part).astype(np.int32)
-    face_exterior = _exterior_faces(comps)
-    return PartMesh(mesh, face_part, face_exterior, comps, cls.parts, class_name)
+        face_part.append(ids.astype(np.int32))
+    return comps, face_part
+
+
+def union(comps, face_part):
+    """Boolean union of watertight solids, each face labelled from the solid face it lies on.
+
+    Args:
+      comps: watertight trimesh.Trimesh solids.
+      face_part: per solid, [F_i] int labels.
+
+    Returns:
+      (mesh: one watertight trimesh.Trimesh, labels [F] int32).
+    """
+    labels = np.concatenate(face_part).astype(np.int32)
+    offsets = np.cumsum([0] + [len(c.faces) for c in comps])
+    solids_ = []
+    for comp, start in zip(comps, offsets[:-1]):
+        # manifold3d carries each input triangle's face_id to every output triangle cut from it;
+        # numbering the faces of all solids consecutively makes that id an index into `labels`.
+        solid = manifold3d.Manifold(manifold3d.Mesh64(
+            vert_properties=np.asarray(comp.vertices, np.float64),
+            tri_verts=np.asarray(comp.faces, np.uint64),
+            face_id=np.arange(start, start + len(comp.faces), dtype=np.uint64)))
+        if solid.status() != manifold3d.Error.NoError:
+            raise AssertionError(f"solid {len(solids_)} is not a manifold: {solid.status()}")
+        solids_.append(solid)
+    merged = manifold3d.Manifold.batch_boolean(solids_, manifold3d.OpType.Add)
+    out = merged.to_mesh64()
+    mesh = trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts),
+                           process=False)
+    return mesh, labels[np.asarray(out.face_id, np.int64)]
 
 
 def _refine(mesh: trimesh.Trimesh, max_edge: float = MAX_EDGE) -> trimesh.Trimesh:
-    """Splits long edges so per-face labels (exterior, part by height) are fine-grained."""
+    """Splits long edges so per-face labels (part by height) are fine-grained."""
     if mesh.edges_unique_length.max() <= max_edge:
         return mesh
     verts, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge)
     return trimesh.Trimesh(verts, faces, process=True)
-
-
-def _exterior_faces(comps) -> np.ndarray:
-    """Per face: not inside any other component (tested at the centroid, nudged outward)."""
-    out = []
-    for i, comp in enumerate(comps):
-        probe = comp.triangles_center + 1e-4 * comp.face_normals
-        hidden = np.zeros(len(probe), bool)
-        for j, other in enumerate(comps):
-            if j != i:
-                lo, hi = other.bounds
-                box_ = np.all((probe >= lo) & (probe <= hi), axis=1)
-                if box_.any():
-                    hidden[box_] |= other.contains(probe[box_])
-        out.append(~hidden)
-    return np.concatenate(out)
