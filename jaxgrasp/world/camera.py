@@ -14,6 +14,15 @@ import numpy as np
 
 from jaxgrasp import geometry
 
+__all__ = [
+    "Intrinsics",
+    "backproject",
+    "check_pose",
+    "look_at",
+    "pixel_directions",
+    "project",
+]
+
 _look_at_rotation = jax.jit(geometry.look_at_rotation)
 
 

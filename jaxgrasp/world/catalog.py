@@ -16,6 +16,22 @@ from jaxgrasp.data.taskgrasp import STAGE2_LABELS as TASK1_POSITIVE
 from jaxgrasp.data.taskgrasp import TASK1_LABELS
 from jaxgrasp.graph import ROOT
 
+__all__ = [
+    "CLASSES",
+    "CLASS_BY_NAME",
+    "HYPERNYMS",
+    "ROOT",
+    "TASK1_LABELS",
+    "TASK1_POSITIVE",
+    "TASKS",
+    "ObjectClass",
+    "allowed_parts",
+    "get_class",
+    "object_id",
+    "table_markdown",
+    "task1_label",
+]
+
 #: Hypernym -> its parent. A small pruned WordNet-like hierarchy under the root.
 HYPERNYMS = {
     "artifact.n.01": ROOT,

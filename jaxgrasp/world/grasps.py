@@ -25,6 +25,23 @@ from jaxgrasp import _point_kernels, gripper
 from jaxgrasp.world import render
 from jaxgrasp.world.shapes import PartMesh
 
+__all__ = [
+    "MAX_OPENING",
+    "UNCLEAR",
+    "GraspSet",
+    "cloud_collisions",
+    "estimate_normals",
+    "exit_points",
+    "friction_cone_ok",
+    "mesh_collisions",
+    "poses_from_contacts",
+    "probe_segments",
+    "sample_grasps",
+    "sample_grasps_on_cloud",
+    "spread",
+    "task_labels",
+]
+
 MAX_OPENING = float(gripper.MAX_OPENING)
 FRICTION = 0.4
 FINGER_THICKNESS = 0.01

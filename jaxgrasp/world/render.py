@@ -15,6 +15,17 @@ from scipy import ndimage
 
 from jaxgrasp.world import camera
 
+__all__ = [
+    "HAS_EMBREE",
+    "TABLE",
+    "DepthImage",
+    "all_hits",
+    "apply_depth_noise",
+    "first_hits",
+    "intersector",
+    "render_depth",
+]
+
 HAS_EMBREE = bool(trimesh.ray.has_embree)
 if HAS_EMBREE:
     from trimesh.ray import ray_pyembree

@@ -26,6 +26,22 @@ from jaxgrasp import geometry
 from jaxgrasp.world import camera, catalog, render, shapes
 from jaxgrasp.world.render import TABLE
 
+__all__ = [
+    "Cloud",
+    "Scene",
+    "View",
+    "candidate_eyes",
+    "candidate_poses",
+    "fuse",
+    "make_scene",
+    "observe",
+    "pick_hidden_view",
+    "place",
+    "task_region_points",
+    "visible_fraction",
+    "visible_mask",
+]
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scene:

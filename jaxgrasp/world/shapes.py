@@ -18,6 +18,15 @@ import trimesh
 
 from jaxgrasp.world import catalog
 
+__all__ = [
+    "BUILDERS",
+    "MAX_EDGE",
+    "PartMesh",
+    "make_object",
+    "solids",
+    "union",
+]
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class PartMesh:
