@@ -23,16 +23,16 @@ __all__ = [
     "sq_distances", "three_nn_interpolate",
 ]
 
-# The kernels under their former private names, for callers outside the base layer (models/,
-# planner/, benchmarks/) until they import `jaxgrasp._point_kernels` themselves.
+# The kernels under their former private names, for jaxgrasp/models/v2.py and
+# benchmarks/bench_ops.py (edited by others now) until they import `jaxgrasp._point_kernels`.
 _farthest_point_sampling = _k.farthest_point_sampling
 _ball_query = _k.ball_query
 _knn = _k.knn
-_three_nn_interpolate = _k.three_nn_interpolate
 
 
 # ---------------------------------------------------------------------------------------------
 # Farthest point sampling
+
 
 def farthest_point_sampling(points, n: int, mask=None) -> jax.Array:
     """Farthest point sampling (SPEC 2).

@@ -283,3 +283,19 @@ def _table_label(name, parts, touched, task):
     allowed = {parts.index(p) for p in catalog.allowed_parts(name, task)}
     inside = sum(t in allowed for t in touched)
     return 1 if inside == len(touched) else (-1 if inside == 0 else 0)
+
+
+@pytest.mark.parametrize("n, size", [(0, 4), (3, 8), (50, 16), (16, 16)])
+def test_subsample_and_pad(n, size):
+    from jaxgrasp.data import subsample_and_pad
+
+    pts = np.arange(n * 4, dtype=np.float64).reshape(n, 4)  # distinct rows, 4 columns kept
+    out, mask = subsample_and_pad(pts, size, 7)
+    keep = min(n, size)
+    np.testing.assert_array_equal(mask, np.arange(size) < keep)
+    np.testing.assert_array_equal(out[keep:], 0)
+    perm = np.random.default_rng(7).permutation(n)[:size]   # the documented draw
+    np.testing.assert_array_equal(out[:keep], pts[perm])
+    assert out.dtype == np.float32 and len({tuple(r) for r in out[:keep]}) == keep
+    with pytest.raises(ValueError, match="size"):
+        subsample_and_pad(pts, 0, 7)

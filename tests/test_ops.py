@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from np_reference import np_ball_query, np_fps, np_knn, np_three_nn
 
-from jaxgrasp import ops
+from jaxgrasp import _point_kernels, ops
 
 
 def cloud(seed, n, scale=1.0):
@@ -124,7 +124,7 @@ def test_three_nn_exact_hit_and_fewer_than_three_sources_and_grad():
     mask = np.array([True, True, False])
     out = ops.three_nn_interpolate(np.array([[0, 0, 0], [0.5, 0, 0]], np.float32), pts, vals, mask)
     np.testing.assert_allclose(np.asarray(out), [2.0, 3.0], atol=1e-5)
-    g = jax.grad(lambda q: ops._three_nn_interpolate(q, jnp.asarray(pts), jnp.asarray(vals)[:, None], jnp.asarray(mask)).sum())(
+    g = jax.grad(lambda q: _point_kernels.three_nn_interpolate(q, jnp.asarray(pts), jnp.asarray(vals)[:, None], jnp.asarray(mask)).sum())(
         jnp.zeros((1, 3))
     )
     assert np.isfinite(np.asarray(g)).all()
@@ -142,7 +142,7 @@ def test_knn_property_against_numpy(seed, n, k, dup):
     mask = np.random.default_rng(seed + 1).random(n) > 0.2
     mask[:k] = True
     query = np.round(cloud(seed + 2, 5), 1)
-    sq, idx = jax.jit(ops._knn, static_argnums=2)(query, pts, k, mask)
+    sq, idx = jax.jit(_point_kernels.knn, static_argnums=2)(query, pts, k, mask)
     ref_sq, ref_idx = np_knn(query, pts, k, mask)
     np.testing.assert_array_equal(np.asarray(idx), ref_idx)
     np.testing.assert_allclose(np.asarray(sq), ref_sq, rtol=1e-5, atol=1e-6)
@@ -155,7 +155,7 @@ def test_ball_query_property_against_numpy(seed, radius):
     mask = np.random.default_rng(seed).random(30) > 0.3
     mask[0] = True
     centers = cloud(seed + 1, 4)
-    got = jax.jit(ops._ball_query, static_argnums=3)(pts, centers, radius, 8, mask)
+    got = jax.jit(_point_kernels.ball_query, static_argnums=3)(pts, centers, radius, 8, mask)
     sq = ((centers[:, None].astype(np.float64) - pts[None]) ** 2).sum(-1)
     if np.any(np.abs(sq - radius**2) < 1e-5):
         return  # a point on the sphere within float32 error: either answer is right

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 import trimesh
+from np_reference import np_fps
 
+from jaxgrasp import geometry
 from jaxgrasp.world import camera, catalog, grasps, render, scene, shapes
 
 SMALL = camera.Intrinsics().scaled(0.125)  # 80 x 60
@@ -218,3 +220,54 @@ def test_cloud_grasps_get_mesh_labels():
     assert (gs.contact_parts >= 0).all()
     labels = grasps.task_labels(gs, obj.part_names, ("handle",))
     assert set(labels.tolist()) <= {1, 0, -1}
+
+
+@pytest.mark.parametrize("n, start", [(37, 0), (100, 17), (129, 128)])
+def test_spread_is_fps_from_start(n, start):
+    # Against the NumPy reference (which starts at index 0): move `start` to the front; random
+    # points have no distance ties, so the reordering changes nothing else.
+    pts = np.random.default_rng(n).normal(size=(n, 3)).astype(np.float32)
+    order = np.r_[start, np.delete(np.arange(n), start)]
+    expected = order[np_fps(pts[order], 12, np.ones(n, bool))]
+    np.testing.assert_array_equal(grasps.spread(pts, 12, start), expected)
+
+
+def test_band_directions_are_fps_over_the_band_and_shared_with_the_planner():
+    import planner
+
+    lo, hi = np.radians(20.0), np.radians(70.0)
+    got = np.asarray(geometry.band_directions(16, lo, hi, 600))
+    # Independent: the golden-angle spiral by hand, the band by elevation, FPS in NumPy.
+    i = np.arange(600) + 0.5
+    z = 1 - 2 * i / 600
+    phi = np.pi * (3 - np.sqrt(5)) * i
+    sphere = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], 1)
+    elevation = np.arcsin(sphere[:, 2])
+    band = sphere[(elevation >= lo) & (elevation <= hi)].astype(np.float32)
+    np.testing.assert_allclose(got, band[np_fps(band, 16, np.ones(len(band), bool))], atol=1e-6)
+    eyes = scene.candidate_eyes(np.array([0.1, 0.2, 0.3]), 16, 0.5, (20.0, 70.0), dense=600)
+    np.testing.assert_allclose(eyes, [0.1, 0.2, 0.3] + 0.5 * got, atol=1e-6)
+    views = np.asarray(planner.candidate_views(16, 0.5, lo, hi, density=600 // 16))
+    dense = np.asarray(geometry.band_directions(16, lo, hi, 16 * (600 // 16)))
+    np.testing.assert_allclose(views, 0.5 * dense, atol=1e-6)
+    with pytest.raises(ValueError, match="holds only"):
+        geometry.band_directions(16, lo, lo + 1e-4, 600)
+
+
+def test_planner_field_of_view_uses_the_intrinsics_principal_point():
+    import planner
+
+    intr = camera.Intrinsics(64, 48, 50.0, 55.0, 20.3, 30.7)   # principal point off centre
+    eye, target = np.array([0.4, -0.3, 0.5]), np.zeros(3)
+    pose = camera.look_at(eye, target)
+    pts = np.random.default_rng(5).uniform(-0.6, 0.6, (4000, 3))
+    uv, z = camera.project(pts, intr, pose)
+    expected = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) \
+        & (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
+    got = np.asarray(planner.in_field_of_view(pose[:3, :3].astype(np.float32),
+                                              eye.astype(np.float32), pts.astype(np.float32),
+                                              intrinsics=intr))
+    assert 0.05 < expected.mean() < 0.95
+    # Points within float32 rounding of the image border may go either way.
+    near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]), 1) < 1e-3
+    assert (got == expected)[~near_border].all()
