@@ -22,12 +22,12 @@ import jax.numpy as jnp
 from jaxgrasp import _point_kernels as _k
 
 __all__ = [
-    "AffordanceHead",
     "BN_EPSILON",
     "BN_MOMENTUM",
+    "GCN",
+    "AffordanceHead",
     "ContactGraspHead",
     "FeaturePropagation",
-    "GCN",
     "GraphConv",
     "MLPHead",
     "SetAbstraction",

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from jaxgrasp import _checks
 from jaxgrasp.geometry import band_directions
 from jaxgrasp.geometry import look_at_rotation as _look_at
-from jaxgrasp.geometry import safe_normalize as _safe_normalize
+from jaxgrasp.geometry import safe_normalize as _safe_normalize  # noqa: F401 (planner.losses)
 from jaxgrasp.world.camera import Intrinsics
 
 

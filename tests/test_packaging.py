@@ -26,8 +26,8 @@ sys.meta_path.insert(0, Blocker())
 
 def _python(code: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                          cwd=ROOT, timeout=300)
+    return subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True,
+                          env=env, cwd=ROOT, timeout=300)
 
 
 def test_base_modules_import_no_heavy_packages():
