@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 import trimesh
+from np_reference import np_fps
 
+from jaxgrasp import geometry
 from jaxgrasp.world import camera, catalog, grasps, render, scene, shapes
 
 SMALL = camera.Intrinsics().scaled(0.125)  # 80 x 60
@@ -34,9 +36,9 @@ def test_catalog_table_is_consistent_and_task_dependent():
 @pytest.mark.parametrize("name", [c.name for c in catalog.CLASSES])
 def test_shapes_are_watertight_labelled_and_seeded(name):
     obj = shapes.make_object(name, 7)
-    assert all(c.is_watertight and c.is_volume for c in obj.components)
+    assert obj.mesh.is_watertight and obj.mesh.is_volume and obj.mesh.body_count == 1
     assert obj.face_part.shape == (len(obj.mesh.faces),)
-    assert set(np.unique(obj.face_part[obj.face_exterior])) == set(range(len(obj.part_names)))
+    assert set(np.unique(obj.face_part)) == set(range(len(obj.part_names)))
     lo, hi = obj.mesh.bounds
     assert abs(lo[2]) < 1e-9 and 0.03 < (hi - lo).max() < 0.5
     assert len(obj.mesh.faces) < 8000
@@ -45,14 +47,39 @@ def test_shapes_are_watertight_labelled_and_seeded(name):
     assert not np.allclose(obj.mesh.extents, shapes.make_object(name, 8).mesh.extents)
 
 
+@pytest.mark.parametrize("name", ["kettle", "mug", "bottle", "brush"])
+def test_union_is_the_outer_surface_of_the_solids_and_keeps_their_labels(name):
+    # Independent of manifold3d's provenance: each face of the union lies on a solid's surface,
+    # outside every other solid, and carries the label of the solid face nearest to it; the volume
+    # is at most the solids' sum and at least their largest.
+    comps, labels = shapes.solids(name, 4)
+    mesh, part = shapes.union(comps, labels)
+    centres = mesh.triangles_center
+    dist = np.stack([trimesh.proximity.closest_point(c, centres)[1] for c in comps])
+    owner = np.argmin(dist, axis=0)
+    assert dist.min(0).max() < 1e-6
+    probe = centres + 1e-4 * mesh.face_normals
+    hidden = np.any([c.contains(probe) for c in comps], axis=0)
+    assert hidden.mean() < 0.005  # only slivers along the seams, where the probe crosses it
+    expected = np.empty(len(centres), np.int32)
+    for i, c in enumerate(comps):
+        on = owner == i
+        expected[on] = labels[i][trimesh.proximity.closest_point(c, centres[on])[2]]
+    # A face on the seam of two labelled faces of one solid may go either way.
+    assert (expected == part).mean() > 0.995
+    volumes = [c.volume for c in comps]
+    assert max(volumes) - 1e-9 <= mesh.volume <= sum(volumes) + 1e-9
+
+
 def test_look_at_is_opencv():
     for eye in ([0.5, 0.2, 0.4], [0.0, 0.0, 0.6]):
         pose = camera.look_at(eye, [0, 0, 0])
         r = pose[:3, :3]
-        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        # float32 rotation (one JAX implementation, jaxgrasp.geometry, shared with the planner)
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)
         assert np.isclose(np.linalg.det(r), 1.0)
-        np.testing.assert_allclose(r[:, 2], -np.asarray(eye) / np.linalg.norm(eye), atol=1e-12)
-        assert r[2, 1] <= 1e-12  # camera y (down) never points up
+        np.testing.assert_allclose(r[:, 2], -np.asarray(eye) / np.linalg.norm(eye), atol=1e-6)
+        assert r[2, 1] <= 1e-7  # camera y (down) never points up
 
 
 @pytest.mark.parametrize("use_embree", EMBREE)
@@ -116,9 +143,9 @@ def test_mesh_grasps_are_antipodal_and_collision_free(mug_grasps):
     obj, gs = mug_grasps
     assert len(gs) == 25
     assert (gs.widths <= grasps.MAX_OPENING + 1e-6).all()
-    dist, tri = trimesh.proximity.closest_point(obj.exterior_mesh, gs.contacts.reshape(-1, 3))[1:]
+    dist, tri = trimesh.proximity.closest_point(obj.mesh, gs.contacts.reshape(-1, 3))[1:]
     assert dist.max() < 1e-4
-    normals = obj.exterior_mesh.face_normals[tri].reshape(-1, 2, 3)
+    normals = obj.mesh.face_normals[tri].reshape(-1, 2, 3)
     assert grasps.friction_cone_ok(gs.contacts.astype(np.float64), normals).all()
     assert not grasps.mesh_collisions(obj, gs.poses.astype(np.float64), gs.widths).any()
     # Independent check: dense points along every probe segment are outside the solid.
@@ -193,3 +220,54 @@ def test_cloud_grasps_get_mesh_labels():
     assert (gs.contact_parts >= 0).all()
     labels = grasps.task_labels(gs, obj.part_names, ("handle",))
     assert set(labels.tolist()) <= {1, 0, -1}
+
+
+@pytest.mark.parametrize("n, start", [(37, 0), (100, 17), (129, 128)])
+def test_spread_is_fps_from_start(n, start):
+    # Against the NumPy reference (which starts at index 0): move `start` to the front; random
+    # points have no distance ties, so the reordering changes nothing else.
+    pts = np.random.default_rng(n).normal(size=(n, 3)).astype(np.float32)
+    order = np.r_[start, np.delete(np.arange(n), start)]
+    expected = order[np_fps(pts[order], 12, np.ones(n, bool))]
+    np.testing.assert_array_equal(grasps.spread(pts, 12, start), expected)
+
+
+def test_band_directions_are_fps_over_the_band_and_shared_with_the_planner():
+    import planner
+
+    lo, hi = np.radians(20.0), np.radians(70.0)
+    got = np.asarray(geometry.band_directions(16, lo, hi, 600))
+    # Independent: the golden-angle spiral by hand, the band by elevation, FPS in NumPy.
+    i = np.arange(600) + 0.5
+    z = 1 - 2 * i / 600
+    phi = np.pi * (3 - np.sqrt(5)) * i
+    sphere = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], 1)
+    elevation = np.arcsin(sphere[:, 2])
+    band = sphere[(elevation >= lo) & (elevation <= hi)].astype(np.float32)
+    np.testing.assert_allclose(got, band[np_fps(band, 16, np.ones(len(band), bool))], atol=1e-6)
+    eyes = scene.candidate_eyes(np.array([0.1, 0.2, 0.3]), 16, 0.5, (20.0, 70.0), dense=600)
+    np.testing.assert_allclose(eyes, [0.1, 0.2, 0.3] + 0.5 * got, atol=1e-6)
+    views = np.asarray(planner.candidate_views(16, 0.5, lo, hi, density=600 // 16))
+    dense = np.asarray(geometry.band_directions(16, lo, hi, 16 * (600 // 16)))
+    np.testing.assert_allclose(views, 0.5 * dense, atol=1e-6)
+    with pytest.raises(ValueError, match="holds only"):
+        geometry.band_directions(16, lo, lo + 1e-4, 600)
+
+
+def test_planner_field_of_view_uses_the_intrinsics_principal_point():
+    import planner
+
+    intr = camera.Intrinsics(64, 48, 50.0, 55.0, 20.3, 30.7)   # principal point off centre
+    eye, target = np.array([0.4, -0.3, 0.5]), np.zeros(3)
+    pose = camera.look_at(eye, target)
+    pts = np.random.default_rng(5).uniform(-0.6, 0.6, (4000, 3))
+    uv, z = camera.project(pts, intr, pose)
+    expected = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) \
+        & (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
+    got = np.asarray(planner.in_field_of_view(pose[:3, :3].astype(np.float32),
+                                              eye.astype(np.float32), pts.astype(np.float32),
+                                              intrinsics=intr))
+    assert 0.05 < expected.mean() < 0.95
+    # Points within float32 rounding of the image border may go either way.
+    near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]), 1) < 1e-3
+    assert (got == expected)[~near_border].all()

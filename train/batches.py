@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import gripper
+from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.models.encoders import normalize_cloud
 from train.augment import AugmentConfig, augment
 from train.losses import representative_point
@@ -83,18 +84,6 @@ def is_synthetic(rec) -> bool:
         return bool(field(rec, "synthetic"))
     except (KeyError, AttributeError):
         return False
-
-
-def subsample_cloud(cloud: np.ndarray, size: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A fixed random subset of `size` points (xyz), padded; returns (points [size,3], mask [size])."""
-    xyz = np.asarray(cloud, np.float32)[:, :3]
-    rng = np.random.default_rng(seed)
-    idx = rng.permutation(len(xyz))[:size]
-    out = np.zeros((size, 3), np.float32)
-    out[: len(idx)] = xyz[idx]
-    mask = np.zeros(size, bool)
-    mask[: len(idx)] = True
-    return out, mask
 
 
 def build_pairs(
@@ -151,7 +140,7 @@ def build_pairs(
     cloud_mask = np.zeros((len(objects), cloud_points), bool)
     for i, o in enumerate(objects):
         src = clouds[o] if clouds is not None else data.cloud(o)
-        cloud_arr[i], cloud_mask[i] = subsample_cloud(src, cloud_points, seed + i)
+        cloud_arr[i], cloud_mask[i] = subsample_and_pad(src[:, :3], cloud_points, seed + i)
 
     num_views = max(len(v) for v in views.values()) if views else 0
     view_arr = np.zeros((len(objects), num_views, cloud_points, 3), np.float32)
@@ -160,7 +149,7 @@ def build_pairs(
         if num_views and len(views.get(o, ())) != num_views:
             raise ValueError(f"views: object {o!r} has {len(views.get(o, ()))} partial views, expected {num_views}")
         for v in range(num_views):
-            view_arr[i, v], view_mask[i, v] = subsample_cloud(views[o][v], cloud_points, seed + 7919 * (v + 1) + i)
+            view_arr[i, v], view_mask[i, v] = subsample_and_pad(views[o][v][:, :3], cloud_points, seed + 7919 * (v + 1) + i)
 
     n = len(pairs)
     grasps = np.tile(np.eye(4, dtype=np.float32), (n, g, 1, 1))

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgrasp.data.taskgrasp import SPLIT_MODE_NAMES
 from train import batches, metrics, scoring
 from train.views import partial_cloud
 
 SETTINGS = ("complete", "partial")
-SPLIT_NAMES = {"i": "Object Instance Generalization", "o": "Object Class Generalization", "t": "Task Generalization"}
 
 
 def method_name(config) -> str:
@@ -128,7 +128,7 @@ def markdown_table(results: Sequence[dict], setting: str) -> str:
     order = ["Random", "GCNGrasp-v1", "GCNGrasp-v2"]
     methods = sorted(dict.fromkeys(r["method"] for r in rows), key=lambda m: ((order + [m]).index(m), m))
     folds = {s: next(r["fold"] for r in rows if r["split"] == s) for s in splits}
-    caption = ", ".join(f"{s} = {SPLIT_NAMES.get(s, s)} (fold {folds[s]})" for s in splits)
+    caption = ", ".join(f"{s} = {SPLIT_MODE_NAMES.get(s, s)} (fold {folds[s]})" for s in splits)
     head = "| Method | " + " | ".join(f"{s}: {c}" for s in splits for c in ("mAP_ins", "mAP_cls", "mAP_task", "E_peak")) + " |"
     what = "complete shape" if setting == "complete" else "partial view (one rendered view)"
     lines = [f"Task-oriented grasping, {what}; {caption}; mAP x 100.", "", head,

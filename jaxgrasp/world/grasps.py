@@ -17,12 +17,30 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jaxgrasp import gripper
+from jaxgrasp import _point_kernels, gripper
 from jaxgrasp.world import render
 from jaxgrasp.world.shapes import PartMesh
+
+__all__ = [
+    "MAX_OPENING",
+    "UNCLEAR",
+    "GraspSet",
+    "cloud_collisions",
+    "estimate_normals",
+    "exit_points",
+    "friction_cone_ok",
+    "mesh_collisions",
+    "poses_from_contacts",
+    "probe_segments",
+    "sample_grasps",
+    "sample_grasps_on_cloud",
+    "spread",
+    "task_labels",
+]
 
 MAX_OPENING = float(gripper.MAX_OPENING)
 FRICTION = 0.4
@@ -30,6 +48,8 @@ FINGER_THICKNESS = 0.01
 FINGER_CLEARANCE = 0.002
 #: Label of a grasp whose contacts/centre straddle allowed and other parts (TaskGrasp "unclear").
 UNCLEAR = 0
+
+_fps = jax.jit(_point_kernels.farthest_point_sampling, static_argnums=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,14 +186,13 @@ def poses_from_contacts(contacts: np.ndarray, rng: np.random.Generator, angles: 
 
 
 def spread(points: np.ndarray, count: int, start: int = 0) -> np.ndarray:
-    """Farthest point sampling of `count` indices of points [P, 3], starting at `start`."""
-    chosen = [start]
-    dist = np.linalg.norm(points - points[start], axis=-1)
-    for _ in range(count - 1):
-        nxt = int(np.argmax(dist))
-        chosen.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=-1))
-    return np.array(chosen)
+    """Farthest point sampling (`jaxgrasp.ops`' kernel) of `count` indices of points [P, 3],
+    starting at `start`; int [count]."""
+    n = len(points)
+    # Padding to a power of two bounds the compiles to a handful over varying P.
+    size = 1 << (n - 1).bit_length()
+    padded = np.pad(np.asarray(points, np.float32), ((0, size - n), (0, 0)))
+    return np.asarray(_fps(padded, count, np.arange(size) < n, start)).astype(np.int64)
 
 
 def _finish(obj, contacts, poses, pair, valid, count, rng, parts_from_mesh=True) -> GraspSet:
@@ -251,7 +270,7 @@ def _mesh_candidates(obj, n, rng, angles, friction, table_z, use_embree):
 
 
 def exit_points(obj: PartMesh, origins, directions, max_t: float, use_embree=None):
-    """Where rays from inside the solid leave the union of its components, within `max_t`.
+    """Where rays from inside the solid leave it, within `max_t`.
 
     Returns:
       (first exit points [R, 3], face [R]) and (last exit points [R, 3], face [R]); face -1 where
