@@ -204,7 +204,10 @@ def merge_results(paths: Sequence[str], settings: Sequence[str] = SETTINGS) -> t
             merged[(r["method"], r["split"], r["fold"], r["setting"])] = r
     records = list(merged.values())
     present = [s for s in settings if any(r["setting"] == s for r in records)]
-    return records, "\n\n".join(markdown_table(records, s) for s in present)
+    md = "\n\n".join(markdown_table(records, s) for s in present)
+    if pairs_md := pair_markdown(records):
+        md += "\n\n" + pairs_md
+    return records, md
 
 
 def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None, split: str | None = None,
