@@ -14,26 +14,29 @@ import time
 
 import jax
 
+from jaxgrasp.models import build_model
 from train import loop
 from train.config import apply_overrides, load_config
+from train.data import load_data, split_arrays
+from train.state import init_state
 
 
 def samples_per_s(config, data, graph, steps: int) -> tuple[float, float]:
-    (arrays, _), _ = loop.split_arrays(data, graph, config)
-    model = loop.build_model(config, graph)
-    state = loop.init_state(model, config, graph)
-    step = loop.make_train_step(config, graph.num_nodes)
-    adjacency = jax.numpy.asarray(graph.adjacency())
+    """(train samples/s, first-step seconds incl. compile) of `loop.step_once` (batch draw + step)."""
+    train_split, _ = split_arrays(data, graph, config)
+    state = init_state(build_model(config.model, graph.num_nodes), config.train)
+    run = loop.Run(config, None, data, train_split, None, jax.numpy.asarray(graph.adjacency()), state,
+                   None, None, (None, -1.0))
     t0 = time.perf_counter()
-    state, stats = step(state, arrays, adjacency)
+    run.state, stats, _ = loop.step_once(run)
     jax.block_until_ready(stats["loss"])
     compile_s = time.perf_counter() - t0
     seen = 0
     t0 = time.perf_counter()
     for _ in range(steps):
-        state, stats = step(state, arrays, adjacency)
+        run.state, stats, _ = loop.step_once(run)
         seen += int(stats["grasps"])
-    jax.block_until_ready(state["params"])
+    jax.block_until_ready(run.state.params)
     return seen / (time.perf_counter() - t0), compile_s
 
 
@@ -45,9 +48,9 @@ def main() -> None:
     p.add_argument("--v1-grasps", type=int, default=8)
     args = p.parse_args()
     base = apply_overrides(load_config(args.config), [f"data.root={args.data}"])
-    data, graph = loop.load_data(args.data)
+    data, graph = load_data(args.data)
     rows = []
-    for name, sets in (("v1", ["train.model=v1", f"train.grasps_per_pair={args.v1_grasps}"]), ("v2", ["train.model=v2"])):
+    for name, sets in (("v1", ["model.arch=v1", f"train.grasps_per_pair={args.v1_grasps}"]), ("v2", ["model.arch=v2"])):
         cfg = apply_overrides(base, sets)
         rate, compile_s = samples_per_s(cfg, data, graph, args.steps)
         rows.append((name, cfg.train.pairs_per_batch, cfg.train.grasps_per_pair, rate, compile_s))

@@ -3,18 +3,16 @@
     jaxgrasp train --config configs/ci_tiny.py --workdir runs/ci_tiny
 """
 
+from common import arch_of, data_config, experiment, train_config
+
 from jaxgrasp.models import tiny_config
 from train.augment import AugmentConfig
-from train.config import DataConfig, ExperimentConfig, TrainConfig
 
 
-def get_config() -> ExperimentConfig:
-    return ExperimentConfig(
-        model=tiny_config(),
-        train=TrainConfig(
-            model="v2", steps=30, pairs_per_batch=4, grasps_per_pair=8, lr=3e-3, schedule="v1",
-            eval_every=30, checkpoint_every=10, log_every=5,
-        ),
-        data=DataConfig(root="data/world", split="i", fold=0, cloud_points=256),
+def get_config(arg: str | None = None):
+    return experiment(
+        tiny_config(), arch_of(arg),
+        train_config(steps=30, grasps_per_pair=8, lr=3e-3, eval_every=30, checkpoint_every=10, log_every=5),
+        data_config(cloud_points=256),
         augment=AugmentConfig(),
     )

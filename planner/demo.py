@@ -35,12 +35,11 @@ from sklearn.metrics import average_precision_score
 
 import planner
 from jaxgrasp import gripper
-from jaxgrasp.models import ModelInput
+from jaxgrasp.models import DEFAULT_MODEL_DIR, ModelInput, load_model
 from jaxgrasp.world import camera, catalog, grasps, shapes
 from jaxgrasp.world import scene as world_scene
 from jaxgrasp.world.scene import visible_mask
 from planner.figure import draw_demo
-from train.checkpoint import DEFAULT_MODEL_DIR, load_model
 
 #: Initial views must see less than this share of the task region (SPEC section 9).
 MAX_VISIBLE = 0.3
@@ -206,16 +205,16 @@ class ModelScorer:
                 "(affordance from the world's part labels).")
 
         self.model, self.variables, self.config, self.graph = load_model(path)
-        if self.config.train.model != "v2":
+        if self.config.arch != "v2":
             raise ValueError(f"{path}: the planner needs GCNGrasp-v2's affordance, got model "
-                             f"{self.config.train.model!r}")
+                             f"{self.config.arch!r}")
         self.adjacency = self.graph.adjacency()
         self._apply = jax.jit(lambda v, b: self.model.apply(v, b, train=False))
 
     def __call__(self, points, poses, synset: str, task: str, seed: int):
         """points [P, 3], poses [G, 4, 4] in one frame -> (logits [G], X'' [N'', 3], z'' [N''])."""
 
-        n = self.config.model.num_points
+        n = self.config.num_points
         idx = np.random.default_rng(seed).permutation(len(points))[:n]
         cloud = np.zeros((1, n, 3), np.float32)
         cloud[0, :len(idx)] = points[idx]

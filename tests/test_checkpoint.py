@@ -5,17 +5,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train_fakes import FakeTaskGrasp, graph_of, tiny_config
+from fakes import FakeTaskGrasp, tiny_config
 
+from jaxgrasp.models import DEFAULT_MODEL_DIR, CheckpointMismatchError, load_model
 from train import loop
-from train.checkpoint import (
-    DEFAULT_MODEL_DIR,
-    CheckpointMismatchError,
-    Checkpoints,
-    export_model,
-    load_model,
-)
+from train.checkpoint import Checkpoints, export_model, load_run
 from train.config import apply_overrides
+from train.data import graph_of
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +25,7 @@ def run(tmp_path_factory):
 
 
 def test_best_and_latest_are_kept(tmp_path):
-    ckpts = Checkpoints(tmp_path, tiny_config())
+    ckpts = Checkpoints(tmp_path)
     state = {"step": jnp.asarray(0), "w": jnp.arange(3.0)}
     for step, val in [(1, 0.9), (2, 0.5), (3, None), (4, None)]:
         ckpts.save(step, {**state, "step": jnp.asarray(step)}, val_map=val)
@@ -41,7 +37,7 @@ def test_best_and_latest_are_kept(tmp_path):
 
 def test_restore_against_a_different_state_fails_clearly(run):
     _, _, cfg, workdir, _ = run
-    ckpts = Checkpoints(workdir, cfg)
+    ckpts = Checkpoints(workdir)
     with pytest.raises(CheckpointMismatchError, match="does not match"):
         ckpts.restore({"step": jnp.asarray(0), "params": {"w": jnp.zeros(2)}})
     ckpts.close()
@@ -56,11 +52,12 @@ def test_resuming_with_another_model_config_names_the_difference(run):
 
 def test_export_and_load_model_round_trip(run, tmp_path):
     _, graph, cfg, workdir, result = run
-    out = export_model(workdir, tmp_path / "model", loop.init_state(loop.build_model(cfg, graph), cfg, graph))
+    out = export_model(workdir, tmp_path / "model")
     assert {p.name for p in out.iterdir()} >= {"config.json", "graph.json", "variables"}
     _, variables, config, graph2 = load_model(out)
-    assert config.to_dict() == cfg.to_dict() and graph2.names == graph.names
-    for a, b in zip(jax.tree.leaves(variables["params"]), jax.tree.leaves(result["state"]["params"])):
+    assert config == cfg.model and graph2.names == graph.names
+    assert load_run(out)[2].to_dict() == cfg.to_dict()
+    for a, b in zip(jax.tree.leaves(variables["params"]), jax.tree.leaves(result["state"].params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     _, variables_w, _, _ = load_model(workdir)  # a workdir loads too (its latest checkpoint here)
     for a, b in zip(jax.tree.leaves(variables_w), jax.tree.leaves(variables)):
@@ -79,7 +76,8 @@ def test_shipped_model_loads_and_scores_a_scene():
     view = scene.observe(sc, camera.look_at(sc.centre + np.array([0.4, 0.2, 0.35]), sc.centre))
     pts = view.points[view.object_index == 0]
     mean = pts.mean(0)
-    n = config.model.num_points
+    assert config.arch == "v2"  # the shipped config.json names it train.model (written before model.arch)
+    n = config.num_points
     idx = np.random.default_rng(0).choice(len(pts), n, replace=len(pts) < n)
     poses = grasps.sample_grasps(mesh, 6, np.random.default_rng(0)).poses.copy()
     poses[:, :3, 3] -= mean

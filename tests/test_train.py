@@ -8,11 +8,15 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from test_train_fakes import FakeTaskGrasp, graph_of, tiny_config
+from fakes import FakeTaskGrasp, tiny_config
 
+from jaxgrasp.models import build_model
+from train import data as train_data
 from train import loop, scoring
 from train.checkpoint import Checkpoints
+from train.data import graph_of
 from train.losses import masked_bce
+from train.state import init_state, lr_schedule
 
 STEPS = 200
 
@@ -28,16 +32,15 @@ def run(tmp_path_factory):
 
 
 def _train_bce(state, data, graph, cfg):
-    (arrays, _), _ = loop.split_arrays(data, graph, cfg)
-    model = loop.build_model(cfg, graph)
-    s = scoring.score_pairs(scoring.make_score_fn(model), {"params": state["params"], "batch_stats": state["batch_stats"]},
-                            arrays, graph.adjacency(), cfg.model.num_points, loop.make_input)
+    (arrays, _), _ = train_data.split_arrays(data, graph, cfg)
+    s = scoring.score_pairs(scoring.make_score_fn(state.model), state.variables, arrays, graph.adjacency(),
+                            cfg.model.num_points)
     return float(masked_bce(s.logits, arrays.labels, arrays.grasp_mask))
 
 
 def test_ci_tiny_lowers_the_loss(run):
     data, graph, cfg, workdir, result = run
-    before = _train_bce(loop.init_state(loop.build_model(cfg, graph), cfg, graph), data, graph, cfg)
+    before = _train_bce(init_state(build_model(cfg.model, graph.num_nodes), cfg.train), data, graph, cfg)
     after = _train_bce(result["state"], data, graph, cfg)
     assert result["step"] == STEPS
     assert after < before - 0.02, (before, after)
@@ -59,12 +62,12 @@ def test_nan_loss_stops_with_step_and_batch_and_keeps_last_good_checkpoint(run, 
     data, graph, cfg, _, _ = run
     loop.train(cfg, tmp_path, data=data, graph=graph, progress=False, stop_after=10)
     bad = FakeTaskGrasp()
-    for obj in bad.objects:
-        bad._clouds[obj][:, :3] = np.nan
+    for obj in bad.objects:  # finite, but their squares overflow float32: the loss is not finite
+        bad._clouds[obj][:, :3] *= 1e30
     with pytest.raises(loop.NonFiniteLossError, match="step 10") as err:
         loop.train(cfg, tmp_path, data=bad, graph=graph, progress=False)
     assert err.value.step == 10 and err.value.pairs and all(len(p) == 2 for p in err.value.pairs)
-    ckpts = Checkpoints(tmp_path, cfg)
+    ckpts = Checkpoints(tmp_path)
     assert ckpts.latest_step() == 10
     ckpts.close()
     assert "non_finite_loss" in (tmp_path / "metrics.jsonl").read_text()
@@ -80,12 +83,12 @@ def test_bad_data_folder_fails_clearly_before_compiling(tmp_path, layout):
         (root / "taskgrasp" / "task2_results.txt").write_text("")
     words = {"missing": "does not exist", "empty": "is empty", "wrong": "missing .*splits_final"}[layout]
     with pytest.raises(FileNotFoundError, match=words):
-        loop.load_data(root)
+        train_data.load_data(root)
 
 
 def test_schedule_v1_decays_every_2e4_samples_with_floor():
     t = dataclasses.replace(tiny_config().train, pairs_per_batch=4, grasps_per_pair=25, lr=1e-3)
-    sched = loop.lr_schedule(t)
+    sched = lr_schedule(t)
     assert float(sched(199)) == pytest.approx(1e-3)
     assert float(sched(200)) == pytest.approx(7e-4)
     assert float(sched(200 * 40)) == pytest.approx(1e-5)

@@ -10,9 +10,9 @@ from train.config import ExperimentConfig, apply_overrides, load_config
 def test_overrides_nested_and_typed():
     cfg = load_config("configs/ci_tiny.py")
     new = apply_overrides(cfg, ["train.steps=7", "train.lr=1", "augment.rotate_axes=[2]", "data.root=/tmp/x",
-                                "train.model=v1", "augment.enabled=false", "model.contact_k=2"])
+                                "model.arch=v1", "augment.enabled=false", "model.contact_k=2"])
     assert new.train.steps == 7 and new.train.lr == 1.0 and isinstance(new.train.lr, float)
-    assert new.augment.rotate_axes == (2,) and new.data.root == "/tmp/x" and new.train.model == "v1"
+    assert new.augment.rotate_axes == (2,) and new.data.root == "/tmp/x" and new.model.arch == "v1"
     assert new.augment.enabled is False and new.model.contact_k == 2
     assert cfg.train.steps != 7  # frozen, untouched
 

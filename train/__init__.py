@@ -1,5 +1,6 @@
 """Training and evaluation of GCNGrasp-v1/v2 on TaskGrasp-format data (SPEC §4-6).
 
-Entry points: `train.loop.train`, `train.evaluate.evaluate_checkpoint`, `train.checkpoint.load_model`;
+Entry points: `train.loop.train`, `train.evaluate.run_evaluation`, `train.checkpoint.export_model`
+(inference loading is `jaxgrasp.models.load_model`);
 the CLI in `train.commands`.
 """

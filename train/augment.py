@@ -34,6 +34,24 @@ class AugmentConfig:
     jitter_clip: float = 0.05
     max_dropout: float = 0.875
 
+    def __post_init__(self):
+        """Range checks, naming the field (ValueError): a config error, not a silent augmentation."""
+        bounds = {
+            "scale_lo": (0 < self.scale_lo, "> 0"),
+            "scale_hi": (self.scale_lo <= self.scale_hi, ">= scale_lo"),
+            "rotate_axes": (set(self.rotate_axes) <= {0, 1, 2}, "axes among 0, 1, 2"),
+            "perturb_sigma": (0 <= self.perturb_sigma, ">= 0"),
+            "perturb_clip": (0 <= self.perturb_clip, ">= 0"),
+            "translate": (0 <= self.translate, ">= 0"),
+            "jitter_sigma": (0 <= self.jitter_sigma, ">= 0"),
+            # metres: a clip of 1 m would move points beyond the size of any object
+            "jitter_clip": (0 <= self.jitter_clip < 1, "in [0, 1)"),
+            "max_dropout": (0 <= self.max_dropout < 1, "in [0, 1)"),
+        }
+        for name, (ok, expected) in bounds.items():
+            if not ok:  # NaN fails every comparison, so it lands here too
+                raise ValueError(f"augment.{name}: expected {expected}, got {getattr(self, name)!r}")
+
 
 def axis_rotation(axis: int, angle: jax.Array) -> jax.Array:
     """[3, 3] rotation by `angle` about coordinate axis `axis` (0 x, 1 y, 2 z)."""

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import gripper
+from jaxgrasp.models import ModelInput
 from train.augment import AugmentConfig, augment
 from train.losses import representative_point
 
@@ -68,15 +69,8 @@ class PairIndex:
     stage2: np.ndarray
 
 
-def field(rec, name):
-    return rec[name] if isinstance(rec, dict) else getattr(rec, name)
-
-
 def is_synthetic(rec) -> bool:
-    try:
-        return bool(field(rec, "synthetic"))
-    except (KeyError, AttributeError):
-        return False
+    return bool(rec.synthetic)
 
 
 def subsample_cloud(cloud: np.ndarray, size: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +122,7 @@ def build_pairs(
         syn = is_synthetic(rec)
         if syn and not include_synthetic:
             continue
-        key = (str(field(rec, "obj")), str(field(rec, "task")))
+        key = (str(rec.obj), str(rec.task))
         groups.setdefault(key, []).append(rec)
         synthetic[key] = synthetic.get(key, True) and syn
     if not groups:
@@ -159,10 +153,10 @@ def build_pairs(
         class_node[p] = _node(graph, cls, "class")
         task_node[p] = _node(graph, t, "task")
         for s, rec in enumerate(recs):
-            gid = int(field(rec, "grasp_id"))
+            gid = int(rec.grasp_id)
             grasps[p, s] = data.grasp_pose(o, gid)
             gmask[p, s] = True
-            labels[p, s] = float(bool(field(rec, "positive")))
+            labels[p, s] = float(bool(rec.positive))
             gids[p, s] = gid
 
     rep, has_rep = jax.vmap(representative_point)(
@@ -230,7 +224,6 @@ def sample_batch(
     grasps_per_pair: int,
     num_points: int,
     augment_cfg: AugmentConfig,
-    make_input,
 ) -> Batch:
     """Draws one augmented batch on device (jit-safe; shapes depend only on the static sizes).
 
@@ -240,7 +233,6 @@ def sample_batch(
       adjacency: [K, K] knowledge-graph adjacency.
       pairs_per_batch, grasps_per_pair, num_points: Bt, B, N.
       augment_cfg: SPEC §4 augmentation.
-      make_input: the model package's `ModelInput` constructor (keyword arguments).
     """
     k_pair, k_grasp, k_point, k_aug = jax.random.split(key, 4)
     pair = jax.random.choice(k_pair, arrays.num_pairs, (pairs_per_batch,), p=arrays.weight)
@@ -264,7 +256,7 @@ def sample_batch(
     points, poses, rep = jax.vmap(augment, in_axes=(0, 0, 0, 0, None))(
         jax.random.split(k_aug, pairs_per_batch), points, poses, arrays.rep_point[pair], augment_cfg
     )
-    inputs = make_input(
+    inputs = ModelInput(
         points=points,
         point_mask=pmask,
         class_index=arrays.class_node[pair],
@@ -276,14 +268,14 @@ def sample_batch(
     return Batch(inputs, labels, rep, arrays.has_rep[pair], pair)
 
 
-def eval_inputs(arrays: PairArrays, adjacency: jax.Array, pairs: jax.Array, num_points: int, make_input):
+def eval_inputs(arrays: PairArrays, adjacency: jax.Array, pairs: jax.Array, num_points: int):
     """Un-augmented model input of the given pairs, all grasp slots, the first N stored points.
 
     Args:
       pairs: [Bt] int pair indices (padding may repeat a pair).
     """
     obj = arrays.obj[pairs]
-    return make_input(
+    return ModelInput(
         points=arrays.clouds[obj, :num_points],
         point_mask=arrays.cloud_mask[obj, :num_points],
         class_index=arrays.class_node[pairs],

@@ -1,4 +1,4 @@
-"""Checkpoints (orbax) and self-describing model folders.
+"""Training workdirs: checkpoints (orbax), their config, their lock, and exported model folders.
 
 A training workdir holds:
   config.json    the ExperimentConfig (`ExperimentConfig.to_dict`)
@@ -6,28 +6,41 @@ A training workdir holds:
   checkpoints/   an orbax CheckpointManager: the latest step and the best one by validation mAP;
                  each step holds the whole TrainState (step, params, batch_stats, opt_state)
   metrics.jsonl  one JSON record per logged step / evaluation
+  lock           the pid of the run that owns the workdir (while it runs)
 An exported model folder (`export_model`, e.g. the shipped `jaxgrasp/assets/models/small/`) holds
-config.json, graph.json and `variables/` (params + batch_stats only).
+config.json, graph.json and `variables/` (params + batch_stats only); `jaxgrasp.models.load_model`
+reads both kinds.
 
 Resume is exact because the data order, augmentation and dropout keys are functions of
-(seed, step): restoring the state restores everything.
+(seed, step): restoring the state restores everything. So a resume checks the recorded config
+first (`check_resume`) and writes config.json only after the restore worked.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
+import warnings
 from pathlib import Path
-from typing import Any
 
-import jax
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocm
 
+from jaxgrasp.models.loading import (
+    CHECKPOINTS,
+    VARIABLES,
+    CheckpointMismatchError,
+    abstract,
+    best_step,
+    graph_to_dict,
+    load_model,
+)
 from train.config import ExperimentConfig
 
-DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "jaxgrasp" / "assets" / "models" / "small"
+LOCK = "lock"
+CORRUPT = "corrupt_checkpoints"
 
 
 class _NoMetricNotice(logging.Filter):
@@ -40,34 +53,44 @@ class _NoMetricNotice(logging.Filter):
 logging.getLogger("absl").addFilter(_NoMetricNotice())
 
 
-class CheckpointMismatchError(ValueError):
-    """The checkpoint on disk does not fit the configured model / optimizer."""
+class ConfigChangedError(ValueError):
+    """A resume with a config other than the recorded one (exact resume would not hold)."""
+
+
+class CorruptCheckpointError(ValueError):
+    """A checkpoint step that cannot be read at all (truncated or damaged files)."""
+
+
+class WorkdirLockedError(ValueError):
+    """Another live process trains in this workdir."""
+
+
+# ---------------------------------------------------------------- config.json / graph.json
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def write_metadata(directory: str | Path, config: ExperimentConfig, graph) -> None:
-    """Writes config.json and graph.json into `directory`."""
+    """Writes config.json and graph.json into `directory` (each replaced atomically)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / "config.json").write_text(config.to_json())
-    (directory / "graph.json").write_text(json.dumps(graph_to_dict(graph), indent=1))
-
-
-def graph_to_dict(graph) -> dict:
-    """{'names', 'types', 'edges'} of a `jaxgrasp.graph.KnowledgeGraph` (JSON-ready)."""
-    return {"names": list(graph.names), "types": list(graph.types), "edges": graph.edges.tolist()}
-
-
-def graph_from_dict(d: dict):
-    from jaxgrasp.graph import KnowledgeGraph
-
-    return KnowledgeGraph(tuple(d["names"]), tuple(d["types"]), d["edges"])
+    _write_atomic(directory / "config.json", config.to_json())
+    _write_atomic(directory / "graph.json", json.dumps(graph_to_dict(graph), indent=1))
 
 
 def read_config(directory: str | Path) -> ExperimentConfig:
+    """The ExperimentConfig of a workdir or model folder (configs written with `train.model` too)."""
     path = Path(directory) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
-    return ExperimentConfig.from_dict(json.loads(path.read_text()))
+    try:
+        return ExperimentConfig.from_dict(json.loads(path.read_text()))
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"{path}: not a readable config: {err}") from err
 
 
 def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -81,22 +104,92 @@ def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def abstract(tree):
-    """ShapeDtypeStructs of a pytree (the target for a restore)."""
-    return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+def check_resume(workdir: str | Path, config: ExperimentConfig, graph, allow_config_change: bool = False) -> None:
+    """Checks `config` and `graph` against what `workdir` recorded, before anything is written.
+
+    Raises:
+      CheckpointMismatchError: another model config or knowledge graph (the weights cannot fit).
+      ConfigChangedError: another train / data / augment section, unless `allow_config_change`.
+    """
+    workdir = Path(workdir)
+    if not (workdir / "config.json").is_file():
+        return
+    saved = read_config(workdir).to_dict()
+    ours = config.to_dict()
+    diff = _config_diff({"model": saved["model"]}, {"model": ours["model"]})
+    if diff:
+        raise CheckpointMismatchError(
+            f"{workdir}: the checkpoint was written by a different model config:\n  " + "\n  ".join(diff))
+    graph_path = workdir / "graph.json"
+    if graph_path.is_file() and json.loads(graph_path.read_text()) != json.loads(json.dumps(graph_to_dict(graph))):
+        raise CheckpointMismatchError(f"{graph_path}: the checkpoint was written with another knowledge graph")
+    rest = [d for k in ("train", "data", "augment") for d in _config_diff({k: saved[k]}, {k: ours[k]})]
+    if rest and not allow_config_change:
+        raise ConfigChangedError(
+            f"{workdir} was trained with another config (resume would not be exact):\n  "
+            + "\n  ".join(rest) + "\nuse another --workdir, or pass --allow-config-change to resume anyway")
+
+
+# ---------------------------------------------------------------- lock
+
+
+class WorkdirLock:
+    """`workdir/lock` holding the owner's pid, for a `with` block; a dead owner's lock is taken over."""
+
+    def __init__(self, workdir: str | Path):
+        self.path = Path(workdir) / LOCK
+
+    def __enter__(self) -> WorkdirLock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        while True:
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                owner = self._owner()
+                if owner is not None and _alive(owner):
+                    raise WorkdirLockedError(
+                        f"{self.path.parent} is in use by process {owner} (its lock file {self.path}); "
+                        "wait for it, or use another --workdir") from None
+                warnings.warn(f"{self.path}: taking over the stale lock of process {owner} (not running)",
+                              stacklevel=2)
+                self.path.unlink(missing_ok=True)
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()}\n")
+            return self
+
+    def __exit__(self, *exc) -> None:
+        if self._owner() == os.getpid():
+            self.path.unlink(missing_ok=True)
+
+    def _owner(self) -> int | None:
+        try:
+            return int(self.path.read_text().strip())
+        except (OSError, ValueError):
+            return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # exists, owned by someone else
+    return True
+
+
+# ---------------------------------------------------------------- checkpoints
 
 
 class Checkpoints:
-    """The latest and the best (max `val_mAP`) TrainState of a run.
+    """The latest and the best (max `val_mAP`) TrainState of a run, in `workdir/checkpoints`."""
 
-    Args:
-      workdir: the run's folder; checkpoints go to `workdir/checkpoints`.
-      config: written to config.json on first use; on resume, the saved model section must match.
-    """
-
-    def __init__(self, workdir: str | Path, config: ExperimentConfig):
+    def __init__(self, workdir: str | Path):
         self.workdir = Path(workdir).absolute()  # orbax refuses relative paths
-        self.config = config
+        self.manager = self._open()
+
+    def _open(self) -> ocp.CheckpointManager:
         policy = ocm.AnyPreservationPolicy(
             [ocm.LatestN(n=1), ocm.BestN(get_metric_fn=lambda m: m["val_mAP"], n=1, keep_checkpoints_without_metrics=False)]
         )
@@ -106,7 +199,7 @@ class Checkpoints:
             preservation_policy=policy, best_fn=lambda m: m["val_mAP"], best_mode="max",
             enable_async_checkpointing=False, create=True,
         )
-        self.manager = ocp.CheckpointManager(self.workdir / "checkpoints", options=options)
+        return ocp.CheckpointManager(self.workdir / CHECKPOINTS, options=options)
 
     def save(self, step: int, state, val_map: float | None = None) -> None:
         metrics = None if val_map is None else {"val_mAP": float(val_map)}
@@ -117,109 +210,124 @@ class Checkpoints:
 
     def best_step(self) -> int | None:
         """The kept step with the highest validation mAP (None when none was evaluated)."""
-        scored = []
-        for s in self.manager.all_steps():
-            m = self.manager.metrics(s)
-            if m and "val_mAP" in m:
-                scored.append((m["val_mAP"], s))
-        return max(scored)[1] if scored else None
-
-    def check_config(self) -> None:
-        """Raises CheckpointMismatchError when config.json's model/optimizer differs from ours."""
-        path = self.workdir / "config.json"
-        if not path.is_file():
-            return
-        saved = json.loads(path.read_text())
-        ours = self.config.to_dict()
-        keys = ("model",)
-        diff = [d for k in keys for d in _config_diff({k: saved.get(k, {})}, {k: ours[k]})]
-        if diff:
-            raise CheckpointMismatchError(
-                f"{self.workdir}: the checkpoint was written by a different model config:\n  "
-                + "\n  ".join(diff)
-            )
+        return best_step(self.manager)
 
     def restore(self, target_state, step: int | None = None):
-        """Restores `step` (default latest) against the structure and shapes of `target_state`."""
+        """Restores `step` (default latest) against the structure and shapes of `target_state`.
+
+        Raises:
+          CorruptCheckpointError: the step's files cannot be read; CheckpointMismatchError: they
+          can, but hold another state.
+        """
         step = self.latest_step() if step is None else step
         if step is None:
             return None
         try:
             return self.manager.restore(step, args=ocp.args.StandardRestore(abstract(target_state)))
         except (ValueError, KeyError, TypeError) as err:
+            where = f"{self.workdir}/{CHECKPOINTS}/{step}"
+            try:
+                self.manager.restore(step, args=ocp.args.StandardRestore())
+            except (ValueError, KeyError, TypeError, OSError):
+                raise CorruptCheckpointError(f"{where} is unreadable (truncated or damaged): "
+                                             f"{str(err)[:300]}") from err
             raise CheckpointMismatchError(
-                f"{self.workdir}/checkpoints/{step} does not match the configured model / optimizer "
-                f"state (was it trained with another config?): {err}"
-            ) from err
+                f"{where} does not match the configured model / optimizer state "
+                f"(was it trained with another config?): {err}") from err
+
+    def restore_intact(self, target_state):
+        """The newest step that can be read (None without checkpoints), newer unreadable steps
+        moved to `workdir/corrupt_checkpoints/` with a warning naming them."""
+        bad = []
+        for step in sorted(self.manager.all_steps(), reverse=True):
+            try:
+                state = self.restore(target_state, step)
+            except CorruptCheckpointError as err:
+                bad.append((step, err))
+                continue
+            if bad:
+                self._set_aside(bad, step)
+            return state
+        if bad:
+            raise bad[0][1]
+        return None
+
+    def _set_aside(self, bad: list, good: int) -> None:
+        self.manager.close()
+        (self.workdir / CORRUPT).mkdir(exist_ok=True)
+        for step, err in bad:
+            dest = self.workdir / CORRUPT / str(step)
+            shutil.rmtree(dest, ignore_errors=True)
+            (self.workdir / CHECKPOINTS / str(step)).rename(dest)
+            warnings.warn(f"checkpoint step {step} is unreadable ({err}); resuming from step {good}, "
+                          f"the bad step is moved to {dest}", stacklevel=3)
+        self.manager = self._open()
 
     def close(self) -> None:
         self.manager.close()
 
 
-def export_model(workdir: str | Path, out_dir: str | Path, state_template, step: int | None = None) -> Path:
-    """Writes config.json, graph.json and the best (else latest) weights of `workdir` to `out_dir`.
+# ---------------------------------------------------------------- model folders
 
-    Args:
-      state_template: a TrainState of the run's config (for the abstract restore target).
+
+def load_run(directory: str | Path):
+    """`jaxgrasp.models.load_model`, with the folder's whole ExperimentConfig as the config."""
+    model, variables, _, graph = load_model(directory)
+    return model, variables, read_config(directory), graph
+
+
+def is_model_folder(directory: str | Path) -> bool:
+    d = Path(directory)
+    return (d / "config.json").is_file() and (d / "graph.json").is_file() and (d / VARIABLES).is_dir()
+
+
+def check_export_target(out_dir: str | Path) -> Path:
+    """`out_dir` if an export may write there: absent, empty, or a model folder (to be replaced).
+
+    Raises:
+      ValueError: a file, or a non-empty folder that is not a model folder.
     """
-    workdir, out_dir = Path(workdir), Path(out_dir)
-    config = read_config(workdir)
-    ckpts = Checkpoints(workdir, config)
-    step = step if step is not None else (ckpts.best_step() or ckpts.latest_step())
-    if step is None:
-        raise FileNotFoundError(f"{workdir}: no checkpoint to export")
-    state = ckpts.restore(state_template, step)
-    ckpts.close()
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True)
-    for name in ("config.json", "graph.json"):
-        shutil.copy(workdir / name, out_dir / name)
-    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-    with ocp.StandardCheckpointer() as ckptr:
-        ckptr.save((out_dir / "variables").resolve(), variables)
-    (out_dir / "export.json").write_text(json.dumps({"source": str(workdir), "step": int(step)}))
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--export {out_dir}: is a file, expected a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not is_model_folder(out_dir):
+        raise ValueError(f"--export {out_dir}: the folder holds files and is not a model folder "
+                         "(config.json, graph.json, variables/); refusing to replace it")
     return out_dir
 
 
-def load_model(directory: str | Path | None = None) -> tuple[Any, dict, ExperimentConfig, Any]:
-    """Loads a model folder for inference.
+def export_model(workdir: str | Path, out_dir: str | Path) -> Path:
+    """Writes config.json, graph.json and the best (else latest) weights of `workdir` to `out_dir`.
 
-    Args:
-      directory: an exported model folder (config.json, graph.json, variables/) or a training
-        workdir (its best checkpoint, else the latest). Default: the shipped `small` model.
-
-    Returns:
-      (model, variables, config, graph): call `model.apply(variables, ModelInput(...), train=False)`;
-      node indices come from `graph.index(name)`.
+    An existing model folder at `out_dir` is replaced: the new one is written beside it and renamed
+    into place, so a failure leaves the old one intact.
 
     Raises:
-      FileNotFoundError: the folder is not a model folder; CheckpointMismatchError: its weights do
-      not fit its config.
+      ValueError: `out_dir` is a file, or a non-empty folder that is not a model folder.
     """
-    from train.loop import build_model, init_variables
+    workdir, out_dir = Path(workdir), check_export_target(out_dir)
+    _, variables, _, _ = load_model(workdir)
+    step = _exported_step(workdir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.with_name(f".{out_dir.name}.new-{os.getpid()}")
+    old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    for name in ("config.json", "graph.json"):
+        shutil.copy(workdir / name, tmp / name)
+    with ocp.StandardCheckpointer() as ckptr:
+        ckptr.save((tmp / VARIABLES).resolve(), variables)
+    (tmp / "export.json").write_text(json.dumps({"source": str(workdir), "step": step}))
+    if out_dir.exists():
+        out_dir.rename(old)
+    tmp.rename(out_dir)
+    shutil.rmtree(old, ignore_errors=True)
+    return out_dir
 
-    directory = Path(directory) if directory is not None else DEFAULT_MODEL_DIR
-    config = read_config(directory)
-    graph_path = directory / "graph.json"
-    if not graph_path.is_file():
-        raise FileNotFoundError(f"{directory}: no graph.json")
-    graph = graph_from_dict(json.loads(graph_path.read_text()))
-    model = build_model(config, graph)
-    template = init_variables(model, config, graph, jax.random.PRNGKey(0))
-    if (directory / "variables").is_dir():
-        try:
-            with ocp.StandardCheckpointer() as ckptr:
-                variables = ckptr.restore((directory / "variables").resolve(), abstract(template))
-        except (ValueError, KeyError, TypeError) as err:
-            raise CheckpointMismatchError(f"{directory}/variables does not match config.json: {err}") from err
-        return model, dict(variables), config, graph
-    from train.loop import init_state
 
-    ckpts = Checkpoints(directory, config)
-    step = ckpts.best_step() or ckpts.latest_step()
-    if step is None:
-        raise FileNotFoundError(f"{directory}: neither variables/ nor a checkpoint")
-    state = ckpts.restore(init_state(model, config, graph, jax.random.PRNGKey(0)), step)
+def _exported_step(workdir: Path) -> int:
+    ckpts = Checkpoints(workdir)
+    step = ckpts.best_step()
+    step = ckpts.latest_step() if step is None else step
     ckpts.close()
-    return model, {"params": state["params"], "batch_stats": state["batch_stats"]}, config, graph
+    return int(step)

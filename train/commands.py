@@ -9,12 +9,15 @@ from pathlib import Path
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="train GCNGrasp-v2 / v1 (SPEC 4-5)")
-    p.add_argument("--config", required=True, help="configs/<name>.py with get_config()")
+    p.add_argument("--config", required=True, metavar="FILE[:ARG]",
+                   help="configs/<name>.py with get_config(arg=None); ':ARG' picks a variant, e.g. configs/small.py:v1")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.steps=100 (repeatable)")
     p.add_argument("--workdir", default=None, help="run folder (default runs/<config name>); resumes if it holds checkpoints")
     p.add_argument("--export", default=None, metavar="DIR",
                    help="after training, write the best weights + config + graph here (a model folder)")
+    p.add_argument("--allow-config-change", action="store_true",
+                   help="resume a workdir although its recorded train / data / augment config differs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
@@ -35,27 +38,34 @@ def register(subparsers) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from train.checkpoint import export_model
+    from train.checkpoint import check_export_target, export_model
     from train.config import apply_overrides, load_config
-    from train.loop import build_model, init_state, load_data, train
+    from train.data import load_data
+    from train.loop import train
 
     config = apply_overrides(load_config(args.config), args.set)
-    workdir = Path(args.workdir or Path("runs") / Path(args.config).stem)
+    if args.export:
+        check_export_target(args.export)
+    workdir = Path(args.workdir or Path("runs") / Path(args.config.partition(":")[0]).stem)
     data, graph = load_data(config.data.root)
-    result = train(config, workdir, data=data, graph=graph, progress=not args.no_progress)
+    result = train(config, workdir, data=data, graph=graph, progress=not args.no_progress,
+                   allow_config_change=args.allow_config_change)
     print(f"trained {result['step']} steps in {result['seconds']:.0f} s "
           f"({result['samples_per_s']:.0f} samples/s); best val mAP {result['best_val_mAP']:.4f} "
           f"at step {result['best_step']}; workdir {workdir}")
     if args.export:
-        out = export_model(workdir, args.export, init_state(build_model(config, graph), config, graph))
-        print(f"exported to {out}")
+        print(f"exported to {export_model(workdir, args.export)}")
     return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     from train.evaluate import merge_results, run_evaluation
 
+    if args.seed < 0:
+        raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
     if args.merge:
+        for path in args.merge:
+            _check_results_file(path)
         records, md = merge_results(args.merge)
         if args.out:
             out = Path(args.out)
@@ -70,3 +80,17 @@ def _evaluate(args: argparse.Namespace) -> int:
                            settings=args.setting, random=not args.no_random, out_dir=args.out, seed=args.seed)
     print(md)
     return 0
+
+
+def _check_results_file(path: str) -> None:
+    """ValueError naming `path` unless it holds a results.json list of evaluation records."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--merge {path}: no such file")
+    try:
+        records = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"--merge {path}: not JSON ({err})") from None
+    need = {"method", "split", "fold", "setting"}
+    if not isinstance(records, list) or not all(isinstance(r, dict) and need <= set(r) for r in records):
+        raise ValueError(f"--merge {path}: expected a results.json list of records with {sorted(need)}")

@@ -1,9 +1,11 @@
 """Experiment configuration: frozen dataclasses, loaded from `configs/<name>.py`, overridable.
 
 An experiment is `ExperimentConfig(model, train, data, augment)`. Configs are Python files with a
-`get_config() -> ExperimentConfig`; `--set train.steps=100 --set model.num_points=512` overrides
-nested fields (values parsed as Python literals, checked against the field's type); an unknown key is
-an error that names it.
+`get_config(arg=None) -> ExperimentConfig`, as in big_vision: `configs/small.py:v1` passes 'v1'
+as `arg` (a variant of the file's config). `--set train.steps=100 --set model.num_points=512`
+overrides nested fields (values parsed as Python literals, checked against the field's type); an
+unknown key is an error that names it. Every section checks its ranges when it is built (also after
+an override), naming the field.
 """
 
 from __future__ import annotations
@@ -12,13 +14,20 @@ import ast
 import dataclasses
 import importlib.util
 import json
+import math
+import sys
+import traceback
 import types
 import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from jaxgrasp.models import ModelConfig
+from jaxgrasp.models.loading import model_section
 from train.augment import AugmentConfig
+
+SCHEDULES = ("v1", "cosine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,7 +35,6 @@ class TrainConfig:
     """Optimisation and loop settings.
 
     Attributes:
-      model: 'v2' (GCNGraspV2, BCE + omega x affordance loss) or 'v1' (GCNGraspV1, BCE).
       steps: optimizer steps.
       pairs_per_batch: Bt, object-task pairs per step (one encoder pass each for v2).
       grasps_per_pair: B, grasp slots per pair; a pair with more grasps gets a random subset each
@@ -44,7 +52,6 @@ class TrainConfig:
       val_pairs: at most this many validation pairs are scored at each evaluation (0 = all).
     """
 
-    model: str = "v2"
     steps: int = 1000
     pairs_per_batch: int = 4
     grasps_per_pair: int = 25
@@ -62,6 +69,20 @@ class TrainConfig:
     checkpoint_every: int = 100
     log_every: int = 10
     val_pairs: int = 0
+
+    def __post_init__(self):
+        positive = ("steps", "pairs_per_batch", "grasps_per_pair", "lr_decay_samples", "eval_every",
+                    "checkpoint_every", "log_every")
+        for name in positive:
+            _require(self, name, getattr(self, name) >= 1, "an integer >= 1")
+        for name in ("warmup_steps", "seed", "val_pairs"):
+            _require(self, name, getattr(self, name) >= 0, "an integer >= 0")
+        for name in ("lr", "clip_norm"):
+            _require(self, name, math.isfinite(getattr(self, name)) and getattr(self, name) > 0, "a number > 0")
+        _require(self, "lr_floor", 0 <= self.lr_floor <= self.lr, "a number in [0, lr]")
+        _require(self, "lr_decay", 0 < self.lr_decay <= 1, "a number in (0, 1]")
+        _require(self, "omega", math.isfinite(self.omega) and self.omega >= 0, "a number >= 0")
+        _require(self, "schedule", self.schedule in SCHEDULES, f"one of {SCHEDULES}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,19 +102,31 @@ class DataConfig:
     cloud_points: int = 2048
     synthetic_negatives: bool = True
 
+    def __post_init__(self):
+        _require(self, "split", self.split in ("i", "o", "t"), "'i', 'o' or 't'")
+        _require(self, "fold", self.fold in (0, 1, 2, 3), "0, 1, 2 or 3")
+        _require(self, "cloud_points", self.cloud_points >= 1, "an integer >= 1")
+
+
+def _require(section, name: str, ok: bool, expected: str) -> None:
+    """ValueError naming `<section>.<name>` unless `ok`."""
+    if not ok:
+        prefix = {"TrainConfig": "train", "DataConfig": "data"}[type(section).__name__]
+        raise ValueError(f"{prefix}.{name}: expected {expected}, got {getattr(section, name)!r}")
+
 
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
-    """model: `jaxgrasp.models.ModelConfig`; the rest as above."""
+    """model: the architecture (`model.arch`, v1 / v2) and its sizes; the rest as above."""
 
-    model: Any
+    model: ModelConfig
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
     data: DataConfig = dataclasses.field(default_factory=DataConfig)
     augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
 
     def to_dict(self) -> dict:
         return {
-            "model": _model_to_dict(self.model),
+            "model": self.model.to_dict(),
             "train": dataclasses.asdict(self.train),
             "data": dataclasses.asdict(self.data),
             "augment": dataclasses.asdict(self.augment),
@@ -101,24 +134,20 @@ class ExperimentConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ExperimentConfig:
-        from jaxgrasp.models import ModelConfig
-
+        """Inverse of `to_dict`; reads configs written before `model.arch` (`train.model`) too."""
         known = {"model", "train", "data", "augment"}
         if unknown := set(d) - known:
             raise ValueError(f"unknown config section(s) {sorted(unknown)}; expected {sorted(known)}")
+        train = {k: v for k, v in d.get("train", {}).items() if k != "model"}
         return cls(
-            model=ModelConfig.from_dict(d["model"]),
-            train=_from_dict(TrainConfig, d.get("train", {}), "train"),
+            model=ModelConfig.from_dict(model_section(d)),
+            train=_from_dict(TrainConfig, train, "train"),
             data=_from_dict(DataConfig, d.get("data", {}), "data"),
             augment=_from_dict(AugmentConfig, d.get("augment", {}), "augment"),
         )
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-
-def _model_to_dict(model) -> dict:
-    return model.to_dict() if hasattr(model, "to_dict") else dataclasses.asdict(model)
 
 
 def _from_dict(cls, d: dict, prefix: str):
@@ -129,17 +158,46 @@ def _from_dict(cls, d: dict, prefix: str):
     return cls(**{k: _coerce(f"{prefix}.{k}", v, hints[k]) for k, v in d.items()})
 
 
-def load_config(path: str | Path) -> ExperimentConfig:
-    """Imports `path` (a configs/<name>.py file) and returns its `get_config()`."""
-    path = Path(path)
+def load_config(spec: str | Path) -> ExperimentConfig:
+    """`get_config(arg)` of a config file: 'configs/small.py' (arg None) or 'configs/small.py:v1'.
+
+    The file's folder is importable while it runs (so configs share `common.py`).
+
+    Raises:
+      FileNotFoundError: no such file; ValueError: the file does not run (naming the file and line),
+      has no get_config(), or builds an invalid config (naming the field).
+    """
+    path_s, _, arg = str(spec).partition(":")
+    path = Path(path_s)
     if not path.is_file():
         raise FileNotFoundError(f"config file {path} does not exist")
-    spec = importlib.util.spec_from_file_location(f"_jaxgrasp_config_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    try:
+        module = _run_config_file(path)
+    except SyntaxError as err:
+        raise ValueError(f"config file {path}:{err.lineno}: syntax error: {err.msg}") from None
+    except Exception as err:  # noqa: BLE001 - any failure of user code is reported as the file's
+        line = next((f.lineno for f in reversed(traceback.extract_tb(err.__traceback__))
+                     if Path(f.filename) == path.resolve()), "?")
+        raise ValueError(f"config file {path}:{line}: {type(err).__name__}: {err}") from None
     if not hasattr(module, "get_config"):
         raise ValueError(f"config file {path} has no get_config()")
-    return module.get_config()
+    config = module.get_config(arg or None)
+    if not isinstance(config, ExperimentConfig):
+        raise ValueError(f"config file {path}: get_config() returned {type(config).__name__}, "
+                         "expected an ExperimentConfig")
+    return config
+
+
+def _run_config_file(path: Path) -> types.ModuleType:
+    folder = str(path.resolve().parent)
+    spec = importlib.util.spec_from_file_location(f"_jaxgrasp_config_{path.stem}", path.resolve())
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, folder)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(folder)
+    return module
 
 
 def apply_overrides(cfg, overrides: Sequence[str]):

@@ -29,7 +29,7 @@ def method_name(config) -> str:
         extra = ", no augmentation"
     else:
         extra = "" if rot == (0, 1, 2) else f", rotate {''.join('xyz'[a] for a in rot)} only"
-    if config.train.model == "v1":
+    if config.model.arch == "v1":
         return "GCNGrasp-v1" + (f" ({extra[2:]})" if extra else "")
     if config.train.omega <= 0:
         return "GCNGrasp-v2" + (f" ({extra[2:]})" if extra else "")
@@ -69,10 +69,10 @@ def test_arrays(data, graph, split: str, fold: int, setting: str, cloud_points: 
         raise ValueError(f"split {split!r} fold {fold}: no test lines")
     stage2 = getattr(data, "stage2_pairs", None)
     records = [r for r in test if (stage2 is None and not batches.is_synthetic(r))
-               or (stage2 is not None and (batches.field(r, "obj"), batches.field(r, "task")) in stage2)]
+               or (stage2 is not None and (r.obj, r.task) in stage2)]
     clouds = None
     if setting == "partial":
-        objs = dict.fromkeys(batches.field(r, "obj") for r in records)
+        objs = dict.fromkeys(r.obj for r in records)
         clouds = {o: partial_cloud(data, o, seed) for o in objs}
     return batches.build_pairs(data, records, graph, cloud_points, include_synthetic=False,
                                seed=seed, clouds=clouds, balance_classes=False)
@@ -92,10 +92,9 @@ def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chun
     """
     import jax.numpy as jnp
 
-    from train.checkpoint import load_model
-    from train.loop import make_input
+    from train.checkpoint import load_run
 
-    model, variables, config, graph = load_model(model_dir)
+    model, variables, config, graph = load_run(model_dir)
     n = config.model.num_points
     key = (split, fold, setting, tuple(graph.names), max(n, config.data.cloud_points))
     cache = {} if cache is None else cache
@@ -103,7 +102,7 @@ def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chun
         cache[key] = test_arrays(data, graph, split, fold, setting, key[-1])
     arrays, index = cache[key]
     score_fn = scoring.make_score_fn(model)
-    s = scoring.score_pairs(score_fn, variables, arrays, jnp.asarray(graph.adjacency()), n, make_input, chunk)
+    s = scoring.score_pairs(score_fn, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
     out = scoring.split_metrics(s.logits, arrays, index, data.object_class, _class_of(data))
     out["E_peak"] = scoring.peak_error(s, arrays, index)
     out.update(method=method_name(config), split=split, fold=fold, setting=setting, checkpoint=str(model_dir))
@@ -185,7 +184,7 @@ def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None, 
       (records, markdown).
     """
     from train.checkpoint import read_config
-    from train.loop import load_data
+    from train.data import load_data
 
     checkpoints = list(checkpoints)
     configs = [read_config(c) for c in checkpoints]

@@ -40,13 +40,13 @@ def make_score_fn(model) -> Callable:
     return jax.jit(score)
 
 
-def score_pairs(score_fn, variables, arrays: PairArrays, adjacency, num_points: int, make_input, chunk: int = 8) -> PairScores:
+def score_pairs(score_fn, variables, arrays: PairArrays, adjacency, num_points: int, chunk: int = 8) -> PairScores:
     """Scores all pairs of `arrays`, `chunk` pairs per call (the last chunk padded)."""
     n = arrays.num_pairs
     logits, aff, aff_pts = [], [], []
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n
-        out = score_fn(variables, eval_inputs(arrays, adjacency, jnp.asarray(idx), num_points, make_input))
+        out = score_fn(variables, eval_inputs(arrays, adjacency, jnp.asarray(idx), num_points))
         keep = min(chunk, n - start)
         logits.append(np.asarray(out[0])[:keep])
         if out[1] is not None:

@@ -7,6 +7,8 @@ Call contract (docs/DESIGN.md):
     out = model.apply(variables, batch, train=False)                      # ModelOutput
     out, updates = model.apply(variables, batch, train=True, rngs={'dropout': key},
                                mutable=['batch_stats'])
+
+    model, variables, config, graph = load_model()          # the shipped small model
 """
 
 from jaxgrasp.models.config import (
@@ -17,11 +19,20 @@ from jaxgrasp.models.config import (
     small_config,
     tiny_config,
 )
+from jaxgrasp.models.loading import (
+    DEFAULT_MODEL_DIR,
+    CheckpointMismatchError,
+    build_model,
+    init_variables,
+    load_model,
+)
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input, dummy_input
 from jaxgrasp.models.v1 import GCNGraspV1
 from jaxgrasp.models.v2 import Encoding, GCNGraspV2
 
 __all__ = [
+    "DEFAULT_MODEL_DIR",
+    "CheckpointMismatchError",
     "Encoding",
     "GCNGraspV1",
     "GCNGraspV2",
@@ -30,8 +41,11 @@ __all__ = [
     "ModelOutput",
     "SAConfig",
     "check_input",
+    "build_model",
     "dummy_input",
     "get_config",
+    "init_variables",
+    "load_model",
     "paper_config",
     "small_config",
     "tiny_config",

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+ARCHS = ("v2", "v1")
+
 
 @dataclasses.dataclass(frozen=True)
 class SAConfig:
@@ -74,6 +76,8 @@ class ModelConfig:
       affordance_mlp: hidden widths of the affordance score MLP.
       score_chunk: v2 eval scores grasps in chunks of this many (bounded memory at large B).
       v1_chunk: v1 eval encodes this many grasps at a time (`nn.scan`), bounding memory.
+      arch: 'v2' (GCNGraspV2, the paper's model) or 'v1' (GCNGraspV1, the classifier baseline);
+        part of the model config, so that a checkpoint of one never restores into the other.
     """
 
     num_points: int
@@ -92,8 +96,11 @@ class ModelConfig:
     affordance_mlp: tuple[int, ...]
     score_chunk: int
     v1_chunk: int
+    arch: str = "v2"
 
     def __post_init__(self):
+        if self.arch not in ARCHS:
+            raise ValueError(f"model.arch: expected one of {ARCHS}, got {self.arch!r}")
         if len(self.fp_mlps) != len(self.sa):
             raise ValueError(f"fp_mlps: expected one MLP per SA layer ({len(self.sa)}), got {len(self.fp_mlps)}")
         if self.sa[0].npoint is None or self.sa[0].npoint > self.num_points:
@@ -107,7 +114,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        """Inverse of `to_dict` (accepts JSON lists for tuples)."""
+        """Inverse of `to_dict` (accepts JSON lists for tuples; a dict without `arch` is 'v2')."""
         ints = lambda xs: tuple(int(x) for x in xs)
         return cls(
             num_points=int(d["num_points"]),
@@ -126,6 +133,7 @@ class ModelConfig:
             affordance_mlp=ints(d["affordance_mlp"]),
             score_chunk=int(d["score_chunk"]),
             v1_chunk=int(d["v1_chunk"]),
+            arch=str(d.get("arch", "v2")),
         )
 
     def replace(self, **changes) -> ModelConfig:

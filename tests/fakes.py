@@ -1,7 +1,9 @@
-"""Helpers, no tests: a tiny in-memory TaskGrasp-like data set for the training tests (no files).
+"""Test helpers: a tiny in-memory TaskGrasp-like data set (no files) and the shared tiny config.
 
-Objects are boxes elongated along x; the grasp at x > 0 is right for task 'pour' and the one at
-x < 0 for 'cut', so a model can learn both from the geometry and the task.
+`FakeTaskGrasp` implements `train.data.TaskGraspSource` in full (tests/test_train_data.py checks it
+against the real `TaskGraspData`). Objects are boxes elongated along x; the grasp at x > 0 is right
+for task 'pour' and the one at x < 0 for 'cut', so a model can learn both from the geometry and the
+task.
 """
 
 from __future__ import annotations
@@ -26,16 +28,19 @@ class Line:
 
 
 class FakeTaskGrasp:
+    """A `TaskGraspSource`: 2 classes x `instances_per_class` objects, `grasps` grasps each."""
+
     def __init__(self, instances_per_class: int = 2, grasps: int = 10, seed: int = 0):
         rng = np.random.default_rng(seed)
+        self.root = "<fake>"
         self.classes = ["mug.n.01", "knife.n.01"]
         self.tasks = ["pour", "cut"]
-        self.objects, self.object_class, self._clouds, self._grasps = [], {}, {}, {}
+        self.objects, self._object_class, self._clouds, self._grasps = [], {}, {}, {}
         for ci, cls in enumerate(self.classes):
             for k in range(instances_per_class):
                 obj = f"{ci * 10 + k:03d}_{cls.split('.')[0]}"
                 self.objects.append(obj)
-                self.object_class[obj] = cls
+                self._object_class[obj] = cls
                 half = np.array([0.12, 0.03 + 0.01 * ci, 0.02])
                 pts = rng.uniform(-1, 1, size=(600, 3)) * half
                 self._clouds[obj] = np.concatenate([pts, rng.uniform(0, 255, (600, 3))], 1).astype(np.float32)
@@ -43,7 +48,8 @@ class FakeTaskGrasp:
                 poses[:, 0, 3] = np.linspace(-0.1, 0.1, grasps)
                 poses[:, 2, 3] = 0.03
                 self._grasps[obj] = poses
-        self.name2wn = dict(self.object_class)
+        self.name2wn = dict(self._object_class)
+        self.stage2_pairs = {(o, t) for o in self.objects for t in self.tasks}
         self.lines = []
         for obj in self.objects:
             for t in self.tasks:
@@ -58,8 +64,15 @@ class FakeTaskGrasp:
                 self.graph.add_edge(cls, t)
         self.graph.add_edge("artifact.n.01", "entity.n.01")
 
+    @property
+    def object_class(self):
+        return dict(self._object_class)
+
     def cloud(self, obj):
         return self._clouds[obj]
+
+    def cloud_mean(self, obj):
+        return np.zeros(3, np.float32)  # the clouds are made centred
 
     def grasp_pose(self, obj, gid):
         return self._grasps[obj][gid]
@@ -79,9 +92,3 @@ def tiny_config(steps: int = 40):
         load_config("configs/ci_tiny.py"),
         [f"train.steps={steps}", "train.eval_every=1000", "train.checkpoint_every=10", "train.log_every=10", "augment.enabled=false"],
     )
-
-
-def graph_of(data):
-    from jaxgrasp.graph import from_networkx
-
-    return from_networkx(data.graph, tasks=data.tasks, classes=data.classes)
