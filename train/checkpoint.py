@@ -313,11 +313,15 @@ def export_model(workdir: str | Path, out_dir: str | Path) -> Path:
     old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    for name in ("config.json", "graph.json"):
-        shutil.copy(workdir / name, tmp / name)
-    with ocp.StandardCheckpointer() as ckptr:
-        ckptr.save((tmp / VARIABLES).resolve(), variables)
-    (tmp / "export.json").write_text(json.dumps({"source": str(workdir), "step": step}))
+    try:
+        for name in ("config.json", "graph.json"):
+            shutil.copy(workdir / name, tmp / name)
+        with ocp.StandardCheckpointer() as ckptr:
+            ckptr.save((tmp / VARIABLES).resolve(), variables)
+        (tmp / "export.json").write_text(json.dumps({"source": str(workdir), "step": step}))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     if out_dir.exists():
         out_dir.rename(old)
     tmp.rename(out_dir)

@@ -41,9 +41,15 @@ def build_model(config: ModelConfig, num_nodes: int):
 
 def init_variables(model, key: jax.Array) -> dict:
     """{'params', 'batch_stats'} of `model` (built by `build_model`), initialised from `key`."""
-    batch = dummy_input(model.config.num_points, model.num_nodes)
-    variables = jax.jit(functools.partial(model.init, train=False))(key, batch)
+    variables = _init(model, key, dummy_input(model.config.num_points, model.num_nodes))
     return {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _init(model, key, batch):
+    # jitted once per model (flax modules compare by their fields): loading a folder twice, or
+    # resuming a run, does not compile the initialisation again
+    return model.init(key, batch, train=False)
 
 
 def model_section(config: dict) -> dict:
