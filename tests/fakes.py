@@ -74,10 +74,11 @@ class FakeTaskGrasp:
     def cloud_mean(self, obj):
         return np.zeros(3, np.float32)  # the clouds are made centred
 
-    def grasp_pose(self, obj, gid):
-        return self._grasps[obj][gid]
+    def grasp_pose(self, obj, grasp_id):
+        return self._grasps[obj][grasp_id]
 
     def split(self, mode, fold):
+        """(train, val, test): the even objects train, the odd ones are val and test."""
         test_objs = {o for i, o in enumerate(self.objects) if i % 2 == 1}
         train = [r for r in self.lines if r.obj not in test_objs]
         test = [r for r in self.lines if r.obj in test_objs]
