@@ -13,7 +13,8 @@ def register(subparsers) -> None:
                    help="configs/<name>.py with get_config(arg=None); ':ARG' picks a variant, e.g. configs/small.py:v1")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.steps=100 (repeatable)")
-    p.add_argument("--workdir", default=None, help="run folder (default runs/<config name>); resumes if it holds checkpoints")
+    p.add_argument("--workdir", default=None,
+                   help="run folder (default runs/<config name>[_<arg>]); resumes if it holds checkpoints")
     p.add_argument("--export", default=None, metavar="DIR",
                    help="after training, write the best weights + config + graph here (a model folder)")
     p.add_argument("--allow-config-change", action="store_true",
@@ -46,7 +47,8 @@ def _train(args: argparse.Namespace) -> int:
     config = apply_overrides(load_config(args.config), args.set)
     if args.export:
         check_export_target(args.export)
-    workdir = Path(args.workdir or Path("runs") / Path(args.config.partition(":")[0]).stem)
+    file, _, variant = args.config.partition(":")
+    workdir = Path(args.workdir or Path("runs") / "_".join(filter(None, (Path(file).stem, variant))))
     data, graph = load_data(config.data.root)
     result = train(config, workdir, data=data, graph=graph, progress=not args.no_progress,
                    allow_config_change=args.allow_config_change)
