@@ -247,6 +247,17 @@ def test_a_config_file_with_a_syntax_error_is_one_line_naming_it(tmp_path, capsy
     assert f"{bad}:" in err and "syntax error" in err and len(err.splitlines()) == 1
 
 
+def test_a_config_file_that_fails_when_run_names_its_line(tmp_path):
+    bad = tmp_path / "typo.py"
+    bad.write_text("X = 1\n\ndef get_config(arg=None):\n    return undefined_name\n")
+    with pytest.raises(ValueError, match=f"config file {bad}:4: NameError"):
+        load_config(bad)
+    plain = tmp_path / "plain.py"  # a file without variants takes no argument
+    plain.write_text("def get_config():\n    return None\n")
+    with pytest.raises(ValueError, match="takes no argument, got 'v1'"):
+        load_config(f"{plain}:v1")
+
+
 def test_a_config_argument_picks_a_variant_and_a_bad_one_is_named():
     assert load_config(f"{CONFIGS / 'small.py'}:v1").model.arch == "v1"
     assert load_config(CONFIGS / "small.py").model.arch == "v2"

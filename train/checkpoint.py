@@ -34,6 +34,7 @@ from jaxgrasp.models.loading import (
     CheckpointMismatchError,
     abstract,
     best_step,
+    chosen_step,
     graph_to_dict,
     load_model,
 )
@@ -112,8 +113,8 @@ def check_resume(workdir: str | Path, config: ExperimentConfig, graph, allow_con
       ConfigChangedError: another train / data / augment section, unless `allow_config_change`.
     """
     workdir = Path(workdir)
-    if not (workdir / "config.json").is_file():
-        return
+    if not (workdir / "config.json").is_file() or not has_checkpoints(workdir):
+        return  # nothing to resume: a run that stopped before its first checkpoint starts afresh
     saved = read_config(workdir).to_dict()
     ours = config.to_dict()
     diff = _config_diff({"model": saved["model"]}, {"model": ours["model"]})
@@ -128,6 +129,11 @@ def check_resume(workdir: str | Path, config: ExperimentConfig, graph, allow_con
         raise ConfigChangedError(
             f"{workdir} was trained with another config (resume would not be exact):\n  "
             + "\n  ".join(rest) + "\nuse another --workdir, or pass --allow-config-change to resume anyway")
+
+
+def has_checkpoints(workdir: str | Path) -> bool:
+    folder = Path(workdir) / CHECKPOINTS
+    return folder.is_dir() and any(p.name.isdigit() for p in folder.iterdir())
 
 
 # ---------------------------------------------------------------- lock
@@ -331,7 +337,6 @@ def export_model(workdir: str | Path, out_dir: str | Path) -> Path:
 
 def _exported_step(workdir: Path) -> int:
     ckpts = Checkpoints(workdir)
-    step = ckpts.best_step()
-    step = ckpts.latest_step() if step is None else step
+    step = chosen_step(ckpts.manager)
     ckpts.close()
     return int(step)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import importlib.util
+import inspect
 import json
 import math
 import sys
@@ -32,7 +33,7 @@ SCHEDULES = ("v1", "cosine")
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation and loop settings.
+    """Optimisation and loop settings (the `train` section).
 
     Attributes:
       steps: optimizer steps.
@@ -52,6 +53,7 @@ class TrainConfig:
       val_pairs: at most this many validation pairs are scored at each evaluation (0 = all).
     """
 
+    SECTION: typing.ClassVar[str] = "train"
     steps: int = 1000
     pairs_per_batch: int = 4
     grasps_per_pair: int = 25
@@ -96,6 +98,7 @@ class DataConfig:
       synthetic_negatives: train on task1 False/Weak False pairs as all-negative pairs.
     """
 
+    SECTION: typing.ClassVar[str] = "data"
     root: str = "data/world"
     split: str = "i"
     fold: int = 0
@@ -111,8 +114,7 @@ class DataConfig:
 def _require(section, name: str, ok: bool, expected: str) -> None:
     """ValueError naming `<section>.<name>` unless `ok`."""
     if not ok:
-        prefix = {"TrainConfig": "train", "DataConfig": "data"}[type(section).__name__]
-        raise ValueError(f"{prefix}.{name}: expected {expected}, got {getattr(section, name)!r}")
+        raise ValueError(f"{section.SECTION}.{name}: expected {expected}, got {getattr(section, name)!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,20 +174,29 @@ def load_config(spec: str | Path) -> ExperimentConfig:
     if not path.is_file():
         raise FileNotFoundError(f"config file {path} does not exist")
     try:
-        module = _run_config_file(path)
+        config = _call_get_config(_run_config_file(path), path, arg or None)
     except SyntaxError as err:
         raise ValueError(f"config file {path}:{err.lineno}: syntax error: {err.msg}") from None
-    except Exception as err:  # noqa: BLE001 - any failure of user code is reported as the file's
+    except ValueError:
+        raise  # a field out of range, named by the section that checks it
+    except Exception as err:  # noqa: BLE001 - any failure of the file's code is the file's
         line = next((f.lineno for f in reversed(traceback.extract_tb(err.__traceback__))
                      if Path(f.filename) == path.resolve()), "?")
         raise ValueError(f"config file {path}:{line}: {type(err).__name__}: {err}") from None
-    if not hasattr(module, "get_config"):
-        raise ValueError(f"config file {path} has no get_config()")
-    config = module.get_config(arg or None)
     if not isinstance(config, ExperimentConfig):
         raise ValueError(f"config file {path}: get_config() returned {type(config).__name__}, "
                          "expected an ExperimentConfig")
     return config
+
+
+def _call_get_config(module: types.ModuleType, path: Path, arg: str | None):
+    if not hasattr(module, "get_config"):
+        raise ValueError(f"config file {path} has no get_config()")
+    if not inspect.signature(module.get_config).parameters:  # a file without variants
+        if arg is not None:
+            raise ValueError(f"config file {path}: get_config() takes no argument, got {arg!r}")
+        return module.get_config()
+    return module.get_config(arg)
 
 
 def _run_config_file(path: Path) -> types.ModuleType:

@@ -110,6 +110,12 @@ def best_step(manager) -> int | None:
     return max(scored)[1] if scored else None
 
 
+def chosen_step(manager) -> int | None:
+    """The step a workdir is loaded from: the best one, else the latest (None without any)."""
+    step = best_step(manager)
+    return manager.latest_step() if step is None else step
+
+
 def check_variables(variables: dict, template: dict, where: str) -> dict:
     """`variables` restored without a target, checked against the model's (tree and shapes)."""
     got = {k: variables.get(k, {}) for k in ("params", "batch_stats")}
@@ -128,8 +134,7 @@ def _workdir_variables(directory: Path, template: dict) -> dict:
 
     options = ocp.CheckpointManagerOptions(read_only=True, create=False)
     with ocp.CheckpointManager((directory / CHECKPOINTS).absolute(), options=options) as manager:
-        step = best_step(manager)
-        step = manager.latest_step() if step is None else step
+        step = chosen_step(manager)
         if step is None:
             raise FileNotFoundError(f"{directory}: neither {VARIABLES}/ nor a checkpoint")
         restored = manager.restore(step, args=ocp.args.StandardRestore())
