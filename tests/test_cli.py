@@ -24,3 +24,14 @@ def test_missing_data_folder_is_reported_before_compiling(tmp_path, capsys):
 def test_no_command_prints_help(capsys):
     assert cli.main([]) == 2
     assert "make-dataset" in capsys.readouterr().out
+
+
+def test_export_into_a_folder_of_other_files_is_refused_before_training(tmp_path, capsys):
+    target = tmp_path / "photos"
+    target.mkdir()
+    (target / "a.jpg").write_bytes(b"x")
+    rc = cli.main(["train", "--config", f"{CONFIGS / 'ci_tiny.py'}:v1", "--workdir", str(tmp_path / "run"),
+                   "--export", str(target), "--allow-config-change"])
+    assert rc == 1
+    assert f"--export {target}" in capsys.readouterr().err
+    assert (target / "a.jpg").read_bytes() == b"x" and not (tmp_path / "run").exists()
