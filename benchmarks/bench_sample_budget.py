@@ -2,7 +2,7 @@
 test mAP of both against samples seen and against training wall-clock (a figure).
 
     python -m benchmarks.bench_sample_budget [--data data/world10] [--split i] [--fold 0] \
-        [--samples 12000] [--v2-samples 120000] [--points 6] [--out results/sample_budget]
+        [--samples 8000] [--v2-samples 120000] [--points 6] [--out results/sample_budget]
 
 Both models train from the same config (`configs/small.py`, augmentation in the unit frame), with
 the same data, split and seed. v2 sees 4 pairs x 25 grasps per step (one encoder pass per pair),
@@ -27,15 +27,16 @@ import numpy as np
 from benchmarks.common import machine_line, print_table
 from train import evaluate, loop, scoring
 from train.config import apply_overrides, load_config
+from train.data import load_data
 
 GRASPS_PER_PAIR = {"v2": 25, "v1": 8}
 
 
 def run_config(name: str, args) -> tuple:
     overrides = [f"data.root={args.data!r}", f"data.split={args.split!r}", f"data.fold={args.fold}",
-                 f"train.model={name!r}", f"train.grasps_per_pair={GRASPS_PER_PAIR[name]}",
+                 f"train.grasps_per_pair={GRASPS_PER_PAIR[name]}",
                  "train.eval_every=1000000000", "train.checkpoint_every=1000000000"]
-    cfg = load_config(args.config)
+    cfg = load_config(f"{args.config}:{name}")
     per_step = cfg.train.pairs_per_batch * GRASPS_PER_PAIR[name]
     total = args.v2_samples if name == "v2" else args.samples
     steps = max(1, total // per_step)
@@ -43,11 +44,9 @@ def run_config(name: str, args) -> tuple:
 
 
 def score_state(cfg, state, data, graph, test) -> dict:
-    model = loop.build_model(cfg, graph)
-    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
     arrays, index = test
-    s = scoring.score_pairs(scoring.make_score_fn(model), variables, arrays, jnp.asarray(graph.adjacency()),
-                            cfg.model.num_points, loop.make_input)
+    s = scoring.score_pairs(scoring.make_score_fn(state.model), state.variables, arrays,
+                            jnp.asarray(graph.adjacency()), cfg.model.num_points)
     m = scoring.split_metrics(s.logits, arrays, index, data.object_class, getattr(data, "name2wn", None))
     m["E_peak"] = scoring.peak_error(s, arrays, index)
     return {k: m[k] for k in ("mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak")}
@@ -98,16 +97,16 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", default="configs/small.py")
-    p.add_argument("--data", default="data/world10")
+    p.add_argument("--data", default="data/world")
     p.add_argument("--split", default="i")
     p.add_argument("--fold", type=int, default=0)
-    p.add_argument("--samples", type=int, default=12000, help="shared budget of grasp samples")
+    p.add_argument("--samples", type=int, default=8000, help="shared budget of grasp samples")
     p.add_argument("--v2-samples", type=int, default=120000, help="v2 continues alone to this many")
     p.add_argument("--points", type=int, default=6, help="evaluations within the shared budget")
     p.add_argument("--out", default="results/sample_budget")
     args = p.parse_args()
     print(machine_line())
-    data, graph = loop.load_data(args.data)
+    data, graph = load_data(args.data)
     test = evaluate.test_arrays(data, graph, args.split, args.fold, "complete", 2048)
     rows = []
     t0 = time.perf_counter()

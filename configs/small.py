@@ -1,29 +1,33 @@
-"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~15 minutes.
+"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~10 minutes.
 
     jaxgrasp make-dataset --out data/world
     jaxgrasp train --config configs/small.py --workdir runs/small_v2_i0 --export jaxgrasp/assets/models/small
+    jaxgrasp train --config configs/small.py:v1 --workdir runs/small_v1_i0
 
-SPEC §4's augmentation in the model's unit frame (z rotation; `train.augment`), training on complete
-shapes and on rendered partial views (`data.partial_views`), the affordance loss in the unit frame
-with omega = 1, a cosine schedule over the run. Measurements: `results/` and the shipped model's README.
-Add `--set data.split=t` (or o) and `--set data.fold=1` for the other splits and folds.
+SPEC §4's augmentation in the model's unit frame (z rotation; `train.augment`), complete shapes and
+rendered partial views (`data.partial_views`), the affordance loss in the unit frame, a cosine
+schedule over the run. Add `--set data.split=t` (or o) and `--set data.fold=1` for the other splits
+and folds. Measurements: `results/` and the shipped model's README.
 """
+
+from common import arch_of, data_config, experiment, train_config
 
 from jaxgrasp.models import small_config
 from train.augment import AugmentConfig
-from train.config import DataConfig, ExperimentConfig, TrainConfig
 
 
-def get_config() -> ExperimentConfig:
-    return ExperimentConfig(
-        model=small_config(),
-        train=TrainConfig(
-            model="v2", steps=3000, pairs_per_batch=4, grasps_per_pair=25, lr=1e-3, schedule="cosine",
-            warmup_steps=100, omega=1.0, eval_every=500, checkpoint_every=250, log_every=50,
-        ),
+def get_config(arg: str | None = None):
+    arch = arch_of(arg)
+    common = {"schedule": "cosine", "warmup_steps": 100, "omega": 1.0}
+    if arch == "v1":
+        # v1 pays one encoder pass per grasp (~30x v2's cost per sample): 8 grasp slots per pair.
+        train = train_config(steps=400, grasps_per_pair=8, eval_every=200, checkpoint_every=100, log_every=20, **common)
+    else:
+        train = train_config(steps=3000, grasps_per_pair=25, eval_every=500, checkpoint_every=250, log_every=50, **common)
+    return experiment(
+        small_config(), arch, train,
         # Task1 synthetic negatives would be 2/3 of the pairs and are never evaluated; on a CPU
         # budget the steps go to the Stage-2 pairs.
-        data=DataConfig(root="data/world", split="i", fold=0, cloud_points=2048, synthetic_negatives=False,
-                        partial_views=6, partial_prob=0.4),
+        data_config(cloud_points=2048, synthetic_negatives=False, partial_views=6, partial_prob=0.4),
         augment=AugmentConfig(),
     )

@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 from test_metrics import _ap_numpy
-from test_train_fakes import FakeTaskGrasp, graph_of, tiny_config
+from fakes import FakeTaskGrasp, tiny_config
 
-from jaxgrasp.models import ModelInput
+from jaxgrasp.models import ModelInput, load_model
 from train import evaluate, loop
-from train.checkpoint import load_model
+from train.data import graph_of
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
     rec = evaluate.evaluate_model(workdir, data, "i", 0, "complete")
     arrays, index = evaluate.test_arrays(data, graph, "i", 0, "complete", 2048)
     model, variables, config, _ = load_model(workdir)
-    n = config.model.num_points
+    n = config.num_points
     scores, labels, objs, tasks, classes = [], [], [], [], []
     adjacency = graph.adjacency()
     for p, (obj, task) in enumerate(index.pairs):

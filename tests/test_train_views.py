@@ -4,11 +4,11 @@ configured rate, and the affordance loss is measured in the model's unit frame."
 import jax
 import numpy as np
 import pytest
-from test_train_fakes import FakeTaskGrasp, graph_of
+from fakes import FakeTaskGrasp
 
 from train import batches
 from train.augment import AugmentConfig
-from train.loop import make_input
+from train.data import graph_of
 
 
 def _views(data, count):
@@ -36,7 +36,7 @@ def test_sampler_uses_views_at_the_configured_rate(arrays, prob):
     assert pairs.views.shape[1] == 2
     sample = jax.jit(lambda k: batches.sample_batch(
         k, pairs, graph.adjacency(), pairs_per_batch=8, grasps_per_pair=4, num_points=64,
-        augment_cfg=AugmentConfig(enabled=False), make_input=make_input, partial_prob=prob))
+        augment_cfg=AugmentConfig(enabled=False), partial_prob=prob))
     from_view = []
     for seed in range(12):
         b = sample(jax.random.PRNGKey(seed))

@@ -31,6 +31,7 @@ import numpy as np
 
 from jaxgrasp import gripper
 from jaxgrasp.data.clouds import subsample_and_pad
+from jaxgrasp.models import ModelInput
 from jaxgrasp.models.encoders import normalize_cloud
 from train.augment import AugmentConfig, augment
 from train.losses import representative_point
@@ -75,15 +76,8 @@ class PairIndex:
     stage2: np.ndarray
 
 
-def field(rec, name):
-    return rec[name] if isinstance(rec, dict) else getattr(rec, name)
-
-
 def is_synthetic(rec) -> bool:
-    try:
-        return bool(field(rec, "synthetic"))
-    except (KeyError, AttributeError):
-        return False
+    return bool(rec.synthetic)
 
 
 def build_pairs(
@@ -126,7 +120,7 @@ def build_pairs(
         syn = is_synthetic(rec)
         if syn and not include_synthetic:
             continue
-        key = (str(field(rec, "obj")), str(field(rec, "task")))
+        key = (str(rec.obj), str(rec.task))
         groups.setdefault(key, []).append(rec)
         synthetic[key] = synthetic.get(key, True) and syn
     if not groups:
@@ -166,10 +160,10 @@ def build_pairs(
         class_node[p] = _node(graph, cls, "class")
         task_node[p] = _node(graph, t, "task")
         for s, rec in enumerate(recs):
-            gid = int(field(rec, "grasp_id"))
+            gid = int(rec.grasp_id)
             grasps[p, s] = data.grasp_pose(o, gid)
             gmask[p, s] = True
-            labels[p, s] = float(bool(field(rec, "positive")))
+            labels[p, s] = float(bool(rec.positive))
             gids[p, s] = gid
 
     rep, has_rep = jax.vmap(representative_point)(
@@ -242,7 +236,6 @@ def sample_batch(
     grasps_per_pair: int,
     num_points: int,
     augment_cfg: AugmentConfig,
-    make_input,
     partial_prob: float = 0.0,
 ) -> Batch:
     """Draws one augmented batch on device (jit-safe; shapes depend only on the static sizes).
@@ -255,7 +248,6 @@ def sample_batch(
       augment_cfg: SPEC §4 augmentation.
       partial_prob: probability that a pair's cloud is one of its partial views instead of the
         complete cloud (ignored when `arrays` holds no views).
-      make_input: the model package's `ModelInput` constructor (keyword arguments).
     """
     k_pair, k_grasp, k_point, k_aug, k_view = jax.random.split(key, 5)
     pair = jax.random.choice(k_pair, arrays.num_pairs, (pairs_per_batch,), p=arrays.weight)
@@ -280,7 +272,7 @@ def sample_batch(
         jax.random.split(k_aug, pairs_per_batch), points, pmask, poses, arrays.rep_point[pair], augment_cfg
     )
     frame_scale = normalize_cloud(points, pmask)[1]
-    inputs = make_input(
+    inputs = ModelInput(
         points=points,
         point_mask=pmask,
         class_index=arrays.class_node[pair],
@@ -306,14 +298,14 @@ def _pick_clouds(key, arrays: PairArrays, obj: jax.Array, partial_prob: float):
     return jnp.where(use[:, None, None], views, clouds), jnp.where(use[:, None], vmask, cmask)
 
 
-def eval_inputs(arrays: PairArrays, adjacency: jax.Array, pairs: jax.Array, num_points: int, make_input):
+def eval_inputs(arrays: PairArrays, adjacency: jax.Array, pairs: jax.Array, num_points: int):
     """Un-augmented model input of the given pairs, all grasp slots, the first N stored points.
 
     Args:
       pairs: [Bt] int pair indices (padding may repeat a pair).
     """
     obj = arrays.obj[pairs]
-    return make_input(
+    return ModelInput(
         points=arrays.clouds[obj, :num_points],
         point_mask=arrays.cloud_mask[obj, :num_points],
         class_index=arrays.class_node[pairs],
