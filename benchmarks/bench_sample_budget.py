@@ -1,7 +1,7 @@
 """GCNGrasp-v2 + affordance against GCNGrasp-v1 at an equal number of grasp samples, and the
 test mAP of both against samples seen and against training wall-clock (a figure).
 
-    python -m benchmarks.bench_sample_budget [--data data/world10] [--split i] [--fold 0] \
+    python -m benchmarks.bench_sample_budget [--data data/world] [--split i] [--fold 0] \
         [--samples 8000] [--v2-samples 120000] [--points 6] [--out results/sample_budget]
 
 Both models train from the same config (`configs/small.py`, augmentation in the unit frame), with

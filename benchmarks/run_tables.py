@@ -19,6 +19,7 @@ from pathlib import Path
 
 from train import evaluate, loop
 from train.config import apply_overrides, load_config
+from train.data import load_data
 
 
 def main() -> None:
@@ -31,7 +32,7 @@ def main() -> None:
     p.add_argument("--out", default="results/tables")
     args = p.parse_args()
     base = load_config(args.config)
-    data, graph = loop.load_data(base.data.root)
+    data, graph = load_data(base.data.root)
     records, cache, seconds = [], {}, {}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

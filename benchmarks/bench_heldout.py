@@ -1,0 +1,128 @@
+"""The model on object instances no data set ever drew: per (class, task) AP against the base
+rate, and E_peak, on complete surface clouds and on single rendered views.
+
+    python -m benchmarks.bench_heldout [--checkpoint DIR] [--instances 3] [--points 4096] \
+        [--grasps 64] [--seed 1000] [--out results/heldout]
+
+For every class, `--instances` new shapes (`make_object(class, seed)` with seeds from a stream
+that `make_dataset` never uses) at random yaws; the complete cloud is `--points` area-weighted
+surface points, the partial cloud one rendered view from a random eye (elevation 15-75 degrees);
+`--grasps` antipodal grasps from `sample_grasps`, labelled for every task the class affords
+(`task_labels`; only label 1 is positive). Each (class, task) pair pools its instances' grasps:
+AP, base rate (the positive fraction, a random ranking's expected AP) and lift
+(AP - base) / (1 - base). E_peak uses the SPEC §5 representative point of each (instance, task)
+and the bounding box of the cloud the model saw. Writes `heldout.json`, prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from benchmarks.common import machine_line
+from jaxgrasp import gripper
+from jaxgrasp.models import GCNGraspV2, ModelInput, load_model
+from jaxgrasp.supervision import representative_point
+from jaxgrasp.world import camera, catalog, grasps, scene, shapes
+from train import metrics
+from train.views import random_eyes
+
+
+def instances(cls: str, count: int, seed: int):
+    """`count` new placed shapes of `cls` (seeds offset far from make_dataset's 31-bit draws)."""
+    rng = np.random.default_rng([seed, catalog.CLASSES.index(catalog.get_class(cls))])
+    for _ in range(count):
+        shape_seed = (1 << 31) + int(rng.integers(1 << 30))
+        yield scene.place(shapes.make_object(cls, shape_seed), float(rng.uniform(0, 2 * np.pi))), rng
+
+
+def clouds(obj, rng, points: int) -> dict[str, np.ndarray]:
+    """{'complete': [points, 3] surface samples, 'partial': one rendered view of it}."""
+    complete = obj.sample_surface(points, rng)[0].astype(np.float32)
+    sc = scene.Scene((obj,))
+    eye = random_eyes(rng, 1, radius=(0.5, 0.6), elevation=(15.0, 75.0))[0]
+    view = scene.observe(sc, camera.look_at(sc.centre + eye, sc.centre))
+    return {"complete": complete, "partial": view.points[view.object_index == 0].astype(np.float32)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--instances", type=int, default=3)
+    p.add_argument("--points", type=int, default=4096)
+    p.add_argument("--grasps", type=int, default=64)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--out", default="results/heldout")
+    args = p.parse_args()
+    print(machine_line())
+    model, variables, config, graph = load_model(args.checkpoint)
+    n = config.num_points
+    adjacency = jnp.asarray(graph.adjacency())
+    encode = jax.jit(lambda b: model.apply(variables, b, method=GCNGraspV2.encode))
+    score = jax.jit(lambda e, g, m: model.apply(variables, e, g, m, method=GCNGraspV2.score))
+    pooled: dict = {}
+    peaks: dict = {"complete": [], "partial": []}
+    jobs = [(c.name, t) for c in catalog.CLASSES for t in catalog.TASKS
+            if catalog.task1_label(c.name, t) in catalog.TASK1_POSITIVE]
+    for cls in tqdm([c.name for c in catalog.CLASSES], desc="classes"):
+        for obj, rng in instances(cls, args.instances, args.seed):
+            gs = grasps.sample_grasps(obj, args.grasps, rng)
+            poses = np.asarray(gs.poses, np.float32)
+            tasks = [t for c, t in jobs if c == cls]
+            for setting, cloud in clouds(obj, rng, args.points).items():
+                # Fixed shapes (every class padded to all tasks, every set to `--grasps`): one compile.
+                rows = len(catalog.TASKS)
+                idx = rng.permutation(len(cloud))[:n]
+                pts = np.zeros((rows, n, 3), np.float32)
+                pts[:, : len(idx)] = cloud[idx]
+                mask = np.zeros((rows, n), bool)
+                mask[:, : len(idx)] = True
+                task_nodes = np.array([graph.index(t) for t in tasks] * rows, np.int32)[:rows]
+                padded = np.tile(np.eye(4, dtype=np.float32), (rows, args.grasps, 1, 1))
+                padded[:, : len(poses)] = poses
+                gmask = np.zeros((rows, args.grasps), bool)
+                gmask[:, : len(poses)] = True
+                batch = ModelInput(pts, mask, np.full(rows, graph.index(catalog.get_class(cls).synset), np.int32),
+                                   task_nodes, padded, gmask, adjacency)
+                enc = encode(batch)
+                logits = np.asarray(score(enc, batch.grasp_poses, batch.grasp_mask))[:, : len(poses)]
+                for k, task in enumerate(tasks):
+                    y = grasps.task_labels(gs, obj.part_names, catalog.allowed_parts(cls, task)) == 1
+                    s, lab = pooled.setdefault((setting, f"{cls}/{task}"), ([], []))
+                    s += logits[k].tolist()
+                    lab += y.tolist()
+                    u, has = representative_point(gripper.grasp_centres(poses), y.astype(np.float32), np.ones(len(y), bool))
+                    if bool(has):
+                        peaks[setting].append(float(metrics.peak_errors(
+                            enc.affordance[k : k + 1], enc.affordance_points[k : k + 1], np.asarray(u)[None],
+                            pts[k : k + 1], mask[k : k + 1])[0]))
+    report = {"machine": machine_line(), "args": vars(args), "settings": {}}
+    for setting in ("complete", "partial"):
+        keys = sorted(k for st, k in pooled if st == setting)
+        scores = np.concatenate([pooled[(setting, k)][0] for k in keys])
+        labels = np.concatenate([pooled[(setting, k)][1] for k in keys])
+        names = np.concatenate([[k] * len(pooled[(setting, k)][0]) for k in keys])
+        table = metrics.pair_table(scores, labels, [k.split("/")[0] for k in names], [k.split("/")[1] for k in names])
+        low = [k for k, v in table.items() if v["lift"] < 0.3]  # NaN lift: every grasp positive
+        summary = {"mean_AP": float(np.mean([v["AP"] for v in table.values()])),
+                   "E_peak": float(np.mean(peaks[setting])), "pairs": len(table), "low_lift": low, "table": table}
+        report["settings"][setting] = summary
+        print(f"\n{setting}: mean AP over {len(table)} (class, task) pairs {summary['mean_AP']:.3f}, "
+              f"E_peak {summary['E_peak']:.3f}, {len(low)} pairs with lift < 0.3 {low}")
+        print("| class/task | AP | base | lift |\n|---|---|---|---|")
+        for k, v in table.items():
+            print(f"| {k} | {v['AP']:.3f} | {v['base']:.3f} | {v['lift']:.2f} |")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "heldout.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {out / 'heldout.json'}")
+
+
+if __name__ == "__main__":
+    main()
