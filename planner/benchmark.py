@@ -1,0 +1,298 @@
+"""`jaxgrasp benchmark build`: episodes, every recorded view's outcome, and the policies' choices.
+
+Per episode (`jaxgrasp.world.episode`): the initial view and each recorded view r are fused
+(initial + r); on each fused target cloud grasps are sampled (`sample_grasps_on_cloud`, the paper's
+protocol), labelled from the mesh parts, and scored by the model; a fixed set of grasps sampled on
+the mesh is scored on the same clouds (the fixed-grasp protocol, which isolates scoring). Then every
+policy (`planner.policies`) chooses a first view from the initial observation (n = 2, looked up in
+the table) and a second one after fusing it (n = 3, rendered and scored here). Each episode is
+saved as it finishes (`DIR/episodes/`), so an interrupted build resumes; `outcomes.npz` is
+assembled at the end (`planner.outcomes`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from jaxgrasp.world import camera, catalog, grasps
+from jaxgrasp.world import episode as world_episode
+from planner import outcomes, policies, voxels
+from planner.benchmark_scoring import ModelScorer, OracleScorer, average_precision, top_correct
+
+PAPER_PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
+SMALL_PART_PAIRS = ("mug:pour", "kettle:pour", "knife:cut", "hammer:hammer")
+PAIR_SETS = {"paper": PAPER_PAIRS, "small": SMALL_PART_PAIRS,
+             "all": PAPER_PAIRS + SMALL_PART_PAIRS}
+KIND = "jaxgrasp view-planning benchmark"
+
+
+@dataclasses.dataclass(frozen=True)
+class BuildSettings:
+    """What a benchmark folder is built from (all of it recorded in meta.json).
+
+    Attributes:
+      pairs: 'class:task' pairs. episodes: per pair. views: R recorded views per episode.
+      seed: every episode seed derives from it. checkpoint: model folder (None: the shipped one);
+      oracle: score with `OracleScorer` instead of a model (tests, and a model-free upper bound).
+      image_scale: of the 640x480 camera. cloud_grasps, fixed_grasps: per cloud.
+      cloud_points, obstacle_points: N and M of the planner inputs.
+      grid_size, grid_extent, box_margin: the occupancy grid and the target box padding (m).
+    """
+
+    pairs: tuple = PAPER_PAIRS
+    episodes: int = 30
+    views: int = 48
+    seed: int = 0
+    checkpoint: str | None = None
+    oracle: bool = False
+    image_scale: float = 0.5
+    cloud_grasps: int = 32
+    fixed_grasps: int = 32
+    cloud_points: int = 2048
+    obstacle_points: int = 4096
+    grid_size: int = 40
+    grid_extent: float = 0.4
+    box_margin: float = 0.03
+
+    @staticmethod
+    def quick(**kw) -> BuildSettings:
+        """The `--quick` variant: 2 episodes per pair, 12 views, 240x180 images."""
+        return BuildSettings(**{"episodes": 2, "views": 12, "image_scale": 0.375, **kw})
+
+
+def parse_pairs(text: str) -> tuple:
+    """'paper' / 'small' / 'all' or 'class:task,class:task' -> checked pairs; ValueError naming
+    the bad one."""
+    if text in PAIR_SETS:
+        return PAIR_SETS[text]
+    pairs = tuple(p.strip() for p in text.split(",") if p.strip())
+    if not pairs:
+        raise ValueError(f"--pairs: expected class:task[,class:task...] or one of "
+                         f"{sorted(PAIR_SETS)}, got {text!r}")
+    for p in pairs:
+        if p.count(":") != 1:
+            raise ValueError(f"--pairs: {p!r} is not class:task")
+        world_episode.check_pair(*p.split(":"))
+    return pairs
+
+
+def check_settings(s: BuildSettings) -> None:
+    if s.episodes < 1:
+        raise ValueError(f"--episodes: expected >= 1, got {s.episodes}")
+    if s.views < 2:
+        raise ValueError(f"--views: need at least 2 recorded views, got {s.views}")
+    for p in s.pairs:
+        world_episode.check_pair(*p.split(":"))
+
+
+def episode_seed(seed: int, pair: str, k: int) -> int:
+    """Stable per (seed, pair, k): independent of which other pairs are built."""
+    cls, task = pair.split(":")
+    code = [c.name for c in catalog.CLASSES].index(cls) * 100 + catalog.TASKS.index(task)
+    return (seed * 10_000 + code) * 1000 + k
+
+
+def _settings_json(s: BuildSettings) -> dict:
+    return {**dataclasses.asdict(s), "pairs": list(s.pairs)}
+
+
+def prepare_folder(out: Path, s: BuildSettings, overwrite: bool) -> None:
+    """Creates `out`, resumes a build of the same settings, refuses another benchmark unless
+    `overwrite` (then only this benchmark's own files are removed)."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: {out} exists and is not a folder")
+    meta_path = out / outcomes.META
+    if out.is_dir() and any(out.iterdir()):
+        same = False
+        if meta_path.is_file():
+            try:
+                same = json.loads(meta_path.read_text()).get("settings") == _settings_json(s)
+            except json.JSONDecodeError:
+                same = False
+        elif not overwrite:
+            raise ValueError(f"--out: {out} is not empty and holds no benchmark (no meta.json); "
+                             "choose an empty or new folder")
+        if not same and not overwrite:
+            raise ValueError(f"--out: {out} holds another benchmark (its meta.json settings "
+                             "differ); pass --overwrite to replace it, or choose another folder")
+        if overwrite and not same:
+            shutil.rmtree(out / "episodes", ignore_errors=True)
+            for name in (outcomes.OUTCOMES, outcomes.META, "results.json", "benchmark.png"):
+                (out / name).unlink(missing_ok=True)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    try:
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ValueError(f"--out: cannot write to {out} ({err.strerror})") from None
+
+
+def _padded(points: np.ndarray, size: int, rng: np.random.Generator):
+    """A random subset of at most `size` rows, zero-padded: ([size, 3] float32, mask [size])."""
+    idx = np.sort(rng.permutation(len(points))[:size])
+    out = np.zeros((size, 3), np.float32)
+    out[:len(idx)] = points[idx]
+    return out, np.arange(size) < len(idx)
+
+
+def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_outcomes=None):
+    """The `policies.Observation` after the recorded views `visited` (object frame at `origin`),
+    the affordance from `affordance_at` (world points [Q, 3] -> [Q])."""
+    cloud = ep.fused(visited)
+    target = cloud.target()
+    points, mask = _padded(target.points - origin, s.cloud_points, rng)
+    affordance = np.where(mask, affordance_at(points + origin), 0.0).astype(np.float32)
+    obstacles, obstacle_mask = _padded(cloud.points[cloud.object_index > 0] - origin,
+                                       s.obstacle_points, rng)
+    lo = points[mask].min(0) - s.box_margin
+    hi = points[mask].max(0) + s.box_margin
+    grid = voxels.empty_grid((lo + hi) / 2, s.grid_size, s.grid_extent)
+    cam = voxels.camera_of(ep.intrinsics)
+    for i in visited:
+        pose = ep.poses[i].copy()
+        pose[:3, 3] -= origin
+        grid = voxels.integrate(grid, ep.views[i].image.depth, pose.astype(np.float32), cam)
+    seen = np.zeros(len(ep.poses), bool)
+    seen[list(visited)] = True
+    return policies.Observation(
+        points, affordance, mask, obstacles, obstacle_mask,
+        (ep.view_positions - origin).astype(np.float32),
+        (ep.scene.centre - origin).astype(np.float32), seen, ep.initial, grid,
+        lo.astype(np.float32), hi.astype(np.float32), cam, view_outcomes)
+
+
+def _score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed):
+    """Per fused target cloud: (ap, top_correct, ap_fixed, top_correct_fixed, affordance_at)."""
+    sampled = [world_episode.labelled_cloud_grasps(ep, c, s.cloud_grasps, rng) for c in clouds]
+    fixed_labels = grasps.task_labels(fixed, ep.scene.target.part_names,
+                                      catalog.allowed_parts(ep.class_name, ep.task))
+    poses, contacts = [], []
+    for found, _ in sampled:
+        own = (found.poses, found.contacts) if found is not None else \
+            (np.zeros((0, 4, 4), np.float32), np.zeros((0, 2, 3), np.float32))
+        poses.append(np.concatenate([own[0], fixed.poses]))
+        contacts.append(np.concatenate([own[1], fixed.contacts]))
+    kw = {"contacts": contacts} if isinstance(scorer, OracleScorer) else {}
+    scored = scorer.score(ep, [c.points for c in clouds], poses, seed, **kw)
+    rows = []
+    for (found, labels), (scores, field) in zip(sampled, scored):
+        own, rest = scores[:len(labels)], scores[len(labels):]
+        rows.append((average_precision(labels, own), top_correct(labels, own),
+                     average_precision(fixed_labels, rest), top_correct(fixed_labels, rest),
+                     field))
+    return rows
+
+
+def build_episode(pair: str, k: int, s: BuildSettings, scorer, config: policies.PolicyConfig):
+    """The outcome row of one episode: name -> array (as `outcomes.ARRAYS`, without the E axis)."""
+    cls, task = pair.split(":")
+    seed = episode_seed(s.seed, pair, k)
+    ep = world_episode.make_episode(cls, task, seed, num_views=s.views,
+                                    intr=camera.Intrinsics().scaled(s.image_scale))
+    rng = np.random.default_rng([seed, 1])
+    fixed = grasps.sample_grasps(ep.scene.target, s.fixed_grasps, rng)
+    views = range(s.views)
+    clouds = [ep.fused([ep.initial]).target()] + [ep.fused([ep.initial, r]).target()
+                                                  for r in views]
+    rows = _score_clouds(ep, scorer, clouds, fixed, s, rng, seed)
+    first, table = rows[0], rows[1:]
+    origin = clouds[0].points.mean(0)
+    ap = np.array([r[0] for r in table], np.float32)
+    obs = observation(ep, [ep.initial], origin, first[4], s, rng, view_outcomes=ap)
+    names = list(policies.POLICIES)
+    choice = np.full((len(names), 2), -1, np.int32)
+    seconds = np.full((len(names), 2), np.nan, np.float32)
+    key = jax.random.PRNGKey(seed)
+    for p, name in enumerate(names):
+        c = policies.POLICIES[name](jax.random.fold_in(key, p), obs, config)
+        choice[p, 0], seconds[p, 0] = c.index, c.seconds
+    # Step 2: each policy (but the oracle, whose n = 3 table would need R^2 renders) chooses again.
+    step3 = {}
+    for p, name in enumerate(names):
+        if name == "oracle":
+            continue
+        c1 = int(choice[p, 0])
+        visited = sorted({ep.initial, c1})
+        obs2 = observation(ep, visited, origin, table[c1][4], s, np.random.default_rng([seed, 2]))
+        c = policies.POLICIES[name](jax.random.fold_in(key, 100 + p), obs2, config)
+        choice[p, 1], seconds[p, 1] = (ep.initial, c.seconds) if name == "initial" else \
+            (c.index, c.seconds)
+        step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
+    keys = list(step3)
+    scored3 = _score_clouds(ep, scorer, [ep.fused(v).target() for v in keys], fixed, s, rng, seed)
+    ap3 = np.full(len(names), np.nan, np.float32)
+    top3 = np.zeros(len(names), bool)
+    vis3 = np.full(len(names), np.nan, np.float32)
+    for v, row in zip(keys, scored3):
+        for p in step3[v]:
+            ap3[p], top3[p], vis3[p] = row[0], row[1], ep.visible(v)
+    return {
+        "ap": ap, "top_correct": np.array([r[1] for r in table]),
+        "ap_fixed": np.array([r[2] for r in table], np.float32),
+        "top_correct_fixed": np.array([r[3] for r in table]),
+        "ap_initial": np.float32(first[0]), "top_correct_initial": np.bool_(first[1]),
+        "ap_fixed_initial": np.float32(first[2]), "top_correct_fixed_initial": np.bool_(first[3]),
+        "visible": np.array([ep.visible([ep.initial, r]) for r in views], np.float32),
+        "visible_initial": np.float32(ep.visible([ep.initial])),
+        "pair": np.int32(s.pairs.index(pair)), "initial_index": np.int32(ep.initial),
+        "episode_seed": np.int64(seed), "view_positions": obs.view_positions,
+        "points": obs.points, "affordance": obs.affordance, "mask": obs.mask,
+        "obstacles": obs.obstacles, "obstacle_mask": obs.obstacle_mask,
+        "policy_choice": choice, "policy_seconds": seconds,
+        "ap_step3": ap3, "top_correct_step3": top3, "visible_step3": vis3,
+    }
+
+
+def make_scorer(s: BuildSettings):
+    return OracleScorer() if s.oracle else ModelScorer(s.checkpoint)
+
+
+def _model_meta(s: BuildSettings, scorer) -> dict:
+    if s.oracle:
+        return {"source": "oracle (world part labels)"}
+    export = scorer.path / "export.json"
+    return {"path": str(scorer.path),
+            "export": json.loads(export.read_text()) if export.is_file() else None}
+
+
+def build(out, s: BuildSettings, overwrite: bool = False, progress: bool = True) -> Path:
+    """Builds (or resumes) the benchmark folder `out`; returns it. See the module docstring.
+
+    Raises:
+      ValueError: bad settings or pairs, or `out` holds another benchmark and not `overwrite`.
+      ModelNotFoundError: no model folder (and not `s.oracle`).
+    """
+    out = Path(out)
+    check_settings(s)
+    prepare_folder(out, s, overwrite)
+    scorer = make_scorer(s)
+    meta = {"kind": KIND, "format_version": outcomes.FORMAT_VERSION, "pairs": list(s.pairs),
+            "policies": list(policies.POLICIES), "settings": _settings_json(s),
+            "model": _model_meta(s, scorer),
+            "seeds": {"seed": s.seed, "episodes": {p: [episode_seed(s.seed, p, k)
+                                                       for k in range(s.episodes)]
+                                                   for p in s.pairs}}}
+    outcomes.write_meta(out, meta)
+    config = policies.PolicyConfig()
+    jobs = [(p, k) for p in s.pairs for k in range(s.episodes)]
+    rows = []
+    for pair, k in tqdm(jobs, desc="benchmark build", disable=not progress):
+        path = out / "episodes" / f"{pair.replace(':', '-')}-{k:03d}.npz"
+        if not path.is_file():
+            row = build_episode(pair, k, s, scorer, config)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **row)
+            tmp.replace(path)
+        with np.load(path) as data:
+            rows.append({name: data[name] for name in data.files})
+    tables = {name: np.stack([r[name] for r in rows]) for name in outcomes.ARRAYS}
+    outcomes.save_outcomes(out, tables, meta)
+    return out

@@ -1,0 +1,257 @@
+"""Occupancy voxel grids and the information gain of candidate views (SPEC section 10).
+
+A `Grid` holds log-odds over a cube around the target, integrated from depth images; the gains
+ray-march a candidate camera's subsampled pixel grid through it. Everything is jitted, and the
+per-view scores are vmapped over candidate views, so scoring R views costs one call.
+
+Integration is projective (as TSDF fusion in VGN): each voxel centre is projected into the depth
+image; a centre in front of the measured depth (by more than half a voxel diagonal) is a miss, one
+within that band a hit, one behind it is not updated. A pixel without a return (nothing within
+the camera's range) makes every voxel on its ray a miss. This updates each voxel at most once per
+view, which the fixed-step ray traversal of an octomap only approximates.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from planner.views import _look_at
+
+P_HIT, P_MISS, P_MIN, P_MAX = 0.7, 0.4, 0.12, 0.97
+#: Unknown means UNKNOWN_LO <= p <= UNKNOWN_HI; occupied p > UNKNOWN_HI; free p < UNKNOWN_LO.
+UNKNOWN_LO, UNKNOWN_HI = 0.2, 0.8
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+class Grid(NamedTuple):
+    """An occupancy grid.
+
+    Attributes:
+      log_odds: [S, S, S] float32, log(p / (1 - p)) per voxel (0 = prior p 0.5); axis order x, y, z.
+      origin: [3] float32, the lower corner of voxel (0, 0, 0).
+      voxel: [] float32, the voxel edge in metres.
+    """
+
+    log_odds: jax.Array
+    origin: jax.Array
+    voxel: jax.Array
+
+
+class Camera(NamedTuple):
+    """Pinhole intrinsics as traced scalars (so new cameras never recompile), in pixels."""
+
+    fx: jax.Array
+    fy: jax.Array
+    cx: jax.Array
+    cy: jax.Array
+    width: jax.Array
+    height: jax.Array
+
+
+def camera_of(intr) -> Camera:
+    """`Camera` of a `jaxgrasp.world.camera.Intrinsics`."""
+    return Camera(*(jnp.float32(getattr(intr, k)) for k in Camera._fields))
+
+
+def empty_grid(centre, size: int = 40, extent: float = 0.4) -> Grid:
+    """A `size`^3 grid of prior voxels over the cube of side `extent` centred on `centre` [3]."""
+    voxel = extent / size
+    origin = jnp.asarray(centre, jnp.float32) - 0.5 * extent
+    return Grid(jnp.zeros((size,) * 3, jnp.float32), origin, jnp.float32(voxel))
+
+
+def voxel_centres(grid: Grid) -> jax.Array:
+    """[S, S, S, 3] centres of the voxels."""
+    s = grid.log_odds.shape[0]
+    i = jnp.arange(s, dtype=jnp.float32) + 0.5
+    ijk = jnp.stack(jnp.meshgrid(i, i, i, indexing="ij"), -1)
+    return grid.origin + grid.voxel * ijk
+
+
+def probability(grid: Grid) -> jax.Array:
+    """[S, S, S] occupancy probability."""
+    return jax.nn.sigmoid(grid.log_odds)
+
+
+@jax.jit
+def integrate(grid: Grid, depth: jax.Array, pose: jax.Array, cam: Camera) -> Grid:
+    """The grid after one depth image.
+
+    Args:
+      grid: the `Grid`.
+      depth: [H, W] float32 camera z in metres, 0 where nothing was hit.
+      pose: [4, 4] camera-to-world pose (OpenCV axes).
+      cam: its `Camera`.
+
+    Returns:
+      the updated `Grid` (log-odds clamped to [logit P_MIN, logit P_MAX]).
+    """
+    h, w = depth.shape
+    local = (voxel_centres(grid) - pose[:3, 3]) @ pose[:3, :3]
+    z = local[..., 2]
+    safe = jnp.where(z > 0, z, 1.0)
+    u = jnp.round(cam.fx * local[..., 0] / safe + cam.cx).astype(jnp.int32)
+    v = jnp.round(cam.fy * local[..., 1] / safe + cam.cy).astype(jnp.int32)
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    measured = depth[jnp.clip(v, 0, h - 1), jnp.clip(u, 0, w - 1)]
+    band = 0.5 * math.sqrt(3.0) * grid.voxel
+    hit = inside & (measured > 0) & (jnp.abs(z - measured) <= band)
+    miss = inside & ((measured == 0) | (z < measured - band))
+    update = jnp.where(hit, _logit(P_HIT), jnp.where(miss, _logit(P_MISS), 0.0))
+    log_odds = jnp.clip(grid.log_odds + update, _logit(P_MIN), _logit(P_MAX))
+    return grid._replace(log_odds=log_odds)
+
+
+def entropy(p: jax.Array) -> jax.Array:
+    """Binary entropy in nats, 0 at p in {0, 1}."""
+    q = jnp.clip(p, 1e-12, 1.0 - 1e-12)
+    return -(q * jnp.log(q) + (1.0 - q) * jnp.log(1.0 - q))
+
+
+class Rays(NamedTuple):
+    """Fixed-step samples along the rays of one candidate view.
+
+    Attributes:
+      index: [Q, K] int32 flat voxel index of each sample (0 where invalid).
+      valid: [Q, K] bool, the sample lies inside the grid.
+    """
+
+    index: jax.Array
+    valid: jax.Array
+
+
+def view_rays(position, target, box_lo, box_hi, grid: Grid, cam: Camera,
+              rays: tuple[int, int] = (32, 24)) -> Rays:
+    """The ray samples of a camera at `position` [3] looking at `target` [3].
+
+    Rays: a `rays` = (columns, rows) grid over the image rectangle where the target box
+    [box_lo, box_hi] projects (clipped to the image); from where each ray enters the grid cube
+    to where it leaves it, one sample per voxel edge length (at the step midpoints).
+    """
+    s = grid.log_odds.shape[0]
+    rot = _look_at(position, target)
+    lo, hi = jnp.asarray(box_lo), jnp.asarray(box_hi)
+    corners = jnp.stack(jnp.meshgrid(*jnp.stack([lo, hi], 1), indexing="ij"), -1).reshape(-1, 3)
+    local = (corners - position) @ rot
+    z = jnp.maximum(local[:, 2], 1e-6)
+    u, v = cam.fx * local[:, 0] / z + cam.cx, cam.fy * local[:, 1] / z + cam.cy
+    u0, u1 = jnp.clip(u.min(), 0, cam.width - 1), jnp.clip(u.max(), 0, cam.width - 1)
+    v0, v1 = jnp.clip(v.min(), 0, cam.height - 1), jnp.clip(v.max(), 0, cam.height - 1)
+    fu = (jnp.arange(rays[0]) + 0.5) / rays[0]
+    fv = (jnp.arange(rays[1]) + 0.5) / rays[1]
+    uu, vv = jnp.meshgrid(u0 + fu * (u1 - u0), v0 + fv * (v1 - v0), indexing="xy")
+    dirs = jnp.stack([(uu.ravel() - cam.cx) / cam.fx, (vv.ravel() - cam.cy) / cam.fy,
+                      jnp.ones(uu.size)], -1) @ rot.T
+    dirs = dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
+    # Slab intersection with the grid cube.
+    g_lo, g_hi = grid.origin, grid.origin + s * grid.voxel
+    safe = jnp.where(jnp.abs(dirs) > 1e-9, dirs, 1e-9)
+    t_a, t_b = (g_lo - position) / safe, (g_hi - position) / safe
+    t_in = jnp.maximum(jnp.minimum(t_a, t_b).max(-1), 0.0)
+    t_out = jnp.maximum(t_a, t_b).min(-1)
+    steps = int(math.ceil(math.sqrt(3.0) * s)) + 1
+    t = t_in[:, None] + (jnp.arange(steps) + 0.5) * grid.voxel
+    points = position + t[..., None] * dirs[:, None]
+    ijk = jnp.floor((points - grid.origin) / grid.voxel).astype(jnp.int32)
+    valid = (t < t_out[:, None]) & jnp.all((ijk >= 0) & (ijk < s), -1)
+    flat = (ijk[..., 0] * s + ijk[..., 1]) * s + ijk[..., 2]
+    return Rays(jnp.where(valid, flat, 0), valid)
+
+
+def visibility(p: jax.Array) -> jax.Array:
+    """[Q, K] P_v(x_k) = prod_{i<k} (1 - p(x_i)) along each ray of sample probabilities [Q, K]."""
+    free = jnp.cumprod(1.0 - p, axis=-1)
+    return jnp.concatenate([jnp.ones_like(free[:, :1]), free[:, :-1]], axis=-1)
+
+
+def entropy_gain(rays: Rays, prob_flat, weight_flat) -> jax.Array:
+    """Occupancy-entropy IG of one view: sum over rays and samples of P_v(x) H(x) w(x).
+
+    Args:
+      rays: its `Rays`.
+      prob_flat: [S^3] occupancy probability.
+      weight_flat: [S^3] voxel weights (1 inside the target box and 0 outside for Isler et al.'s
+        gain; times the affordance field for the affordance-weighted one).
+    """
+    p = jnp.where(rays.valid, prob_flat[rays.index], 0.0)
+    w = jnp.where(rays.valid, weight_flat[rays.index], 0.0)
+    return jnp.sum(visibility(p) * entropy(p) * w)
+
+
+def rear_side_gain(rays: Rays, prob_flat, in_box_flat) -> jax.Array:
+    """Rear-side voxel IG of one view: the number of distinct voxels inside the target box that
+    are unknown and are the last sample before the ray's first occupied voxel (the rear side of a
+    surface seen before, met from behind). Rays without an occupied voxel count nothing."""
+    p = jnp.where(rays.valid, prob_flat[rays.index], 0.0)
+    occupied = rays.valid & (p > UNKNOWN_HI)
+    first = jnp.argmax(occupied, axis=-1)
+    has = occupied.any(-1) & (first > 0)
+    before = jnp.maximum(first - 1, 0)
+    q = jnp.arange(p.shape[0])
+    index, pb = rays.index[q, before], p[q, before]
+    counted = has & rays.valid[q, before] & (pb >= UNKNOWN_LO) & (pb <= UNKNOWN_HI)
+    counted = counted & in_box_flat[index]
+    marks = jnp.zeros(prob_flat.shape, bool).at[index].max(counted)
+    return jnp.sum(marks).astype(jnp.float32)
+
+
+def in_box(grid: Grid, box_lo, box_hi) -> jax.Array:
+    """[S^3] bool, voxel centre inside the box [box_lo, box_hi]."""
+    c = voxel_centres(grid).reshape(-1, 3)
+    return jnp.all((c >= box_lo) & (c <= box_hi), -1)
+
+
+@functools.partial(jax.jit, static_argnames=("chunk", "support"))
+def affordance_weights(grid: Grid, points, affordance, mask, sigma, chunk: int = 4096,
+                       support: int = 256) -> jax.Array:
+    """[S^3] affordance field at the voxel centres: max_j z_j exp(-|x - x_j|^2 / (2 sigma^2)) over
+    the `support` valid points [N, 3] of highest z [N], z scaled to a maximum of 1 (all 0 when
+    none is positive). Voxels go `chunk` at a time, so memory is O(chunk * support)."""
+    z = jnp.where(mask, affordance, 0.0)
+    z = z / jnp.maximum(z.max(), 1e-12)
+    # The max over kernels is set by the high-affordance points: keep the `support` highest.
+    z, top = jax.lax.top_k(z, min(support, z.shape[0]))
+    points = points[top]
+    centres = voxel_centres(grid).reshape(-1, 3)
+    count = centres.shape[0]
+    pad = -count % chunk
+    centres = jnp.concatenate([centres, jnp.zeros((pad, 3), centres.dtype)])
+
+    def block(c):
+        d2 = jnp.sum(jnp.square(c[:, None] - points[None]), -1)
+        return jnp.max(z * jnp.exp(-d2 / (2 * sigma ** 2)), -1)
+
+    return jax.lax.map(block, centres.reshape(-1, chunk, 3)).reshape(-1)[:count]
+
+
+@jax.jit
+def score_views(grid: Grid, positions, target, box_lo, box_hi, cam: Camera, weight_flat):
+    """Entropy, weighted-entropy and rear-side gains of every candidate position [R, 3].
+
+    Args:
+      grid: the `Grid` of the views so far.
+      positions: [R, 3] camera centres; target [3] the point they look at.
+      box_lo, box_hi: [3] the target box (the gains count voxels inside it only).
+      cam: the candidate cameras' `Camera`.
+      weight_flat: [S^3] affordance weights for the weighted gain (`affordance_weights`).
+
+    Returns:
+      (entropy [R], weighted entropy [R], rear side [R]) float32.
+    """
+    prob = probability(grid).reshape(-1)
+    box = in_box(grid, box_lo, box_hi)
+
+    def one(position):
+        rays = view_rays(position, target, box_lo, box_hi, grid, cam)
+        return (entropy_gain(rays, prob, box.astype(jnp.float32)),
+                entropy_gain(rays, prob, box * weight_flat), rear_side_gain(rays, prob, box))
+
+    return jax.vmap(one)(positions)
