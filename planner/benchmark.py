@@ -169,7 +169,7 @@ def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_
         lo.astype(np.float32), hi.astype(np.float32), cam, view_outcomes)
 
 
-def _score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed):
+def score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed):
     """Per fused target cloud: (ap, top_correct, ap_fixed, top_correct_fixed, affordance_at)."""
     sampled = [world_episode.labelled_cloud_grasps(ep, c, s.cloud_grasps, rng) for c in clouds]
     fixed_labels = grasps.task_labels(fixed, ep.scene.target.part_names,
@@ -202,7 +202,7 @@ def build_episode(pair: str, k: int, s: BuildSettings, scorer, config: policies.
     views = range(s.views)
     clouds = [ep.fused([ep.initial]).target()] + [ep.fused([ep.initial, r]).target()
                                                   for r in views]
-    rows = _score_clouds(ep, scorer, clouds, fixed, s, rng, seed)
+    rows = score_clouds(ep, scorer, clouds, fixed, s, rng, seed)
     first, table = rows[0], rows[1:]
     origin = clouds[0].points.mean(0)
     ap = np.array([r[0] for r in table], np.float32)
@@ -227,7 +227,7 @@ def build_episode(pair: str, k: int, s: BuildSettings, scorer, config: policies.
             (c.index, c.seconds)
         step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
     keys = list(step3)
-    scored3 = _score_clouds(ep, scorer, [ep.fused(v).target() for v in keys], fixed, s, rng, seed)
+    scored3 = score_clouds(ep, scorer, [ep.fused(v).target() for v in keys], fixed, s, rng, seed)
     ap3 = np.full(len(names), np.nan, np.float32)
     top3 = np.zeros(len(names), bool)
     vis3 = np.full(len(names), np.nan, np.float32)

@@ -1,4 +1,4 @@
-"""`jaxgrasp plan --demo`: parse, then call `planner.demo.run_demo`."""
+"""`jaxgrasp plan --demo` and `jaxgrasp benchmark build|run`: parse, then call the library."""
 
 from __future__ import annotations
 
@@ -8,22 +8,49 @@ import sys
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "plan", help="Affordance-VP next-best-view planning (SPEC 7); --demo runs a world scene",
-        description="Plans one view of a world scene whose task region is hidden, renders it and "
-                    "re-scores the grasps (AP and top-grasp correctness before/after, latencies, "
-                    "a PNG). Planning your own cloud is the Python API `planner.plan`.")
-    p.add_argument("--demo", action="store_true", help="run the demo scene (required for now)")
+        "plan", help="Affordance-VP next-best-view planning (SPEC 7); --demo runs a world episode",
+        description="Plans one view of a world episode whose task region is hidden, renders it "
+                    "and re-scores the grasps (AP and top-grasp correctness before/after, "
+                    "latencies, a PNG). Planning your own cloud is the Python API `planner.plan`.")
+    p.add_argument("--demo", action="store_true", help="run the demo episode (required for now)")
     p.add_argument("--class", dest="class_name", default="pan", help="target object class")
     p.add_argument("--task", default="pour", help="task whose grasp region to reveal")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--occluders", type=int, default=2, help="other objects on the table (0-4)")
+    p.add_argument("--occluders", type=int, default=None,
+                   help="other objects on the table (0-4; default: drawn per scene)")
+    p.add_argument("--refine", action="store_true",
+                   help="gradient refinement of the chosen view, snapped to the recorded views")
     p.add_argument("--oracle-affordance", action="store_true",
                    help="affordance and grasp scores from the world's part labels (no model)")
-    p.add_argument("--refine", action="store_true", help="gradient refinement of the chosen view")
-    p.add_argument("--out", default="demo.png", help="figure path (PNG)")
+    p.add_argument("--out", default="demo.png", help="figure path (PNG; not an existing folder)")
     p.add_argument("--checkpoint", default=None, metavar="DIR",
                    help="model folder (default: jaxgrasp/assets/models/small)")
     p.set_defaults(func=_plan)
+
+
+def register_benchmark(subparsers) -> None:
+    p = subparsers.add_parser(
+        "benchmark", help="view-planning benchmark: build outcome tables, print the results",
+        description="`build` renders episodes and tabulates the outcome of every recorded view "
+                    "and every policy's choice; `run` prints the tables from them.")
+    sub = p.add_subparsers(dest="benchmark_command", metavar="ACTION", required=True)
+    b = sub.add_parser("build", help="build (or resume) a benchmark folder")
+    b.add_argument("--out", required=True, metavar="DIR", help="benchmark folder")
+    b.add_argument("--pairs", default="paper",
+                   help="class:task[,class:task...], or paper (default), small, all")
+    b.add_argument("--episodes", type=int, default=None, help="episodes per pair (default 30)")
+    b.add_argument("--views", type=int, default=None, help="recorded views (default 48)")
+    b.add_argument("--checkpoint", default=None, metavar="DIR", help="model folder")
+    b.add_argument("--oracle", action="store_true", help="oracle scores instead of a model")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--quick", action="store_true", help="2 episodes per pair, 12 views")
+    b.add_argument("--overwrite", action="store_true",
+                   help="replace a benchmark of other settings in --out")
+    b.set_defaults(func=_benchmark_build)
+    r = sub.add_parser("run", help="print the tables of a built benchmark folder")
+    r.add_argument("dir", metavar="DIR")
+    r.add_argument("--views-n", type=int, default=3, help="largest n of the AP tables (1-3)")
+    r.set_defaults(func=_benchmark_run)
 
 
 def _plan(args: argparse.Namespace) -> int:
@@ -31,18 +58,36 @@ def _plan(args: argparse.Namespace) -> int:
         print("jaxgrasp plan: only --demo is available from the command line; plan your own cloud "
               "with planner.plan(...) in Python", file=sys.stderr)
         return 2
-    from planner.demo import DemoOptions, ModelNotFoundError, format_report, run_demo
+    from planner.benchmark_scoring import ModelNotFoundError
+    from planner.demo import DemoOptions, check_out, format_report, run_demo
 
+    check_out(args.out)
     opts = DemoOptions(class_name=args.class_name, task=args.task, seed=args.seed,
-                       occluders=args.occluders, oracle_affordance=args.oracle_affordance,
-                       refine=args.refine, out=args.out, checkpoint=args.checkpoint)
+                       occluders=args.occluders, refine=args.refine,
+                       oracle_affordance=args.oracle_affordance, out=args.out,
+                       checkpoint=args.checkpoint)
     try:
         result = run_demo(opts)
     except ModelNotFoundError as err:
         print(f"jaxgrasp plan: {err}", file=sys.stderr)
         return 2
-    except (KeyError, ValueError) as err:
-        print(f"jaxgrasp plan: {err}", file=sys.stderr)
-        return 1
     print(format_report(result))
+    return 0
+
+
+def _benchmark_build(args: argparse.Namespace) -> int:
+    from planner.benchmark import BuildSettings, build, parse_pairs
+
+    given = {k: v for k, v in (("episodes", args.episodes), ("views", args.views)) if v is not None}
+    common = dict(pairs=parse_pairs(args.pairs), seed=args.seed, checkpoint=args.checkpoint,
+                  oracle=args.oracle, **given)
+    settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
+    print(f"benchmark written to {build(args.out, settings, overwrite=args.overwrite)}")
+    return 0
+
+
+def _benchmark_run(args: argparse.Namespace) -> int:
+    from planner.benchmark_run import run
+
+    print(run(args.dir, args.views_n)[0])
     return 0

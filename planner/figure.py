@@ -74,3 +74,38 @@ def draw_demo(result, path) -> Path:
 
 def _yes(flag: bool) -> str:
     return "yes" if flag else "no"
+
+
+def draw_benchmark(results: dict, meta: dict, path) -> Path:
+    """Bar chart of `planner.benchmark_run.summarize` results: mean AP after one planned view per
+    pair and policy with bootstrap 95 % intervals, and the top-1 task-correct rate (PNG, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from planner.policies import TITLES
+
+    pairs = list(meta["pairs"]) + ["mean of pairs"]
+    names = list(results["ap_n2"])
+    fig, axes = plt.subplots(1, 2, figsize=(15, 5.5))
+    width = 0.8 / len(names)
+    for ax, metric, label in ((axes[0], "ap_n2", "mean AP after one planned view"),
+                              (axes[1], "top_correct_n2", "top grasp task-correct rate")):
+        for j, name in enumerate(names):
+            stats = [results[metric][name][p] for p in pairs]
+            mean = np.array([s["mean"] for s in stats])
+            err = np.array([[s["mean"] - s.get("lo", s["mean"]) for s in stats],
+                            [s.get("hi", s["mean"]) - s["mean"] for s in stats]])
+            ax.bar(np.arange(len(pairs)) + (j - len(names) / 2 + 0.5) * width, mean, width,
+                   yerr=np.nan_to_num(err), capsize=2, label=TITLES.get(name, name))
+        ax.set(xticks=np.arange(len(pairs)), ylabel=label, ylim=(0, 1.05), title=label)
+        ax.set_xticklabels(pairs, rotation=20, fontsize=8)
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"view-planning benchmark ({meta['settings']['episodes']} episodes per pair, "
+                 f"{meta['settings']['views']} recorded views; 95 % bootstrap intervals)")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

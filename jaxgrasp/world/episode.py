@@ -125,12 +125,12 @@ def check_pair(class_name: str, task: str) -> None:
 
 def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
                  intr: camera.Intrinsics = camera.Intrinsics().scaled(0.25),
-                 max_occluders: int = 4, min_target_pixels: int = 2000,
+                 occluders: int | None = None, min_target_pixels: int = 2000,
                  max_attempts: int = 40, radius: float = 0.6) -> Episode:
     """The episode of `(class_name, task, seed)`, deterministic.
 
-    Scenes are drawn from `(seed, attempt)`: an unseen target instance, 0 to `max_occluders`
-    occluders. A draw qualifies when one of its recorded views sees under MAX_VISIBLE of the task
+    Scenes are drawn from `(seed, attempt)`: an unseen target instance and `occluders` other
+    objects (None: 0 to 4, drawn per scene). A draw qualifies when one of its recorded views sees under MAX_VISIBLE of the task
     region and at least `min_target_pixels` target pixels (counted at 640x480: scaled to `intr`);
     the most hidden such view is the initial one.
 
@@ -145,8 +145,8 @@ def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
         rng = np.random.default_rng([seed, attempt])
         shape_seed = UNSEEN_SHAPE_SEEDS + int(rng.integers(1 << 31))
         target = shapes.make_object(class_name, shape_seed)
-        sc = world_scene.make_scene(target, rng,
-                                    num_occluders=int(rng.integers(0, max_occluders + 1)))
+        count = int(rng.integers(0, 5)) if occluders is None else occluders
+        sc = world_scene.make_scene(target, rng, num_occluders=count)
         poses = recorded_poses(sc.centre, num_views, radius)
         region = world_scene.task_region_points(sc, task)
         seen = np.stack([world_scene.visible_mask(sc, p, region, intr) for p in poses])
