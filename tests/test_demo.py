@@ -1,41 +1,39 @@
-"""`jaxgrasp plan --demo` end to end at a reduced size (oracle affordance, 160x120 camera)."""
+"""`jaxgrasp plan --demo` end to end at a reduced size (oracle affordance, small camera), and its
+output checks, made before any work."""
 
 import re
 
 import numpy as np
-from sklearn.metrics import average_precision_score
+import pytest
 
 from jaxgrasp import cli
+from planner import demo
 from planner.demo import DemoOptions, format_report, run_demo
 
 
-def test_demo_with_oracle_reveals_the_task_region(tmp_path):
+def test_demo_with_oracle_reports_every_policy(tmp_path):
     out = tmp_path / "demo.png"
-    opts = DemoOptions(seed=0, oracle_affordance=True, out=str(out), num_grasps=16, num_views=16,
-                       image_scale=0.25, cloud_points=512, obstacle_points=512, baselines=True)
+    opts = DemoOptions(class_name="cup", task="drink", seed=1, oracle_affordance=True,
+                       out=str(out), num_views=6, image_scale=0.25, cloud_grasps=8,
+                       cloud_points=256, obstacle_points=256)
     r = run_demo(opts)
     text = format_report(r)
-
-    printed = re.search(r"^AP\s+([\d.]+)\s+([\d.]+)$", text, re.MULTILINE)
-    positive = r.labels == 1
-    assert 0 < positive.sum() < len(r.labels)
-    assert float(printed[1]) == round(average_precision_score(positive, r.scores_before), 4)
-    assert float(printed[2]) == round(average_precision_score(positive, r.scores_after), 4)
-    assert r.top_correct_after == bool(positive[np.argmax(r.scores_after)])
-    assert r.best_index == int(np.argmin(r.losses["total"]))
     assert r.visible_before < 0.3
-    assert r.visible_after > r.visible_before
-    assert "ORACLE" in text and set(r.latency) >= {"render", "plan compile", "plan", "re-render"}
-    assert r.target_mask.any() and not r.target_overflow
-    assert out.is_file() and out.stat().st_size > 10_000
-    # Baseline policies: the top view looks straight down, each sees at least what the first did.
-    assert set(r.baselines) == {"random", "top"}
-    top = r.baselines["top"].pose_world
-    np.testing.assert_allclose(top[:3, 2], [0, 0, -1], atol=1e-5)
-    np.testing.assert_allclose(top[:3, 3] - r.origin_world, r.points.mean(0) + [0, 0, 0.5], atol=1e-4)
-    for b in r.baselines.values():
-        assert r.visible_before <= b.visible <= 1 and 0 < b.ap <= 1
-        assert f"{b.ap:10.4f}" in text
+    assert list(r.policies) == list(demo.DEMO_POLICIES)
+    vp = r.policies["affordance_vp"]
+    # The planner's argmin over the recorded views it has not taken.
+    total = r.losses["total"].copy()
+    total[r.episode.initial] = np.inf
+    assert vp.index == int(np.argmin(total))
+    assert r.ap_after == vp.ap and r.visible_after == pytest.approx(
+        r.episode.visible([r.episode.initial, vp.index]))
+    for name, v in r.policies.items():
+        assert v.index != r.episode.initial and 0 <= v.ap <= 1
+        assert r.visible_before <= v.visible <= 1
+        assert re.search(rf"^{re.escape(demo.policies.TITLES[name])}\s+{v.index}\s+{v.ap:.4f}",
+                         text, re.MULTILINE)
+    assert r.policies["top"].index == 0  # recorded view 0 is straight above
+    assert "ORACLE" in text and out.is_file() and out.stat().st_size > 10_000
 
 
 def test_cli_without_a_model_says_so_and_returns_2(tmp_path, capsys):
@@ -45,3 +43,21 @@ def test_cli_without_a_model_says_so_and_returns_2(tmp_path, capsys):
     assert code == 2
     assert "no trained model found" in err and "--oracle-affordance" in err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_out_is_checked_before_the_run(tmp_path, capsys, monkeypatch):
+    def never(*a, **k):
+        raise AssertionError("the demo ran before its --out was checked")
+
+    monkeypatch.setattr(demo, "run_demo", never)
+    folder = tmp_path / "figures"
+    folder.mkdir()
+    assert cli.main(["plan", "--demo", "--oracle-affordance", "--out", str(folder)]) == 1
+    assert "is a folder" in capsys.readouterr().err
+    assert list(folder.iterdir()) == [] and not (tmp_path / "figures.png").exists()
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    assert cli.main(["plan", "--demo", "--oracle-affordance", "--out",
+                     str(blocker / "demo.png")]) == 1
+    assert "cannot write" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figures", "file.txt"]

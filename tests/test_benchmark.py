@@ -1,0 +1,144 @@
+"""`jaxgrasp benchmark build|run` on a tiny oracle-scored benchmark, the outcome-table contract,
+and the bad inputs the issue names."""
+
+import json
+
+import numpy as np
+import pytest
+
+import planner
+from jaxgrasp import cli
+from planner import benchmark, benchmark_run, outcomes
+from planner.benchmark_scoring import average_precision, top_correct
+
+TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=0.25,
+            cloud_grasps=8, fixed_grasps=8, cloud_points=256, obstacle_points=256, grid_size=8)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "b"
+    benchmark.build(out, benchmark.BuildSettings(**TINY), progress=False)
+    return out
+
+
+def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built):
+    tables, meta = outcomes.load_outcomes(built)
+    assert meta["format_version"] == 1 and meta["pairs"] == ["cup:drink"]
+    assert meta["policies"] == list(planner.policies.POLICIES)
+    e, r = 2, 3
+    assert tables["ap"].shape == (e, r) and tables["top_correct"].dtype == bool
+    assert tables["points"].shape == (e, 256, 3) and tables["view_positions"].shape == (e, r, 3)
+    assert np.all((tables["ap"] >= 0) & (tables["ap"] <= 1))
+    assert np.all(tables["visible_initial"] < 0.3)
+    # Seeing more never shows less of the task region.
+    assert np.all(tables["visible"] >= tables["visible_initial"][:, None] - 1e-6)
+    # The contract: plan_batch on the stored inputs, then a lookup.
+    best = np.asarray(planner.plan_batch(
+        tables["points"], tables["affordance"], tables["mask"], tables["obstacles"],
+        tables["obstacle_mask"], tables["view_positions"], planner.PlannerConfig()).best_index)
+    assert best.shape == (e,) and np.all((best >= 0) & (best < r))
+    # The policies' recorded choices: the oracle takes the best unvisited view.
+    p = meta["policies"].index("oracle")
+    for k in range(e):
+        ap = tables["ap"][k].copy()
+        ap[tables["initial_index"][k]] = -np.inf
+        assert tables["policy_choice"][k, p, 0] == np.argmax(ap)
+    assert np.all(tables["policy_choice"][:, meta["policies"].index("initial")] ==
+                  tables["initial_index"][:, None])
+
+
+def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
+    assert cli.main(["benchmark", "run", str(built), "--views-n", "3"]) == 0
+    text = capsys.readouterr().out
+    tables, meta = outcomes.load_outcomes(built)
+    results = json.loads((built / "results.json").read_text())["results"]
+    p = meta["policies"].index("oracle")
+    choice = tables["policy_choice"][:, p, 0]
+    want = tables["ap"][np.arange(2), choice].mean()
+    assert results["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
+    assert f"{100 * want:.1f}" in text and "Affordance-VP" in text and "n = 3" in text
+    assert (built / "benchmark.png").stat().st_size > 10_000
+
+
+def test_bootstrap_interval_brackets_the_mean_and_is_degenerate_for_constants():
+    rng = np.random.default_rng(0)
+    stat = benchmark_run.bootstrap_mean([0.0, 1.0, 1.0, 0.5, np.nan], rng)
+    assert stat["n"] == 4 and stat["mean"] == pytest.approx(0.625)
+    assert 0 <= stat["lo"] <= stat["mean"] <= stat["hi"] <= 1
+    const = benchmark_run.bootstrap_mean([0.3] * 5, rng)
+    assert const["lo"] == pytest.approx(0.3) and const["hi"] == pytest.approx(0.3)
+    assert benchmark_run.bootstrap_mean([np.nan], rng)["n"] == 0
+
+
+def test_metrics_of_empty_and_positive_free_grasp_sets():
+    assert average_precision(np.zeros(0), np.zeros(0)) == 0.0
+    assert average_precision(np.array([-1, 0]), np.array([0.3, 0.2])) == 0.0
+    assert average_precision(np.array([1, -1, 1]), np.array([0.9, 0.5, 0.1])) == pytest.approx(
+        (1 + 2 / 3) / 2)
+    assert not top_correct(np.zeros(0), np.zeros(0))
+    assert top_correct(np.array([-1, 1]), np.array([0.1, 0.7]))
+
+
+def test_an_outcome_file_missing_an_array_is_named(built, tmp_path):
+    copy = tmp_path / "c"
+    copy.mkdir()
+    (copy / "meta.json").write_text((built / "meta.json").read_text())
+    with np.load(built / "outcomes.npz") as data:
+        kept = {k: data[k] for k in data.files if k != "top_correct_fixed"}
+    np.savez(copy / "outcomes.npz", **kept)
+    with pytest.raises(ValueError, match="missing array 'top_correct_fixed'"):
+        outcomes.load_outcomes(copy)
+    kept["top_correct_fixed"] = np.zeros((2, 4), bool)
+    np.savez(copy / "outcomes.npz", **kept)
+    with pytest.raises(ValueError, match="'top_correct_fixed' axis 1 .R. has size 4, expected 3"):
+        outcomes.load_outcomes(copy)
+    meta = json.loads((built / "meta.json").read_text())
+    (copy / "meta.json").write_text(json.dumps({**meta, "format_version": 2}))
+    with pytest.raises(ValueError, match="format_version 2, expected 1"):
+        outcomes.load_outcomes(copy)
+    (copy / "meta.json").unlink()
+    assert cli.main(["benchmark", "run", str(copy)]) == 1
+
+
+def test_a_folder_of_another_benchmark_is_refused_unless_overwrite(built, tmp_path, capsys):
+    before = (built / "outcomes.npz").read_bytes()
+    args = ["benchmark", "build", "--out", str(built), "--pairs", "cup:drink", "--episodes", "1",
+            "--views", "3", "--oracle"]
+    assert cli.main(args) == 1
+    assert "holds another benchmark" in capsys.readouterr().err
+    assert (built / "outcomes.npz").read_bytes() == before
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    assert cli.main(["benchmark", "build", "--out", str(other), "--oracle"]) == 1
+    assert "holds no benchmark" in capsys.readouterr().err
+    assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_resume_and_overwrite(built, tmp_path):
+    out = tmp_path / "r"
+    s = benchmark.BuildSettings(**{**TINY, "episodes": 1})
+    benchmark.build(out, s, progress=False)
+    episode_file = next((out / "episodes").iterdir())
+    stamp = episode_file.stat().st_mtime_ns
+    benchmark.build(out, s, progress=False)  # same settings: resumes, nothing recomputed
+    assert episode_file.stat().st_mtime_ns == stamp
+    t = benchmark.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
+    benchmark.build(out, t, overwrite=True, progress=False)
+    assert outcomes.load_outcomes(out)[1]["settings"]["seed"] == 5
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--pairs", "teapot:pour"], "unknown class 'teapot'"),
+    (["--pairs", "cup:juggle"], "unknown task 'juggle'"),
+    (["--pairs", "hammer:drink"], "does not afford"),
+    (["--pairs", "cup"], "'cup' is not class:task"),
+    (["--views", "1"], "at least 2 recorded views"),
+    (["--episodes", "0"], "--episodes: expected >= 1"),
+])
+def test_bad_build_arguments_are_named_and_write_nothing(tmp_path, capsys, args, message):
+    out = tmp_path / "x"
+    assert cli.main(["benchmark", "build", "--out", str(out), "--oracle"] + args) == 1
+    assert message in capsys.readouterr().err
+    assert not out.exists()
