@@ -41,7 +41,8 @@ class BuildSettings:
       pairs: 'class:task' pairs. episodes: per pair. views: R recorded views per episode.
       seed: every episode seed derives from it. checkpoint: model folder (None: the shipped one);
       oracle: score with `OracleScorer` instead of a model (tests, and a model-free upper bound).
-      image_scale: of the 640x480 camera. cloud_grasps, fixed_grasps: per cloud.
+      image_scale: of the 640x480 camera. cloud_grasps, fixed_grasps: per cloud; grasp_contacts:
+        first contacts tried per cloud by `sample_grasps_on_cloud`.
       cloud_points, obstacle_points: N and M of the planner inputs.
       grid_size, grid_extent, box_margin: the occupancy grid and the target box padding (m).
     """
@@ -52,8 +53,9 @@ class BuildSettings:
     seed: int = 0
     checkpoint: str | None = None
     oracle: bool = False
-    image_scale: float = 0.5
+    image_scale: float = 0.4
     cloud_grasps: int = 32
+    grasp_contacts: int = 600
     fixed_grasps: int = 32
     cloud_points: int = 2048
     obstacle_points: int = 4096
@@ -171,7 +173,8 @@ def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_
 
 def score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed):
     """Per fused target cloud: (ap, top_correct, ap_fixed, top_correct_fixed, affordance_at)."""
-    sampled = [world_episode.labelled_cloud_grasps(ep, c, s.cloud_grasps, rng) for c in clouds]
+    sampled = [world_episode.labelled_cloud_grasps(ep, c, s.cloud_grasps, rng, s.grasp_contacts)
+               for c in clouds]
     fixed_labels = grasps.task_labels(fixed, ep.scene.target.part_names,
                                       catalog.allowed_parts(ep.class_name, ep.task))
     poses, contacts = [], []

@@ -125,8 +125,8 @@ def check_pair(class_name: str, task: str) -> None:
 
 def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
                  intr: camera.Intrinsics = camera.Intrinsics().scaled(0.25),
-                 occluders: int | None = None, min_target_pixels: int = 2000,
-                 max_attempts: int = 40, radius: float = 0.6) -> Episode:
+                 occluders: int | None = None, min_target_pixels: int = 1000,
+                 max_attempts: int = 60, radius: float = 0.6) -> Episode:
     """The episode of `(class_name, task, seed)`, deterministic.
 
     Scenes are drawn from `(seed, attempt)`: an unseen target instance and `occluders` other
@@ -153,12 +153,16 @@ def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
         hidden = np.flatnonzero(seen.mean(1) < MAX_VISIBLE)
         if len(hidden) == 0:
             continue
-        views = tuple(world_scene.observe(sc, p, intr) for p in poses)
-        target_pixels = np.array([np.count_nonzero(views[i].object_index == 0) for i in hidden])
+        # Render the hidden candidates first: the rest only once the draw qualifies.
+        rendered = {int(i): world_scene.observe(sc, poses[i], intr) for i in hidden}
+        target_pixels = np.array([np.count_nonzero(rendered[i].object_index == 0)
+                                  for i in hidden])
         hidden = hidden[target_pixels >= pixels]
         if len(hidden) == 0:
             continue
         initial = int(hidden[np.argmin(seen[hidden].mean(1))])
+        views = tuple(rendered[i] if i in rendered else world_scene.observe(sc, poses[i], intr)
+                      for i in range(len(poses)))
         return Episode(class_name, task, seed, attempt, shape_seed, sc, region, poses, views,
                        seen, initial, intr)
     raise ValueError(f"{max_attempts} scene draws of {class_name} (seed {seed}) had no recorded "
@@ -167,21 +171,27 @@ def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
 
 
 def labelled_cloud_grasps(episode: Episode, cloud: world_scene.Cloud, count: int,
-                          rng: np.random.Generator):
-    """(GraspSet, labels [G] int32) sampled on an observed target cloud (`sample_grasps_on_cloud`,
-    normals toward each point's camera), labelled from the mesh parts at the contacts.
+                          rng: np.random.Generator, candidates: int = 1000):
+    """(GraspSet or None, labels [G] int32) sampled on an observed target cloud
+    (`sample_grasps_on_cloud` from `candidates` contacts, normals toward each point's camera),
+    labelled from the mesh parts at the contacts.
 
-    When fewer than `count` grasps are found the count is halved until some are; G = 0 when the
-    cloud has under 16 points or none is found (the view showed nothing graspable)."""
+    When fewer than `count` grasps are found the count drops to a quarter until some are (the
+    normals are estimated once); G = 0 (None) when the cloud has under 16 points or none is
+    found: the views showed nothing graspable."""
     allowed = catalog.allowed_parts(episode.class_name, episode.task)
-    while count >= 1 and len(cloud.points) >= 16:
+    if len(cloud.points) < 16:
+        return None, np.zeros(0, np.int32)
+    normals = grasps.estimate_normals(cloud.points.astype(np.float64), cloud.viewpoints)
+    while count >= 1:
         try:
             found = grasps.sample_grasps_on_cloud(cloud.points, cloud.viewpoints, count, rng,
-                                                  obj=episode.scene.target)
+                                                  obj=episode.scene.target, normals=normals,
+                                                  candidates=candidates)
         except (RuntimeError, ValueError):
             # RuntimeError: fewer than `count` found; ValueError: no contact pair at all (the
             # collision check of an empty set fails to reshape).
-            count //= 2
+            count //= 4
             continue
         return found, grasps.task_labels(found, episode.scene.target.part_names, allowed)
     return None, np.zeros(0, np.int32)
