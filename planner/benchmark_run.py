@@ -107,8 +107,11 @@ def format_results(results: dict, meta: dict, views_n: int = 3) -> str:
     for key, title in SECTIONS:
         for n in (range(1, views_n + 1) if "{n}" in key else [None]):
             metric = key.format(n=n) if n else key
+            # n = 1 is the initial view for every policy: one row says it.
+            shown = {"initial": results[metric]["initial"]} if metric == "ap_n1" \
+                else results[metric]
             rows = [[TITLES.get(name, name)] + [_cell(r[p]) for p in pairs]
-                    + [_cell(r["mean of pairs"])] for name, r in results[metric].items()]
+                    + [_cell(r["mean of pairs"])] for name, r in shown.items()]
             blocks.append(f"\n{title.format(n=n)}\n{_table(headers, rows)}")
     rows = [[TITLES.get(name, name), f"{1e3 * r['median']:.1f}", f"{1e3 * r['max']:.0f}"]
             for name, r in results["seconds"].items()]
