@@ -105,9 +105,9 @@ def _settings_json(s: BuildSettings) -> dict:
     return {**dataclasses.asdict(s), "pairs": list(s.pairs)}
 
 
-def prepare_folder(out: Path, s: BuildSettings, overwrite: bool) -> None:
-    """Creates `out`, resumes a build of the same settings, refuses another benchmark unless
-    `overwrite` (then only this benchmark's own files are removed)."""
+def prepare_folder(out: Path, s: BuildSettings, model: dict, overwrite: bool) -> None:
+    """Creates `out`, resumes a build of the same settings and model, refuses another benchmark
+    unless `overwrite` (then only this benchmark's own files are removed)."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a folder")
     meta_path = out / outcomes.META
@@ -115,15 +115,17 @@ def prepare_folder(out: Path, s: BuildSettings, overwrite: bool) -> None:
         same = False
         if meta_path.is_file():
             try:
-                same = json.loads(meta_path.read_text()).get("settings") == _settings_json(s)
+                old = json.loads(meta_path.read_text())
+                same = old.get("settings") == _settings_json(s) and old.get("model") == model
             except json.JSONDecodeError:
                 same = False
         elif not overwrite:
             raise ValueError(f"--out: {out} is not empty and holds no benchmark (no meta.json); "
                              "choose an empty or new folder")
         if not same and not overwrite:
-            raise ValueError(f"--out: {out} holds another benchmark (its meta.json settings "
-                             "differ); pass --overwrite to replace it, or choose another folder")
+            raise ValueError(f"--out: {out} holds another benchmark (its meta.json settings or "
+                             "model differ); pass --overwrite to replace it, or choose another "
+                             "folder")
         if overwrite and not same:
             shutil.rmtree(out / "episodes", ignore_errors=True)
             for name in (outcomes.OUTCOMES, outcomes.META, "results.json", "benchmark.png"):
@@ -262,7 +264,8 @@ def _model_meta(s: BuildSettings, scorer) -> dict:
     if s.oracle:
         return {"source": "oracle (world part labels)"}
     export = scorer.path / "export.json"
-    return {"path": str(scorer.path),
+    # The folder as given (not resolved), so a build resumes from another checkout of the repo.
+    return {"path": s.checkpoint or "jaxgrasp/assets/models/small (shipped)",
             "export": json.loads(export.read_text()) if export.is_file() else None}
 
 
@@ -275,11 +278,12 @@ def build(out, s: BuildSettings, overwrite: bool = False, progress: bool = True)
     """
     out = Path(out)
     check_settings(s)
-    prepare_folder(out, s, overwrite)
     scorer = make_scorer(s)
+    model = _model_meta(s, scorer)
+    prepare_folder(out, s, model, overwrite)
     meta = {"kind": KIND, "format_version": outcomes.FORMAT_VERSION, "pairs": list(s.pairs),
             "policies": list(policies.POLICIES), "settings": _settings_json(s),
-            "model": _model_meta(s, scorer),
+            "model": model,
             "seeds": {"seed": s.seed, "episodes": {p: [episode_seed(s.seed, p, k)
                                                        for k in range(s.episodes)]
                                                    for p in s.pairs}}}
