@@ -21,6 +21,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.world import camera, catalog, grasps
 from jaxgrasp.world import episode as world_episode
 from planner import outcomes, policies, voxels
@@ -139,22 +140,14 @@ def prepare_folder(out: Path, s: BuildSettings, model: dict, overwrite: bool) ->
         raise ValueError(f"--out: cannot write to {out} ({err.strerror})") from None
 
 
-def _padded(points: np.ndarray, size: int, rng: np.random.Generator):
-    """A random subset of at most `size` rows, zero-padded: ([size, 3] float32, mask [size])."""
-    idx = np.sort(rng.permutation(len(points))[:size])
-    out = np.zeros((size, 3), np.float32)
-    out[:len(idx)] = points[idx]
-    return out, np.arange(size) < len(idx)
-
-
 def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_outcomes=None):
     """The `policies.Observation` after the recorded views `visited` (object frame at `origin`),
     the affordance from `affordance_at` (world points [Q, 3] -> [Q])."""
     cloud = ep.fused(visited)
     target = cloud.target()
-    points, mask = _padded(target.points - origin, s.cloud_points, rng)
+    points, mask = subsample_and_pad(target.points - origin, s.cloud_points, rng)
     affordance = np.where(mask, affordance_at(points + origin), 0.0).astype(np.float32)
-    obstacles, obstacle_mask = _padded(cloud.points[cloud.object_index > 0] - origin,
+    obstacles, obstacle_mask = subsample_and_pad(cloud.points[cloud.object_index > 0] - origin,
                                        s.obstacle_points, rng)
     lo = points[mask].min(0) - s.box_margin
     hi = points[mask].max(0) + s.box_margin
