@@ -2,15 +2,40 @@
 
 `PlannerConfig` is a pytree: the numeric settings are traced leaves, so a jitted planner called with
 new weights, percentile, DBSCAN radius or cylinder radius reuses its compiled code, and
-`jax.vmap` can sweep them (see `planner.sweep_axes`). Only the chunk sizes and the target capacity,
-which set array shapes, are static (`pytree_node=False`): changing them recompiles.
+`jax.vmap` can sweep them (see `planner.sweep_axes`). Only the chunk sizes, the target capacity and
+the occlusion query's group size and capacity, which set array shapes, are static
+(`pytree_node=False`): changing them recompiles.
+
+Values are range-checked when a config is built, naming the field; traced values (inside
+`jit`/`vmap`, where JAX rebuilds the config from tracers) cannot be checked and are skipped.
 """
 
 from __future__ import annotations
 
 import math
 
+import jax
+import numpy as np
 from flax import struct
+
+# Traced fields by the stage of `plan` they enter: the target region, the occlusion query, the
+# final weighted sum, and the candidate generator / refinement (not used by `plan` itself).
+TARGET_FIELDS = ("percentile", "dbscan_eps", "dbscan_min_samples")
+OCCLUSION_FIELDS = ("cylinder_radius", "occlusion_scale")
+WEIGHT_FIELDS = ("w1", "w2")
+VIEW_FIELDS = ("view_radius", "min_elevation", "max_elevation")
+STATIC_FIELDS = ("view_chunk", "obstacle_chunk", "target_capacity", "target_group",
+                 "obstacle_capacity", "scene_chunk")
+
+
+def _concrete_scalars(value):
+    """The values of a concrete number or array (None for tracers and in_axes markers)."""
+    if value is None or isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value, np.float64).ravel()
+    except (TypeError, ValueError):
+        return None
 
 
 @struct.dataclass
@@ -18,27 +43,35 @@ class PlannerConfig:
     """Affordance-VP settings.
 
     Attributes:
-      w1: weight of L_occ in L_nbv (paper: 0.6, found by Bayesian optimisation).
-      w2: weight of L_elev in L_nbv (paper: 0.2).
-      percentile: q of the high-affordance threshold `z >= percentile_q(z)`, over valid points,
-        linear interpolation as `np.percentile`.
-      dbscan_eps: DBSCAN neighbourhood radius in metres (neighbours iff distance <= eps). The paper
-        gives none; 0.03 m joins the high-affordance points of a ~2k-point object cloud (spacing
-        ~5-10 mm) into parts without bridging separate parts.
+      w1: weight of L_occ in L_nbv (paper: 0.6, found by Bayesian optimisation), >= 0.
+      w2: weight of L_elev in L_nbv (paper: 0.2), >= 0.
+      percentile: q in [0, 100] of the high-affordance threshold `z >= percentile_q(z)`, over valid
+        points, linear interpolation as `np.percentile`.
+      dbscan_eps: DBSCAN neighbourhood radius in metres, > 0 (neighbours iff distance <= eps). The
+        paper gives none; 0.03 m joins the high-affordance points of a ~2k-point object cloud
+        (spacing ~5-10 mm) into parts without bridging separate parts.
       dbscan_min_samples: points (self included) within eps that make a core point (sklearn's
-        default, 5). A traced value, so it can be swept too.
-      cylinder_radius: r_cyl of the occlusion cylinder query, metres.
-      occlusion_scale: the 1000 in `1 / (1 + 1000 d_i)`, 1/metres.
-      view_radius: camera distance from the centroid for generated candidates and refinement.
+        default, 5), >= 1. A traced value, so it can be swept too.
+      cylinder_radius: r_cyl of the occlusion cylinder query, metres, > 0.
+      occlusion_scale: the 1000 in `1 / (1 + 1000 d_i)`, 1/metres, >= 0.
+      view_radius: camera distance from the centroid for generated candidates and refinement, > 0.
       min_elevation, max_elevation: elevation band of the view sphere, radians above the
-        centroid's horizontal plane. 90 degrees is excluded by default: L_elev is infinite there.
-      view_chunk: views scored together (static); memory grows with
+        centroid's horizontal plane, -pi/2 <= min <= max <= pi/2. 90 degrees is excluded by
+        default: L_elev is infinite there.
+      view_chunk: views scored together (static, >= 1); memory grows with
         `view_chunk * targets * obstacle_chunk`.
-      obstacle_chunk: obstacles per step of the running minimum (static).
+      obstacle_chunk: obstacles per step of the brute-force running minimum (static, >= 1).
       target_capacity: static size of the compacted target set in `plan` (None = the cloud size N,
-        always exact). Smaller values make `plan` cost O(capacity) instead of O(N) per view; when
-        the largest cluster is bigger, `PlanResult.target_overflow` is set and only the first
+        always exact), >= 1. Smaller values make `plan` cost O(capacity) instead of O(N) per view;
+        when the largest cluster is bigger, `PlanResult.target_overflow` is set and only the first
         `target_capacity` target points (index order) are scored.
+      target_group, obstacle_capacity: the grouped occlusion query (`planner.occlusion`): targets
+        are grouped `target_group` at a time per view and each group tests at most
+        `obstacle_capacity` obstacles, those that can reach its cylinders. None (default) keeps the
+        brute-force query. Exact while no group needs more slots; otherwise
+        `ViewLosses.overflow` is set (`plan`/`plan_batch` then rerun with a doubled capacity).
+      scene_chunk: scenes evaluated together by `plan_batch` (static, >= 1): its memory is that
+        of `scene_chunk` scenes, whatever the batch size.
     """
 
     w1: float = 0.6
@@ -54,6 +87,54 @@ class PlannerConfig:
     view_chunk: int = struct.field(pytree_node=False, default=16)
     obstacle_chunk: int = struct.field(pytree_node=False, default=512)
     target_capacity: int | None = struct.field(pytree_node=False, default=None)
+    target_group: int = struct.field(pytree_node=False, default=32)
+    obstacle_capacity: int | None = struct.field(pytree_node=False, default=None)
+    scene_chunk: int = struct.field(pytree_node=False, default=8)
+
+    def __post_init__(self):
+        check_config(self)
+
+
+_RANGES = {
+    "w1": (0.0, math.inf), "w2": (0.0, math.inf), "percentile": (0.0, 100.0),
+    "dbscan_min_samples": (1.0, math.inf), "occlusion_scale": (0.0, math.inf),
+    "min_elevation": (-math.pi / 2, math.pi / 2), "max_elevation": (-math.pi / 2, math.pi / 2),
+}
+_POSITIVE = ("dbscan_eps", "cylinder_radius", "view_radius")
+
+
+def check_config(config: PlannerConfig) -> None:
+    """Raises ValueError naming the first out-of-range field; traced values are skipped."""
+    for name in STATIC_FIELDS:
+        value = getattr(config, name)
+        if value is None and name in ("target_capacity", "obstacle_capacity"):
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"PlannerConfig.{name}: expected an int >= 1"
+                             f"{' or None' if name.endswith('capacity') else ''}, got {value!r}")
+    for name in (*_RANGES, *_POSITIVE):
+        values = _concrete_scalars(getattr(config, name))
+        if values is None:
+            continue
+        if np.isnan(values).any():
+            raise ValueError(f"PlannerConfig.{name}: got NaN")
+        if name in _POSITIVE:
+            if (values <= 0).any():
+                raise ValueError(f"PlannerConfig.{name}: expected > 0, got {values.min():g}")
+            continue
+        lo, hi = _RANGES[name]
+        if (values < lo).any() or (values > hi).any():
+            bad = values[(values < lo) | (values > hi)][0]
+            raise ValueError(f"PlannerConfig.{name}: expected a value in [{lo:g}, {hi:g}], "
+                             f"got {bad:g}")
+    lo, hi = _concrete_scalars(config.min_elevation), _concrete_scalars(config.max_elevation)
+    if lo is not None and hi is not None and lo.size == hi.size and (lo > hi).any():
+        raise ValueError("PlannerConfig.min_elevation: must not exceed max_elevation")
+
+
+def traced_fields() -> tuple[str, ...]:
+    """Names of the traced (sweepable) fields."""
+    return TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + VIEW_FIELDS
 
 
 def sweep_axes(config: PlannerConfig, *fields: str) -> PlannerConfig:
@@ -70,9 +151,14 @@ def sweep_axes(config: PlannerConfig, *fields: str) -> PlannerConfig:
       config: the (batched) config; its static fields must match, so they are copied from it.
       *fields: names of the traced fields that carry a leading settings axis.
     """
-    names = set(PlannerConfig.__dataclass_fields__)
-    static = {"view_chunk", "obstacle_chunk", "target_capacity"}
-    unknown = set(fields) - (names - static)
+    unknown = set(fields) - set(traced_fields())
     if unknown:
-        raise ValueError(f"sweep_axes: unknown or static fields {sorted(unknown)}")
-    return config.replace(**{n: (0 if n in fields else None) for n in names - static})
+        raise ValueError(f"sweep_axes: unknown or static fields {sorted(unknown)}; traced fields "
+                         f"are {', '.join(traced_fields())}")
+    # An in_axes marker holds 0/None, not settings: build it without the range checks.
+    axes = object.__new__(PlannerConfig)
+    for name in traced_fields():
+        object.__setattr__(axes, name, 0 if name in fields else None)
+    for name in STATIC_FIELDS:
+        object.__setattr__(axes, name, getattr(config, name))
+    return axes

@@ -14,19 +14,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks
+from jaxgrasp import _checks, chunking
 from planner.config import PlannerConfig, sweep_axes
-from planner.losses import ViewLosses, _view_losses
+from planner.losses import ViewLosses, compute_view_losses, retry_on_overflow
 from planner.target import target_region
-from planner.views import _look_at
+from planner.views import look_at_unchecked
 
 
 class PlanResult(NamedTuple):
     """Outcome of `plan` (leading batch axes added by `plan_batch`).
 
     Attributes:
-      best_index: int32 [], argmin of L_nbv over the candidates (NaN losses never win).
-      position: [3] the chosen camera centre p*.
+      best_index: int32 [], argmin of L_nbv over the candidates (NaN losses never win); -1 when
+        `valid` is False.
+      position: [3] the chosen camera centre p* (NaN when `valid` is False).
       rotation: [3, 3] its look-at rotation (columns camera x, y, z; OpenCV).
       losses: `ViewLosses`, each [V].
       target_mask: [N] bool, the target cluster C*.
@@ -34,6 +35,9 @@ class PlanResult(NamedTuple):
       centroid: [3] c, the mean of the valid points.
       target_overflow: bool [], C* had more points than `config.target_capacity` (then only the
         first `target_capacity` were scored); always False when the capacity is None.
+      valid: bool [], the inputs pass `plan`'s value checks (finite valid points, affordances and
+        candidates; affordance >= 0 and not all 0; candidates outside the object). The eager
+        entry points raise instead; under `jit` this flag is how a bad scene shows.
     """
 
     best_index: jax.Array
@@ -44,6 +48,7 @@ class PlanResult(NamedTuple):
     high_mask: jax.Array
     centroid: jax.Array
     target_overflow: jax.Array
+    valid: jax.Array
 
 
 class Scene(NamedTuple):
@@ -91,14 +96,29 @@ def _plan(points, affordance, mask, scene_points, scene_mask, candidates,
     high, target = target_region(points, affordance, mask, config)
     scene = scene_arrays(points, affordance, mask, scene_points, scene_mask, target,
                          config.target_capacity)
-    losses = _view_losses(candidates, scene.target_points, scene.target_weights,
-                          scene.target_mask, scene.obstacles, scene.obstacle_mask,
-                          scene.centroid, config)
+    losses = compute_view_losses(candidates, scene.target_points, scene.target_weights,
+                                 scene.target_mask, scene.obstacles, scene.obstacle_mask,
+                                 scene.centroid, config)
+    valid = inputs_valid(points, affordance, mask, scene_points, scene_mask, candidates)
     best = jnp.argmin(jnp.where(jnp.isnan(losses.total), jnp.inf, losses.total))
-    best = best.astype(jnp.int32)
-    position = candidates[best]
-    return PlanResult(best, position, _look_at(position, scene.centroid), losses, target, high,
-                      scene.centroid, scene.overflow)
+    best = jnp.where(valid, best, -1).astype(jnp.int32)
+    position = jnp.where(valid, candidates[best], jnp.nan)
+    return PlanResult(best, position, look_at_unchecked(position, scene.centroid), losses, target,
+                      high, scene.centroid, scene.overflow, valid)
+
+
+def inputs_valid(points, affordance, mask, scene_points, scene_mask, candidates) -> jax.Array:
+    """bool []: the traced counterpart of `_check_values` (the same conditions)."""
+    finite = (jnp.all(jnp.isfinite(points) | ~mask[:, None])
+              & jnp.all(jnp.isfinite(affordance) | ~mask)
+              & jnp.all(jnp.isfinite(scene_points) | ~scene_mask[:, None])
+              & jnp.all(jnp.isfinite(candidates)))
+    z = jnp.where(mask, affordance, 0.0)
+    scores = jnp.all(z >= 0) & jnp.any(z > 0)
+    c = centroid_of(jnp.where(mask[:, None], points, 0.0), mask)
+    radius = jnp.max(jnp.where(mask, jnp.linalg.norm(points - c, axis=-1), 0.0))
+    outside = jnp.all(jnp.linalg.norm(candidates - c, axis=-1) > radius)
+    return finite & scores & outside & jnp.any(mask)
 
 
 _plan_jit = jax.jit(_plan)
@@ -182,25 +202,42 @@ def plan(points, affordance, mask, scene_points, scene_mask, candidates,
     cloud = _check_cloud(points, affordance, mask, scene_points, scene_mask)
     candidates = _check_candidates(candidates)
     _check_values(*cloud, candidates)
-    return _plan_jit(*cloud, candidates, config)
+    return retry_on_overflow(lambda cfg: _plan_jit(*cloud, candidates, cfg), config)
 
 
-@functools.partial(jax.jit, static_argnames=("sweep",))
-def _plan_batch(points, affordance, mask, scene_points, scene_mask, candidates, config, sweep):
+def plan_scenes(points, affordance, mask, scene_points, scene_mask, candidates, config,
+                sweep: tuple[str, ...] = ()) -> PlanResult:
+    """Traceable kernel of `plan_batch`: `scene_chunk` scenes at a time (`lax.map` over chunks).
+
+    Chunks are strided (`jaxgrasp.chunking.to_chunks`), so scenes sharded over devices in blocks
+    keep every device busy in every chunk. Memory is that of `config.scene_chunk` scenes.
+    """
     fn = _plan
     if sweep:
         fn = jax.vmap(fn, in_axes=(None,) * 6 + (sweep_axes(config, *sweep),))
-    per_scene = 0 if candidates.ndim == 3 else None
-    return jax.vmap(fn, in_axes=(0, 0, 0, 0, 0, per_scene, None))(
-        points, affordance, mask, scene_points, scene_mask, candidates, config)
+    shared = candidates.ndim == 2
+
+    def chunk(xs):
+        cand = candidates if shared else xs[-1]
+        return jax.vmap(fn, in_axes=(0,) * 5 + (None if shared else 0, None))(
+            *xs[:5], cand, config)
+
+    xs = (points, affordance, mask, scene_points, scene_mask) + (() if shared else (candidates,))
+    return chunking.chunked_map(chunk, xs, config.scene_chunk, strided=True)
+
+
+_plan_batch_jit = jax.jit(plan_scenes, static_argnames=("sweep",))
 
 
 def plan_batch(points, affordance, mask, scene_points, scene_mask, candidates,
                config: PlannerConfig = PlannerConfig(), sweep: tuple[str, ...] = ()) -> PlanResult:
     """`plan` over B scenes and, optionally, K settings in one jitted call.
 
-    Only the computations that depend on a swept field are batched over K, so sweeping `w1`/`w2`
-    costs one loss evaluation per scene plus K weighted sums and argmins.
+    Every scene gets `plan`'s value checks (eagerly, naming the scene); under an outer `jit`
+    they cannot run and `PlanResult.valid` flags a bad scene instead. Scenes are processed
+    `config.scene_chunk` at a time, so memory does not grow with B. Only the computations that
+    depend on a swept field are batched over K, so sweeping `w1`/`w2` costs one loss evaluation
+    per scene plus K weighted sums and argmins.
 
     Args:
       points: [B, N, 3]; affordance [B, N]; mask [B, N] bool.
@@ -211,8 +248,20 @@ def plan_batch(points, affordance, mask, scene_points, scene_mask, candidates,
 
     Returns:
       `PlanResult` with leading axes [B] (or [B, K] when sweeping).
+
+    Raises:
+      ValueError: as `plan`, the message starting with the index of the first bad scene.
     """
     cloud = _check_cloud(points, affordance, mask, scene_points, scene_mask, batched=True)
     per_scene = jnp.ndim(candidates) == 3
     candidates = _check_candidates(candidates, (cloud[0].shape[0],) if per_scene else ())
-    return _plan_batch(*cloud, candidates, config, tuple(sweep))
+    host = [np.asarray(a) for a in cloud]
+    host_candidates = np.asarray(candidates)
+    for b in range(cloud[0].shape[0]):
+        try:
+            _check_values(*(a[b] for a in host),
+                          host_candidates[b] if per_scene else host_candidates)
+        except ValueError as err:
+            raise ValueError(f"scene {b}: {err}") from None
+    return retry_on_overflow(
+        lambda cfg: _plan_batch_jit(*cloud, candidates, cfg, tuple(sweep)), config)

@@ -19,17 +19,17 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from jaxgrasp import chunking
 from planner.config import PlannerConfig
 from planner.losses import (
-    _pad_to,
-    _view_losses,
     combine,
+    compute_view_losses,
     elevation_loss,
     normalized_weights,
     orientation_loss,
 )
 from planner.pipeline import PlanResult, scene_arrays
-from planner.views import _look_at
+from planner.views import look_at_unchecked
 
 
 class RefineResult(NamedTuple):
@@ -100,11 +100,9 @@ def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_ma
                          config.target_capacity)
     weights = normalized_weights(scene.target_weights, scene.target_mask)
     c = scene.centroid
-    m = scene.obstacles.shape[0]
-    mc = max(1, min(config.obstacle_chunk, m))
-    nm = -(-m // mc)
-    obs = _pad_to(scene.obstacles, nm * mc, 0.0).reshape(nm, mc, 3)
-    valid = _pad_to(scene.obstacle_mask, nm * mc, False).reshape(nm, mc)
+    chunk = max(1, min(config.obstacle_chunk, scene.obstacles.shape[0]))
+    (obs, valid), pad = chunking.to_chunks((scene.obstacles, scene.obstacle_mask), chunk)
+    valid = valid & pad
 
     def smooth_loss(angles, radius):
         p = _point(angles[0], angles[1], radius, c)[None]
@@ -137,12 +135,14 @@ def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_ma
     order = jnp.argsort(jnp.where(jnp.isnan(result.losses.total), jnp.inf, result.losses.total))
     starts = order[:k].astype(jnp.int32)
     refined, smooth = jax.vmap(descend)(candidates[starts])
-    exact = _view_losses(refined, scene.target_points, scene.target_weights, scene.target_mask,
-                         scene.obstacles, scene.obstacle_mask, c, config).total
+    # k poses only: the brute-force query is cheap and never overflows.
+    exact = compute_view_losses(refined, scene.target_points, scene.target_weights,
+                                scene.target_mask, scene.obstacles, scene.obstacle_mask, c,
+                                config.replace(obstacle_capacity=None)).total
     exact = jnp.where(jnp.isnan(exact), jnp.inf, exact)
     best = jnp.argmin(exact)
     discrete_total = result.losses.total[result.best_index]
-    return RefineResult(refined[best], _look_at(refined[best], c), exact[best],
+    return RefineResult(refined[best], look_at_unchecked(refined[best], c), exact[best],
                         exact[best] < discrete_total, result.best_index, discrete_total, starts,
                         refined, exact, smooth)
 

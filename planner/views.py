@@ -61,22 +61,23 @@ def candidate_views(n: int, radius: float, min_elevation: float, max_elevation: 
     return radius * band[idx]
 
 
-def _safe_normalize(x: jax.Array, axis: int = -1) -> jax.Array:
+def safe_normalize(x: jax.Array, axis: int = -1) -> jax.Array:
     """x / ||x|| with 0 for a zero vector (and a finite gradient there)."""
     sq = jnp.sum(jnp.square(x), axis=axis, keepdims=True)
     safe = jnp.where(sq > 0, sq, 1.0)
     return jnp.where(sq > 0, x / jnp.sqrt(safe), 0.0)
 
 
-def _look_at(position: jax.Array, target: jax.Array) -> jax.Array:
-    v = _safe_normalize(target - position)
+def look_at_unchecked(position: jax.Array, target: jax.Array) -> jax.Array:
+    """Unchecked, traceable kernel of `look_at`."""
+    v = safe_normalize(target - position)
     rx = jnp.cross(v, jnp.array([0.0, 0.0, 1.0], v.dtype))
     # Top-down: v x z vanishes; use world x projected orthogonal to v instead.
     ex = jnp.array([1.0, 0.0, 0.0], v.dtype)
     fallback = ex - jnp.dot(ex, v) * v
     rx = jnp.where(jnp.linalg.norm(rx) < TOP_DOWN_TOLERANCE, fallback, rx)
-    rx = _safe_normalize(rx)
-    ry = _safe_normalize(jnp.cross(v, rx))
+    rx = safe_normalize(rx)
+    ry = safe_normalize(jnp.cross(v, rx))
     return jnp.stack([rx, ry, v], axis=1)
 
 
@@ -96,7 +97,7 @@ def look_at(position, target) -> jax.Array:
     """
     position = _checks.check_array("position", position, (3,))
     target = _checks.check_array("target", target, (3,))
-    return _look_at(position, target)
+    return look_at_unchecked(position, target)
 
 
 def in_field_of_view(rotation, position, points, mask=None, width: int = 640, height: int = 480,

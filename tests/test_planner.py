@@ -14,7 +14,7 @@ from planner import reference
 
 V, T, M, N = 10, 40, 60, 160
 CFG = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)  # exercises chunk padding
-_losses = jax.jit(planner.losses._view_losses)
+_losses = jax.jit(planner.losses.compute_view_losses)
 
 
 def _scene(seed, top_down=False, obstacles=True):
@@ -121,7 +121,7 @@ def test_look_at_is_rotation_towards_target(xs):
     p, target = np.array(xs[:3], np.float32), np.array(xs[3:], np.float32)
     if np.linalg.norm(p - target) < 1e-2:
         return
-    r = np.asarray(planner.views._look_at(jnp.asarray(p), jnp.asarray(target)))
+    r = np.asarray(planner.views.look_at_unchecked(jnp.asarray(p), jnp.asarray(target)))
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-5)
     assert abs(np.linalg.det(r) - 1) < 1e-5
     np.testing.assert_allclose(r[:, 2], (target - p) / np.linalg.norm(target - p), atol=1e-5)
@@ -232,10 +232,14 @@ def test_bad_inputs():
         planner.plan(pts, aff, mask, scene, smask, cand[:0], CFG)
     with pytest.raises(ValueError, match="affordance"):
         planner.plan(pts, aff[:-1], mask, scene, smask, cand, CFG)
-    # Under jit the documented fallbacks apply: finite losses and a valid argmin.
+    # Under jit the checks cannot raise: finite losses, and the scene is flagged invalid with
+    # index -1 rather than a plausible-looking view.
     for bad in (np.zeros(N, np.float32), np.full(N, np.nan, np.float32)):
         res = planner.pipeline._plan_jit(pts, bad, mask, scene, smask, cand, CFG)
-        assert np.isfinite(res.losses.total).all() and 0 <= int(res.best_index) < V
+        assert np.isfinite(res.losses.total).all()
+        assert not bool(res.valid) and int(res.best_index) == -1
+    good = planner.pipeline._plan_jit(pts, aff, mask, scene, smask, cand, CFG)
+    assert bool(good.valid) and 0 <= int(good.best_index) < V
 
 
 def test_refine_reports_exact_loss():
