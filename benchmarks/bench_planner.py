@@ -20,11 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from planner import PlannerConfig, candidate_views, reference
-from planner.losses import _view_losses
+from planner.losses import compute_view_losses
 
 WORKLOADS = {"W1": (1024, 256, 4096), "W2": (4096, 1024, 16384)}
 NUMPY_VIEWS = {"W1": 64, "W2": 4}
-_jit = jax.jit(_view_losses)
+_jit = jax.jit(compute_view_losses)
 
 
 def make_scene(v, t, m, seed=0):

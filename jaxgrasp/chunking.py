@@ -44,6 +44,7 @@ def to_chunks(xs, chunk: int, fill=0, strided: bool = False):
     pad = nc * chunk - n
 
     def split(x, value=fill):
+        x = jnp.asarray(x)
         if pad:
             x = jnp.concatenate([x, jnp.full((pad,) + x.shape[1:], value, x.dtype)])
         if strided:

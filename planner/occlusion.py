@@ -85,6 +85,8 @@ def brute_min_perp_distance(positions, target_points, obstacles, obstacle_mask, 
       radius: cylinder radius, scalar (traced).
       view_chunk, obstacle_chunk: static chunk sizes.
     """
+    positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
+    obstacle_mask = jnp.asarray(obstacle_mask)
     v, m = positions.shape[0], obstacles.shape[0]
     if m == 0:
         return jnp.full((v, target_points.shape[0]), jnp.inf, positions.dtype)
@@ -188,6 +190,8 @@ def grouped_min_perp_distance(positions, target_points, target_mask, obstacles, 
       view_chunk: views per step (static).
       group: targets per group (static); capacity: obstacle slots per group (static).
     """
+    positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
+    target_mask, obstacle_mask = jnp.asarray(target_mask), jnp.asarray(obstacle_mask)
     v, t, m = positions.shape[0], target_points.shape[0], obstacles.shape[0]
     if m == 0:
         return jnp.full((v, t), jnp.inf, positions.dtype), jnp.bool_(False)

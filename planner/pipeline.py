@@ -90,7 +90,7 @@ def scene_arrays(points, affordance, mask, scene_points, scene_mask, target, cap
     )
 
 
-def _plan(points, affordance, mask, scene_points, scene_mask, candidates,
+def plan_unchecked(points, affordance, mask, scene_points, scene_mask, candidates,
           config: PlannerConfig) -> PlanResult:
     """Unchecked, traceable kernel of `plan`."""
     high, target = target_region(points, affordance, mask, config)
@@ -108,7 +108,7 @@ def _plan(points, affordance, mask, scene_points, scene_mask, candidates,
 
 
 def inputs_valid(points, affordance, mask, scene_points, scene_mask, candidates) -> jax.Array:
-    """bool []: the traced counterpart of `_check_values` (the same conditions)."""
+    """bool []: the traced counterpart of `check_values` (the same conditions)."""
     finite = (jnp.all(jnp.isfinite(points) | ~mask[:, None])
               & jnp.all(jnp.isfinite(affordance) | ~mask)
               & jnp.all(jnp.isfinite(scene_points) | ~scene_mask[:, None])
@@ -121,7 +121,7 @@ def inputs_valid(points, affordance, mask, scene_points, scene_mask, candidates)
     return finite & scores & outside & jnp.any(mask)
 
 
-_plan_jit = jax.jit(_plan)
+_plan_jit = jax.jit(plan_unchecked)
 
 
 def _check_cloud(points, affordance, mask, scene_points, scene_mask, batched: bool = False):
@@ -149,7 +149,7 @@ def _check_candidates(candidates, lead=()):
     return candidates
 
 
-def _check_values(points, affordance, mask, scene_points, scene_mask, candidates):
+def check_values(points, affordance, mask, scene_points, scene_mask, candidates):
     """Value checks of one scene; each runs only on concrete arrays (skipped under jit/vmap)."""
     _checks.check_mask("mask", mask, points.shape[0])
     _checks.check_finite("points", points, mask)
@@ -201,7 +201,7 @@ def plan(points, affordance, mask, scene_points, scene_mask, candidates,
     """
     cloud = _check_cloud(points, affordance, mask, scene_points, scene_mask)
     candidates = _check_candidates(candidates)
-    _check_values(*cloud, candidates)
+    check_values(*cloud, candidates)
     return retry_on_overflow(lambda cfg: _plan_jit(*cloud, candidates, cfg), config)
 
 
@@ -212,7 +212,7 @@ def plan_scenes(points, affordance, mask, scene_points, scene_mask, candidates, 
     Chunks are strided (`jaxgrasp.chunking.to_chunks`), so scenes sharded over devices in blocks
     keep every device busy in every chunk. Memory is that of `config.scene_chunk` scenes.
     """
-    fn = _plan
+    fn = plan_unchecked
     if sweep:
         fn = jax.vmap(fn, in_axes=(None,) * 6 + (sweep_axes(config, *sweep),))
     shared = candidates.ndim == 2
@@ -259,7 +259,7 @@ def plan_batch(points, affordance, mask, scene_points, scene_mask, candidates,
     host_candidates = np.asarray(candidates)
     for b in range(cloud[0].shape[0]):
         try:
-            _check_values(*(a[b] for a in host),
+            check_values(*(a[b] for a in host),
                           host_candidates[b] if per_scene else host_candidates)
         except ValueError as err:
             raise ValueError(f"scene {b}: {err}") from None

@@ -207,7 +207,7 @@ def test_new_settings_do_not_retrace():
     @jax.jit
     def run(config, *arrays):
         traces.append(1)
-        return planner.pipeline._plan(*arrays, config).best_index
+        return planner.pipeline.plan_unchecked(*arrays, config).best_index
 
     arrays = _object(4)
     for w1, w2, q, r in [(0.6, 0.2, 90.0, 0.03), (1.0, 0.0, 80.0, 0.05), (0.1, 2.0, 95.0, 0.01)]:

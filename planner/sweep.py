@@ -1,0 +1,319 @@
+"""Planner sweeps on the benchmark's outcome tables: a setting costs a planner call and a lookup.
+
+The outcome folder (`DIR/outcomes.npz`, `DIR/meta.json`, format of the view-planning benchmark,
+issue 11) holds, per episode e, the planner's inputs from the initial view and the outcome of every
+recorded view r (`ap[e, r]`, `top_correct[e, r]`, ...). A setting k is scored by
+`best_index[k, e] = plan(inputs_e, views_e, setting_k).best_index` and
+`per_episode[k, e] = table[e, best_index[k, e]]`.
+
+Settings are split into loss settings (the fields that change the target region or the occlusion
+query) and weights (w1, w2): the view losses are computed once per episode and loss setting, and
+every weight setting costs only a weighted sum and an argmin. Episodes run `chunk` at a time in
+one jitted call, sharded over the local devices (`jax.sharding`; under `jax.distributed` the same
+code sees every process's devices).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import json
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from planner import pipeline
+from planner.config import (
+    OCCLUSION_FIELDS,
+    TARGET_FIELDS,
+    WEIGHT_FIELDS,
+    PlannerConfig,
+    sweep_axes,
+)
+from planner.losses import combine
+
+FORMAT_VERSION = 1
+OBJECTIVES = ("ap", "top_correct", "ap_fixed", "top_correct_fixed")
+SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS
+_INPUTS = ("points", "affordance", "mask", "obstacles", "obstacle_mask", "view_positions")
+
+
+class Outcomes(NamedTuple):
+    """An outcome folder, validated: `arrays` by the contract's names, `meta` from meta.json,
+    `instance` [E] the object instance of each episode (for tuning/held-out splits)."""
+
+    arrays: dict
+    meta: dict
+    instance: np.ndarray
+
+
+def read_outcomes(folder) -> Outcomes:
+    """Reads and checks `folder/outcomes.npz` and `folder/meta.json` (the one place that knows the
+    contract; at merge it can defer to `planner.outcomes.load_outcomes`).
+
+    Raises:
+      FileNotFoundError: a file is missing.
+      ValueError: another format version, a missing array or inconsistent shapes (named).
+    """
+    folder = Path(folder)
+    meta_path, npz_path = folder / "meta.json", folder / "outcomes.npz"
+    for path in (meta_path, npz_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: not found (expected a benchmark outcome folder)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{meta_path}: not valid JSON ({err})") from None
+    version = meta.get("format_version") if isinstance(meta, dict) else None
+    if version != FORMAT_VERSION:
+        raise ValueError(f"{meta_path}: format_version {version!r}, this planner reads "
+                         f"{FORMAT_VERSION} (an outcome folder from another benchmark version)")
+    with np.load(npz_path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    for name in _INPUTS + ("ap", "top_correct", "pair"):
+        if name not in arrays:
+            raise ValueError(f"{npz_path}: missing array '{name}'")
+    e, r = arrays["ap"].shape
+    n, m = arrays["points"].shape[1], arrays["obstacles"].shape[1]
+    shapes = {"top_correct": (e, r), "ap_fixed": (e, r), "top_correct_fixed": (e, r),
+              "visible": (e, r), "pair": (e,), "view_positions": (e, r, 3),
+              "points": (e, n, 3), "affordance": (e, n), "mask": (e, n),
+              "obstacles": (e, m, 3), "obstacle_mask": (e, m)}
+    for name, shape in shapes.items():
+        if name in arrays and arrays[name].shape != shape:
+            raise ValueError(f"{npz_path}: '{name}' has shape {list(arrays[name].shape)}, "
+                             f"expected {list(shape)} (E = {e} episodes, R = {r} views)")
+    pairs = meta.get("pairs", [])
+    if e == 0 or r == 0 or not len(pairs) or arrays["pair"].max() >= len(pairs):
+        raise ValueError(f"{npz_path}: needs >= 1 episode and view and a pair index into "
+                         f"meta.json's {len(pairs)} pairs")
+    instance = np.asarray(meta.get("instances", np.arange(e)))
+    if instance.shape != (e,):
+        raise ValueError(f"{meta_path}: 'instances' has {instance.size} entries, expected {e}")
+    return Outcomes(arrays, meta, instance)
+
+
+def parse_grid(spec: str) -> tuple[str, np.ndarray]:
+    """'field=start:stop:count' -> (field, values [count]), both ends included."""
+    field, sep, rng = spec.partition("=")
+    field = field.strip()
+    if not sep:
+        raise ValueError(f"--grid {spec!r}: expected FIELD=START:STOP:COUNT")
+    check_fields([field])
+    parts = rng.split(":")
+    try:
+        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+        if len(parts) != 3:
+            raise IndexError
+    except (ValueError, IndexError):
+        raise ValueError(f"--grid {spec!r}: expected FIELD=START:STOP:COUNT with numbers, "
+                         "e.g. w1=0:1:21") from None
+    if math.isnan(start) or math.isnan(stop) or count < 1 or (count == 1 and start != stop):
+        raise ValueError(f"--grid {spec!r}: empty or NaN range (count >= 1, finite ends; a "
+                         "count of 1 needs start == stop)")
+    values = np.linspace(start, stop, count)
+    PlannerConfig(**{field: values})  # range checks, naming the field
+    return field, values
+
+
+def check_fields(fields) -> None:
+    """Raises ValueError for a field a sweep cannot vary (unknown, static or unused by `plan`)."""
+    for field in fields:
+        if field not in SWEEP_FIELDS:
+            known = set(PlannerConfig.__dataclass_fields__)
+            why = "not a traced field that changes plan's choice" if field in known else "unknown"
+            raise ValueError(f"field {field!r}: {why}; sweepable fields: "
+                             f"{', '.join(SWEEP_FIELDS)}")
+
+
+def grid_settings(grids: list[tuple[str, np.ndarray]]) -> tuple[list[str], np.ndarray]:
+    """(fields [F], settings [K, F]): the product of the grids, last field fastest."""
+    fields = [f for f, _ in grids]
+    if len(set(fields)) != len(fields):
+        raise ValueError(f"--grid: a field appears twice in {fields}")
+    settings = np.array(list(itertools.product(*(v for _, v in grids))), np.float64)
+    return fields, settings.reshape(-1, len(fields))
+
+
+def _split_settings(fields, settings):
+    """Loss settings [L, Fl] (unique), their field names, weights [K, 2] and loss index [K]."""
+    loss_fields = tuple(f for f in fields if f not in WEIGHT_FIELDS)
+    cols = [fields.index(f) for f in loss_fields]
+    loss_values, loss_index = np.unique(settings[:, cols], axis=0, return_inverse=True)
+    default = PlannerConfig()
+    weights = np.stack([settings[:, fields.index(w)] if w in fields
+                        else np.full(len(settings), getattr(default, w)) for w in WEIGHT_FIELDS],
+                       axis=1)
+    return loss_fields, loss_values, weights, loss_index.reshape(-1)
+
+
+@functools.partial(jax.jit, static_argnames=("loss_fields",))
+def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, config,
+                 loss_values, weights, loss_index, loss_fields):
+    """best_index [B, K], overflow [B] (target or occlusion capacity exceeded) for B episodes."""
+    configs = config.replace(**{f: loss_values[:, i] for i, f in enumerate(loss_fields)})
+    plan = pipeline.plan_unchecked
+    if loss_fields:
+        plan = jax.vmap(plan, in_axes=(None,) * 6 + (sweep_axes(configs, *loss_fields),))
+
+    def episode(p, a, m, o, om, v):
+        res = plan(p, a, m, o, om, v, configs)
+        losses = jax.tree.map(lambda x: x if loss_fields else x[None], res.losses)
+        overflow = jnp.any(res.target_overflow) | jnp.any(losses.overflow)
+        total = combine(losses.orient[loss_index], losses.occ[loss_index],
+                        losses.elev[loss_index], weights[:, :1], weights[:, 1:])   # [K, R]
+        best = jnp.argmin(jnp.where(jnp.isnan(total), jnp.inf, total), axis=1)
+        return best.astype(jnp.int32), overflow
+
+    return jax.vmap(episode)(points, affordance, mask, obstacles, obstacle_mask, views)
+
+
+def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = PlannerConfig(),
+                 chunk: int = 8, episodes=None, progress: bool = False) -> np.ndarray:
+    """best_index [K, E] of every setting on every episode (or the listed episode indices).
+
+    Exact: a chunk whose target cluster or occlusion query overflows its static capacity is rerun
+    with twice the capacity.
+    """
+    check_fields(fields)
+    a = outcomes.arrays
+    index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
+    loss_fields, loss_values, weights, loss_index = _split_settings(list(fields), settings)
+    PlannerConfig(**{f: settings[:, i] for i, f in enumerate(fields)})  # range checks
+    check_episodes(outcomes, index)
+    devices = jax.local_devices()
+    mesh = Mesh(np.array(devices), ("episodes",))
+    chunk = -(-chunk // len(devices)) * len(devices)
+    by_episode = NamedSharding(mesh, PartitionSpec("episodes"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    shared = [jax.device_put(x, replicated) for x in
+              (f32(loss_values), f32(weights), jnp.asarray(loss_index, jnp.int32))]
+    out = np.zeros((len(settings), len(index)), np.int32)
+    starts = range(0, len(index), chunk)
+    if progress:
+        from tqdm import tqdm
+        starts = tqdm(starts, desc="sweep", unit="chunk")
+    for start in starts:
+        rows = index[start:start + chunk]
+        padded = np.concatenate([rows, np.full(chunk - len(rows), rows[0])])
+        inputs = [jax.device_put(np.asarray(a[name][padded]), by_episode) for name in _INPUTS]
+        cfg = config
+        while True:
+            best, overflow = _sweep_chunk(*inputs, cfg, *shared, loss_fields=loss_fields)
+            if not bool(jnp.any(overflow)):
+                break
+            cfg = _doubled_capacities(cfg, a["points"].shape[1])
+        out[:, start:start + len(rows)] = np.asarray(best)[:len(rows)].T
+    return out
+
+
+def check_episodes(outcomes: Outcomes, index) -> None:
+    """`plan`'s value checks on each listed episode, naming the first bad one."""
+    a = outcomes.arrays
+    for e in index:
+        try:
+            pipeline.check_values(*(np.asarray(a[name][e]) for name in _INPUTS))
+        except ValueError as err:
+            raise ValueError(f"outcomes.npz: episode {e}: {err}") from None
+
+
+def _doubled_capacities(config, n):
+    target = config.target_capacity
+    obstacles = config.obstacle_capacity
+    return config.replace(target_capacity=None if target is None or 2 * target >= n else 2 * target,
+                          obstacle_capacity=None if obstacles is None else 2 * obstacles)
+
+
+def default_target_capacity(fields, settings, n: int) -> int | None:
+    """A target capacity that holds H at the lowest swept percentile (+ slack for ties)."""
+    q = settings[:, list(fields).index("percentile")].min() if "percentile" in fields else 90.0
+    capacity = int(math.ceil(n * (100.0 - q) / 100.0)) + 16
+    return None if capacity >= n else capacity
+
+
+def score(outcomes: Outcomes, best_index: np.ndarray, objective: str, episodes=None):
+    """per_episode [K, E]: the objective's table at each setting's chosen view."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"--objective {objective!r}: expected one of {', '.join(OBJECTIVES)}")
+    if objective not in outcomes.arrays:
+        raise ValueError(f"outcomes.npz: no '{objective}' array for --objective {objective}")
+    table = outcomes.arrays[objective].astype(np.float64)
+    index = np.arange(len(table)) if episodes is None else np.asarray(episodes)
+    return table[index[None, :], best_index]
+
+
+def bootstrap_interval(values, reps: int = 2000, level: float = 0.95, seed: int = 0):
+    """(mean, lo, hi): percentile bootstrap interval of the mean of `values` [n]."""
+    values = np.asarray(values, np.float64)
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(0, len(values), (reps, len(values)))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(values.mean()), float(lo), float(hi)
+
+
+def top_settings_table(outcomes: Outcomes, fields, settings, per_episode, top: int = 5,
+                       episodes=None) -> str:
+    """The `top` settings by mean objective, with per-pair means and 95 % bootstrap intervals."""
+    pairs = outcomes.meta["pairs"]
+    index = np.arange(len(outcomes.arrays["pair"])) if episodes is None else np.asarray(episodes)
+    pair = outcomes.arrays["pair"][index]
+    objective = per_episode.mean(axis=1)
+    order = np.argsort(-objective, kind="stable")[:top]
+    names = [str(p) if not isinstance(p, (list, tuple)) else ":".join(map(str, p)) for p in pairs]
+    lines = ["rank  " + "  ".join(f"{f:>10}" for f in fields) + "   mean [95% CI]          "
+             + "  ".join(f"{n:>14}" for n in names)]
+    for rank, k in enumerate(order, 1):
+        mean, lo, hi = bootstrap_interval(per_episode[k])
+        cells = []
+        for p in range(len(names)):
+            sel = per_episode[k, pair == p]
+            cells.append(f"{sel.mean():.3f}±{_half_width(sel):.3f}" if len(sel) else "-")
+        lines.append(f"{rank:4}  " + "  ".join(f"{v:10.4g}" for v in settings[k])
+                     + f"   {mean:.4f} [{lo:.4f}, {hi:.4f}]  " + "  ".join(f"{c:>14}" for c in cells))
+    return "\n".join(lines)
+
+
+def _half_width(values):
+    _, lo, hi = bootstrap_interval(values, reps=500)
+    return (hi - lo) / 2
+
+
+def heatmap(path, fields, settings, objective) -> bool:
+    """PNG of the objective over (w1, w2) (max over other fields), with the paper's (0.6, 0.2)
+    and the best setting marked; False (no file) when the sweep does not vary both weights."""
+    if "w1" not in fields or "w2" not in fields:
+        return False
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w1, w2 = settings[:, fields.index("w1")], settings[:, fields.index("w2")]
+    u1, u2 = np.unique(w1), np.unique(w2)
+    grid = np.full((len(u2), len(u1)), -np.inf)
+    np.maximum.at(grid, (np.searchsorted(u2, w2), np.searchsorted(u1, w1)), objective)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis",
+                      extent=_extent(u1) + _extent(u2))
+    fig.colorbar(image, ax=ax, label="objective (mean over episodes)")
+    best = int(np.argmax(objective))
+    ax.plot(0.6, 0.2, "w*", ms=14, mec="k", label="paper (0.6, 0.2)")
+    ax.plot(w1[best], w2[best], "ro", ms=9, mec="k",
+            label=f"best ({w1[best]:.3g}, {w2[best]:.3g}): {objective[best]:.4f}")
+    ax.set_xlabel("w1 (occlusion)")
+    ax.set_ylabel("w2 (elevation)")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def _extent(values):
+    step = (values[-1] - values[0]) / max(len(values) - 1, 1) or 1.0
+    return [values[0] - step / 2, values[-1] + step / 2]

@@ -1,0 +1,119 @@
+"""`jaxgrasp sweep` and `jaxgrasp tune`: parse arguments, call `planner.sweep` / `planner.tune`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from planner import sweep, tune
+
+PAPER = {"w1": 0.6, "w2": 0.2}
+DEFAULT_GRID = ["w1=0:1:21", "w2=0:0.5:11"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sweep", help="grid sweep of planner settings on outcome tables")
+    p.add_argument("dir", type=Path, help="benchmark outcome folder (outcomes.npz, meta.json)")
+    p.add_argument("--grid", action="append", metavar="FIELD=START:STOP:COUNT",
+                   help=f"a swept field, both ends included; repeat for a product grid "
+                        f"(default: {' '.join(DEFAULT_GRID)})")
+    p.add_argument("--objective", default="ap", choices=sweep.OBJECTIVES)
+    p.add_argument("--out", type=Path, help="output folder (default DIR/sweep)")
+    p.add_argument("--chunk", type=int, default=8, help="episodes per jitted call")
+    p.add_argument("--top", type=int, default=5, help="settings to print")
+    p.set_defaults(func=run_sweep)
+
+    t = subparsers.add_parser("tune", help="Bayesian tuning (Optuna TPE) on outcome tables")
+    t.add_argument("dir", type=Path, help="benchmark outcome folder (outcomes.npz, meta.json)")
+    t.add_argument("--trials", type=int, default=60, help="complete trials the study should hold")
+    t.add_argument("--batch", type=int, default=8, help="trials per vmapped planner call")
+    t.add_argument("--params", default="w1,w2", help="FIELD[=LOW:HIGH],... to tune")
+    t.add_argument("--storage", help="SQLAlchemy URL (default sqlite:///OUT/study.db)")
+    t.add_argument("--study", default="planner", help="study name in the storage")
+    t.add_argument("--objective", default="ap", choices=sweep.OBJECTIVES)
+    t.add_argument("--out", type=Path, help="output folder (default DIR/tune)")
+    t.add_argument("--seed", type=int, default=0, help="sampler and split seed")
+    t.add_argument("--held-out", type=float, default=0.3, help="fraction of instances held out")
+    t.add_argument("--chunk", type=int, default=8, help="episodes per jitted call")
+    t.set_defaults(func=run_tune)
+
+
+def _positive(name, value):
+    if value < 1:
+        raise ValueError(f"{name}: expected an int >= 1, got {value}")
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    _positive("--chunk", args.chunk)
+    outcomes = sweep.read_outcomes(args.dir)
+    fields, settings = sweep.grid_settings([sweep.parse_grid(g) for g in args.grid or DEFAULT_GRID])
+    out = args.out or args.dir / "sweep"
+    out.mkdir(parents=True, exist_ok=True)
+    config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
+        fields, settings, outcomes.arrays["points"].shape[1]))
+    best = sweep.best_indices(outcomes, fields, settings, config, args.chunk, progress=True)
+    per_episode = sweep.score(outcomes, best, args.objective)
+    objective = per_episode.mean(axis=1)
+    np.savez(out / "sweep.npz", fields=np.array(fields), settings=settings, best_index=best,
+             per_episode=per_episode, objective=objective)
+    print(f"{len(settings)} settings x {per_episode.shape[1]} episodes, objective "
+          f"{args.objective}; wrote {out / 'sweep.npz'}")
+    print(sweep.top_settings_table(outcomes, fields, settings, per_episode, args.top))
+    if sweep.heatmap(out / "heatmap.png", fields, settings, objective):
+        print(f"heatmap: {out / 'heatmap.png'}")
+    return 0
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    for name in ("--trials", "--batch", "--chunk"):
+        _positive(name, getattr(args, name.strip("-").replace("-", "_")))
+    if not 0 < args.held_out < 1:
+        raise ValueError(f"--held-out: expected a fraction in (0, 1), got {args.held_out}")
+    ranges = tune.parse_params(args.params)
+    outcomes = sweep.read_outcomes(args.dir)
+    out = args.out or args.dir / "tune"
+    out.mkdir(parents=True, exist_ok=True)
+    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    study = tune.open_study(storage, args.study, args.seed)
+    tuning, held = tune.split_by_instance(outcomes.instance, args.held_out, args.seed)
+    config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
+        list(ranges), np.array([[lo for lo, _ in ranges.values()]]),
+        outcomes.arrays["points"].shape[1]))
+    told = tune.run_trials(study, outcomes, ranges, tuning, args.objective, args.trials,
+                           args.batch, args.chunk, config)
+    trials = tune.completed(study)
+    best = max(trials, key=lambda t: t.value)
+    fields = list(ranges)
+    print(f"study {args.study!r} at {storage}: {len(trials)} complete trials ({told} told now); "
+          f"{len(tuning)} tuning / {len(held)} held-out episodes")
+
+    def held_out(setting):
+        index = held if len(held) else tuning
+        values = sweep.score(outcomes, sweep.best_indices(outcomes, fields, setting[None], config,
+                                                          args.chunk, index),
+                             args.objective, index)[0]
+        return sweep.bootstrap_interval(values)
+
+    rows = [("TPE best", np.array([best.params[f] for f in fields]), best.value)]
+    grid_optimum = None
+    if set(fields) <= set(PAPER):
+        gf, gs = sweep.grid_settings([sweep.parse_grid(g) for g in DEFAULT_GRID])
+        gs = np.array([[row[gf.index(f)] for f in fields] for row in gs])
+        scores = sweep.score(outcomes, sweep.best_indices(outcomes, fields, gs, config,
+                                                          args.chunk, tuning),
+                             args.objective, tuning).mean(axis=1)
+        grid_optimum = float(scores.max())
+        rows.append(("grid optimum", gs[int(np.argmax(scores))], grid_optimum))
+        paper = np.array([PAPER[f] for f in fields])
+        rows.append(("paper", paper, None))
+    for name, setting, tuned in rows:
+        mean, lo, hi = held_out(setting)
+        params = ", ".join(f"{f}={v:.4g}" for f, v in zip(fields, setting))
+        tuned_s = f"tuning {tuned:.4f}  " if tuned is not None else ""
+        print(f"{name:>12}: {params}  {tuned_s}held-out {mean:.4f} [{lo:.4f}, {hi:.4f}]")
+    values = [t.value for t in sorted(trials, key=lambda t: t.number)]
+    tune.best_so_far_figure(out / "tune_curve.png", values, grid_optimum, args.objective)
+    print(f"figure: {out / 'tune_curve.png'}")
+    return 0

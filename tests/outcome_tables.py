@@ -1,0 +1,60 @@
+"""A synthetic benchmark outcome folder that follows issue 11's contract exactly (tests only).
+
+Until the benchmark that writes real outcome tables is merged, sweeps and tuning are tested on
+these: scenes like the planner tests' (an object blob with a task bump, a clutter cluster beside
+it, recorded views on a band) and per-view outcomes that are a known, noisy, decreasing function
+of the planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has a findable optimum.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+import planner
+
+
+def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:pour", "cup:drink"),
+                        seed=0, true_w1=0.5, true_w2=0.1, noise=0.05) -> Path:
+    """Writes `folder/outcomes.npz` and `folder/meta.json`; returns the folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    cfg = planner.PlannerConfig(dbscan_eps=0.05)
+    ring = np.asarray(planner.candidate_views(views, 0.5, cfg.min_elevation, cfg.max_elevation))
+    points = rng.normal(scale=0.04, size=(episodes, n, 3))
+    points -= points.mean(axis=1, keepdims=True)
+    bump = points[np.arange(episodes), rng.integers(0, n, episodes)]
+    affordance = np.exp(-np.sum((points - bump[:, None]) ** 2, -1) / 0.002)
+    mask = rng.random((episodes, n)) > 0.05
+    azimuth = rng.uniform(0, 2 * np.pi, episodes)
+    centre = np.stack([0.12 * np.cos(azimuth), 0.12 * np.sin(azimuth), np.full(episodes, 0.04)], 1)
+    obstacles = centre[:, None] + rng.normal(scale=0.03, size=(episodes, m, 3))
+    obstacle_mask = rng.random((episodes, m)) > 0.1
+    view_positions = np.broadcast_to(ring, (episodes, views, 3)).copy()
+    f32 = lambda x: np.asarray(x, np.float32)
+    inputs = dict(points=f32(points), affordance=f32(affordance), mask=mask,
+                  obstacles=f32(obstacles), obstacle_mask=obstacle_mask,
+                  view_positions=f32(view_positions))
+    truth = planner.plan_batch(inputs["points"], inputs["affordance"], mask, inputs["obstacles"],
+                               obstacle_mask, inputs["view_positions"],
+                               cfg.replace(w1=true_w1, w2=true_w2))
+    total = np.asarray(truth.losses.total, np.float64)
+    quality = np.exp(-2.0 * (total - total.min(axis=1, keepdims=True)))
+    ap = np.clip(quality + rng.normal(scale=noise, size=quality.shape), 0, 1)
+    ap_fixed = np.clip(quality + rng.normal(scale=noise, size=quality.shape), 0, 1)
+    arrays = dict(
+        ap=f32(ap), top_correct=ap > 0.7, ap_fixed=f32(ap_fixed), top_correct_fixed=ap_fixed > 0.7,
+        ap_initial=f32(rng.uniform(0.1, 0.4, episodes)),
+        top_correct_initial=rng.random(episodes) > 0.7,
+        ap_fixed_initial=f32(rng.uniform(0.1, 0.4, episodes)),
+        visible=f32(rng.uniform(0, 1, (episodes, views))),
+        pair=np.arange(episodes) % len(pairs), **inputs)
+    np.savez(folder / "outcomes.npz", **arrays)
+    meta = dict(format_version=1, pairs=list(pairs), settings=dict(views=views, synthetic=True),
+                model="synthetic", seeds=dict(seed=seed), instances=[int(e // 2) for e in
+                                                                      range(episodes)])
+    (folder / "meta.json").write_text(json.dumps(meta, indent=1))
+    return folder
