@@ -1,0 +1,105 @@
+"""`jaxgrasp sweep` against per-setting `plan_batch` calls, its files, and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+from outcome_tables import make_outcome_folder
+
+import planner
+from jaxgrasp import cli
+from planner import sweep
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return make_outcome_folder(tmp_path_factory.mktemp("outcomes") / "bench", episodes=6, views=6)
+
+
+def _plan_each(outcomes, fields, settings):
+    """best_index [K, E] with one plain plan_batch call per setting (no re-weighting shortcut)."""
+    a = outcomes.arrays
+    inputs = [a[k] for k in ("points", "affordance", "mask", "obstacles", "obstacle_mask",
+                             "view_positions")]
+    out = []
+    for row in settings:
+        cfg = planner.PlannerConfig(**{f: float(v) for f, v in zip(fields, row)})
+        out.append(np.asarray(planner.plan_batch(*inputs, cfg).best_index))
+    return np.stack(out)
+
+
+def test_sweep_equals_one_plan_per_setting(folder):
+    outcomes = sweep.read_outcomes(folder)
+    fields, settings = sweep.grid_settings([sweep.parse_grid("w1=0:2:3"),
+                                            sweep.parse_grid("percentile=80:95:2"),
+                                            sweep.parse_grid("w2=0:0.4:2")])
+    assert settings.shape == (12, 3) and fields == ["w1", "percentile", "w2"]
+    cfg = planner.PlannerConfig(target_capacity=4)  # forces the overflow-and-retry path
+    got = sweep.best_indices(outcomes, fields, settings, cfg, chunk=4)
+    np.testing.assert_array_equal(got, _plan_each(outcomes, fields, settings))
+    per = sweep.score(outcomes, got, "ap")
+    e = np.arange(got.shape[1])
+    np.testing.assert_allclose(per[3], outcomes.arrays["ap"][e, got[3]])
+
+
+def test_sweep_command_files_and_table(folder, tmp_path, capsys):
+    out = tmp_path / "s"
+    rc = cli.main(["sweep", str(folder), "--grid", "w1=0:1:3", "--grid", "w2=0:0.5:2",
+                   "--objective", "top_correct", "--out", str(out), "--chunk", "3"])
+    assert rc == 0
+    data = np.load(out / "sweep.npz")
+    assert list(data["fields"]) == ["w1", "w2"]
+    np.testing.assert_allclose(data["settings"], [[0, 0], [0, .5], [.5, 0], [.5, .5], [1, 0],
+                                                  [1, .5]])
+    outcomes = sweep.read_outcomes(folder)
+    want = _plan_each(outcomes, ["w1", "w2"], data["settings"])
+    np.testing.assert_array_equal(data["best_index"], want)
+    table = outcomes.arrays["top_correct"].astype(float)
+    per = table[np.arange(want.shape[1])[None], want]
+    np.testing.assert_allclose(data["per_episode"], per)
+    np.testing.assert_allclose(data["objective"], per.mean(axis=1))
+    assert (out / "heatmap.png").stat().st_size > 1000
+    text = capsys.readouterr().out
+    assert "pan:pour" in text and "mean [95% CI]" in text
+
+
+def test_bootstrap_interval_brackets_the_mean():
+    values = np.random.default_rng(0).random(200)
+    mean, lo, hi = sweep.bootstrap_interval(values)
+    assert lo < mean < hi and mean == pytest.approx(values.mean())
+    sem = values.std(ddof=1) / np.sqrt(len(values))
+    assert hi - lo == pytest.approx(2 * 1.96 * sem, rel=0.15)  # normal approximation
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--grid", "bogus=0:1:3"], "unknown"),
+    (["--grid", "view_chunk=1:4:2"], "not a traced field"),
+    (["--grid", "view_radius=0.4:0.6:2"], "not a traced field"),
+    (["--grid", "w1=0:1:0"], "empty or NaN"),
+    (["--grid", "w1=nan:1:3"], "empty or NaN"),
+    (["--grid", "w1=-1:1:3"], "PlannerConfig.w1"),
+    (["--grid", "w1=0:1"], "START:STOP:COUNT"),
+    (["--grid", "percentile=50:150:3"], "PlannerConfig.percentile"),
+])
+def test_sweep_bad_grid_one_line_exit_1(folder, tmp_path, capsys, args, message):
+    rc = cli.main(["sweep", str(folder), "--out", str(tmp_path / "s")] + args)
+    err = capsys.readouterr().err
+    assert rc == 1 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(folder, tmp_path, capsys):
+    other = tmp_path / "other"
+    other.mkdir()
+    meta = json.loads((folder / "meta.json").read_text())
+    (other / "meta.json").write_text(json.dumps(dict(meta, format_version=2)))
+    (other / "outcomes.npz").write_bytes((folder / "outcomes.npz").read_bytes())
+    assert cli.main(["sweep", str(other)]) == 1
+    assert "format_version 2" in capsys.readouterr().err
+    (other / "meta.json").write_text(json.dumps(meta))
+    arrays = dict(np.load(folder / "outcomes.npz"))
+    del arrays["obstacles"]
+    np.savez(other / "outcomes.npz", **arrays)
+    assert cli.main(["sweep", str(other)]) == 1
+    assert "missing array 'obstacles'" in capsys.readouterr().err
+    assert cli.main(["sweep", str(tmp_path / "absent")]) == 1
+    assert "not found" in capsys.readouterr().err

@@ -1,0 +1,126 @@
+"""`jaxgrasp tune`: study resumption on SQLite, two workers on a real PostgreSQL, splits, bad input."""
+
+import glob
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from outcome_tables import make_outcome_folder
+
+from jaxgrasp import cli
+from planner import sweep, tune
+
+optuna = pytest.importorskip("optuna")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return make_outcome_folder(tmp_path_factory.mktemp("outcomes") / "bench", episodes=8, views=6)
+
+
+def test_split_by_instance_keeps_instances_together():
+    instance = np.array([3, 3, 1, 1, 7, 7, 2, 9, 9, 4])
+    tuning, held = tune.split_by_instance(instance, 0.3, seed=1)
+    assert sorted(np.concatenate([tuning, held]).tolist()) == list(range(10))
+    assert not set(instance[tuning]) & set(instance[held]) and len(held) > 0
+
+
+def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(folder, tmp_path, capsys):
+    out = tmp_path / "t"
+    base = ["tune", str(folder), "--params", "w1,w2", "--batch", "3", "--out", str(out)]
+    assert cli.main(base + ["--trials", "4"]) == 0
+    assert "4 complete trials (4 told now)" in capsys.readouterr().out
+    assert cli.main(base + ["--trials", "7"]) == 0
+    text = capsys.readouterr().out
+    assert "7 complete trials (3 told now)" in text and "paper" in text
+    assert (out / "tune_curve.png").stat().st_size > 1000
+    study = optuna.load_study(study_name="planner", storage=f"sqlite:///{out / 'study.db'}")
+    trials = tune.completed(study)
+    assert len(trials) == 7
+    # Every told value is the tuning-split objective of its setting.
+    outcomes = sweep.read_outcomes(folder)
+    tuning, _ = tune.split_by_instance(outcomes.instance, 0.3, 0)
+    settings = np.array([[t.params["w1"], t.params["w2"]] for t in trials])
+    best = sweep.best_indices(outcomes, ["w1", "w2"], settings, episodes=tuning)
+    want = sweep.score(outcomes, best, "ap", tuning).mean(axis=1)
+    np.testing.assert_allclose([t.value for t in trials], want, rtol=1e-6)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--storage", "postgresql+psycopg://nobody@127.0.0.1:1/none"], "cannot open the study"),
+    (["--params", "w1,colour"], "unknown"),
+    (["--params", "w1=1:0"], "empty or NaN"),
+    (["--params", "w2=-1:1"], "PlannerConfig.w2"),
+    (["--trials", "0"], "--trials"),
+])
+def test_tune_bad_input_one_line_exit_1(folder, tmp_path, capsys, args, message):
+    rc = cli.main(["tune", str(folder), "--out", str(tmp_path / "t")] + args)
+    err = capsys.readouterr().err
+    assert rc == 1 and message in err and len(err.strip().splitlines()) == 1
+
+
+def _postgres_bin():
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    return Path(found[-1]).parent if found else None
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def postgres():
+    """A PostgreSQL server on loopback in a temporary folder; yields its SQLAlchemy URL."""
+    bindir = _postgres_bin()
+    if bindir is None:
+        pytest.skip("PostgreSQL binaries absent (/usr/lib/postgresql/*/bin; apt-get install "
+                    "postgresql)")
+    pytest.importorskip("psycopg")
+    root = tempfile.mkdtemp(prefix="jaxgrasp-pg-")
+    os.chmod(root, 0o777)
+    # postgres refuses to run as root: run it as 'nobody' then.
+    as_user = ["runuser", "-u", "nobody", "--"] if os.geteuid() == 0 else []
+    user = "nobody" if as_user else os.environ.get("USER", "postgres")
+    data, port = f"{root}/data", _free_port()
+    run = lambda *cmd: subprocess.run(as_user + list(cmd), check=True, capture_output=True,
+                                      timeout=120)
+    try:
+        run(str(bindir / "initdb"), "-D", data, "-A", "trust", "-U", user)
+        run(str(bindir / "pg_ctl"), "-D", data, "-l", f"{root}/log", "-w", "-o",
+            f"-p {port} -k {root} -c listen_addresses=127.0.0.1", "start")
+        yield f"postgresql+psycopg://{user}@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run(as_user + [str(bindir / "pg_ctl"), "-D", data, "-m", "immediate", "stop"],
+                       capture_output=True, timeout=60)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def test_two_workers_share_one_postgres_study(folder, tmp_path, postgres):
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    cmd = [sys.executable, "-m", "jaxgrasp.cli", "tune", str(folder), "--storage", postgres,
+           "--study", "shared", "--trials", "10", "--batch", "2"]
+    # Create the study first so that the two workers do not race to create it.
+    tune.open_study(postgres, "shared")
+    workers = [subprocess.Popen(cmd + ["--out", str(tmp_path / f"w{i}")], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for i in range(2)]
+    outs = [w.communicate(timeout=600) for w in workers]
+    for w, (out, err) in zip(workers, outs):
+        assert w.returncode == 0, err[-2000:]
+    told = [int(re.search(r"\((\d+) told now\)", out).group(1)) for out, _ in outs]
+    study = optuna.load_study(study_name="shared", storage=postgres)
+    trials = tune.completed(study)
+    assert len(trials) >= 10 and sum(told) == len(trials)
+    numbers = [t.number for t in study.get_trials()]
+    assert len(set(numbers)) == len(numbers)
