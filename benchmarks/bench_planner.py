@@ -1,4 +1,4 @@
-"""Affordance-VP view scoring: jitted JAX vs the plain NumPy reference of SPEC 7.
+"""Affordance-VP view scoring: jitted JAX vs two NumPy implementations of SPEC 7.
 
 Run from the repo root (package installed, or PYTHONPATH=.):
   JAX_PLATFORMS=cpu .venv/bin/python benchmarks/bench_planner.py [--quick]
@@ -6,7 +6,10 @@ Run from the repo root (package installed, or PYTHONPATH=.):
 Workloads (views x targets x obstacles): W1 = 1024 x 256 x 4096, W2 = 4096 x 1024 x 16384, and
 for the memory claim only (compiled, not run) W3 = 4096 x 2048 x 16384. NumPy is timed on a
 subset of the views and scaled linearly (its cost is exactly linear in V); accuracy is checked
-against float64 NumPy on a subset of views. Prints one table.
+against float64 NumPy on a subset of views. Two NumPy baselines: the float32 reference loop
+(`planner.reference`, vectorised over points only) and the strongest NumPy we could write:
+float64, per view one [T, M] block through a matmul (`t = D U^T`, `perp^2 = |d|^2 - t^2`, safe in
+float64). Prints one table and a line per workload for the vectorised baseline.
 """
 
 from __future__ import annotations
@@ -39,6 +42,24 @@ def make_scene(v, t, m, seed=0):
     f32 = lambda a: a.astype(np.float32)
     return (f32(pos), f32(x), f32(z), np.ones(t, bool), f32(obs), np.ones(m, bool),
             np.zeros(3, np.float32))
+
+
+def numpy_vectorised(positions, targets, weights, obstacles, radius=0.03, scale=1000.0):
+    """L_occ [V] in float64, per view one targets x obstacles block (the strong NumPy baseline)."""
+    w = weights / weights.sum()
+    occ = np.empty(len(positions))
+    for j, p in enumerate(positions):
+        rel = targets - p
+        length = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        u = rel / length[:, None]
+        d = obstacles - p
+        sq_o = np.einsum("ij,ij->i", d, d)
+        t = u @ d.T                                                 # [T, M]
+        perp_sq = sq_o[None, :] - t * t
+        kept = (t > 0) & (t < length[:, None]) & (perp_sq < radius * radius)
+        dist = np.sqrt(np.maximum(np.where(kept, perp_sq, np.inf).min(axis=1), 0.0))
+        occ[j] = w @ (1.0 / (1.0 + scale * dist))
+    return occ
 
 
 def matmul_flops(n=2048, reps=5):
@@ -80,9 +101,16 @@ def bench(name, cfg, reps):
     f64 = [a.astype(np.float64) if a.dtype.kind == "f" else a for a in sub]
     want = reference.view_losses(*f64)
     err = [float(np.max(np.abs(np.asarray(g)[:k] - w))) for g, w in zip(out, want)]
+    kv = 4 * k
+    start = time.perf_counter()
+    strong = numpy_vectorised(*(a.astype(np.float64) for a in (args[0][:kv], args[1], args[2],
+                                                               args[4])))
+    vec_s = (time.perf_counter() - start) * v / kv
+    err.append(float(np.max(np.abs(np.asarray(out.occ)[:kv] - strong))))
+
     return dict(name=name, shape=f"{v}x{t}x{m}", compile_s=compile_s, jax_s=jax_s,
-                numpy_s=numpy_s, numpy_views=k, speedup=numpy_s / jax_s,
-                rate=v * t * m / jax_s, peak_mb=peak / 2**20, err=err)
+                numpy_s=numpy_s, numpy_views=k, speedup=numpy_s / jax_s, vec_s=vec_s,
+                vec_views=kv, vec_speedup=vec_s / jax_s, rate=v * t * m / jax_s, peak_mb=peak / 2**20, err=err)
 
 
 def main():
@@ -106,6 +134,10 @@ def main():
         print(f"{r['name']:4} {r['shape']:>16} {r['compile_s']:9.2f} {r['jax_s']:8.3f} "
               f"{r['numpy_s']:9.1f} {r['speedup']:7.1f}x {r['rate'] / 1e9:8.2f} "
               f"{r['peak_mb']:8.1f} {r['err'][0]:10.1e} {r['err'][1]:9.1e} {r['err'][2]:9.1e}")
+    for r in rows:
+        print(f"{r['name']}: numpy float64 vectorised (one T x M block per view, timed on "
+              f"{r['vec_views']} views and scaled) {r['vec_s']:.2f} s; jax {r['jax_s']:.3f} s = "
+              f"{r['vec_speedup']:.1f}x; max |occ_jax - occ_numpy64| {r['err'][3]:.1e}")
     print("* numpy (float32, loop over views, vectorised over points) timed on "
           + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows)
           + " and scaled to all views; errors: max |jax - float64 numpy| on those views.")

@@ -2,9 +2,8 @@
 
 `PlannerConfig` is a pytree: the numeric settings are traced leaves, so a jitted planner called with
 new weights, percentile, DBSCAN radius or cylinder radius reuses its compiled code, and
-`jax.vmap` can sweep them (see `planner.sweep_axes`). Only the chunk sizes, the target capacity and
-the occlusion query's group size and capacity, which set array shapes, are static
-(`pytree_node=False`): changing them recompiles.
+`jax.vmap` can sweep them (see `planner.sweep_axes`). Only the chunk sizes and the target
+capacity, which set array shapes, are static (`pytree_node=False`): changing them recompiles.
 
 Values are range-checked when a config is built, naming the field; traced values (inside
 `jit`/`vmap`, where JAX rebuilds the config from tracers) cannot be checked and are skipped.
@@ -24,8 +23,7 @@ TARGET_FIELDS = ("percentile", "dbscan_eps", "dbscan_min_samples")
 OCCLUSION_FIELDS = ("cylinder_radius", "occlusion_scale")
 WEIGHT_FIELDS = ("w1", "w2")
 VIEW_FIELDS = ("view_radius", "min_elevation", "max_elevation")
-STATIC_FIELDS = ("view_chunk", "obstacle_chunk", "target_capacity", "target_group",
-                 "obstacle_capacity", "scene_chunk")
+STATIC_FIELDS = ("view_chunk", "obstacle_chunk", "target_capacity", "scene_chunk")
 
 
 def _concrete_scalars(value):
@@ -61,15 +59,12 @@ class PlannerConfig:
       view_chunk: views scored together (static, >= 1); memory grows with
         `view_chunk * targets * obstacle_chunk`.
       obstacle_chunk: obstacles per step of the brute-force running minimum (static, >= 1).
-      target_capacity: static size of the compacted target set in `plan` (None = the cloud size N,
-        always exact), >= 1. Smaller values make `plan` cost O(capacity) instead of O(N) per view;
-        when the largest cluster is bigger, `PlanResult.target_overflow` is set and only the first
-        `target_capacity` target points (index order) are scored.
-      target_group, obstacle_capacity: the grouped occlusion query (`planner.occlusion`): targets
-        are grouped `target_group` at a time per view and each group tests at most
-        `obstacle_capacity` obstacles, those that can reach its cylinders. None (default) keeps the
-        brute-force query. Exact while no group needs more slots; otherwise
-        `ViewLosses.overflow` is set (`plan`/`plan_batch` then rerun with a doubled capacity).
+      target_capacity: static size of the compacted high-affordance set H and target set C* in
+        `plan` (None = the cloud size N, always exact), >= 1. Smaller values make DBSCAN cost
+        O(capacity^2) instead of O(N^2) and the losses O(capacity) instead of O(N) per view; when
+        H is bigger, `PlanResult.target_overflow` is set and only the first `target_capacity`
+        points of H (index order) are clustered and scored. Exact whenever
+        capacity >= (1 - percentile / 100) N plus the ties at the threshold.
       scene_chunk: scenes evaluated together by `plan_batch` (static, >= 1): its memory is that
         of `scene_chunk` scenes, whatever the batch size.
     """
@@ -87,8 +82,6 @@ class PlannerConfig:
     view_chunk: int = struct.field(pytree_node=False, default=16)
     obstacle_chunk: int = struct.field(pytree_node=False, default=512)
     target_capacity: int | None = struct.field(pytree_node=False, default=None)
-    target_group: int = struct.field(pytree_node=False, default=32)
-    obstacle_capacity: int | None = struct.field(pytree_node=False, default=None)
     scene_chunk: int = struct.field(pytree_node=False, default=8)
 
     def __post_init__(self):
@@ -107,11 +100,11 @@ def check_config(config: PlannerConfig) -> None:
     """Raises ValueError naming the first out-of-range field; traced values are skipped."""
     for name in STATIC_FIELDS:
         value = getattr(config, name)
-        if value is None and name in ("target_capacity", "obstacle_capacity"):
+        if value is None and name == "target_capacity":
             continue
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"PlannerConfig.{name}: expected an int >= 1"
-                             f"{' or None' if name.endswith('capacity') else ''}, got {value!r}")
+                             f"{' or None' if name == 'target_capacity' else ''}, got {value!r}")
     for name in (*_RANGES, *_POSITIVE):
         values = _concrete_scalars(getattr(config, name))
         if values is None:

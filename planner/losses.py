@@ -1,8 +1,7 @@
 """View losses of Affordance-VP (SPEC 7.3-7.6), every term for every candidate view.
 
-The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`),
-brute force or grouped. Its working set grows with `view_chunk * T * obstacle_chunk` (brute force)
-or `view_chunk * T * obstacle_capacity` (grouped), not with V or M: XLA's compiled peak
+The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`).
+Its working set grows with `view_chunk * T * obstacle_chunk`, not with V or M: XLA's compiled peak
 (arguments + temporaries) is about 100 MB for 4096 views x 2048 targets x 16384 obstacles at the
 defaults (`benchmarks/bench_planner.py`).
 """
@@ -27,15 +26,12 @@ class ViewLosses(NamedTuple):
       occ: L_occ, in [0, 1].
       elev: L_elev = |p_z| / ||p_xy|| in the object frame; +inf straight above the centroid.
       total: L_nbv = orient + w1 occ + w2 elev (the w2 term is 0 when w2 = 0, even if elev = inf).
-      overflow: bool [] (no view axis), the grouped occlusion query ran out of obstacle slots, so
-        `occ` may be too low; always False for the brute-force query.
     """
 
     orient: jax.Array
     occ: jax.Array
     elev: jax.Array
     total: jax.Array
-    overflow: jax.Array
 
 
 def normalized_weights(weights: jax.Array, mask: jax.Array) -> jax.Array:
@@ -78,12 +74,12 @@ def compute_view_losses(positions, target_points, target_weights, target_mask, o
     """Unchecked, traceable kernel of `view_losses` (same arguments, no checks)."""
     w = normalized_weights(target_weights, target_mask)
     orient = orientation_loss(positions, target_points, w, centroid)
-    d, overflow = occlusion.min_perp_distance(positions, target_points, target_mask, obstacles,
-                                              obstacle_mask, config)
+    d = occlusion.brute_min_perp_distance(positions, target_points, obstacles, obstacle_mask,
+                                          config.cylinder_radius, config.view_chunk,
+                                          config.obstacle_chunk)
     occ = (1.0 / (1.0 + config.occlusion_scale * d)) @ w
     elev = elevation_loss(positions, centroid)
-    return ViewLosses(orient, occ, elev, combine(orient, occ, elev, config.w1, config.w2),
-                      overflow)
+    return ViewLosses(orient, occ, elev, combine(orient, occ, elev, config.w1, config.w2))
 
 
 def view_losses(positions, target_points, target_weights, target_mask, obstacles, obstacle_mask,
@@ -123,27 +119,8 @@ def view_losses(positions, target_points, target_weights, target_mask, obstacles
     _checks.check_finite("target_weights", target_weights, target_mask)
     _checks.check_finite("obstacles", obstacles, obstacle_mask)
     _checks.check_finite("centroid", centroid)
-    args = (positions, target_points, target_weights, target_mask, obstacles, obstacle_mask,
-            centroid)
-    return retry_on_overflow(lambda cfg: _view_losses_jit(*args, cfg), config)
-
-
-def retry_on_overflow(run, config):
-    """`run(config)`, rerun with a doubled `obstacle_capacity` while its result overflows.
-
-    For eager entry points: the grouped occlusion query is exact once no group runs out of
-    slots, and a capacity >= the obstacle count never does, so this ends.
-    """
-    while True:
-        out = run(config)
-        if config.obstacle_capacity is None or not bool(jnp.any(overflow_of(out))):
-            return out
-        config = config.replace(obstacle_capacity=2 * config.obstacle_capacity)
-
-
-def overflow_of(out):
-    """The occlusion-overflow flag(s) of a `ViewLosses` or a result holding one as `.losses`."""
-    return out.overflow if isinstance(out, ViewLosses) else out.losses.overflow
+    return _view_losses_jit(positions, target_points, target_weights, target_mask, obstacles,
+                            obstacle_mask, centroid, config)
 
 
 _view_losses_jit = jax.jit(compute_view_losses)

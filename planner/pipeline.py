@@ -16,8 +16,8 @@ import numpy as np
 
 from jaxgrasp import _checks, chunking
 from planner.config import PlannerConfig, sweep_axes
-from planner.losses import ViewLosses, compute_view_losses, retry_on_overflow
-from planner.target import target_region
+from planner.losses import ViewLosses, compute_view_losses
+from planner.target import high_overflow, target_region
 from planner.views import look_at_unchecked
 
 
@@ -33,8 +33,9 @@ class PlanResult(NamedTuple):
       target_mask: [N] bool, the target cluster C*.
       high_mask: [N] bool, the high-affordance set H (C* is its largest DBSCAN cluster).
       centroid: [3] c, the mean of the valid points.
-      target_overflow: bool [], C* had more points than `config.target_capacity` (then only the
-        first `target_capacity` were scored); always False when the capacity is None.
+      target_overflow: bool [], H had more points than `config.target_capacity` (then DBSCAN saw
+        and the losses scored only the first `target_capacity` of them, in index order); always
+        False when the capacity is None.
       valid: bool [], the inputs pass `plan`'s value checks (finite valid points, affordances and
         candidates; affordance >= 0 and not all 0; candidates outside the object). The eager
         entry points raise instead; under `jit` this flag is how a bad scene shows.
@@ -103,8 +104,9 @@ def plan_unchecked(points, affordance, mask, scene_points, scene_mask, candidate
     best = jnp.argmin(jnp.where(jnp.isnan(losses.total), jnp.inf, losses.total))
     best = jnp.where(valid, best, -1).astype(jnp.int32)
     position = jnp.where(valid, candidates[best], jnp.nan)
+    overflow = scene.overflow | high_overflow(high, config)
     return PlanResult(best, position, look_at_unchecked(position, scene.centroid), losses, target,
-                      high, scene.centroid, scene.overflow, valid)
+                      high, scene.centroid, overflow, valid)
 
 
 def inputs_valid(points, affordance, mask, scene_points, scene_mask, candidates) -> jax.Array:
@@ -202,7 +204,7 @@ def plan(points, affordance, mask, scene_points, scene_mask, candidates,
     cloud = _check_cloud(points, affordance, mask, scene_points, scene_mask)
     candidates = _check_candidates(candidates)
     check_values(*cloud, candidates)
-    return retry_on_overflow(lambda cfg: _plan_jit(*cloud, candidates, cfg), config)
+    return _plan_jit(*cloud, candidates, config)
 
 
 def plan_scenes(points, affordance, mask, scene_points, scene_mask, candidates, config,
@@ -263,5 +265,4 @@ def plan_batch(points, affordance, mask, scene_points, scene_mask, candidates,
                           host_candidates[b] if per_scene else host_candidates)
         except ValueError as err:
             raise ValueError(f"scene {b}: {err}") from None
-    return retry_on_overflow(
-        lambda cfg: _plan_batch_jit(*cloud, candidates, cfg, tuple(sweep)), config)
+    return _plan_batch_jit(*cloud, candidates, config, tuple(sweep))

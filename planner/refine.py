@@ -135,10 +135,9 @@ def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_ma
     order = jnp.argsort(jnp.where(jnp.isnan(result.losses.total), jnp.inf, result.losses.total))
     starts = order[:k].astype(jnp.int32)
     refined, smooth = jax.vmap(descend)(candidates[starts])
-    # k poses only: the brute-force query is cheap and never overflows.
     exact = compute_view_losses(refined, scene.target_points, scene.target_weights,
                                 scene.target_mask, scene.obstacles, scene.obstacle_mask, c,
-                                config.replace(obstacle_capacity=None)).total
+                                config).total
     exact = jnp.where(jnp.isnan(exact), jnp.inf, exact)
     best = jnp.argmin(exact)
     discrete_total = result.losses.total[result.best_index]

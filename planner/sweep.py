@@ -155,7 +155,7 @@ def _split_settings(fields, settings):
 @functools.partial(jax.jit, static_argnames=("loss_fields",))
 def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, config,
                  loss_values, weights, loss_index, loss_fields):
-    """best_index [B, K], overflow [B] (target or occlusion capacity exceeded) for B episodes."""
+    """best_index [B, K], overflow [B] (H exceeded the target capacity) for B episodes."""
     configs = config.replace(**{f: loss_values[:, i] for i, f in enumerate(loss_fields)})
     plan = pipeline.plan_unchecked
     if loss_fields:
@@ -164,7 +164,7 @@ def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, conf
     def episode(p, a, m, o, om, v):
         res = plan(p, a, m, o, om, v, configs)
         losses = jax.tree.map(lambda x: x if loss_fields else x[None], res.losses)
-        overflow = jnp.any(res.target_overflow) | jnp.any(losses.overflow)
+        overflow = jnp.any(res.target_overflow)
         total = combine(losses.orient[loss_index], losses.occ[loss_index],
                         losses.elev[loss_index], weights[:, :1], weights[:, 1:])   # [K, R]
         best = jnp.argmin(jnp.where(jnp.isnan(total), jnp.inf, total), axis=1)
@@ -177,8 +177,8 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
                  chunk: int = 8, episodes=None, progress: bool = False) -> np.ndarray:
     """best_index [K, E] of every setting on every episode (or the listed episode indices).
 
-    Exact: a chunk whose target cluster or occlusion query overflows its static capacity is rerun
-    with twice the capacity.
+    Exact: a chunk whose high-affordance set H overflows `config.target_capacity` is rerun with
+    twice the capacity (or none).
     """
     check_fields(fields)
     a = outcomes.arrays
@@ -208,7 +208,8 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
             best, overflow = _sweep_chunk(*inputs, cfg, *shared, loss_fields=loss_fields)
             if not bool(jnp.any(overflow)):
                 break
-            cfg = _doubled_capacities(cfg, a["points"].shape[1])
+            doubled = 2 * cfg.target_capacity
+            cfg = cfg.replace(target_capacity=doubled if doubled < len(a["points"][0]) else None)
         out[:, start:start + len(rows)] = np.asarray(best)[:len(rows)].T
     return out
 
@@ -221,13 +222,6 @@ def check_episodes(outcomes: Outcomes, index) -> None:
             pipeline.check_values(*(np.asarray(a[name][e]) for name in _INPUTS))
         except ValueError as err:
             raise ValueError(f"outcomes.npz: episode {e}: {err}") from None
-
-
-def _doubled_capacities(config, n):
-    target = config.target_capacity
-    obstacles = config.obstacle_capacity
-    return config.replace(target_capacity=None if target is None or 2 * target >= n else 2 * target,
-                          obstacle_capacity=None if obstacles is None else 2 * obstacles)
 
 
 def default_target_capacity(fields, settings, n: int) -> int | None:

@@ -125,7 +125,9 @@ def target_region(points, affordance, mask, config) -> tuple[jax.Array, jax.Arra
 
     H = {i valid : z_i >= percentile_q(z over valid points)}; C* is the largest DBSCAN cluster of H,
     or H itself when DBSCAN finds no cluster. Non-finite affordances count as 0 under `jit` (the
-    eager entry point `plan` rejects them).
+    eager entry point `plan` rejects them). With `config.target_capacity`, DBSCAN runs on H
+    compacted to that many slots (index order kept, so the labels are the same), O(capacity^2)
+    instead of O(N^2); see `high_overflow`.
 
     Args:
       points: [N, 3] float32.
@@ -138,6 +140,22 @@ def target_region(points, affordance, mask, config) -> tuple[jax.Array, jax.Arra
     """
     z = jnp.where(mask & jnp.isfinite(affordance), affordance, 0.0)
     high = mask & (z >= masked_percentile(z, mask, config.percentile))
-    labels = _dbscan(points, high, config.dbscan_eps, config.dbscan_min_samples)
+    capacity = config.target_capacity
+    if capacity is None or capacity >= points.shape[0]:
+        labels = _dbscan(points, high, config.dbscan_eps, config.dbscan_min_samples)
+    else:
+        idx = jnp.nonzero(high, size=capacity, fill_value=points.shape[0])[0]
+        slots = idx < points.shape[0]
+        compact = _dbscan(points[jnp.minimum(idx, points.shape[0] - 1)], slots,
+                          config.dbscan_eps, config.dbscan_min_samples)
+        labels = jnp.full(points.shape[:1], -1, jnp.int32).at[idx].set(compact, mode="drop")
     cluster = largest_cluster(labels)
     return high, jnp.where(jnp.any(cluster), cluster, high)
+
+
+def high_overflow(high: jax.Array, config) -> jax.Array:
+    """bool []: H has more points than `config.target_capacity`, so DBSCAN saw only the first
+    `target_capacity` of them (always False without a capacity)."""
+    if config.target_capacity is None or config.target_capacity >= high.shape[0]:
+        return jnp.bool_(False)
+    return jnp.sum(high) > config.target_capacity

@@ -42,7 +42,7 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
                                obstacle_mask, inputs["view_positions"],
                                cfg.replace(w1=true_w1, w2=true_w2))
     total = np.asarray(truth.losses.total, np.float64)
-    quality = np.exp(-2.0 * (total - total.min(axis=1, keepdims=True)))
+    quality = np.exp(-6.0 * (total - total.min(axis=1, keepdims=True)))
     ap = np.clip(quality + rng.normal(scale=noise, size=quality.shape), 0, 1)
     ap_fixed = np.clip(quality + rng.normal(scale=noise, size=quality.shape), 0, 1)
     arrays = dict(

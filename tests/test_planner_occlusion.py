@@ -1,5 +1,6 @@
-"""The grouped occlusion query against the brute force and float64 NumPy on adversarial scenes."""
+"""The occlusion query against float64 NumPy on adversarial scenes; the chunking helper."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -49,50 +50,26 @@ def _adversarial(seed, v=12, t=70, m=150, radius=0.03):
     return f32(pos), f32(x), tmask, f32(o), omask
 
 
-@pytest.mark.parametrize("seed,group,capacity", [(0, 8, 16), (1, 5, 150), (2, 70, 4), (3, 3, 40)])
-def test_grouped_equals_brute_force_on_adversarial_scenes(seed, group, capacity):
+_brute = jax.jit(planner.brute_min_perp_distance, static_argnums=(5, 6))
+
+
+@pytest.mark.parametrize("seed,view_chunk,obstacle_chunk", [(0, 5, 32), (1, 12, 7)])
+def test_occlusion_query_matches_float64_on_adversarial_scenes(seed, view_chunk, obstacle_chunk):
     radius = 0.03
     pos, x, tmask, o, omask = _adversarial(seed, radius=radius)
-    brute = np.asarray(planner.brute_min_perp_distance(pos, x, o, omask, radius, 5, 32))
-    run = lambda cap: planner.grouped_min_perp_distance(pos, x, tmask, o, omask, radius, 5,
-                                                        group, cap)
-    cap = capacity
-    d, overflow = run(cap)
-    while bool(overflow):  # what the eager entry points do
-        cap *= 2
-        d, overflow = run(cap)
-    d = np.asarray(d)
-    np.testing.assert_array_equal(np.isinf(d[:, tmask]), np.isinf(brute[:, tmask]))
-    np.testing.assert_allclose(d[:, tmask], brute[:, tmask], rtol=1e-6, atol=1e-9)
-    assert np.isinf(d[:, ~tmask]).all()
+    got = np.asarray(_brute(pos, x, o, omask, radius, view_chunk, obstacle_chunk))
     want = _numpy_d(pos.astype(np.float64), x.astype(np.float64), o.astype(np.float64), omask,
                     radius)
     # float32 vs float64 differ only at the planted tie t = ||x - p|| (obstacle 23 on target 3).
-    close = np.isclose(brute, want, rtol=0, atol=2e-5) | (np.isinf(brute) & np.isinf(want))
-    assert set(np.nonzero(~close[:, tmask])[1]) <= {int(np.sum(tmask[:3]))}
-    assert np.isfinite(brute).mean() > 0.1  # the scene exercises the cylinders
-
-
-def test_small_capacity_reports_overflow_and_never_underestimates():
-    pos, x, tmask, o, omask = _adversarial(4)
-    brute = np.asarray(planner.brute_min_perp_distance(pos, x, o, omask, 0.03, 4, 64))
-    d, overflow = planner.grouped_min_perp_distance(pos, x, tmask, o, omask, 0.03, 4, 8, 2)
-    assert bool(overflow)
-    # Missing obstacles can only raise the min.
-    assert (np.asarray(d)[:, tmask] >= brute[:, tmask] - 1e-7).all()
-
-
-def test_losses_with_grouped_query_retry_to_the_brute_force_result():
-    pos, x, tmask, o, omask = _adversarial(5)
-    z = np.random.default_rng(5).random(len(x)).astype(np.float32)
-    c = np.zeros(3, np.float32)
-    cfg = planner.PlannerConfig(view_chunk=4, obstacle_chunk=32)
-    want = planner.view_losses(pos, x, z, tmask, o, omask, c, cfg)
-    got = planner.view_losses(pos, x, z, tmask, o, omask, c,
-                              cfg.replace(obstacle_capacity=2, target_group=8))
-    assert not bool(got.overflow)
-    np.testing.assert_allclose(got.occ, want.occ, rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(got.total, want.total, rtol=1e-6, atol=1e-7)
+    close = np.isclose(got, want, rtol=0, atol=2e-5) | (np.isinf(got) & np.isinf(want))
+    assert set(np.nonzero(~close)[1]) <= {3}
+    assert np.isfinite(got).mean() > 0.1  # the scene exercises the cylinders
+    # The planted obstacles, one at a time in their own scene: exactly at r_cyl is a float32
+    # tie (inf, or r rounded down), just inside counts, at the camera (t = 0) never does.
+    one = [float(_brute(pos[:1], x[2:3], o[20:23], np.eye(3, dtype=bool)[k], radius, 1, 1)[0, 0])
+           for k in range(3)]
+    assert np.isinf(one[0]) or one[0] == pytest.approx(radius, rel=1e-6)
+    assert one[1] == pytest.approx(0.999 * radius, rel=1e-4) and np.isinf(one[2])
 
 
 def test_chunked_map_and_chunks_match_direct():

@@ -19,7 +19,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp import gripper, modules, ops
+from jaxgrasp import chunking, gripper, modules, ops
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.encoders import KnowledgeGCN, PointNetEncoder, normalize_cloud
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input
@@ -96,11 +96,10 @@ class GCNGraspV1(nn.Module):
         if train or g <= chunk:
             net = _GraspChunk(c, self.num_nodes, self.node_embeddings, train, name="grasp_net")
             return ModelOutput(net(None, xs, scene)[1].reshape(bt, b))
-        n_chunks = -(-g // chunk)
-        pad = n_chunks * chunk - g
-        xs = jax.tree.map(lambda x: jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1)), xs)
-        xs = (xs[0].at[g:].set(jnp.eye(4)), xs[1], xs[2])  # padded slots: identity poses, masked
-        xs = jax.tree.map(lambda x: x.reshape((n_chunks, chunk) + x.shape[1:]), xs)
+        (poses, owner, grasp_mask), valid = chunking.to_chunks(xs, chunk)
+        # padded slots: identity poses, masked
+        xs = (jnp.where(valid[..., None, None], poses, jnp.eye(4, dtype=poses.dtype)), owner,
+              grasp_mask)
         scan = nn.scan(
             _GraspChunk,
             variable_broadcast=("params", "batch_stats"),
@@ -108,5 +107,5 @@ class GCNGraspV1(nn.Module):
             in_axes=(0, nn.broadcast),
         )
         net = scan(c, self.num_nodes, self.node_embeddings, False, name="grasp_net")
-        logits = net(None, xs, scene)[1].reshape(n_chunks * chunk)[:g]
+        logits = chunking.from_chunks(net(None, xs, scene)[1], g)
         return ModelOutput(logits.reshape(bt, b))

@@ -25,7 +25,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp import _checks, gripper, modules, ops
+from jaxgrasp import _checks, chunking, gripper, modules, ops
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.encoders import KnowledgeGCN, PointNetEncoder, normalize_cloud
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input
@@ -82,14 +82,9 @@ class GraspScorer(nn.Module):
         chunk = self.config.score_chunk
         if train or b <= chunk:
             return _HeadChunk(self.config, train, name="head")(None, (control, grasp_mask), cloud)[1]
-        n_chunks = -(-b // chunk)
-        pad = n_chunks * chunk - b
-        control = jnp.pad(control, ((0, 0), (0, pad), (0, 0), (0, 0)))
-        grasp_mask = jnp.pad(grasp_mask, ((0, 0), (0, pad)))
-        xs = (
-            control.reshape(bt, n_chunks, chunk, 6, 3).swapaxes(0, 1),
-            grasp_mask.reshape(bt, n_chunks, chunk).swapaxes(0, 1),
-        )
+        # Grasp axis first, chunked, then back behind Bt: [n_chunks, Bt, chunk, ...].
+        xs, _ = chunking.to_chunks((control.swapaxes(0, 1), grasp_mask.swapaxes(0, 1)), chunk)
+        xs = jax.tree.map(lambda x: x.swapaxes(1, 2), xs)
         scan = nn.scan(
             _HeadChunk,
             variable_broadcast=("params", "batch_stats"),
@@ -97,7 +92,7 @@ class GraspScorer(nn.Module):
             in_axes=(0, nn.broadcast),
         )
         _, logits = scan(self.config, False, name="head")(None, xs, cloud)  # [n_chunks, Bt, chunk]
-        return logits.swapaxes(0, 1).reshape(bt, n_chunks * chunk)[:, :b]
+        return chunking.from_chunks(logits.swapaxes(1, 2), b).swapaxes(0, 1)
 
 
 class GCNGraspV2(nn.Module):
