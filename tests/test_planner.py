@@ -242,7 +242,7 @@ def test_bad_inputs():
     assert bool(good.valid) and 0 <= int(good.best_index) < V
 
 
-def test_refine_never_raises_the_exact_loss_and_its_gradient_matches_finite_differences():
+def test_refine_descends_its_smoothed_loss_and_reports_the_numpy_exact_loss():
     pts, aff, mask, scene, smask, cand = _object(6)
     res = planner.plan(pts, aff, mask, scene, smask, cand, CFG)
     ref = planner.refine(res, pts, aff, mask, scene, smask, cand, CFG, k=2, steps=4)
