@@ -10,8 +10,7 @@ import jax.numpy as jnp
 
 from jaxgrasp import _checks
 from jaxgrasp.geometry import band_directions
-from jaxgrasp.geometry import look_at_rotation as _look_at
-from jaxgrasp.geometry import safe_normalize as _safe_normalize  # noqa: F401 (planner.losses)
+from jaxgrasp.geometry import look_at_rotation
 from jaxgrasp.world.camera import Intrinsics
 
 
@@ -57,7 +56,7 @@ def look_at(position, target) -> jax.Array:
     """
     position = _checks.check_array("position", position, (3,))
     target = _checks.check_array("target", target, (3,))
-    return _look_at(position, target)
+    return look_at_rotation(position, target)
 
 
 def in_field_of_view(rotation, position, points, mask=None,

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from planner.views import _look_at
+from jaxgrasp.geometry import look_at_rotation
 
 P_HIT, P_MISS, P_MIN, P_MAX = 0.7, 0.4, 0.12, 0.97
 #: Unknown means UNKNOWN_LO <= p <= UNKNOWN_HI; occupied p > UNKNOWN_HI; free p < UNKNOWN_LO.
@@ -137,7 +137,7 @@ def view_rays(position, target, box_lo, box_hi, grid: Grid, cam: Camera,
     to where it leaves it, one sample per voxel edge length (at the step midpoints).
     """
     s = grid.log_odds.shape[0]
-    rot = _look_at(position, target)
+    rot = look_at_rotation(position, target)
     lo, hi = jnp.asarray(box_lo), jnp.asarray(box_hi)
     corners = jnp.stack(jnp.meshgrid(*jnp.stack([lo, hi], 1), indexing="ij"), -1).reshape(-1, 3)
     local = (corners - position) @ rot

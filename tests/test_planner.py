@@ -10,11 +10,12 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import planner
+from jaxgrasp.geometry import look_at_rotation
 from planner import reference
 
 V, T, M, N = 10, 40, 60, 160
 CFG = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)  # exercises chunk padding
-_losses = jax.jit(planner.losses._view_losses)
+_losses = jax.jit(planner.losses.compute_view_losses)
 
 
 def _scene(seed, top_down=False, obstacles=True):
@@ -108,7 +109,7 @@ def test_look_at_top_down_and_level():
 def test_look_at_is_rotation_towards_target(xs):
     p, target = np.array(xs[:3], np.float32), np.array(xs[3:], np.float32)
     assume(np.linalg.norm(p - target) >= 1e-2)
-    r = np.asarray(planner.views._look_at(jnp.asarray(p), jnp.asarray(target)))
+    r = np.asarray(look_at_rotation(jnp.asarray(p), jnp.asarray(target)))
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-5)
     assert abs(np.linalg.det(r) - 1) < 1e-5
     np.testing.assert_allclose(r[:, 2], (target - p) / np.linalg.norm(target - p), atol=1e-5)
@@ -194,7 +195,7 @@ def test_new_settings_do_not_retrace():
     @jax.jit
     def run(config, *arrays):
         traces.append(1)
-        return planner.pipeline._plan(*arrays, config).best_index
+        return planner.pipeline.plan_unchecked(*arrays, config).best_index
 
     arrays = _object(4)
     for w1, w2, q, r in [(0.6, 0.2, 90.0, 0.03), (1.0, 0.0, 80.0, 0.05), (0.1, 2.0, 95.0, 0.01)]:
@@ -219,27 +220,91 @@ def test_bad_inputs():
         planner.plan(pts, aff, mask, scene, smask, cand[:0], CFG)
     with pytest.raises(ValueError, match="affordance"):
         planner.plan(pts, aff[:-1], mask, scene, smask, cand, CFG)
-    # Under jit the documented fallbacks apply: finite losses and a valid argmin.
+    # Under jit the checks cannot raise: finite losses, and the scene is flagged invalid with
+    # index -1 rather than a plausible-looking view.
     for bad in (np.zeros(N, np.float32), np.full(N, np.nan, np.float32)):
         res = planner.pipeline._plan_jit(pts, bad, mask, scene, smask, cand, CFG)
-        assert np.isfinite(res.losses.total).all() and 0 <= int(res.best_index) < V
+        assert np.isfinite(res.losses.total).all()
+        assert not bool(res.valid) and int(res.best_index) == -1
+    good = planner.pipeline._plan_jit(pts, aff, mask, scene, smask, cand, CFG)
+    assert bool(good.valid) and 0 <= int(good.best_index) < V
 
 
-def test_refine_reports_exact_loss():
+def test_refine_descends_its_smoothed_loss_and_reports_the_numpy_exact_loss():
     pts, aff, mask, scene, smask, cand = _object(6)
     res = planner.plan(pts, aff, mask, scene, smask, cand, CFG)
     ref = planner.refine(res, pts, aff, mask, scene, smask, cand, CFG, k=2, steps=4)
-    exact = planner.view_losses(ref.refined, pts[res.target_mask], aff[res.target_mask],
-                                np.ones(int(res.target_mask.sum()), bool),
-                                np.concatenate([pts, scene]),
-                                np.concatenate([mask & ~np.asarray(res.target_mask), smask]),
-                                res.centroid, CFG).total
-    np.testing.assert_allclose(ref.refined_totals, exact, atol=1e-5)
-    assert bool(ref.improved) == bool(ref.total < res.losses.total[res.best_index])
-    assert int(ref.start_indices[0]) == int(res.best_index)
-    offset = np.asarray(ref.refined) - np.asarray(res.centroid)
+    # The exact loss of the returned pose, recomputed independently in float64 NumPy.
+    target = np.asarray(res.target_mask)
+    c = np.asarray(res.centroid, np.float64)
+    want = reference.view_losses(np.asarray(ref.position, np.float64)[None],
+                                 pts.astype(np.float64), aff, target,
+                                 np.concatenate([pts, scene]).astype(np.float64),
+                                 np.concatenate([mask & ~target, smask]), c)[3][0]
+    assert float(ref.total) == pytest.approx(want, abs=2e-3)
+    # The descent does not raise the smoothed loss it follows, on any start.
+    smooth = np.asarray(ref.smooth_totals)
+    assert (smooth[:, -1] <= smooth[:, 0] + 1e-4).all()
+    # `improved` compares against the candidate's exact loss, recomputed here in NumPy.
+    start = reference.view_losses(cand[int(res.best_index)][None].astype(np.float64),
+                                  pts.astype(np.float64), aff, target,
+                                  np.concatenate([pts, scene]).astype(np.float64),
+                                  np.concatenate([mask & ~target, smask]), c)[3][0]
+    if abs(want - start) > 2e-3:
+        assert bool(ref.improved) == (want < start)
+    offset = np.asarray(ref.refined) - c
     np.testing.assert_allclose(np.linalg.norm(offset, axis=1), 0.5, rtol=1e-4)
     elevation = np.arcsin(offset[:, 2] / np.linalg.norm(offset, axis=1))
     assert (elevation >= CFG.min_elevation - 1e-4).all()
     assert (elevation <= CFG.max_elevation + 1e-4).all()
-    assert np.isfinite(ref.smooth_totals).all()
+
+
+def test_plan_config_range_checks_name_the_field():
+    for kwargs, field in [(dict(percentile=150.0), "percentile"), (dict(percentile=np.nan), "percentile"),
+                          (dict(dbscan_eps=-1.0), "dbscan_eps"), (dict(w1=np.nan), "w1"),
+                          (dict(w2=-0.1), "w2"), (dict(view_chunk=0), "view_chunk"),
+                          (dict(target_capacity=-3), "target_capacity"),
+                          (dict(cylinder_radius=0.0), "cylinder_radius"),
+                          (dict(w1=np.array([0.1, -1.0])), "w1"),
+                          (dict(min_elevation=1.0, max_elevation=0.5), "min_elevation")]:
+        with pytest.raises(ValueError, match=f"PlannerConfig.{field}"):
+            planner.PlannerConfig(**kwargs)
+    with pytest.raises(ValueError, match="PlannerConfig.percentile"):
+        CFG.replace(percentile=-1.0)
+    # Traced values are not checked (and vmap/jit rebuild configs from tracers).
+    got = jax.vmap(lambda q: planner.PlannerConfig(percentile=q).percentile)(jnp.array([50.0]))
+    assert float(got[0]) == 50.0
+
+
+def test_plan_batch_checks_each_scene_and_flags_bad_scenes_under_jit():
+    scenes = [_object(s) for s in (7, 8)]
+    stacked = [np.stack(a) for a in zip(*scenes)]
+    bad = [a.copy() for a in stacked]
+    bad[0][1, 3] = np.nan
+    bad[2][1, 3] = True
+    with pytest.raises(ValueError, match="scene 1: points.*NaN"):
+        planner.plan_batch(*bad, CFG)
+    bad_aff = [a.copy() for a in stacked]
+    bad_aff[1][0] = -1.0
+    with pytest.raises(ValueError, match="scene 0: affordance"):
+        planner.plan_batch(*bad_aff, CFG)
+    res = jax.jit(lambda *a: planner.pipeline.plan_scenes(*a, CFG))(*bad)
+    assert bool(res.valid[0]) and not bool(res.valid[1]) and int(res.best_index[1]) == -1
+
+
+def test_plan_batch_chunked_over_scenes_equals_unchunked_and_bounds_memory():
+    scenes = [_object(s) for s in (9, 10, 11)]
+    stacked = [np.stack(a) for a in zip(*scenes)]
+    full = planner.plan_batch(*stacked, CFG.replace(scene_chunk=3))
+    two = planner.plan_batch(*stacked, CFG.replace(scene_chunk=2))  # padded last chunk
+    np.testing.assert_array_equal(two.best_index, full.best_index)
+    np.testing.assert_allclose(two.losses.total, full.losses.total, rtol=1e-6)
+    np.testing.assert_array_equal(two.target_mask, full.target_mask)
+
+    def temp_bytes(chunk):
+        args = [np.concatenate([a] * 4) for a in stacked]  # 12 scenes
+        lowered = planner.pipeline._plan_batch_jit.lower(*args, CFG.replace(scene_chunk=chunk))
+        return lowered.compile().memory_analysis().temp_size_in_bytes
+
+    # 12 scenes one at a time need a fraction of the working memory of 12 together.
+    assert temp_bytes(1) < temp_bytes(12) / 4
