@@ -1,7 +1,7 @@
 """Our Tables I and II: GCNGrasp-v2 + affordance on every split (i, o, t) and fold (0-3), complete
 shapes and partial views, mean +- std over folds, with the random baseline.
 
-    python -m benchmarks.run_tables [--config configs/small.py] [--steps 1000] [--out results/tables]
+    python -m benchmarks.run_tables [--config configs/small.py] [--steps 1000] [--out results/tables] [--report-only]
 
 Each run trains `configs/small.py` with `--steps` steps (a per-run budget that fits all twelve runs
 in about an hour on 2 CPU cores) in `runs/tables/<split><fold>`; a finished run is skipped and an
@@ -30,11 +30,15 @@ def main() -> None:
     p.add_argument("--folds", default="0,1,2,3")
     p.add_argument("--runs", default="runs/tables")
     p.add_argument("--out", default="results/tables")
+    p.add_argument("--report-only", action="store_true", help="only render <out>/results.json again")
     args = p.parse_args()
+    out = Path(args.out)
+    if args.report_only:
+        print(report(json.loads((out / "results.json").read_text()), out))
+        return
     base = load_config(args.config)
     data, graph = load_data(base.data.root)
     records, cache, seconds = [], {}, {}
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for split in args.splits.split(","):
         for fold in map(int, args.folds.split(",")):
@@ -50,11 +54,16 @@ def main() -> None:
                 records.append(evaluate.evaluate_model(workdir, data, split, fold, setting, cache=cache))
                 records.append(evaluate.evaluate_random(data, graph, split, fold, setting, cache=cache))
             (out / "results.json").write_text(json.dumps(records, indent=1))
+    (out / "runs.json").write_text(json.dumps({"steps": args.steps, "seconds": seconds}, indent=1))
+    print(report(records, out))
+
+
+def report(records: list[dict], out: Path) -> str:
+    """Writes and returns `<out>/tables.md`: the fold tables, then the per-pair tables."""
     md = "\n\n".join(evaluate.fold_table(records, s) for s in evaluate.SETTINGS)
     md += "\n\n" + evaluate.pair_markdown(records)
     (out / "tables.md").write_text(md + "\n")
-    (out / "runs.json").write_text(json.dumps({"steps": args.steps, "seconds": seconds}, indent=1))
-    print(md)
+    return md
 
 
 if __name__ == "__main__":
