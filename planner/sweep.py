@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from planner import pipeline
+from planner import outcomes, pipeline
 from planner.config import (
     OCCLUSION_FIELDS,
     TARGET_FIELDS,
@@ -37,7 +37,6 @@ from planner.config import (
 )
 from planner.losses import combine
 
-FORMAT_VERSION = 1
 OBJECTIVES = ("ap", "top_correct", "ap_fixed", "top_correct_fixed")
 SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS
 _INPUTS = ("points", "affordance", "mask", "obstacles", "obstacle_mask", "view_positions")
@@ -53,49 +52,23 @@ class Outcomes(NamedTuple):
 
 
 def read_outcomes(folder) -> Outcomes:
-    """Reads and checks `folder/outcomes.npz` and `folder/meta.json` (the one place that knows the
-    contract; at merge it can defer to `planner.outcomes.load_outcomes`).
+    """The outcome folder through `planner.outcomes.load_outcomes` (the benchmark's one reader of
+    its format: version, every array's name, shape and dtype), plus each episode's instance.
 
     Raises:
       FileNotFoundError: a file is missing.
-      ValueError: another format version, a missing array or inconsistent shapes (named).
+      ValueError: another format version, a missing array or inconsistent shapes (named), or no
+        episode / view.
     """
-    folder = Path(folder)
-    meta_path, npz_path = folder / "meta.json", folder / "outcomes.npz"
-    for path in (meta_path, npz_path):
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: not found (expected a benchmark outcome folder)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{meta_path}: not valid JSON ({err})") from None
-    version = meta.get("format_version") if isinstance(meta, dict) else None
-    if version != FORMAT_VERSION:
-        raise ValueError(f"{meta_path}: format_version {version!r}, this planner reads "
-                         f"{FORMAT_VERSION} (an outcome folder from another benchmark version)")
-    with np.load(npz_path, allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files}
-    for name in _INPUTS + ("ap", "top_correct", "pair"):
-        if name not in arrays:
-            raise ValueError(f"{npz_path}: missing array '{name}'")
-    e, r = arrays["ap"].shape
-    n, m = arrays["points"].shape[1], arrays["obstacles"].shape[1]
-    shapes = {"top_correct": (e, r), "ap_fixed": (e, r), "top_correct_fixed": (e, r),
-              "visible": (e, r), "pair": (e,), "view_positions": (e, r, 3),
-              "points": (e, n, 3), "affordance": (e, n), "mask": (e, n),
-              "obstacles": (e, m, 3), "obstacle_mask": (e, m)}
-    for name, shape in shapes.items():
-        if name in arrays and arrays[name].shape != shape:
-            raise ValueError(f"{npz_path}: '{name}' has shape {list(arrays[name].shape)}, "
-                             f"expected {list(shape)} (E = {e} episodes, R = {r} views)")
-    pairs = meta.get("pairs", [])
-    if e == 0 or r == 0 or not len(pairs) or arrays["pair"].max() >= len(pairs):
-        raise ValueError(f"{npz_path}: needs >= 1 episode and view and a pair index into "
-                         f"meta.json's {len(pairs)} pairs")
+    tables, meta = outcomes.load_outcomes(folder)
+    e, r = tables["ap"].shape
+    if e == 0 or r == 0:
+        raise ValueError(f"{Path(folder) / outcomes.OUTCOMES}: needs >= 1 episode and view, got {e} x {r}")
+    # Every benchmark episode draws its own target instance; a folder may say otherwise.
     instance = np.asarray(meta.get("instances", np.arange(e)))
     if instance.shape != (e,):
-        raise ValueError(f"{meta_path}: 'instances' has {instance.size} entries, expected {e}")
-    return Outcomes(arrays, meta, instance)
+        raise ValueError(f"{Path(folder) / outcomes.META}: 'instances' has {instance.size} entries, expected {e}")
+    return Outcomes(tables, meta, instance)
 
 
 def parse_grid(spec: str) -> tuple[str, np.ndarray]:

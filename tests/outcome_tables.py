@@ -8,12 +8,12 @@ of the planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 import planner
+from planner import outcomes
 
 
 def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:pour", "cup:drink"),
@@ -51,10 +51,14 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
         top_correct_initial=rng.random(episodes) > 0.7,
         ap_fixed_initial=f32(rng.uniform(0.1, 0.4, episodes)),
         visible=f32(rng.uniform(0, 1, (episodes, views))),
-        pair=np.arange(episodes) % len(pairs), **inputs)
-    np.savez(folder / "outcomes.npz", **arrays)
-    meta = dict(format_version=1, pairs=list(pairs), settings=dict(views=views, synthetic=True),
-                model="synthetic", seeds=dict(seed=seed), instances=[int(e // 2) for e in
-                                                                      range(episodes)])
-    (folder / "meta.json").write_text(json.dumps(meta, indent=1))
+        pair=np.arange(episodes) % len(pairs), **inputs,
+        # The build's own records, not read by sweeps: one policy that never ran a second view.
+        top_correct_fixed_initial=rng.random(episodes) > 0.7, visible_initial=f32(rng.uniform(0, 0.3, episodes)),
+        initial_index=np.zeros(episodes, np.int64), episode_seed=np.arange(episodes),
+        policy_choice=np.zeros((episodes, 1, 2), np.int64), policy_seconds=np.zeros((episodes, 1, 2), np.float32),
+        ap_step3=np.full((episodes, 1), np.nan, np.float32), top_correct_step3=np.zeros((episodes, 1), bool),
+        visible_step3=np.full((episodes, 1), np.nan, np.float32))
+    meta = dict(pairs=list(pairs), policies=["synthetic"], settings=dict(views=views, synthetic=True),
+                model="synthetic", seeds=dict(seed=seed), instances=[int(e // 2) for e in range(episodes)])
+    outcomes.save_outcomes(folder, arrays, meta)
     return folder
