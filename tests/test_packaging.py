@@ -95,12 +95,13 @@ def test_every_import_is_declared_in_the_right_extra():
     assert not base & {"trimesh", "scikit-learn", "matplotlib", "orbax-checkpoint", "embreex"}
     world = base | _requirement_names(extras["world"])
     layers = {"train": world | _requirement_names(extras["train"]),
-              "planner": world | _requirement_names(extras["plan"])}
+              # `jaxgrasp tune` (planner/tune.py) imports optuna only when it runs: its own extra.
+              "planner": world | _requirement_names(extras["plan"]) | _requirement_names(extras["tune"])}
     dists = packages_distributions()
     for package, declared in (("jaxgrasp", world | layers["train"] | layers["planner"]),
                               *layers.items()):
         for module in _third_party_imports(package):
             names = {d.lower().replace("_", "-") for d in dists.get(module, [module])}
             assert names & declared, f"{package} imports {module} ({names}), not in its extras"
-    assert set(extras["all"]) == {"jaxgrasp[world,train,plan]"}
+    assert set(extras["all"]) == {"jaxgrasp[world,train,plan,tune]"}
     assert "jaxgrasp[all]" in extras["test"]
