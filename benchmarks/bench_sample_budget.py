@@ -8,8 +8,8 @@ Both models train from the same config (`configs/small.py`, augmentation in the 
 the same data, split and seed. v2 sees 4 pairs x 25 grasps per step (one encoder pass per pair),
 v1 4 pairs x 8 grasps (one encoder pass per grasp, the reason it costs ~30x more per sample). At
 `--points` evenly spaced sample counts each run stops (a checkpoint), its latest state is scored on
-the test split (complete shapes), and training continues; v2 then goes on alone to
-`--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
+the test split (complete shapes), and training continues. Each run's cosine schedule ends at its
+own budget: v2 and v1 at the shared `--samples`, and a third, v2 alone, at `--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
 evaluations are excluded. Writes `curves.json` and `curves.png` under `--out`, prints the table.
 """
 
@@ -32,15 +32,16 @@ from train.data import load_data
 GRASPS_PER_PAIR = {"v2": 25, "v1": 8}
 
 
-def run_config(name: str, args) -> tuple:
+def run_config(name: str, args, total: int) -> tuple:
     overrides = [f"data.root={args.data!r}", f"data.split={args.split!r}", f"data.fold={args.fold}",
                  f"train.grasps_per_pair={GRASPS_PER_PAIR[name]}",
                  "train.eval_every=1000000000", "train.checkpoint_every=1000000000"]
     cfg = load_config(f"{args.config}:{name}")
     per_step = cfg.train.pairs_per_batch * GRASPS_PER_PAIR[name]
-    total = args.v2_samples if name == "v2" else args.samples
     steps = max(1, total // per_step)
-    return apply_overrides(cfg, overrides + [f"train.steps={steps}"]), per_step
+    # Warm up over a tenth of the run (at most the config's), so a short budget still anneals.
+    warmup = max(1, min(cfg.train.warmup_steps, steps // 10))
+    return apply_overrides(cfg, overrides + [f"train.steps={steps}", f"train.warmup_steps={warmup}"]), per_step
 
 
 def score_state(cfg, state, data, graph, test) -> dict:
@@ -52,22 +53,18 @@ def score_state(cfg, state, data, graph, test) -> dict:
     return {k: m[k] for k in ("mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak")}
 
 
-def curve(name: str, args, data, graph, test, workdir: Path) -> list[dict]:
-    cfg, per_step = run_config(name, args)
-    shared_steps = max(1, args.samples // per_step)
-    marks = sorted(set(np.linspace(0, shared_steps, args.points + 1)[1:].astype(int).tolist()
-                       + ([cfg.train.steps] if cfg.train.steps > shared_steps else [])))
-    if name == "v2" and cfg.train.steps > shared_steps:
-        marks += np.geomspace(shared_steps, cfg.train.steps, 4)[1:].astype(int).tolist()
-        marks = sorted(set(marks))
+def curve(name: str, label: str, total: int, args, data, graph, test, workdir: Path) -> list[dict]:
+    """One run whose (cosine) schedule ends at `total` samples, scored at `--points` marks."""
+    cfg, per_step = run_config(name, args, total)
+    marks = sorted(set(np.geomspace(max(1, cfg.train.steps // 8), cfg.train.steps, args.points).astype(int).tolist()))
     loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=1)  # compile, untimed
     rows, seconds = [], 0.0
     for step in marks:
         out = loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=step)
         seconds += out["seconds"]
-        rows.append({"model": name, "step": step, "samples": step * per_step, "train_s": seconds,
+        rows.append({"model": label, "arch": name, "step": step, "samples": step * per_step, "train_s": seconds,
                      **score_state(cfg, out["state"], data, graph, test)})
-        print(f"{name}: {rows[-1]['samples']} samples, {seconds:.0f} s, mAP_ins {rows[-1]['mAP_ins']:.3f}", flush=True)
+        print(f"{label}: {rows[-1]['samples']} samples, {seconds:.0f} s, mAP_ins {rows[-1]['mAP_ins']:.3f}", flush=True)
     return rows
 
 
@@ -78,10 +75,9 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for name, colour in (("v2", "tab:blue"), ("v1", "tab:red")):
-        r = [x for x in rows if x["model"] == name]
+    for label, colour in zip(dict.fromkeys(x["model"] for x in rows), ("tab:blue", "tab:red", "tab:cyan")):
+        r = [x for x in rows if x["model"] == label]
         mean = [np.mean([x["mAP_ins"], x["mAP_cls"], x["mAP_task"]]) for x in r]
-        label = {"v2": "GCNGrasp-v2 + affordance", "v1": "GCNGrasp-v1"}[name]
         axes[0].plot([x["samples"] for x in r], mean, "o-", color=colour, label=label)
         axes[1].plot([x["train_s"] for x in r], mean, "o-", color=colour, label=label)
     axes[0].axvline(shared, color="grey", ls="--", lw=1, label="shared sample budget")
@@ -111,8 +107,10 @@ def main() -> None:
     rows = []
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("v2", "v1"):
-            rows += curve(name, args, data, graph, test, Path(tmp) / name)
+        runs = (("v2", "v2 + affordance, shared budget", args.samples), ("v1", "v1, shared budget", args.samples),
+                ("v2", "v2 + affordance, long", args.v2_samples))
+        for k, (name, label, total) in enumerate(runs):
+            rows += curve(name, label, total, args, data, graph, test, Path(tmp) / str(k))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples, "data": args.data,
