@@ -23,11 +23,6 @@ __all__ = [
     "sq_distances", "three_nn_interpolate",
 ]
 
-# The kernels under their former private names, for jaxgrasp/models/v2.py and
-# benchmarks/bench_ops.py (edited by others now) until they import `jaxgrasp._point_kernels`.
-_farthest_point_sampling = _k.farthest_point_sampling
-_ball_query = _k.ball_query
-_knn = _k.knn
 
 
 # ---------------------------------------------------------------------------------------------

@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 import pytest
-from test_metrics import _ap_numpy
 from fakes import FakeTaskGrasp, tiny_config
+from test_metrics import _ap_numpy
 
 from jaxgrasp.models import ModelInput, load_model
 from train import evaluate, loop
@@ -67,7 +67,7 @@ def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
 def test_random_baseline_and_uniform_field_reference(trained):
     data, graph, _ = trained
     rec = evaluate.evaluate_random(data, graph, "i", 0, "complete", seed=3)
-    arrays, index = evaluate.test_arrays(data, graph, "i", 0, "complete", 2048)
+    arrays, _ = evaluate.test_arrays(data, graph, "i", 0, "complete", 2048)
     # The uniform field's centroid is the cloud mean; E_peak from its definition, in NumPy.
     errs = []
     for p in range(arrays.num_pairs):

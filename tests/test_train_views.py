@@ -66,3 +66,11 @@ def test_views_must_be_given_for_every_object():
     views[data.objects[0]] = views[data.objects[0]][:1]
     with pytest.raises(ValueError, match="partial views, expected 2"):
         batches.build_pairs(data, data.split("i", 0)[0], graph_of(data), 256, views=views)
+
+
+@pytest.mark.parametrize("field, value", [("partial_views", -1), ("partial_prob", 1.5), ("partial_prob", float("nan"))])
+def test_partial_view_settings_are_range_checked(field, value):
+    from train.config import DataConfig
+
+    with pytest.raises(ValueError, match=f"data.{field}"):
+        DataConfig(**{field: value})

@@ -111,15 +111,11 @@ class DataConfig:
     partial_prob: float = 0.5
 
     def __post_init__(self):
-        if self.partial_views < 0:
-            raise ValueError(f"data.partial_views: expected >= 0, got {self.partial_views}")
-        if not 0.0 <= self.partial_prob <= 1.0:
-            raise ValueError(f"data.partial_prob: expected a probability in [0, 1], got {self.partial_prob}")
-
-    def __post_init__(self):
         _require(self, "split", self.split in ("i", "o", "t"), "'i', 'o' or 't'")
         _require(self, "fold", self.fold in (0, 1, 2, 3), "0, 1, 2 or 3")
         _require(self, "cloud_points", self.cloud_points >= 1, "an integer >= 1")
+        _require(self, "partial_views", self.partial_views >= 0, "an integer >= 0")
+        _require(self, "partial_prob", 0.0 <= self.partial_prob <= 1.0, "a probability in [0, 1]")
 
 
 def _require(section, name: str, ok: bool, expected: str) -> None:

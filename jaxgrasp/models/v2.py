@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxgrasp import _checks, chunking, gripper, modules, ops
+from jaxgrasp import _point_kernels as _k
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.encoders import KnowledgeGCN, PointNetEncoder, normalize_cloud
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input
@@ -78,7 +79,7 @@ class GraspScorer(nn.Module):
     def __call__(self, cloud, control, grasp_mask, train: bool = False):
         """cloud: (xyz [Bt,N',3], features [Bt,N',C'], mask [Bt,N']); control [Bt,B,6,3];
         grasp_mask [Bt,B] -> logits [Bt,B]."""
-        bt, b = grasp_mask.shape
+        b = grasp_mask.shape[1]
         chunk = self.config.score_chunk
         if train or b <= chunk:
             return _HeadChunk(self.config, train, name="head")(None, (control, grasp_mask), cloud)[1]
@@ -131,7 +132,7 @@ class GCNGraspV2(nn.Module):
         levels, embedding = self.encoder(xyz, None, mask, train)
         h2 = self.knowledge(embedding, batch.class_index, batch.task_index, batch.adjacency, None, train)
 
-        dense_idx = jax.vmap(lambda p, m: ops._farthest_point_sampling(p, c.dense_points, m))(xyz, mask)
+        dense_idx = jax.vmap(lambda p, m: _k.farthest_point_sampling(p, c.dense_points, m))(xyz, mask)
         dense = (ops.batched_gather(xyz, dense_idx), None, ops.batched_gather(mask, dense_idx))
         fine_levels = [dense] + levels[:-1]
         coarse_xyz, features, coarse_mask = levels[-1]
