@@ -48,7 +48,7 @@ def score_state(cfg, state, data, graph, test) -> dict:
     arrays, index = test
     s = scoring.score_pairs(scoring.make_score_fn(state.model), state.variables, arrays,
                             jnp.asarray(graph.adjacency()), cfg.model.num_points)
-    m = scoring.split_metrics(s.logits, arrays, index, data.object_class, getattr(data, "name2wn", None))
+    m = scoring.split_metrics(s.logits, arrays, index, data.object_class, data.name2wn)
     m["E_peak"] = scoring.peak_error(s, arrays, index)
     return {k: m[k] for k in ("mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak")}
 

@@ -114,15 +114,17 @@ def test_split_object_missing_from_misc_names_split_and_misc(root):
         _load(root).split("i", 0)
 
 
+def _prepend(path, line: str) -> None:
+    with open(path) as f:
+        lines = f.readlines()
+    with open(path, "w") as f:
+        f.writelines([line] + lines)
+
+
 @pytest.mark.parametrize("line, file", [("../../etc-0-pick up:1\n", "task2_results.txt"),
                                         ("a/b-pick up-True\n", "task1_results.txt")])
 def test_object_ids_with_path_separators_are_refused(root, line, file):
-    path = _tg(root, file)
-    with open(path) as f:
-        lines = f.readlines()
-    lines.insert(0, line)
-    with open(path, "w") as f:
-        f.writelines(lines)
+    _prepend(_tg(root, file), line)
     with pytest.raises(ValueError, match=f"{file}:1: object id .* is not a plain folder name"):
         load_taskgrasp(root)
 
@@ -130,12 +132,7 @@ def test_object_ids_with_path_separators_are_refused(root, line, file):
 @pytest.mark.parametrize("line, file", [("007_mug-pour:1-True\n", "task1_results.txt"),
                                         ("007_mug-0-pour:1:1\n", "task2_results.txt")])
 def test_colon_in_task_is_refused(root, line, file):
-    path = _tg(root, file)
-    with open(path) as f:
-        lines = f.readlines()
-    lines.insert(0, line)
-    with open(path, "w") as f:
-        f.writelines(lines)
+    _prepend(_tg(root, file), line)
     with pytest.raises(ValueError, match=f"{file}:1: task 'pour:1'"):
         load_taskgrasp(root)
 

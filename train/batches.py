@@ -115,14 +115,10 @@ def build_pairs(
       ValueError: no records, or a task / class that the graph lacks.
     """
     groups: dict[tuple[str, str], list] = collections.OrderedDict()
-    synthetic: dict[tuple[str, str], bool] = {}
     for rec in records:
-        syn = is_synthetic(rec)
-        if syn and not include_synthetic:
+        if is_synthetic(rec) and not include_synthetic:
             continue
-        key = (str(rec.obj), str(rec.task))
-        groups.setdefault(key, []).append(rec)
-        synthetic[key] = synthetic.get(key, True) and syn
+        groups.setdefault((str(rec.obj), str(rec.task)), []).append(rec)
     if not groups:
         raise ValueError("no object-task pairs: the split has no lines")
     pairs = tuple(groups)
@@ -191,8 +187,7 @@ def build_pairs(
         has_rep=has_rep,
         weight=jnp.asarray(weight, jnp.float32),
     )
-    stage2_pairs = getattr(data, "stage2_pairs", None)
-    stage2 = np.array([k in stage2_pairs if stage2_pairs is not None else not synthetic[k] for k in pairs], bool)
+    stage2 = np.array([k in data.stage2_pairs for k in pairs], bool)
     return arrays, PairIndex(objects, pairs, gids, stage2)
 
 

@@ -33,7 +33,7 @@ def method_name(config) -> str:
         extras.append("no augmentation")
     elif rot != AugmentConfig().rotate_axes:
         extras.append(f"rotate {''.join('xyz'[a] for a in rot) or 'none'}")
-    if getattr(config.data, "partial_views", 0):
+    if config.data.partial_views:
         extras.append("+ partial views")
     if config.model.arch == "v1":
         return "GCNGrasp-v1" + (f" ({', '.join(extras)})" if extras else "")
@@ -49,19 +49,13 @@ def test_arrays(data, graph, split: str, fold: int, setting: str, cloud_points: 
     _, _, test = data.split(split, fold)
     if not test:
         raise ValueError(f"split {split!r} fold {fold}: no test lines")
-    stage2 = getattr(data, "stage2_pairs", None)
-    records = [r for r in test if (stage2 is None and not batches.is_synthetic(r))
-               or (stage2 is not None and (r.obj, r.task) in stage2)]
+    records = [r for r in test if (r.obj, r.task) in data.stage2_pairs]
     clouds = None
     if setting == "partial":
         objs = dict.fromkeys(r.obj for r in records)
         clouds = {o: partial_cloud(data, o, seed) for o in objs}
     return batches.build_pairs(data, records, graph, cloud_points, include_synthetic=False,
                                seed=seed, clouds=clouds, balance_classes=False)
-
-
-def _class_of(data):
-    return getattr(data, "name2wn", None)
 
 
 def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chunk: int = 8,
@@ -85,7 +79,7 @@ def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chun
     arrays, index = cache[key]
     score_fn = scoring.make_score_fn(model)
     s = scoring.score_pairs(score_fn, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
-    out = scoring.split_metrics(s.logits, arrays, index, data.object_class, _class_of(data))
+    out = scoring.split_metrics(s.logits, arrays, index, data.object_class, data.name2wn)
     out["E_peak"] = scoring.peak_error(s, arrays, index)
     out.update(method=method_name(config), split=split, fold=fold, setting=setting, checkpoint=str(model_dir))
     return out
@@ -100,7 +94,7 @@ def evaluate_random(data, graph, split: str, fold: int, setting: str, seed: int 
         cache[key] = test_arrays(data, graph, split, fold, setting, cloud_points)
     arrays, index = cache[key]
     scores = np.random.default_rng(seed).uniform(size=np.asarray(arrays.labels).shape)
-    out = scoring.split_metrics(scores, arrays, index, data.object_class, _class_of(data))
+    out = scoring.split_metrics(scores, arrays, index, data.object_class, data.name2wn)
     out.update(method="Random", split=split, fold=fold, setting=setting, checkpoint=None)
     out["E_peak"] = uniform_field_peak_error(arrays, index)
     return out
