@@ -109,12 +109,16 @@ def main() -> None:
         labels = np.concatenate([pooled[(setting, k)][1] for k in keys])
         names = np.concatenate([[k] * len(pooled[(setting, k)][0]) for k in keys])
         table = metrics.pair_table(scores, labels, [k.split("/")[0] for k in names], [k.split("/")[1] for k in names])
-        low = [k for k, v in table.items() if v["lift"] < 0.3]  # NaN lift: every grasp positive
+        low, untestable = metrics.low_lift_pairs(table, 0.3)
+        testable = [v["AP"] for k, v in table.items() if k not in untestable]
         summary = {"mean_AP": float(np.mean([v["AP"] for v in table.values()])),
-                   "E_peak": float(np.mean(peaks[setting])), "pairs": len(table), "low_lift": low, "table": table}
+                   "mean_AP_testable": float(np.mean(testable)), "E_peak": float(np.mean(peaks[setting])),
+                   "pairs": len(table), "low_lift": low, "all_positive": untestable, "table": table}
         report["settings"][setting] = summary
-        print(f"\n{setting}: mean AP over {len(table)} (class, task) pairs {summary['mean_AP']:.3f}, "
-              f"E_peak {summary['E_peak']:.3f}, {len(low)} pairs with lift < 0.3 {low}")
+        print(f"\n{setting}: mean AP over {len(table)} (class, task) pairs {summary['mean_AP']:.3f} "
+              f"({summary['mean_AP_testable']:.3f} over the {len(testable)} with a negative grasp), "
+              f"E_peak {summary['E_peak']:.3f}, {len(low)} pairs with lift < 0.3 {low}; "
+              f"every grasp positive: {untestable}")
         print("| class/task | AP | base | lift |\n|---|---|---|---|")
         for k, v in table.items():
             print(f"| {k} | {v['AP']:.3f} | {v['base']:.3f} | {v['lift']:.2f} |")

@@ -2,11 +2,14 @@
 test mAP of both against samples seen and against training wall-clock (a figure).
 
     python -m benchmarks.bench_sample_budget [--data data/world] [--split i] [--fold 0] \
-        [--samples 8000] [--v2-samples 120000] [--points 6] [--out results/sample_budget]
+        [--samples 8000] [--v2-samples 120000] [--shared-pairs 4] [--shared-grasps 8] [--long-grasps 64] [--skip-long] \
+        [--points 6] [--out results/sample_budget]
 
 Both models train from the same config (`configs/small.py`, augmentation in the unit frame), with
-the same data, split and seed. v2 sees 4 pairs x 25 grasps per step (one encoder pass per pair),
-v1 4 pairs x 8 grasps (one encoder pass per grasp, the reason it costs ~30x more per sample). At
+the same data, split and seed. Within the shared budget both see the same batches' shape,
+`--shared-pairs` pairs x `--shared-grasps` grasps a step, so the same number of optimiser steps: v2 pays one encoder pass
+per pair, v1 one per grasp (the reason it costs ~30x more per sample). The long v2 run sees 4 pairs
+x `--long-grasps` grasps a step, as the shipped configuration does. At
 `--points` evenly spaced sample counts each run stops (a checkpoint), its latest state is scored on
 the test split (complete shapes), and training continues. Each run's cosine schedule ends at its
 own budget: v2 and v1 at the shared `--samples`, and a third, v2 alone, at `--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
@@ -29,15 +32,13 @@ from train import evaluate, loop, scoring
 from train.config import apply_overrides, load_config
 from train.data import load_data
 
-GRASPS_PER_PAIR = {"v2": 25, "v1": 8}
 
-
-def run_config(name: str, args, total: int) -> tuple:
+def run_config(name: str, args, total: int, grasps: int, pairs: int) -> tuple:
     overrides = [f"data.root={args.data!r}", f"data.split={args.split!r}", f"data.fold={args.fold}",
-                 f"train.grasps_per_pair={GRASPS_PER_PAIR[name]}",
+                 f"train.grasps_per_pair={grasps}", f"train.pairs_per_batch={pairs}",
                  "train.eval_every=1000000000", "train.checkpoint_every=1000000000"]
     cfg = load_config(f"{args.config}:{name}")
-    per_step = cfg.train.pairs_per_batch * GRASPS_PER_PAIR[name]
+    per_step = pairs * grasps
     steps = max(1, total // per_step)
     # Warm up over a tenth of the run (at most the config's), so a short budget still anneals.
     warmup = max(1, min(cfg.train.warmup_steps, steps // 10))
@@ -53,9 +54,11 @@ def score_state(cfg, state, data, graph, test) -> dict:
     return {k: m[k] for k in ("mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak")}
 
 
-def curve(name: str, label: str, total: int, args, data, graph, test, workdir: Path) -> list[dict]:
-    """One run whose (cosine) schedule ends at `total` samples, scored at `--points` marks."""
-    cfg, per_step = run_config(name, args, total)
+def curve(name: str, label: str, total: int, layout: tuple[int, int], args, data, graph, test,
+          workdir: Path) -> list[dict]:
+    """One run (`layout` = (pairs, grasps per pair) a step) whose cosine schedule ends at `total`
+    samples, scored at `--points` marks."""
+    cfg, per_step = run_config(name, args, total, layout[1], layout[0])
     marks = sorted(set(np.geomspace(max(1, cfg.train.steps // 8), cfg.train.steps, args.points).astype(int).tolist()))
     loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=1)  # compile, untimed
     rows, seconds = [], 0.0
@@ -73,6 +76,7 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for label, colour in zip(dict.fromkeys(x["model"] for x in rows), ("tab:blue", "tab:red", "tab:cyan")):
@@ -84,6 +88,10 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
     axes[0].set(xscale="log", xlabel="grasp samples seen", ylabel="test mAP (mean of ins/cls/task)")
     axes[1].set(xscale="log", xlabel="training wall-clock (s, 2-core CPU)", ylabel="test mAP")
     for ax in axes:
+        plain = matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x >= 1000 else f"{x:g}")
+        ax.xaxis.set_minor_locator(matplotlib.ticker.LogLocator(subs=(2.0, 5.0)))  # 2, 5, 10, 20, ...
+        ax.xaxis.set_major_formatter(plain)
+        ax.xaxis.set_minor_formatter(plain)
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
@@ -98,6 +106,10 @@ def main() -> None:
     p.add_argument("--fold", type=int, default=0)
     p.add_argument("--samples", type=int, default=8000, help="shared budget of grasp samples")
     p.add_argument("--v2-samples", type=int, default=120000, help="v2 continues alone to this many")
+    p.add_argument("--shared-grasps", type=int, default=8, help="grasps per pair a step, both models")
+    p.add_argument("--shared-pairs", type=int, default=4, help="pairs a step in the shared budget, both models")
+    p.add_argument("--skip-long", action="store_true", help="only the two shared-budget runs")
+    p.add_argument("--long-grasps", type=int, default=64, help="grasps per pair a step, long v2 run")
     p.add_argument("--points", type=int, default=6, help="evaluations within the shared budget")
     p.add_argument("--out", default="results/sample_budget")
     args = p.parse_args()
@@ -107,13 +119,18 @@ def main() -> None:
     rows = []
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        runs = (("v2", "v2 + affordance, shared budget", args.samples), ("v1", "v1, shared budget", args.samples),
-                ("v2", "v2 + affordance, long", args.v2_samples))
-        for k, (name, label, total) in enumerate(runs):
-            rows += curve(name, label, total, args, data, graph, test, Path(tmp) / str(k))
+        shared = (args.shared_pairs, args.shared_grasps)
+        runs = (("v2", "v2 + affordance, shared budget", args.samples, shared),
+                ("v1", "v1, shared budget", args.samples, shared),
+                ("v2", "v2 + affordance, long", args.v2_samples, (4, args.long_grasps)))
+        if args.skip_long:
+            runs = runs[:2]
+        for k, (name, label, total, layout) in enumerate(runs):
+            rows += curve(name, label, total, layout, args, data, graph, test, Path(tmp) / str(k))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples, "data": args.data,
+            "shared_pairs": args.shared_pairs, "shared_grasps": args.shared_grasps, "long_grasps": args.long_grasps,
             "machine": machine_line(), "total_s": time.perf_counter() - t0}
     (out / "curves.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     figure(rows, out / "curves.png", args.samples)

@@ -1,4 +1,4 @@
-"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~10 minutes.
+"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~16 minutes.
 
     jaxgrasp make-dataset --out data/world
     jaxgrasp train --config configs/small.py --workdir runs/small_v2_i0 --export jaxgrasp/assets/models/small
@@ -23,7 +23,8 @@ def get_config(arg: str | None = None):
         # v1 pays one encoder pass per grasp (~30x v2's cost per sample): 8 grasp slots per pair.
         train = train_config(steps=400, grasps_per_pair=8, eval_every=200, checkpoint_every=100, log_every=20, **common)
     else:
-        train = train_config(steps=3000, grasps_per_pair=25, eval_every=500, checkpoint_every=250, log_every=50, **common)
+        # Every grasp of a pair a step (the world has 64 per object): v2's cost barely grows with B.
+        train = train_config(steps=5000, grasps_per_pair=64, eval_every=500, checkpoint_every=250, log_every=50, **common)
     return experiment(
         small_config(), arch, train,
         # Task1 synthetic negatives would be 2/3 of the pairs and are never evaluated; on a CPU

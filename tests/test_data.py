@@ -20,7 +20,7 @@ NAME2WN = {"039_brush": "scrub_brush.n.01", "007_mug": "mug.n.04"}
 def tiny(tmp_path_factory):
     root = str(tmp_path_factory.mktemp("world"))
     sizes = make_dataset(root, instances_per_class=1, seed=0, progress=False, views=2,
-                         intrinsics=TINY)
+                         intrinsics=TINY, grasps_per_object=25)
     return root, sizes
 
 
@@ -94,7 +94,7 @@ def test_splits_disjoint_and_covering(tiny):
 
 
 def test_writer_is_deterministic(tmp_path):
-    kw = dict(instances_per_class=1, progress=False, views=1,
+    kw = dict(instances_per_class=1, progress=False, views=1, grasps_per_object=16,
               intrinsics=camera.Intrinsics().scaled(0.15),
               classes=["mug", "knife", "cup", "spoon", "hammer", "bottle"])
     make_dataset(str(tmp_path / "a"), seed=3, **kw)
@@ -252,6 +252,18 @@ def test_make_dataset_command_parses():
     args = parser.parse_args(
         ["make-dataset", "--out", "x", "--instances-per-class", "2", "--seed", "5"])
     assert (args.out, args.instances_per_class, args.seed, args.func) == ("x", 2, 5, commands.run)
+    assert args.grasps_per_object == writer.DEFAULT_GRASPS_PER_OBJECT
+    args = parser.parse_args(["make-dataset", "--out", "x", "--grasps-per-object", "7"])
+    assert args.grasps_per_object == 7
+
+
+def test_make_dataset_command_passes_the_grasp_count(tmp_path, monkeypatch):
+    seen = {}
+    monkeypatch.setattr(writer, "make_dataset", lambda out, *a, **kw: seen.update(kw) or {"objects": 0})
+    parser = argparse.ArgumentParser()
+    commands.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["make-dataset", "--out", str(tmp_path), "--grasps-per-object", "7", "--no-progress"])
+    assert args.func(args) == 0 and seen["grasps_per_object"] == 7
 
 
 def test_grasp_labels_written_match_the_part_table(tiny):

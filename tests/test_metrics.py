@@ -101,3 +101,15 @@ def test_pair_table_perfect_and_reversed_rankings():
     assert perfect["AP"] == pytest.approx(1.0) and perfect["lift"] == pytest.approx(1.0)
     worst = metrics.pair_table(-scores, labels, ["a"] * 5, ["t"] * 5)["a/t"]
     assert worst["AP"] == pytest.approx(_ap_numpy(labels, -scores)) and worst["lift"] < 0
+
+
+def test_low_lift_pairs_sets_all_positive_pairs_apart():
+    # a/t: perfect (lift 1); b/t: reversed (lift < 0.3); c/t: every grasp positive (lift NaN).
+    labels = np.array([1, 0, 0, 1, 0, 0, 1, 1, 1])
+    scores = np.array([0.9, 0.1, 0.2, 0.1, 0.9, 0.8, 0.5, 0.5, 0.2])
+    classes = ["a"] * 3 + ["b"] * 3 + ["c"] * 3
+    table = metrics.pair_table(scores, labels, classes, ["t"] * 9)
+    assert np.isnan(table["c/t"]["lift"]) and table["c/t"]["AP"] == pytest.approx(1.0)
+    low, untestable = metrics.low_lift_pairs(table, 0.3)
+    assert low == ["b/t"] and untestable == ["c/t"]
+    assert metrics.low_lift_pairs(table, -1.0)[0] == []

@@ -96,8 +96,10 @@ def load_data(root: str | Path):
     return data, graph_of(data)
 
 
-def split_arrays(data: TaskGraspSource, graph, config):
+def split_arrays(data: TaskGraspSource, graph, config, progress: bool = True):
     """(train, val) as (PairArrays, PairIndex) of the configured split and fold (val None if empty).
+
+    `progress` shows a bar while partial views are rendered (the first run on a data set).
 
     Raises:
       ValueError: a cloud or grasp pose that is not finite (naming the split, object and pair).
@@ -114,7 +116,7 @@ def split_arrays(data: TaskGraspSource, graph, config):
     if d.partial_views:
         objects = dict.fromkeys(r.obj for r in train_recs)
         cache = Path(d.root) / "cache" / "partial_views"
-        views = training_views(data, objects, d.partial_views, t.seed, progress=True, cache_dir=cache)
+        views = training_views(data, objects, d.partial_views, t.seed, progress=progress, cache_dir=cache)
     build = lambda max_grasps=None: batches.build_pairs(
         data, train_recs, graph, balance_classes=t.balance_classes,
         include_synthetic=d.synthetic_negatives, max_grasps=max_grasps, views=views, **common)

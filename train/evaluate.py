@@ -176,10 +176,11 @@ def pair_markdown(results: Sequence[dict], min_lift: float = 0.3) -> str:
         pairs = r.get("pairs")
         if not pairs or r["method"] == "Random":
             continue
-        low = [k for k, v in pairs.items() if not v["lift"] >= min_lift]
+        low, untestable = metrics.low_lift_pairs(pairs, min_lift)
         lines = [f"Per (class, task): {r['method']}, split {r['split']} fold {r['fold']}, {r['setting']}; "
                  f"mean AP {_fmt(r['mAP_pair'])}, {len(low)} of {len(pairs)} pairs with lift < {min_lift:g}"
-                 + (f" ({', '.join(low)})" if low else ""), "",
+                 + (f" ({', '.join(low)})" if low else "")
+                 + (f"; every grasp positive (no ranking to test): {', '.join(untestable)}" if untestable else ""), "",
                  "| class/task | AP | base rate | lift | samples |", "|---|---|---|---|---|"]
         for k, v in pairs.items():
             flag = " **(low)**" if k in low else ""

@@ -71,11 +71,12 @@ class Run:
     best: tuple  # (step or None, val mAP)
 
 
-def setup(config: ExperimentConfig, workdir: Path, data, graph, allow_config_change: bool = False) -> Run:
+def setup(config: ExperimentConfig, workdir: Path, data, graph, allow_config_change: bool = False,
+          progress: bool = True) -> Run:
     """Checks the recorded config, builds the arrays, restores the newest intact checkpoint, and
     only then writes config.json / graph.json and cuts metrics.jsonl back to the restored step."""
     check_resume(workdir, config, graph, allow_config_change)
-    train_split, val = split_arrays(data, graph, config)
+    train_split, val = split_arrays(data, graph, config, progress)
     model = build_model(config.model, graph.num_nodes)
     ckpts = Checkpoints(workdir)
     try:
@@ -231,7 +232,7 @@ def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=Non
       workdir: run folder (config.json, graph.json, checkpoints/, metrics.jsonl, lock); an existing
         one with checkpoints is resumed from its newest intact step.
       data, graph: optional preloaded (TaskGraspSource, KnowledgeGraph), else from config.data.root.
-      progress: show the tqdm bar.
+      progress: show the tqdm bars (rendering partial views, training).
       stop_after: stop (with a checkpoint) once this step is reached, as if interrupted.
       allow_config_change: resume although the train / data / augment sections differ from the
         recorded ones (the new config is recorded).
@@ -248,7 +249,7 @@ def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=Non
     if data is None:
         data, graph = load_data(config.data.root)
     with WorkdirLock(workdir):
-        run = setup(config, workdir, data, graph, allow_config_change)
+        run = setup(config, workdir, data, graph, allow_config_change, progress)
         try:
             end = config.train.steps if stop_after is None else min(config.train.steps, stop_after)
             result = loop(run, end, progress)

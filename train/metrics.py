@@ -78,6 +78,17 @@ def pair_table(scores, labels, classes, tasks) -> dict[str, dict]:
     return out
 
 
+def low_lift_pairs(table: dict[str, dict], min_lift: float = 0.3) -> tuple[list[str], list[str]]:
+    """(pairs whose lift is below `min_lift`, pairs with no negative grasp) of a `pair_table`.
+
+    A pair whose grasps are all positive has no ranking to get wrong (AP 1 at any scores, lift
+    undefined): it is reported apart, neither passed nor failed.
+    """
+    untestable = [k for k, v in table.items() if not v["base"] < 1.0]
+    low = [k for k, v in table.items() if k not in untestable and not v["lift"] >= min_lift]
+    return low, untestable
+
+
 def taskgrasp_map(scores, labels, instances, classes, tasks) -> dict[str, float]:
     """mAP_ins, mAP_cls, mAP_task (SPEC §6) of one set of scored test samples, in [0, 1].
 

@@ -19,11 +19,10 @@ import networkx as nx
 import numpy as np
 from tqdm import tqdm
 
-from jaxgrasp.data import DEFAULT_INSTANCES_PER_CLASS
+from jaxgrasp.data import DEFAULT_GRASPS_PER_OBJECT, DEFAULT_INSTANCES_PER_CLASS
 from jaxgrasp.data.taskgrasp import SPLIT_MODES, SPLIT_PARTS, parse_task1_line, parse_task2_line
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
 
-GRASPS_PER_OBJECT = 25
 NUM_FOLDS = 4
 VAL_FRACTION = 0.10
 GRAPH_DIR = os.path.join("knowledge_graph", "kb2_task_wn_noi")
@@ -33,7 +32,7 @@ def make_dataset(out_dir: str, instances_per_class: int = DEFAULT_INSTANCES_PER_
                  seed: int = 0, progress: bool = True, *, classes=None, views: int = 6,
                  intrinsics: camera.Intrinsics = camera.Intrinsics(), voxel: float = 0.002,
                  max_points: int = 20000, noise: bool = False,
-                 grasps_per_object: int = GRASPS_PER_OBJECT) -> dict:
+                 grasps_per_object: int = DEFAULT_GRASPS_PER_OBJECT) -> dict:
     """Generates the data set under `out_dir` (the folder that will hold `taskgrasp/`).
 
     Deterministic for a given seed and arguments. Classes default to every catalog class.
