@@ -67,7 +67,7 @@ def draw_demo(result, path) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")  # exactly `path`, even without a .png suffix
     plt.close(fig)
     return path
 

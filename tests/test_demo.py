@@ -12,7 +12,7 @@ from planner.demo import DemoOptions, format_report, run_demo
 
 
 def test_demo_with_oracle_reports_every_policy(tmp_path):
-    out = tmp_path / "demo.png"
+    out = tmp_path / "demo_figure"  # no suffix: the PNG goes to exactly this path
     opts = DemoOptions(class_name="cup", task="drink", seed=1, oracle_affordance=True,
                        out=str(out), num_views=6, image_scale=0.25, cloud_grasps=8,
                        cloud_points=256, obstacle_points=256)
@@ -34,6 +34,8 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
                          text, re.MULTILINE)
     assert r.policies["top"].index == 0  # recorded view 0 is straight above
     assert "ORACLE" in text and out.is_file() and out.stat().st_size > 10_000
+    assert r.figure == str(out) and f"figure: {out}" in text and list(tmp_path.iterdir()) == [out]
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_cli_without_a_model_says_so_and_returns_2(tmp_path, capsys):
