@@ -1,4 +1,4 @@
-"""Affordance-VP view scoring: jitted JAX vs two NumPy implementations of SPEC 7.
+"""Affordance-VP view scoring: jitted JAX (pruned and brute-force occlusion query) vs NumPy.
 
 Run from the repo root (package installed, or PYTHONPATH=.):
   JAX_PLATFORMS=cpu .venv/bin/python benchmarks/bench_planner.py [--quick]
@@ -9,7 +9,9 @@ subset of the views and scaled linearly (its cost is exactly linear in V); accur
 against float64 NumPy on a subset of views. Two NumPy baselines: the float32 reference loop
 (`planner.reference`, vectorised over points only) and the strongest NumPy we could write:
 float64, per view one [T, M] block through a matmul (`t = D U^T`, `perp^2 = |d|^2 - t^2`, safe in
-float64). Prints one table and a line per workload for the vectorised baseline.
+float64). The jitted planner runs twice, with `occlusion_query="brute"` (the reference) and
+"pruned" (the default), side by side; their d_i are compared entry by entry. Prints one table and
+a line per workload for the vectorised baseline.
 """
 
 from __future__ import annotations
@@ -22,12 +24,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from planner import PlannerConfig, candidate_views, reference
+from planner import PlannerConfig, brute_min_perp_distance, candidate_views, min_perp_distance
+from planner import reference
 from planner.losses import compute_view_losses
 
 WORKLOADS = {"W1": (1024, 256, 4096), "W2": (4096, 1024, 16384)}
 NUMPY_VIEWS = {"W1": 64, "W2": 4}
 _jit = jax.jit(compute_view_losses)
+QUERIES = ("brute", "pruned")
 
 
 def make_scene(v, t, m, seed=0):
@@ -81,16 +85,37 @@ def compiled(args, cfg):
     return exe, seconds, peak
 
 
-def bench(name, cfg, reps):
-    v, t, m = WORKLOADS[name]
-    args = make_scene(v, t, m)
+def timed_planner(args, cfg, reps):
     exe, compile_s, peak = compiled(args, cfg)
     out = exe(*args, cfg)
     jax.block_until_ready(out)
-    start = time.perf_counter()
+    times = []
     for _ in range(reps):
+        start = time.perf_counter()
         jax.block_until_ready(exe(*args, cfg))
-    jax_s = (time.perf_counter() - start) / reps
+        times.append(time.perf_counter() - start)
+    return out, dict(compile_s=compile_s, jax_s=min(times), peak_mb=peak / 2**20)
+
+
+def d_difference(args, cfg):
+    """(max |d_pruned - d_brute| over finite entries, whether they are bitwise equal)."""
+    pos, x, obs, mask = args[0], args[1], args[4], args[5]
+    brute = jax.jit(brute_min_perp_distance, static_argnums=(5, 6))(
+        pos, x, obs, mask, cfg.cylinder_radius, cfg.view_chunk, cfg.obstacle_chunk)
+    pruned = jax.jit(min_perp_distance)(pos, x, obs, mask, cfg.cylinder_radius)
+    brute, pruned = np.asarray(brute), np.asarray(pruned)
+    both = np.isfinite(brute) & np.isfinite(pruned)
+    same_inf = np.array_equal(np.isinf(brute), np.isinf(pruned))
+    diff = float(np.max(np.abs(brute[both] - pruned[both]), initial=0.0)) if same_inf else np.inf
+    return diff, bool(np.array_equal(brute, pruned))
+
+
+def bench(name, cfg, reps):
+    v, t, m = WORKLOADS[name]
+    args = make_scene(v, t, m)
+    rows = {}
+    for query in QUERIES:
+        out, rows[query] = timed_planner(args, cfg.replace(occlusion_query=query), reps)
 
     k = NUMPY_VIEWS[name]
     sub = (args[0][:k],) + args[1:]
@@ -107,10 +132,12 @@ def bench(name, cfg, reps):
                                                                args[4])))
     vec_s = (time.perf_counter() - start) * v / kv
     err.append(float(np.max(np.abs(np.asarray(out.occ)[:kv] - strong))))
-
-    return dict(name=name, shape=f"{v}x{t}x{m}", compile_s=compile_s, jax_s=jax_s,
-                numpy_s=numpy_s, numpy_views=k, speedup=numpy_s / jax_s, vec_s=vec_s,
-                vec_views=kv, vec_speedup=vec_s / jax_s, rate=v * t * m / jax_s, peak_mb=peak / 2**20, err=err)
+    d_diff, bitwise = d_difference(args, cfg)
+    for query, row in rows.items():
+        row.update(name=name, query=query, shape=f"{v}x{t}x{m}", numpy_s=numpy_s,
+                   numpy_views=k, speedup=numpy_s / row["jax_s"], vec_s=vec_s, vec_views=kv,
+                   vec_speedup=vec_s / row["jax_s"], rate=v * t * m / row["jax_s"], err=err)
+    return rows, d_diff, bitwise
 
 
 def main():
@@ -123,31 +150,39 @@ def main():
           f"(shared with other users: timings are noisy)")
     print(f"float32 matmul 2048^2: {flops / 1e9:.1f} GFLOP/s; config view_chunk="
           f"{cfg.view_chunk} obstacle_chunk={cfg.obstacle_chunk}")
-    rows = [bench("W1", cfg, reps=3)]
+    results = [bench("W1", cfg, reps=5)]
     if not opts.quick:
-        rows.append(bench("W2", cfg, reps=1))
-    head = (f"{'load':4} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "
+        results.append(bench("W2", cfg, reps=2))
+    head = (f"{'load':4} {'query':>6} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "
             f"{'speedup':>8} {'Geval/s':>8} {'peak MB':>8} {'err orient':>10} {'err occ':>9} "
             f"{'err elev':>9}")
     print(head)
-    for r in rows:
-        print(f"{r['name']:4} {r['shape']:>16} {r['compile_s']:9.2f} {r['jax_s']:8.3f} "
-              f"{r['numpy_s']:9.1f} {r['speedup']:7.1f}x {r['rate'] / 1e9:8.2f} "
-              f"{r['peak_mb']:8.1f} {r['err'][0]:10.1e} {r['err'][1]:9.1e} {r['err'][2]:9.1e}")
-    for r in rows:
-        print(f"{r['name']}: numpy float64 vectorised (one T x M block per view, timed on "
-              f"{r['vec_views']} views and scaled) {r['vec_s']:.2f} s; jax {r['jax_s']:.3f} s = "
-              f"{r['vec_speedup']:.1f}x; max |occ_jax - occ_numpy64| {r['err'][3]:.1e}")
+    for rows, _, _ in results:
+        for r in rows.values():
+            print(f"{r['name']:4} {r['query']:>6} {r['shape']:>16} {r['compile_s']:9.2f} "
+                  f"{r['jax_s']:8.3f} {r['numpy_s']:9.1f} {r['speedup']:7.1f}x "
+                  f"{r['rate'] / 1e9:8.2f} {r['peak_mb']:8.1f} {r['err'][0]:10.1e} "
+                  f"{r['err'][1]:9.1e} {r['err'][2]:9.1e}")
+    for rows, d_diff, bitwise in results:
+        b, p = rows["brute"], rows["pruned"]
+        print(f"{b['name']}: numpy float64 vectorised (one T x M block per view, timed on "
+              f"{b['vec_views']} views and scaled) {b['vec_s']:.2f} s; jax brute {b['jax_s']:.3f} s "
+              f"= {b['vec_speedup']:.1f}x; jax pruned {p['jax_s']:.3f} s = {p['vec_speedup']:.1f}x; "
+              f"pruned/brute {b['jax_s'] / p['jax_s']:.2f}x; max |d_pruned - d_brute| {d_diff:.1e}"
+              f" (bitwise equal: {bitwise}); max |occ_jax - occ_numpy64| {b['err'][3]:.1e}")
+    rows = [r for rows, _, _ in results for r in rows.values()]
     print("* numpy (float32, loop over views, vectorised over points) timed on "
-          + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows)
+          + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows[::2])
           + " and scaled to all views; errors: max |jax - float64 numpy| on those views.")
-    print("  Geval/s = (view, target, obstacle) cylinder tests per second; ~20 flops each, so "
+    print("  Geval/s = (view, target, obstacle) triples of the brute force per second (the pruned"
+          " query tests fewer); ~20 flops each, so the brute force runs at "
           f"{rows[0]['rate'] * 20 / flops:.1%} of the matmul rate on W1.")
     if not opts.quick:
         args = make_scene(4096, 2048, 16384)
-        _, seconds, peak = compiled(args, cfg)
-        print(f"W3 4096x2048x16384 (compiled only): compile {seconds:.2f} s, "
-              f"peak memory {peak / 2**20:.1f} MB (< 4 GB)")
+        for query in QUERIES:
+            _, seconds, peak = compiled(args, cfg.replace(occlusion_query=query))
+            print(f"W3 4096x2048x16384 {query} (compiled only): compile {seconds:.2f} s, "
+                  f"peak memory {peak / 2**20:.1f} MB (< 4 GB)")
 
 
 if __name__ == "__main__":

@@ -2,12 +2,16 @@
 
 Run from the repo root:
   JAX_PLATFORMS=cpu .venv/bin/python benchmarks/bench_sweep.py [--episodes 120] [--trials 40]
+  JAX_PLATFORMS=cpu .venv/bin/python benchmarks/bench_sweep.py --occlusion [--episodes 16]
 
 Synthesises an outcome folder with the default benchmark's shapes (4 pairs x 30 episodes x 48
 views, N = 2048 points, M = 2048 obstacles; `tests/outcome_tables.py`, outcomes a noisy function
 of L_nbv at hidden weights), then prints: the 21 x 11 (w1, w2) sweep's wall time (first call with
 compilation, then warm); the compiled XLA temp memory of one sweep chunk at 1,024 settings and of
 `plan_batch` unchunked vs chunked over scenes; and the TPE tuning curve against the grid optimum.
+With `--occlusion` it prints instead a percentile x cylinder_radius sweep (4 x 5 loss settings, so
+L_occ is recomputed per setting) run with the brute-force and with the pruned occlusion query,
+their wall times and whether every best index agrees.
 """
 
 from __future__ import annotations
@@ -41,10 +45,31 @@ def temp_mb(lowered):
     return lowered.compile().memory_analysis().temp_size_in_bytes / 2**20
 
 
+def occlusion_sweep(outcomes, episodes):
+    """Loss settings that change L_occ: the brute-force against the pruned query, same sweep."""
+    grids = [sweep.parse_grid("percentile=80:95:4"), sweep.parse_grid("cylinder_radius=0.01:0.05:5")]
+    fields, settings = sweep.grid_settings(grids)
+    capacity = sweep.default_target_capacity(fields, settings, 2048)
+    best, seconds = {}, {}
+    for query in ("brute", "pruned"):
+        config = PlannerConfig(target_capacity=capacity, occlusion_query=query)
+        run = lambda: sweep.best_indices(outcomes, fields, settings, config, chunk=8)
+        _, cold = timed(run)
+        best[query], seconds[query] = timed(run)
+        print(f"percentile x cylinder_radius sweep (4 x 5 = 20 loss settings) over {episodes} "
+              f"episodes x 48 views, {query} query: {cold:.2f} s first call (compiling), "
+              f"{seconds[query]:.2f} s warm")
+    same = np.array_equal(best["brute"], best["pruned"])
+    print(f"pruned/brute on the sweep: {seconds['brute'] / seconds['pruned']:.2f}x; "
+          f"every best index equal: {same}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=120)
     parser.add_argument("--trials", type=int, default=40)
+    parser.add_argument("--occlusion", action="store_true",
+                        help="only the percentile x cylinder_radius sweep, brute vs pruned query")
     opts = parser.parse_args()
     print(machine_line())
     folder = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
@@ -53,6 +78,9 @@ def main():
     outcomes = sweep.read_outcomes(folder)
     print(f"synthetic outcome folder: {opts.episodes} episodes x 48 views, N = M = 2048 "
           f"({build_s:.1f} s to build)")
+    if opts.occlusion:
+        occlusion_sweep(outcomes, opts.episodes)
+        return
 
     fields, settings = sweep.grid_settings([sweep.parse_grid("w1=0:1:21"),
                                             sweep.parse_grid("w2=0:0.5:11")])

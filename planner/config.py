@@ -24,6 +24,7 @@ OCCLUSION_FIELDS = ("cylinder_radius", "occlusion_scale")
 WEIGHT_FIELDS = ("w1", "w2")
 VIEW_FIELDS = ("view_radius", "min_elevation", "max_elevation")
 STATIC_FIELDS = ("view_chunk", "obstacle_chunk", "target_capacity", "scene_chunk")
+OCCLUSION_QUERIES = ("pruned", "brute")
 
 
 def _concrete_scalars(value):
@@ -67,6 +68,9 @@ class PlannerConfig:
         capacity >= (1 - percentile / 100) N plus the ties at the threshold.
       scene_chunk: scenes evaluated together by `plan_batch` (static, >= 1): its memory is that
         of `scene_chunk` scenes, whatever the batch size.
+      occlusion_query: static, which exact cylinder query computes d_i: "pruned"
+        (`planner.min_perp_distance`, the default) or "brute" (`brute_min_perp_distance`, the
+        reference, chunked by `view_chunk` and `obstacle_chunk`). Both give bitwise equal d_i.
     """
 
     w1: float = 0.6
@@ -83,6 +87,7 @@ class PlannerConfig:
     obstacle_chunk: int = struct.field(pytree_node=False, default=512)
     target_capacity: int | None = struct.field(pytree_node=False, default=None)
     scene_chunk: int = struct.field(pytree_node=False, default=8)
+    occlusion_query: str = struct.field(pytree_node=False, default="pruned")
 
     def __post_init__(self):
         check_config(self)
@@ -105,6 +110,9 @@ def check_config(config: PlannerConfig) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"PlannerConfig.{name}: expected an int >= 1"
                              f"{' or None' if name == 'target_capacity' else ''}, got {value!r}")
+    if config.occlusion_query not in OCCLUSION_QUERIES:
+        raise ValueError(f"PlannerConfig.occlusion_query: expected one of {OCCLUSION_QUERIES}, "
+                         f"got {config.occlusion_query!r}")
     for name in (*_RANGES, *_POSITIVE):
         values = _concrete_scalars(getattr(config, name))
         if values is None:
@@ -152,6 +160,6 @@ def sweep_axes(config: PlannerConfig, *fields: str) -> PlannerConfig:
     axes = object.__new__(PlannerConfig)
     for name in traced_fields():
         object.__setattr__(axes, name, 0 if name in fields else None)
-    for name in STATIC_FIELDS:
+    for name in STATIC_FIELDS + ("occlusion_query",):
         object.__setattr__(axes, name, getattr(config, name))
     return axes

@@ -1,9 +1,9 @@
 """View losses of Affordance-VP (SPEC 7.3-7.6), every term for every candidate view.
 
-The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`).
-Its working set grows with `view_chunk * T * obstacle_chunk`, not with V or M: XLA's compiled peak
-(arguments + temporaries) is about 100 MB for 4096 views x 2048 targets x 16384 obstacles at the
-defaults (`benchmarks/bench_planner.py`).
+The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`),
+pruned by default (`config.occlusion_query`). The brute force's working set grows with
+`view_chunk * T * obstacle_chunk`, the pruned query's with 16 views x T x M (its per-group masks),
+not with V; `benchmarks/bench_planner.py` prints both compiled peaks.
 """
 
 from __future__ import annotations
@@ -74,9 +74,15 @@ def compute_view_losses(positions, target_points, target_weights, target_mask, o
     """Unchecked, traceable kernel of `view_losses` (same arguments, no checks)."""
     w = normalized_weights(target_weights, target_mask)
     orient = orientation_loss(positions, target_points, w, centroid)
-    d = occlusion.brute_min_perp_distance(positions, target_points, obstacles, obstacle_mask,
-                                          config.cylinder_radius, config.view_chunk,
-                                          config.obstacle_chunk)
+    if config.occlusion_query == "brute":
+        d = occlusion.brute_min_perp_distance(positions, target_points, obstacles, obstacle_mask,
+                                              config.cylinder_radius, config.view_chunk,
+                                              config.obstacle_chunk)
+    else:
+        d = occlusion.min_perp_distance(positions, target_points, obstacles, obstacle_mask,
+                                        config.cylinder_radius)
+    # d is materialised, so the weighted sum below compiles the same whichever query made it.
+    d = jax.lax.optimization_barrier(d)
     occ = (1.0 / (1.0 + config.occlusion_scale * d)) @ w
     elev = elevation_loss(positions, centroid)
     return ViewLosses(orient, occ, elev, combine(orient, occ, elev, config.w1, config.w2))

@@ -19,11 +19,19 @@ small perpendicular distances to cancellation in float32.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from jaxgrasp import chunking
+
+
+_REL, _ABS = 1e-3, 1e-5      # relative and absolute (unit-vector chord) float-error margins
+_RADIUS_SLACK = 1e-3         # times the coordinate scale, added to r in quadrature
+_DOT_SLACK = 1e-5            # on n.a near 1 (unit vectors rounded to ~3e-7)
 
 
 def _kept_perp_sq(d, u, length, r2):
@@ -82,4 +90,138 @@ def brute_min_perp_distance(positions, target_points, obstacles, obstacle_mask, 
     valid = valid & pad
     best = chunking.chunked_map(
         lambda p: _brute_chunk(p, target_points, obs, valid, radius), positions, view_chunk)
+    return jnp.sqrt(best)
+
+
+def _kd_groups(points, group: int) -> jax.Array:
+    """Indices [G, group] of points [N, 3] in k-d tree order: segments are halved along their
+    widest axis (at a multiple of `group`) until each holds one group. The last index is repeated
+    to fill the last group (a copy never widens a group's bounds). Segment bounds are static."""
+    n = points.shape[0]
+    finite = jnp.where(jnp.isfinite(points), points, 0.0)
+    order = jnp.arange(n)
+    segments = [(0, n)]
+    while any(b - a > group for a, b in segments):
+        seg = np.repeat(np.arange(len(segments)), [b - a for a, b in segments])
+        q = finite[order]
+        lo = jax.ops.segment_min(q, seg, len(segments), indices_are_sorted=True)
+        hi = jax.ops.segment_max(q, seg, len(segments), indices_are_sorted=True)
+        axis = jnp.argmax(hi - lo, axis=1)[seg]
+        key = jnp.take_along_axis(q, axis[:, None], axis=1)[:, 0]
+        order = lax.sort((jnp.asarray(seg), key, order), num_keys=2)[2]
+        split = []
+        for a, b in segments:
+            half = a + (-(-(b - a) // group) // 2) * group
+            split += [(a, half), (half, b)] if b - a > group else [(a, b)]
+        segments = split
+    fill = jnp.full((-(-n // group) * group - n,), order[-1], order.dtype)
+    return jnp.concatenate([order, fill]).reshape(-1, group)
+
+
+def _chord(sin_angle):
+    """2 sin(a/2) = |n - u| for unit vectors at angle a = asin(s) <= 90 deg, without cancellation."""
+    s2 = jnp.square(sin_angle)
+    return jnp.sqrt(2.0 * s2 / (1.0 + jnp.sqrt(1.0 - s2)))
+
+
+def _group_keep(p, u, length, obstacles, valid, radius):
+    """bool [Gt, M]: obstacles that may lie in a cylinder of some view in p [Vg, 3] to some target
+    of group g (rays u [Vg, Gt, Tg, 3], lengths [Vg, Gt, Tg]); a superset, see the module doc.
+
+    The per-(view, obstacle) terms are materialised first (`optimization_barrier`), so that the
+    [Vg, Gt, M] test is a dot product and a compare per element, M the minor axis.
+    """
+    ray_ok = jnp.isfinite(length) & (length > 0) & jnp.all(jnp.isfinite(u), axis=-1)
+    axis = jnp.sum(jnp.where(ray_ok[..., None], u, 0.0), axis=2)                  # [Vg, Gt, 3]
+    norm = jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    axis = jnp.where(norm > 0, axis / jnp.where(norm > 0, norm, 1.0), jnp.array([1.0, 0.0, 0.0]))
+    spread = jnp.max(jnp.where(ray_ok, jnp.linalg.norm(u - axis[:, :, None], axis=-1), -1.0),
+                     axis=2)                                                        # chord, [Vg, Gt]
+    reach = jnp.max(jnp.where(ray_ok, length, 0.0), axis=2)                         # [Vg, Gt]
+    # Float-error allowances (module docstring): offsets of coordinates of size `scale` carry
+    # absolute errors ~1e-7 scale, so the brute force's perp^2 < r^2 can hold for a true perp up
+    # to sqrt(r^2 + ~1e-7 scale^2); r below covers that with room to spare.
+    scale = (jnp.max(jnp.where(jnp.isfinite(p), jnp.abs(p), 0.0))
+             + jnp.max(jnp.where(valid[:, None], jnp.abs(obstacles), 0.0)))
+    r = jnp.sqrt(jnp.square(radius * (1.0 + _REL)) + jnp.square(_RADIUS_SLACK * scale))
+    d = [obstacles[None, :, k] - p[:, k, None] for k in range(3)]                  # 3 x [Vg, M]
+    dist = jnp.sqrt(jnp.square(d[0]) + jnp.square(d[1]) + jnp.square(d[2]))
+    inv = 1.0 / jnp.where(dist > 0, dist, 1.0)
+    footprint = _chord(jnp.minimum(1.0, r * inv)) * (1.0 + _REL)
+    n0, n1, n2, footprint, dist, close = lax.optimization_barrier(
+        (d[0] * inv, d[1] * inv, d[2] * inv, footprint, dist, (dist <= r * (1.0 + _REL)) & valid))
+    # |n - a|^2 = 2 - 2 n.a <= bound^2 (+ rounding of the dot product near 1).
+    cos = (n0[:, None] * axis[:, :, 0, None] + n1[:, None] * axis[:, :, 1, None]
+           + n2[:, None] * axis[:, :, 2, None])
+    bound = footprint[:, None] + (spread * (1.0 + _REL) + _ABS)[..., None]
+    cone = cos >= 1.0 - 0.5 * jnp.square(bound) - _DOT_SLACK
+    far = (jnp.square(reach * (1.0 + _REL) + _ABS * scale) + jnp.square(r))[..., None]
+    keep = cone & (jnp.square(dist)[:, None] <= far) & (spread >= 0)[..., None]
+    # An unrolled OR over the views: XLA's CPU reduction over a leading axis is slower.
+    return functools.reduce(jnp.logical_or, list(keep) + list(close[:, None])) & valid
+
+
+def _pruned_group(p, targets, obstacles, valid, radius, slab):
+    """[Vg, Gt, Tg] min kept perp^2 for one group of views p [Vg, 3], targets [Gt, Tg, 3]."""
+    gt, tg = targets.shape[:2]
+    u, length = jax.vmap(_rays, in_axes=(0, None))(p, targets.reshape(-1, 3))
+    u, length = u.reshape(-1, gt, tg, 3), length.reshape(-1, gt, tg)
+    keep = _group_keep(p, u, length, obstacles, valid, radius)                      # [Gt, M]
+    r2 = jnp.square(radius)
+    m = obstacles.shape[0]
+    padded = -(-m // slab) * slab
+
+    def one_target_group(args):
+        keep, u, length = args                                          # [M], [Vg, Tg, 3], [Vg, Tg]
+        slot = jnp.cumsum(keep) - 1
+        count = slot[-1] + 1
+        index = jnp.zeros(padded, jnp.int32).at[jnp.where(keep, slot, padded)].set(
+            jnp.arange(m, dtype=jnp.int32), mode="drop")
+
+        def body(state):
+            start, best = state
+            take = lax.dynamic_slice_in_dim(index, start, slab)                     # [S]
+            live = start + jnp.arange(slab) < count
+            d = obstacles[take][None, :, None, :] - p[:, None, None, :]             # [Vg, S, 1, 3]
+            sq = _kept_perp_sq(d, u[:, None], length[:, None], r2)                  # [Vg, S, Tg]
+            sq = jnp.where(live[None, :, None], sq, jnp.inf)
+            return start + slab, jnp.minimum(best, jnp.min(sq, axis=1))
+
+        init = jnp.full(length.shape, jnp.inf, p.dtype)
+        return lax.while_loop(lambda s: s[0] < count, body, (0, init))[1]
+
+    best = lax.map(one_target_group, (keep, jnp.moveaxis(u, 1, 0), jnp.moveaxis(length, 1, 0)))
+    return jnp.moveaxis(best, 0, 1)
+
+
+
+def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius,
+                      view_group: int = 16, target_group: int = 16, slab: int = 64) -> jax.Array:
+    """d [V, T], bitwise equal to `brute_min_perp_distance`, testing only the triples that survive
+    a conservative cone test per (view, group of targets); see the module docstring.
+
+    Args:
+      positions: [V, 3], V >= 1.
+      target_points: [T, 3].
+      obstacles: [M, 3].
+      obstacle_mask: [M] bool.
+      radius: cylinder radius, scalar (traced).
+      view_group, target_group: static sizes of the Z-order groups of views and of targets that
+        share one list of surviving obstacles.
+      slab: static number of surviving obstacles tested per step (a `lax.while_loop` runs until
+        every survivor of every group is tested, so nothing is ever dropped).
+    """
+    positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
+    v, t, m = positions.shape[0], target_points.shape[0], obstacles.shape[0]
+    if m == 0 or t == 0:
+        return jnp.full((v, t), jnp.inf, positions.dtype)
+    valid = jnp.asarray(obstacle_mask) & jnp.all(jnp.isfinite(obstacles), axis=-1)
+    views = _kd_groups(positions, min(view_group, v))                          # [Gv, Vg]
+    groups = _kd_groups(target_points, min(target_group, t))                   # [Gt, Tg]
+    targets = target_points[groups]
+    best = lax.map(lambda idx: _pruned_group(positions[idx], targets, obstacles, valid, radius,
+                                             slab), views)                          # [Gv, Vg, Gt, Tg]
+    best = best.reshape(views.size, groups.size)
+    # The first V (T) grouped indices are a permutation; the padding copies come after them.
+    best = best[jnp.argsort(views.reshape(-1)[:v])][:, jnp.argsort(groups.reshape(-1)[:t])]
     return jnp.sqrt(best)

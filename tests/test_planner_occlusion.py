@@ -88,3 +88,99 @@ def test_chunked_map_and_chunks_match_direct():
     np.testing.assert_array_equal(valid, [[True, True], [True, True], [True, False]])
     with pytest.raises(ValueError, match="chunk"):
         chunking.to_chunks((np.arange(5),), 0)
+
+
+_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7))
+
+
+def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
+    """`_adversarial` plus the cases a pruning bound gets wrong first: obstacles exactly on rays,
+    at t = 0 and t = ||x - p||, at perp = r, very close to the camera (huge angular footprint),
+    targets spread over a wide angle (one behind a camera), duplicates."""
+    pos, x, tmask, o, omask = _adversarial(seed, v, t, m, radius)
+    rng = np.random.default_rng(seed + 100)
+    x[-6:] = pos[0] + rng.normal(size=(6, 3)) * 0.4                 # all around camera 0
+    x[-7] = pos[0]                                                  # a target at a camera
+    for k, s in enumerate([0.0, 1.0, 0.5, 1e-4, 3e-3, 0.999]):      # on view 0's ray to x[5]
+        o[30 + k] = pos[0] + s * (x[5] - pos[0])
+    u = (x[6] - pos[2]) / np.linalg.norm(x[6] - pos[2])
+    side = np.cross(u, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    o[40] = pos[2] + 0.3 * u + radius * side                        # perp = r exactly
+    o[41] = pos[2] + 2e-3 * u + 0.9 * radius * side                 # near the camera, off axis
+    o[42] = pos[2] + 1e-3 * rng.normal(size=3)                      # closer than r to a camera
+    o[43:46] = o[41]                                                # duplicates
+    omask[30:46] = True
+    return pos, x.astype(np.float32), o.astype(np.float32), omask
+
+
+@pytest.mark.parametrize("seed,groups", [(0, (4, 7, 8)), (1, (16, 16, 64)), (2, (3, 5, 1))])
+def test_pruned_query_is_bitwise_the_brute_force(seed, groups):
+    radius = 0.03
+    pos, x, o, omask = _hard_scene(seed, radius=radius)
+    want = np.asarray(_brute(pos, x, o, omask, radius, 4, 16))
+    got = np.asarray(_fast(pos, x, o, omask, radius, *groups))
+    np.testing.assert_array_equal(got, want)
+    assert 0.1 < np.isfinite(want).mean() < 1.0
+    f64 = lambda a: a.astype(np.float64)
+    close = np.isclose(got, _numpy_d(f64(pos), f64(x), f64(o), omask, radius), rtol=0, atol=2e-5)
+    # float32 vs float64 differ only at the planted ties t = ||x - p|| (obstacles on targets 3
+    # and 5, and on target 33, which sits at camera 0 where obstacle 30 is).
+    assert set(np.nonzero(~close)[1]) <= {3, 5, 33}
+
+
+def test_pruned_query_edge_cases():
+    pos, x, o, omask = _hard_scene(3)
+    args = lambda o, m, r=0.03: (pos, x, o, m, r, 4, 7, 8)
+    for mask in (np.zeros_like(omask), omask):
+        np.testing.assert_array_equal(_fast(*args(o, mask)), _brute(pos, x, o, mask, 0.03, 4, 16))
+    empty = planner.min_perp_distance(pos, x, np.zeros((0, 3), np.float32), np.zeros(0, bool),
+                                      0.03)
+    assert empty.shape == (len(pos), len(x)) and np.isinf(empty).all()
+    # Every obstacle survives (a huge radius): the loop over slabs of 8 must test all 120.
+    np.testing.assert_array_equal(_fast(*args(o, omask, 10.0)), _brute(pos, x, o, omask, 10.0, 4, 16))
+    # Masked obstacles may hold NaN; identical targets; one obstacle only.
+    bad = o.copy()
+    bad[~omask] = np.nan
+    np.testing.assert_array_equal(_fast(*args(bad, omask)), _brute(pos, x, bad, omask, 0.03, 4, 16))
+    for shift, r in ((0.0, 1e-4), (50.0, 0.03)):          # a tiny radius; far from the origin
+        a = (pos + shift, x + shift, o + shift)
+        np.testing.assert_array_equal(_fast(*a, omask, r, 4, 7, 8), _brute(*a, omask, r, 4, 16))
+    same = np.repeat(x[:1], len(x), 0)
+    np.testing.assert_array_equal(_fast(pos, same, o, omask, 0.03, 4, 7, 8),
+                                  _brute(pos, same, o, omask, 0.03, 4, 16))
+
+
+def test_pruned_query_traced_radius_and_vmap_over_scenes():
+    scenes = [_hard_scene(s) for s in (4, 5, 6)]
+    pos, x, o, omask = (np.stack(a) for a in zip(*scenes))
+    traces = []
+
+    def query(p, x, o, m, r):
+        traces.append(1)
+        return planner.min_perp_distance(p, x, o, m, r, 4, 7, 8)
+
+    jitted = jax.jit(jax.vmap(query))
+    for radius in (0.03, 0.05):
+        got = np.asarray(jitted(pos, x, o, omask, np.full(3, radius, np.float32)))
+        for b in range(3):
+            np.testing.assert_array_equal(got[b], _brute(pos[b], x[b], o[b], omask[b], radius, 4, 16))
+    assert len(traces) == 1  # a new radius reuses the compiled query
+    radii = np.array([0.01, 0.03, 0.2], np.float32)     # batched radius, as in a sweep
+    got = np.asarray(jax.jit(jax.vmap(query, in_axes=(None,) * 4 + (0,)))(
+        pos[0], x[0], o[0], omask[0], radii))
+    for k, radius in enumerate(radii):
+        np.testing.assert_array_equal(got[k], _brute(pos[0], x[0], o[0], omask[0], radius, 4, 16))
+
+
+def test_view_losses_unchanged_by_the_pruned_query():
+    pos, x, o, omask = _hard_scene(7)
+    z = np.random.default_rng(0).random(len(x)).astype(np.float32)
+    args = (pos, x, z, np.ones(len(x), bool), o, omask, np.zeros(3, np.float32))
+    base = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)
+    pruned = planner.view_losses(*args, base)
+    brute = planner.view_losses(*args, base.replace(occlusion_query="brute"))
+    for a, b in zip(pruned, brute):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="occlusion_query"):
+        planner.PlannerConfig(occlusion_query="fast")
