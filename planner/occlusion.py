@@ -4,14 +4,46 @@ For camera p, target x and obstacle o, with `u = (x - p)/||x - p||`, `t = u.(o -
 `perp = ||(o - p) - t u||`, the obstacle is in the cylinder when `0 < t < ||x - p||` and
 `perp < r`; d_i is the smallest such perp (inf when none).
 
-`brute_min_perp_distance` tests every (view, target, obstacle) triple, chunked so that memory
-stays bounded: `lax.map` over chunks of views and, inside, `lax.scan` over chunks of obstacles
-keeping a running minimum of perp^2. The obstacle axis is the reduced, major axis and the target
-axis the minor one, which XLA's CPU backend vectorises (about 4x faster than the reverse layout).
-Two exact pruned queries were tried and were slower than this on `bench_planner`'s W1: per-view
-angular boxes of target groups (the scatter that compacts the surviving obstacles dominates, and
-more than 512 of 4096 obstacles survive per group of 32 targets) and Z-order tiles with bounding
-spheres (50-87 % of the triples survive: W1's clutter is spread over a 0.5 m cube).
+`brute_min_perp_distance` (the reference) tests every (view, target, obstacle) triple, chunked so
+that memory stays bounded: `lax.map` over chunks of views and, inside, `lax.scan` over chunks of
+obstacles keeping a running minimum of perp^2. The obstacle axis is the reduced, major axis and
+the target axis the minor one, which XLA's CPU backend vectorises (about 4x faster than the
+reverse layout).
+
+`min_perp_distance` (the default of `compute_view_losses`) returns the same d_i bitwise and tests
+about 1/7 of the triples on `bench_planner`'s W1:
+1. Views and targets are put in k-d tree order and cut into groups of 16 (static sizes).
+2. For a view p and a target group with rays u (unit) of lengths L: an obstacle at d = o - p
+   (distance D, direction n) that is kept for ray u lies within r of the ray and in front of p,
+   so |n - u| <= chord(asin(min(1, r / D))) (chord(a) = 2 sin(a/2)) and D^2 < L^2 + r^2. With
+   the group's axis a (normalised mean ray) and spread = max |u - a|, the triangle inequality
+   gives |n - a| <= chord + spread, tested as a dot product per (view, group, obstacle).
+   Obstacles closer than r to the camera always pass. The union over the 16 views of a group is
+   one survivor list per (view group, target group): 13.5 % of the obstacles on W1.
+3. Each list is compacted (cumsum as block matmuls, then a scatter) and tested `slab` survivors
+   at a time in a `lax.while_loop` that runs until every survivor is tested: there is no capacity
+   to overflow. Under `vmap` the loop runs to the longest list of the batch, masked.
+Exactness: a tested triple goes through `_kept_perp_sq_xyz`, the brute force's arithmetic on the
+same float inputs (o - p, and u and L from `_rays`), and the minimum does not depend on order, so
+d_i agree bitwise; pruning only drops obstacles outside every widened bound. The bounds absorb
+float error: r grows by 0.1 % and, in quadrature, by 1e-3 times the coordinate scale (the brute
+force's perp^2 < r^2 is rounded with an absolute error of ~1e-7 scale^2), chords by 0.1 % +
+1e-5, and the dot product test by 1e-5.
+
+Measured on W1 (1024 views x 256 targets x 4096 obstacles, 2 shared CPU cores, process CPU
+time, XLA on one thread): brute force 0.52-0.58 s, pruned 0.16-0.18 s (cone tests ~50 ms,
+compaction ~11 ms, the slabs ~95 ms at ~0.6 ns per triple, the brute force's rate); see
+`benchmarks/bench_planner.py` for the printed wall times. Slower or rejected designs:
+- per-view angular boxes of target groups of 32 compacted by a scatter over V x groups x M (the
+  scatter dominated), and Z-order tiles of obstacles with bounding spheres (50-87 % of triples
+  survive: W1's clutter is spread over a 0.5 m cube);
+- static 3-D blocks of 8-16 obstacles tested as spheres: 22-45 % of triples survive;
+- Z-order instead of k-d groups of views: groups 0.11-0.29 m wide, 23 % survive, no faster;
+- per-view structures (image-plane cells, per-view survivor lists) move V x M elements, and
+  XLA's CPU cumsum, scatter and sort cost 10-35, 20-25 and ~130 ns an element out of cache
+  (40-500 ms on W1 alone); target-centred caps (the views a target group sees an obstacle from)
+  simulate to 8-11 % of triples but need a sort of all obstacles per target group (~35 ms);
+- target groups of 8 (minor axis too short to vectorise) and views grouped by 32 were slower.
 
 Accuracy: `perp` is formed from difference vectors, never as `||o - p||^2 - t^2`, which loses the
 small perpendicular distances to cancellation in float32.
@@ -39,9 +71,16 @@ def _kept_perp_sq(d, u, length, r2):
 
     Shapes broadcast; `length` is ||x - p|| of the ray.
     """
-    t = u[..., 0] * d[..., 0] + u[..., 1] * d[..., 1] + u[..., 2] * d[..., 2]
-    perp_sq = (jnp.square(d[..., 0] - t * u[..., 0]) + jnp.square(d[..., 1] - t * u[..., 1])
-               + jnp.square(d[..., 2] - t * u[..., 2]))
+    return _kept_perp_sq_xyz([d[..., k] for k in range(3)], [u[..., k] for k in range(3)],
+                             length, r2)
+
+
+def _kept_perp_sq_xyz(d, u, length, r2):
+    """`_kept_perp_sq` on coordinate lists d = [dx, dy, dz], u = [ux, uy, uz] (the one arithmetic
+    of the cylinder test, shared by both queries so that their d_i agree bitwise)."""
+    t = u[0] * d[0] + u[1] * d[1] + u[2] * d[2]
+    perp_sq = (jnp.square(d[0] - t * u[0]) + jnp.square(d[1] - t * u[1])
+               + jnp.square(d[2] - t * u[2]))
     kept = (t > 0) & (t < length) & (perp_sq < r2)
     return jnp.where(kept, perp_sq, jnp.inf)
 
@@ -148,17 +187,33 @@ def _group_keep(p, u, length, obstacles, valid, radius):
     dist = jnp.sqrt(jnp.square(d[0]) + jnp.square(d[1]) + jnp.square(d[2]))
     inv = 1.0 / jnp.where(dist > 0, dist, 1.0)
     footprint = _chord(jnp.minimum(1.0, r * inv)) * (1.0 + _REL)
-    n0, n1, n2, footprint, dist, close = lax.optimization_barrier(
-        (d[0] * inv, d[1] * inv, d[2] * inv, footprint, dist, (dist <= r * (1.0 + _REL)) & valid))
-    # |n - a|^2 = 2 - 2 n.a <= bound^2 (+ rounding of the dot product near 1).
-    cos = (n0[:, None] * axis[:, :, 0, None] + n1[:, None] * axis[:, :, 1, None]
-           + n2[:, None] * axis[:, :, 2, None])
-    bound = footprint[:, None] + (spread * (1.0 + _REL) + _ABS)[..., None]
-    cone = cos >= 1.0 - 0.5 * jnp.square(bound) - _DOT_SLACK
-    far = (jnp.square(reach * (1.0 + _REL) + _ABS * scale) + jnp.square(r))[..., None]
-    keep = cone & (jnp.square(dist)[:, None] <= far) & (spread >= 0)[..., None]
+    far = jnp.square(reach * (1.0 + _REL) + _ABS * scale) + jnp.square(jnp.max(r))  # [Vg, Gt]
+    # |n - a| <= footprint + spread, with |n - a|^2 = 2 - 2 n.a for unit n and a, expanded as
+    # n.a + footprint spread >= (1 - footprint^2 / 2 - slack) - spread^2 / 2 so that the
+    # [Vg, Gt, M] test is four multiply-adds and a compare per element (M the minor axis).
+    own = jnp.where(valid, 1.0 - _DOT_SLACK - 0.5 * jnp.square(footprint), jnp.inf)  # [Vg, M]
+    spread = jnp.where(spread >= 0, spread * (1.0 + _REL) + _ABS, 0.0)
+    group = jnp.where(spread > 0, -0.5 * jnp.square(spread), jnp.inf)              # [Vg, Gt]
+    n0, n1, n2, footprint, own, dist_sq, close = lax.optimization_barrier(
+        (d[0] * inv, d[1] * inv, d[2] * inv, footprint, own, jnp.square(dist),
+         (dist <= r * (1.0 + _REL)) & valid))
+    score = (n0[:, None] * axis[:, :, 0, None] + n1[:, None] * axis[:, :, 1, None]
+             + n2[:, None] * axis[:, :, 2, None] + footprint[:, None] * spread[..., None]
+             - group[..., None])
+    keep = (score >= own[:, None]) & (dist_sq[:, None] <= far[..., None])           # [Vg, Gt, M]
     # An unrolled OR over the views: XLA's CPU reduction over a leading axis is slower.
-    return functools.reduce(jnp.logical_or, list(keep) + list(close[:, None])) & valid
+    return functools.reduce(jnp.logical_or, list(keep) + list(close[:, None]))
+
+
+def _cumsum(mask, block: int = 64):
+    """Inclusive int32 cumsum of bool [M], as block matmuls (exact: float32 sums of 0/1 < 2^24);
+    about 3x faster than `jnp.cumsum` on XLA's CPU backend."""
+    m = mask.shape[0]
+    pad = -(-m // block) * block
+    b = jnp.concatenate([mask, jnp.zeros(pad - m, bool)]).astype(jnp.float32).reshape(-1, block)
+    inner = b @ jnp.triu(jnp.ones((block, block), jnp.float32))
+    total = inner[:, -1]
+    return (inner + (jnp.cumsum(total) - total)[:, None]).reshape(-1)[:m].astype(jnp.int32)
 
 
 def _pruned_group(p, targets, obstacles, valid, radius, slab):
@@ -171,9 +226,12 @@ def _pruned_group(p, targets, obstacles, valid, radius, slab):
     m = obstacles.shape[0]
     padded = -(-m // slab) * slab
 
+    xyz = [obstacles[:, k] for k in range(3)]
+
     def one_target_group(args):
         keep, u, length = args                                          # [M], [Vg, Tg, 3], [Vg, Tg]
-        slot = jnp.cumsum(keep) - 1
+        u = [u[None, ..., k].swapaxes(0, 1) for k in range(3)]        # 3 x [Vg, 1, Tg]
+        slot = _cumsum(keep) - 1
         count = slot[-1] + 1
         index = jnp.zeros(padded, jnp.int32).at[jnp.where(keep, slot, padded)].set(
             jnp.arange(m, dtype=jnp.int32), mode="drop")
@@ -182,8 +240,8 @@ def _pruned_group(p, targets, obstacles, valid, radius, slab):
             start, best = state
             take = lax.dynamic_slice_in_dim(index, start, slab)                     # [S]
             live = start + jnp.arange(slab) < count
-            d = obstacles[take][None, :, None, :] - p[:, None, None, :]             # [Vg, S, 1, 3]
-            sq = _kept_perp_sq(d, u[:, None], length[:, None], r2)                  # [Vg, S, Tg]
+            d = [c[take][None, :, None] - p[:, k, None, None] for k, c in enumerate(xyz)]
+            sq = _kept_perp_sq_xyz(d, u, length[:, None], r2)                       # [Vg, S, Tg]
             sq = jnp.where(live[None, :, None], sq, jnp.inf)
             return start + slab, jnp.minimum(best, jnp.min(sq, axis=1))
 
@@ -194,9 +252,8 @@ def _pruned_group(p, targets, obstacles, valid, radius, slab):
     return jnp.moveaxis(best, 0, 1)
 
 
-
 def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius,
-                      view_group: int = 16, target_group: int = 16, slab: int = 64) -> jax.Array:
+                      view_group: int = 16, target_group: int = 16, slab: int = 128) -> jax.Array:
     """d [V, T], bitwise equal to `brute_min_perp_distance`, testing only the triples that survive
     a conservative cone test per (view, group of targets); see the module docstring.
 
@@ -206,7 +263,7 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
       obstacles: [M, 3].
       obstacle_mask: [M] bool.
       radius: cylinder radius, scalar (traced).
-      view_group, target_group: static sizes of the Z-order groups of views and of targets that
+      view_group, target_group: static sizes of the k-d groups of views and of targets that
         share one list of surviving obstacles.
       slab: static number of surviving obstacles tested per step (a `lax.while_loop` runs until
         every survivor of every group is tested, so nothing is ever dropped).
@@ -216,8 +273,8 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
     if m == 0 or t == 0:
         return jnp.full((v, t), jnp.inf, positions.dtype)
     valid = jnp.asarray(obstacle_mask) & jnp.all(jnp.isfinite(obstacles), axis=-1)
-    views = _kd_groups(positions, min(view_group, v))                          # [Gv, Vg]
-    groups = _kd_groups(target_points, min(target_group, t))                   # [Gt, Tg]
+    views = _kd_groups(positions, min(view_group, v))                               # [Gv, Vg]
+    groups = _kd_groups(target_points, min(target_group, t))                        # [Gt, Tg]
     targets = target_points[groups]
     best = lax.map(lambda idx: _pruned_group(positions[idx], targets, obstacles, valid, radius,
                                              slab), views)                          # [Gv, Vg, Gt, Tg]
