@@ -2,8 +2,9 @@
 
 The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`),
 pruned by default (`config.occlusion_query`). The brute force's working set grows with
-`view_chunk * T * obstacle_chunk`, the pruned query's with 16 views x T x M (its per-group masks),
-not with V; `benchmarks/bench_planner.py` prints both compiled peaks.
+`view_chunk * T * obstacle_chunk`, the pruned query's with 16 views x (T / 16) x M (its cone tests
+for one group of views), neither with V: XLA's compiled peak for 4096 views x 2048 targets x 16384
+obstacles is 97 MB (brute) and 69 MB (pruned), `benchmarks/bench_planner.py`.
 """
 
 from __future__ import annotations

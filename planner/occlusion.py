@@ -32,15 +32,17 @@ force's perp^2 < r^2 is rounded with an absolute error of ~1e-7 scale^2), chords
 
 Measured on W1 (1024 views x 256 targets x 4096 obstacles, 2 shared CPU cores, process CPU
 time, XLA on one thread): brute force 0.52-0.58 s, pruned 0.16-0.18 s (cone tests ~50 ms,
-compaction ~11 ms, the slabs ~95 ms at ~0.6 ns per triple, the brute force's rate); see
-`benchmarks/bench_planner.py` for the printed wall times. Slower or rejected designs:
+compaction ~11 ms, the slabs ~95 ms at ~0.6 ns per triple, the brute force's rate);
+`benchmarks/bench_planner.py` printed 0.529 s against 0.192 s wall (2.76x; ~44x the float64
+NumPy's quiet 8.4 s, short of the 100x target), and a percentile x cylinder_radius sweep
+(`bench_sweep.py --occlusion`) ran 1.70x faster. Slower or rejected designs:
 - per-view angular boxes of target groups of 32 compacted by a scatter over V x groups x M (the
   scatter dominated), and Z-order tiles of obstacles with bounding spheres (50-87 % of triples
   survive: W1's clutter is spread over a 0.5 m cube);
 - static 3-D blocks of 8-16 obstacles tested as spheres: 22-45 % of triples survive;
 - Z-order instead of k-d groups of views: groups 0.11-0.29 m wide, 23 % survive, no faster;
 - per-view structures (image-plane cells, per-view survivor lists) move V x M elements, and
-  XLA's CPU cumsum, scatter and sort cost 10-35, 20-25 and ~130 ns an element out of cache
+  XLA's CPU cumsum, scatter and sort cost ~10, ~25 and 85-135 ns an element out of cache
   (40-500 ms on W1 alone); target-centred caps (the views a target group sees an obstacle from)
   simulate to 8-11 % of triples but need a sort of all obstacles per target group (~35 ms);
 - target groups of 8 (minor axis too short to vectorise) and views grouped by 32 were slower.
