@@ -13,7 +13,8 @@ x `--long-grasps` grasps a step, as the shipped configuration does. At
 `--points` evenly spaced sample counts each run stops (a checkpoint), its latest state is scored on
 the test split (complete shapes), and training continues. Each run's cosine schedule ends at its
 own budget: v2 and v1 at the shared `--samples`, and a third, v2 alone, at `--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
-evaluations are excluded. Writes `curves.json` and `curves.png` under `--out`, prints the table.
+evaluations are excluded. Writes `curves.json` under `--out` after every mark (a killed run keeps
+what it measured) and `curves.png` at the end, and prints the table.
 """
 
 from __future__ import annotations
@@ -55,9 +56,9 @@ def score_state(cfg, state, data, graph, test) -> dict:
 
 
 def curve(name: str, label: str, total: int, layout: tuple[int, int], args, data, graph, test,
-          workdir: Path) -> list[dict]:
+          workdir: Path, on_row=lambda row: None) -> list[dict]:
     """One run (`layout` = (pairs, grasps per pair) a step) whose cosine schedule ends at `total`
-    samples, scored at `--points` marks."""
+    samples, scored at `--points` marks; `on_row` gets each row as soon as it is measured."""
     cfg, per_step = run_config(name, args, total, layout[1], layout[0])
     marks = sorted(set(np.geomspace(max(1, cfg.train.steps // 8), cfg.train.steps, args.points).astype(int).tolist()))
     loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=1)  # compile, untimed
@@ -68,6 +69,7 @@ def curve(name: str, label: str, total: int, layout: tuple[int, int], args, data
         rows.append({"model": label, "arch": name, "step": step, "samples": step * per_step, "train_s": seconds,
                      **score_state(cfg, out["state"], data, graph, test)})
         print(f"{label}: {rows[-1]['samples']} samples, {seconds:.0f} s, mAP_ins {rows[-1]['mAP_ins']:.3f}", flush=True)
+        on_row(rows[-1])
     return rows
 
 
@@ -79,7 +81,10 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
     import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for label, colour in zip(dict.fromkeys(x["model"] for x in rows), ("tab:blue", "tab:red", "tab:cyan")):
+    colours = {"v1, shared budget": "tab:red", "v2 + affordance, shared budget": "tab:blue",
+               "v2 + affordance, long": "tab:cyan"}
+    for label in dict.fromkeys(x["model"] for x in rows):
+        colour = colours.get(label, "tab:grey")
         r = [x for x in rows if x["model"] == label]
         mean = [np.mean([x["mAP_ins"], x["mAP_cls"], x["mAP_task"]]) for x in r]
         axes[0].plot([x["samples"] for x in r], mean, "o-", color=colour, label=label)
@@ -118,21 +123,27 @@ def main() -> None:
     test = evaluate.test_arrays(data, graph, args.split, args.fold, "complete", 2048)
     rows = []
     t0 = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples, "data": args.data,
+            "shared_pairs": args.shared_pairs, "shared_grasps": args.shared_grasps,
+            "long_grasps": args.long_grasps, "machine": machine_line()}
+
+    def save(row) -> None:  # after every mark, so that a killed run keeps what it measured
+        rows.append(row)
+        meta["total_s"] = time.perf_counter() - t0
+        (out / "curves.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+
     with tempfile.TemporaryDirectory() as tmp:
         shared = (args.shared_pairs, args.shared_grasps)
-        runs = (("v2", "v2 + affordance, shared budget", args.samples, shared),
-                ("v1", "v1, shared budget", args.samples, shared),
+        # v1 first: the costly run, so that a budget cut short still holds the comparison's base.
+        runs = (("v1", "v1, shared budget", args.samples, shared),
+                ("v2", "v2 + affordance, shared budget", args.samples, shared),
                 ("v2", "v2 + affordance, long", args.v2_samples, (4, args.long_grasps)))
         if args.skip_long:
             runs = runs[:2]
         for k, (name, label, total, layout) in enumerate(runs):
-            rows += curve(name, label, total, layout, args, data, graph, test, Path(tmp) / str(k))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples, "data": args.data,
-            "shared_pairs": args.shared_pairs, "shared_grasps": args.shared_grasps, "long_grasps": args.long_grasps,
-            "machine": machine_line(), "total_s": time.perf_counter() - t0}
-    (out / "curves.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+            curve(name, label, total, layout, args, data, graph, test, Path(tmp) / str(k), save)
     figure(rows, out / "curves.png", args.samples)
     print_table(["model", "samples", "train s", "mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak"],
                 [[r["model"], r["samples"], f"{r['train_s']:.0f}", f"{r['mAP_ins'] * 100:.1f}", f"{r['mAP_cls'] * 100:.1f}",
