@@ -35,7 +35,9 @@ time, XLA on one thread): brute force 0.52-0.58 s, pruned 0.16-0.18 s (cone test
 compaction ~11 ms, the slabs ~95 ms at ~0.6 ns per triple, the brute force's rate);
 `benchmarks/bench_planner.py` printed 0.529 s against 0.192 s wall (2.76x; ~44x the float64
 NumPy's quiet 8.4 s, short of the 100x target), and a percentile x cylinder_radius sweep
-(`bench_sweep.py --occlusion`) ran 1.70x faster. Slower or rejected designs:
+(`bench_sweep.py --occlusion`, loaded machine) ran 1.70x faster; on a quiet machine
+`bench_planner --quick` printed 0.454 s brute against 0.123 s pruned (3.67x, 46.9x the float64
+NumPy). Slower or rejected designs:
 - per-view angular boxes of target groups of 32 compacted by a scatter over V x groups x M (the
   scatter dominated), and Z-order tiles of obstacles with bounding spheres (50-87 % of triples
   survive: W1's clutter is spread over a 0.5 m cube);
