@@ -2,17 +2,18 @@
 test mAP of both against samples seen and against training wall-clock (a figure).
 
     python -m benchmarks.bench_sample_budget [--data data/world] [--split i] [--fold 0] \
-        [--samples 8000] [--v2-samples 120000] [--shared-pairs 4] [--shared-grasps 8] [--long-grasps 64] [--skip-long] \
-        [--points 6] [--out results/sample_budget]
+        [--samples 8000] [--v2-samples 256000] [--shared-pairs 4] [--shared-grasps 8] \
+        [--long-grasps 64] [--skip-long] [--points 6] [--out results/sample_budget]
 
 Both models train from the same config (`configs/small.py`, augmentation in the unit frame), with
 the same data, split and seed. Within the shared budget both see the same batches' shape,
-`--shared-pairs` pairs x `--shared-grasps` grasps a step, so the same number of optimiser steps: v2 pays one encoder pass
-per pair, v1 one per grasp (the reason it costs ~30x more per sample). The long v2 run sees 4 pairs
-x `--long-grasps` grasps a step, as the shipped configuration does. At
-`--points` evenly spaced sample counts each run stops (a checkpoint), its latest state is scored on
-the test split (complete shapes), and training continues. Each run's cosine schedule ends at its
-own budget: v2 and v1 at the shared `--samples`, and a third, v2 alone, at `--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
+`--shared-pairs` pairs x `--shared-grasps` grasps a step, so the same number of optimiser steps:
+v2 pays one encoder pass per pair, v1 one per grasp (the reason it costs ~30x more per sample).
+The long v2 run sees 4 pairs x `--long-grasps` grasps a step, as the shipped configuration does.
+At `--points` evenly spaced sample counts each run stops (a checkpoint), its latest state is
+scored on the test split (complete shapes), and training continues. Each run's cosine schedule
+ends at its own budget: v1 and v2 at the shared `--samples`, and a third, v2 alone, at
+`--v2-samples`. Wall-clock counts training steps only: the first (compiling) step and the
 evaluations are excluded. Writes `curves.json` under `--out` after every mark (a killed run keeps
 what it measured) and `curves.png` at the end, and prints the table.
 """
@@ -110,7 +111,7 @@ def main() -> None:
     p.add_argument("--split", default="i")
     p.add_argument("--fold", type=int, default=0)
     p.add_argument("--samples", type=int, default=8000, help="shared budget of grasp samples")
-    p.add_argument("--v2-samples", type=int, default=120000, help="v2 continues alone to this many")
+    p.add_argument("--v2-samples", type=int, default=256000, help="v2 continues alone to this many")
     p.add_argument("--shared-grasps", type=int, default=8, help="grasps per pair a step, both models")
     p.add_argument("--shared-pairs", type=int, default=4, help="pairs a step in the shared budget, both models")
     p.add_argument("--skip-long", action="store_true", help="only the two shared-budget runs")
