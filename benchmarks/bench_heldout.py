@@ -2,7 +2,7 @@
 rate, and E_peak, on complete surface clouds and on single rendered views.
 
     python -m benchmarks.bench_heldout [--checkpoint DIR] [--instances 3] [--points 4096] \
-        [--grasps 64] [--seed 1000] [--out results/heldout]
+        [--grasps 64] [--seed 1000] [--shapes generator|foreign] [--out results/heldout]
 
 For every class, `--instances` new shapes (`make_object(class, seed)` with seeds from a stream
 that `make_dataset` never uses) at random yaws; the complete cloud is `--points` area-weighted
@@ -12,6 +12,8 @@ surface points, the partial cloud one rendered view from a random eye (elevation
 AP, base rate (the positive fraction, a random ranking's expected AP) and lift
 (AP - base) / (1 - base). E_peak uses the SPEC §5 representative point of each (instance, task)
 and the bounding box of the cloud the model saw. Writes `heldout.json`, prints the tables.
+`--shapes foreign` draws the six classes of `benchmarks/foreign_shapes.py` instead (built from
+other primitives, with part shapes and proportions the generator never draws).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks import foreign_shapes
 from benchmarks.common import machine_line
 from jaxgrasp import gripper
 from jaxgrasp.models import GCNGraspV2, ModelInput, load_model
@@ -34,12 +37,15 @@ from train import metrics
 from train.views import random_eyes
 
 
-def instances(cls: str, count: int, seed: int):
-    """`count` new placed shapes of `cls` (seeds offset far from make_dataset's 31-bit draws)."""
+def instances(cls: str, count: int, seed: int, source: str = "generator"):
+    """`count` new placed shapes of `cls`: the world's generator with seeds offset far from
+    make_dataset's 31-bit draws, or (source "foreign") `benchmarks.foreign_shapes`."""
     rng = np.random.default_rng([seed, catalog.CLASSES.index(catalog.get_class(cls))])
     for _ in range(count):
         shape_seed = (1 << 31) + int(rng.integers(1 << 30))
-        yield scene.place(shapes.make_object(cls, shape_seed), float(rng.uniform(0, 2 * np.pi))), rng
+        obj = (foreign_shapes.make_foreign(cls, rng) if source == "foreign"
+               else shapes.make_object(cls, shape_seed))
+        yield scene.place(obj, float(rng.uniform(0, 2 * np.pi))), rng
 
 
 def clouds(obj, rng, points: int) -> dict[str, np.ndarray]:
@@ -58,8 +64,12 @@ def main() -> None:
     p.add_argument("--points", type=int, default=4096)
     p.add_argument("--grasps", type=int, default=64)
     p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--out", default="results/heldout")
+    p.add_argument("--shapes", choices=("generator", "foreign"), default="generator",
+                   help="new seeds of the world's generator, or the foreign builders "
+                        "(benchmarks/foreign_shapes.py: other primitives and proportions)")
+    p.add_argument("--out", default=None, help="default results/heldout (results/foreign)")
     args = p.parse_args()
+    args.out = args.out or ("results/foreign" if args.shapes == "foreign" else "results/heldout")
     print(machine_line())
     model, variables, config, graph = load_model(args.checkpoint)
     n = config.num_points
@@ -70,9 +80,13 @@ def main() -> None:
     peaks: dict = {"complete": [], "partial": []}
     jobs = [(c.name, t) for c in catalog.CLASSES for t in catalog.TASKS
             if catalog.task1_label(c.name, t) in catalog.TASK1_POSITIVE]
-    for cls in tqdm([c.name for c in catalog.CLASSES], desc="classes"):
-        for obj, rng in instances(cls, args.instances, args.seed):
-            gs = grasps.sample_grasps(obj, args.grasps, rng)
+    names = [c.name for c in catalog.CLASSES
+             if args.shapes == "generator" or c.name in foreign_shapes.FOREIGN]
+    for cls in tqdm(names, desc="classes"):
+        for obj, rng in instances(cls, args.instances, args.seed, args.shapes):
+            # Wide foreign shapes reject more antipodal candidates (gripper width, collisions).
+            gs = grasps.sample_grasps(obj, args.grasps, rng,
+                                      candidates=4000 if args.shapes == "foreign" else 1000)
             poses = np.asarray(gs.poses, np.float32)
             tasks = [t for c, t in jobs if c == cls]
             for setting, cloud in clouds(obj, rng, args.points).items():

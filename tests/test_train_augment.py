@@ -139,6 +139,10 @@ def test_augment_config_rejects_settings_outside_the_unit_frame():
         AugmentConfig(rotate_axes=(3,))
     with pytest.raises(ValueError, match="augment.max_dropout"):
         AugmentConfig(max_dropout=1.0)
+    with pytest.raises(ValueError, match="augment.warp"):
+        AugmentConfig(warp=0.9)
+    with pytest.raises(ValueError, match="augment.warp_segments"):
+        AugmentConfig(warp_segments=0)
 
 
 def _rep_numpy(c, y, m):
@@ -184,3 +188,51 @@ def test_losses_respect_masks():
     centroids = np.einsum("pn,pnc->pc", np.asarray(aff), np.asarray(pts))
     ref = np.mean(np.sum((centroids - np.asarray(rep)) ** 2, axis=1) * np.asarray(scale) ** 2)
     assert float(affordance_loss(aff, pts, rep, both, scale)) == pytest.approx(ref, rel=1e-6)
+
+
+def test_warp_matches_numpy_interp_and_fixes_the_ends():
+    rng = np.random.default_rng(3)
+    for k in (1, 3, 4):
+        slopes = rng.uniform(0.5, 2.0, size=k)
+        slopes *= k / slopes.sum()
+        knots = np.linspace(-1, 1, k + 1)
+        values = np.concatenate([[-1.0], -1.0 + np.cumsum(slopes * 2.0 / k)])
+        c = np.concatenate([rng.uniform(-1, 1, 50), knots, [-1.3, 1.2]])   # knots, ends, outside
+        want = np.interp(c, knots, values)
+        want[-2] = -1.0 - 0.3 * slopes[0]
+        want[-1] = 1.0 + 0.2 * slopes[-1]
+        from train.augment import warp_coordinate
+        got = warp_coordinate(jnp.asarray(c, jnp.float32), jnp.asarray(slopes, jnp.float32))
+        np.testing.assert_allclose(got, want, atol=1e-5)
+        assert abs(float(got[50]) + 1) < 1e-6 and abs(float(got[50 + k]) - 1) < 1e-5
+
+
+def test_warp_moves_points_grasps_and_rep_point_by_one_map():
+    from train.augment import apply_warp, random_warp
+    rng = np.random.default_rng(4)
+    pts, mask = _object(rng)
+    poses = _random_poses(rng, 6)
+    # Grasps and the representative point placed on cloud points must stay on the warped points.
+    poses = poses.at[:, :3, 3].set(pts[:6])
+    rep = pts[7]
+    cfg = AugmentConfig(warp=1.6, rotate_axes=(), perturb_sigma=0.0, scale_lo=1.0, scale_hi=1.0,
+                        translate=0.0, jitter_sigma=0.0, max_dropout=0.0)
+    out, _, poses2, rep2 = augment(jax.random.PRNGKey(5), pts, mask, poses, rep, cfg)
+    np.testing.assert_allclose(poses2[:, :3, 3], out[:6], atol=1e-6)
+    np.testing.assert_allclose(rep2, out[7], atol=1e-6)
+    np.testing.assert_array_equal(poses2[:, :3, :3], poses[:, :3, :3])     # rotations stay rigid
+    assert float(jnp.max(jnp.abs(out[mask] - pts[mask]))) > 1e-3           # it did warp
+    # The warp keeps the order of points along z (monotone) and the unit frame's z range.
+    c, r = _unit_frame_numpy(pts, mask)
+    z, z2 = (np.asarray(pts)[np.asarray(mask), 2] - c[2]) / r, (np.asarray(out)[np.asarray(mask), 2] - c[2]) / r
+    np.testing.assert_array_equal(np.argsort(z, kind="stable"), np.argsort(z2, kind="stable"))
+    axes, slopes = random_warp(jax.random.PRNGKey(0), cfg)
+    np.testing.assert_allclose(axes @ axes.T, np.eye(2), atol=1e-6)
+    np.testing.assert_allclose(np.sum(slopes, axis=1), [cfg.warp_segments] * 2, rtol=1e-5)
+    assert float(slopes.min()) >= 1 / cfg.warp / 1.6 and float(slopes.max()) <= cfg.warp * 1.6
+    # Off by default: the augmentation's random streams and outputs are those without a warp.
+    base = AugmentConfig()
+    a = augment(jax.random.PRNGKey(5), pts, mask, poses, rep, base)
+    b = augment(jax.random.PRNGKey(5), pts, mask, poses, rep, AugmentConfig(warp=1.0))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)

@@ -271,3 +271,20 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
     # Points within float32 rounding of the image border may go either way.
     near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]), 1) < 1e-3
     assert (got == expected)[~near_border].all()
+
+
+def test_foreign_shapes_are_watertight_labelled_and_outside_the_generator():
+    """The generalisation probe's objects (benchmarks/foreign_shapes.py): valid part-labelled solids,
+    with proportions the world's generator never draws (a mug wider than any generated one)."""
+    from benchmarks.foreign_shapes import FOREIGN, make_foreign
+    for name in FOREIGN:
+        obj = make_foreign(name, np.random.default_rng(0))
+        assert obj.mesh.is_watertight and obj.mesh.is_volume and obj.mesh.body_count == 1, name
+        assert set(np.unique(obj.face_part)) == set(range(len(obj.part_names))), name
+        lo, hi = obj.mesh.bounds
+        assert abs(lo[2]) < 1e-9 and abs(lo[0] + hi[0]) < 1e-9 and abs(lo[1] + hi[1]) < 1e-9, name
+    body = lambda o: np.ptp(o.mesh.triangles[o.face_part == 0][..., 1])     # diameter across the handle
+    generated = max(body(shapes.make_object("mug", s)) for s in range(4))
+    assert body(make_foreign("mug", np.random.default_rng(1))) > generated
+    with pytest.raises(ValueError, match="class_name"):
+        make_foreign("kettle", np.random.default_rng(0))

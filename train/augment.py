@@ -16,7 +16,14 @@ and the representative point alike, so labels stay valid:
   from SPEC §4's x, y, z; `rotate_axes=(0, 1, 2)` restores it;
 - translation `t`: one scalar U(-translate, translate) on all axes (pointnet2's PointcloudTranslate).
   The model re-centres its input, so this moves nothing the model sees; it is kept for fidelity.
-Grasp rotations stay rigid. Then, on the points only: jitter N(0, jitter_sigma) clipped at
+Grasp rotations stay rigid. Before the similarity, an optional proportion warp (`warp` > 1, a
+departure from SPEC §4, off by default): a monotone piecewise-linear map of the height and of one
+random horizontal coordinate, `warp_segments` equal segments of [-1, 1] each stretched by a
+log-uniform factor in [1/warp, warp] and renormalised so that [-1, 1] maps onto itself. It moves
+points, grasp positions and the representative point by the same map, so a neck, a head or a
+handle changes its length relative to the rest of the object while the part labels stay valid;
+the world's generator draws each class from one family of proportions, and this is what lets the
+model reach shapes outside it (`bench_heldout --shapes foreign`). Then, on the points only: jitter N(0, jitter_sigma) clipped at
 jitter_clip, and point dropout with a ratio U(0, max_dropout). Dropped points become *masked*
 (the reference replaces them by copies of point 0, which for a masked model would pile weight on
 one point and drag the normalisation's centre toward it); the first valid point is never dropped.
@@ -50,6 +57,8 @@ class AugmentConfig:
     jitter_sigma: float = 0.01
     jitter_clip: float = 0.05
     max_dropout: float = 0.875
+    warp: float = 1.0
+    warp_segments: int = 4
 
     def __post_init__(self):
         object.__setattr__(self, "rotate_axes", tuple(int(a) for a in self.rotate_axes))
@@ -63,6 +72,8 @@ class AugmentConfig:
             ("jitter_sigma", self.jitter_sigma >= 0, ">= 0"),
             ("jitter_clip", 0 <= self.jitter_clip < 1, "in [0, 1) of the unit radius"),
             ("max_dropout", 0 <= self.max_dropout < 1, "in [0, 1)"),
+            ("warp", self.warp >= 1, ">= 1 (1: no warp)"),
+            ("warp_segments", self.warp_segments >= 1, ">= 1"),
         ]
         for name, ok, expected in checks:
             if not ok:
@@ -100,6 +111,39 @@ def apply_similarity(s, rot, t, points, poses, rep_point):
     return points, poses, rep_point
 
 
+def warp_coordinate(c: jax.Array, slopes: jax.Array) -> jax.Array:
+    """The monotone piecewise-linear map of [-1, 1] onto itself with these segment slopes.
+
+    Args:
+      c: [...] coordinates (outside [-1, 1] the end slopes extrapolate).
+      slopes: [K] > 0, one per equal segment of [-1, 1], summing to K.
+    """
+    k = slopes.shape[0]
+    width = 2.0 / k
+    edges = -1.0 + width * jnp.arange(k)
+    inside = jnp.clip(c[..., None] - edges, 0.0, width) @ slopes
+    return -1.0 + inside + slopes[0] * jnp.minimum(c + 1.0, 0.0) + slopes[-1] * jnp.maximum(c - 1.0, 0.0)
+
+
+def random_warp(key: jax.Array, cfg: AugmentConfig):
+    """(axes [2, 3] unit directions (z, then a random horizontal one), slopes [2, K])."""
+    k_dir, k_slope = jax.random.split(key)
+    angle = jax.random.uniform(k_dir, (), maxval=2 * jnp.pi)
+    axes = jnp.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    axes = axes.at[1, :2].set(jnp.stack([jnp.cos(angle), jnp.sin(angle)]))
+    log_w = jnp.log(cfg.warp)
+    slopes = jnp.exp(jax.random.uniform(k_slope, (2, cfg.warp_segments), minval=-log_w, maxval=log_w))
+    return axes, slopes * cfg.warp_segments / jnp.sum(slopes, axis=1, keepdims=True)
+
+
+def apply_warp(axes, slopes, x: jax.Array) -> jax.Array:
+    """Warps points x [..., 3]: along each of the orthogonal axes [A, 3], c -> warp_coordinate(c)."""
+    for axis, slope in zip(axes, slopes):
+        c = x @ axis
+        x = x + (warp_coordinate(c, slope) - c)[..., None] * axis
+    return x
+
+
 def unit_frame(points: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(centre [3], radius []) of one cloud's valid points, exactly as the model normalises.
 
@@ -128,6 +172,9 @@ def augment(key: jax.Array, points, mask, poses, rep_point, cfg: AugmentConfig):
     k_sim, k_jit, k_ratio, k_drop = jax.random.split(key, 4)
     centre, radius = unit_frame(points, mask)
     to_unit = lambda x: (x - centre) / radius
+    if cfg.warp > 1:
+        axes, slopes = random_warp(jax.random.fold_in(key, 1), cfg)  # warp off: streams unchanged
+        to_unit = lambda x, f=to_unit: apply_warp(axes, slopes, f(x))
     unit_poses = poses.at[:, :3, 3].set(to_unit(poses[:, :3, 3]))
     s, rot, t = random_similarity(k_sim, cfg)
     pts, unit_poses, rep = apply_similarity(s, rot, t, to_unit(points), unit_poses, to_unit(rep_point))

@@ -22,6 +22,7 @@ __all__ = [
     "BUILDERS",
     "MAX_EDGE",
     "PartMesh",
+    "labelled_component",
     "make_object",
     "solids",
     "union",
@@ -357,18 +358,33 @@ def solids(class_name: str, seed: int):
     cls = catalog.get_class(class_name)
     comps, face_part = [], []
     for mesh, part in BUILDERS[class_name](np.random.default_rng(seed)):
-        mesh = _refine(mesh)
-        if not mesh.is_watertight:
-            raise AssertionError(f"{class_name}: component for {part} is not watertight")
-        if isinstance(part, tuple):
-            z_split, below, above = part
-            z = mesh.triangles_center[:, 2]
-            ids = np.where(z > z_split, cls.parts.index(above), cls.parts.index(below))
-        else:
-            ids = np.full(len(mesh.faces), cls.parts.index(part))
+        mesh, ids = labelled_component(mesh, part, cls.parts, class_name)
         comps.append(mesh)
-        face_part.append(ids.astype(np.int32))
+        face_part.append(ids)
     return comps, face_part
+
+
+def labelled_component(mesh: trimesh.Trimesh, part, part_names, class_name: str = "object"):
+    """A builder's component refined (`MAX_EDGE`) and its faces labelled.
+
+    Args:
+      mesh: a closed, outward-oriented solid.
+      part: a part name, or (z split, part below, part above) to label faces by height.
+      part_names: the class's part names (labels index into them).
+
+    Returns:
+      (refined mesh, [F] int32 part indices).
+    """
+    mesh = _refine(mesh)
+    if not mesh.is_watertight:
+        raise AssertionError(f"{class_name}: component for {part} is not watertight")
+    if isinstance(part, tuple):
+        z_split, below, above = part
+        z = mesh.triangles_center[:, 2]
+        ids = np.where(z > z_split, part_names.index(above), part_names.index(below))
+    else:
+        ids = np.full(len(mesh.faces), part_names.index(part))
+    return mesh, ids.astype(np.int32)
 
 
 def union(comps, face_part):
