@@ -78,6 +78,7 @@ def main() -> None:
     score = jax.jit(lambda e, g, m: model.apply(variables, e, g, m, method=GCNGraspV2.score))
     pooled: dict = {}
     peaks: dict = {"complete": [], "partial": []}
+    shown: dict = {}        # class -> the first instance's field for its rarest task (the figure)
     jobs = [(c.name, t) for c in catalog.CLASSES for t in catalog.TASKS
             if catalog.task1_label(c.name, t) in catalog.TASK1_POSITIVE]
     names = [c.name for c in catalog.CLASSES
@@ -106,8 +107,16 @@ def main() -> None:
                                    task_nodes, padded, gmask, adjacency)
                 enc = encode(batch)
                 logits = np.asarray(score(enc, batch.grasp_poses, batch.grasp_mask))[:, : len(poses)]
+                labels = {t: grasps.task_labels(gs, obj.part_names, catalog.allowed_parts(cls, t)) == 1
+                          for t in tasks}
+                rare = min(tasks, key=lambda t: (labels[t].mean() == 0, labels[t].mean()))
+                if setting == "complete" and cls not in shown:
+                    k = tasks.index(rare)
+                    shown[cls] = (rare, pts[k][mask[k]], np.asarray(enc.affordance_points[k]),
+                                  np.asarray(enc.affordance[k]),
+                                  np.asarray(gripper.grasp_centres(poses))[labels[rare]])
                 for k, task in enumerate(tasks):
-                    y = grasps.task_labels(gs, obj.part_names, catalog.allowed_parts(cls, task)) == 1
+                    y = labels[task]
                     s, lab = pooled.setdefault((setting, f"{cls}/{task}"), ([], []))
                     s += logits[k].tolist()
                     lab += y.tolist()
@@ -139,7 +148,35 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "heldout.json").write_text(json.dumps(report, indent=1))
-    print(f"wrote {out / 'heldout.json'}")
+    draw_fields(shown, out / "fields.png", args.shapes)
+    print(f"wrote {out / 'heldout.json'} and {out / 'fields.png'}")
+
+
+def draw_fields(shown: dict, path: Path, source: str) -> None:
+    """One 3D panel per class: the affordance field of its first instance (complete cloud, grey)
+    for its rarest task, and that task's positive grasp centres (green crosses)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(len(shown), 5)
+    rows = -(-len(shown) // cols)
+    fig = plt.figure(figsize=(3.2 * cols, 3.2 * rows))
+    for i, (cls, (task, cloud, points, field, positives)) in enumerate(shown.items()):
+        ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
+        ax.scatter(*cloud.T, c="0.85", s=1)
+        ax.scatter(*points.T, c=field, cmap="magma", vmin=0.0, vmax=float(field.max()), s=16)
+        if len(positives):
+            ax.scatter(*positives.T, marker="x", c="limegreen", s=30, linewidths=1.2)
+        ax.set_title(f"{cls} / {task}", fontsize=9)
+        ax.set_axis_off()
+        ax.set_box_aspect(np.ptp(cloud, axis=0) + 1e-6)
+    fig.suptitle(f"affordance field z'' (softmax; dark = 0, bright = its peak) and the task's positive grasps (x); "
+                 f"{source} shapes", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
 
 
 if __name__ == "__main__":
