@@ -166,7 +166,9 @@ def draw_fields(shown: dict, path: Path, source: str) -> None:
     for i, (cls, (task, cloud, points, field, positives)) in enumerate(shown.items()):
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
         ax.scatter(*cloud.T, c="0.85", s=1)
-        ax.scatter(*points.T, c=field, cmap="magma", vmin=0.0, vmax=float(field.max()), s=16)
+        order = np.argsort(field)                       # the peak drawn last, largest
+        rel = field[order] / max(float(field.max()), 1e-12)
+        ax.scatter(*points[order].T, c=rel, cmap="magma", vmin=0.0, vmax=1.0, s=6 + 40 * rel)
         if len(positives):
             ax.scatter(*positives.T, marker="x", c="limegreen", s=30, linewidths=1.2)
         ax.set_title(f"{cls} / {task}", fontsize=9)

@@ -1,10 +1,11 @@
-"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~16 minutes.
+"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~24 minutes.
 
     jaxgrasp make-dataset --out data/world
     jaxgrasp train --config configs/small.py --workdir runs/small_v2_i0 --export jaxgrasp/assets/models/small
     jaxgrasp train --config configs/small.py:v1 --workdir runs/small_v1_i0
 
-SPEC §4's augmentation in the model's unit frame (z rotation; `train.augment`), complete shapes and
+SPEC §4's augmentation in the model's unit frame (z rotation; `train.augment`) plus a proportion
+warp (warp=1.5: height and one horizontal axis stretched piecewise), complete shapes and
 rendered partial views (`data.partial_views`), the affordance loss in the unit frame, a cosine
 schedule over the run. Add `--set data.split=t` (or o) and `--set data.fold=1` for the other splits
 and folds. Measurements: `results/` and the shipped model's README.
@@ -24,11 +25,13 @@ def get_config(arg: str | None = None):
         train = train_config(steps=400, grasps_per_pair=8, eval_every=200, checkpoint_every=100, log_every=20, **common)
     else:
         # Every grasp of a pair a step (the world has 64 per object): v2's cost barely grows with B.
-        train = train_config(steps=5000, grasps_per_pair=64, eval_every=500, checkpoint_every=250, log_every=50, **common)
+        train = train_config(steps=8000, grasps_per_pair=64, eval_every=500, checkpoint_every=250, log_every=50, **common)
     return experiment(
         small_config(), arch, train,
         # Task1 synthetic negatives would be 2/3 of the pairs and are never evaluated; on a CPU
         # budget the steps go to the Stage-2 pairs.
         data_config(cloud_points=2048, synthetic_negatives=False, partial_views=6, partial_prob=0.4),
-        augment=AugmentConfig(),
+        # The proportion warp (train.augment, a departure from SPEC 4): the generator draws each
+        # class from one family of proportions; warped training reaches shapes outside it.
+        augment=AugmentConfig(warp=1.5),
     )

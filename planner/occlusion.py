@@ -47,7 +47,18 @@ NumPy). Slower or rejected designs:
   XLA's CPU cumsum, scatter and sort cost ~10, ~25 and 85-135 ns an element out of cache
   (40-500 ms on W1 alone); target-centred caps (the views a target group sees an obstacle from)
   simulate to 8-11 % of triples but need a sort of all obstacles per target group (~35 ms);
-- target groups of 8 (minor axis too short to vectorise) and views grouped by 32 were slower.
+- target groups of 8 (minor axis too short to vectorise) and views grouped by 32 were slower;
+  (view, target) groups of 16 x 32, 32 x 16, 8 x 32, 32 x 32, 8 x 16 and slabs of 64 or 256
+  were within noise of 16 x 16 x 128 or slower (a later session, quiet machine);
+- compaction without the scatter (each slab finds its survivors by a 12-step binary search in
+  the cumsum) ran 0.88x, and one scatter for all target groups of a view group 0.77x.
+Where the time goes on W1 (wall, quiet, stages cut off one by one): rays ~4 ms, cone tests
+~31 ms, compaction ~20-38 ms, slabs ~50 ms. What bounds any design of this shape (float64 NumPy
+on W1): 2.6 % of the triples are in a cylinder; an exact list per (view, target group of 16)
+would hold 6.9 % of the obstacles and the union of those lists over a view group of 16 holds
+9.3 %, against the 13.5 % the cone test keeps. Exact lists would cut the slabs by at most ~1.45x
+and the compaction would not shrink, so 100x the float64 NumPy (~58 ms) needs another kind of
+algorithm.
 
 Accuracy: `perp` is formed from difference vectors, never as `||o - p||^2 - t^2`, which loses the
 small perpendicular distances to cancellation in float32.
