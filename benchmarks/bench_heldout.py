@@ -107,8 +107,8 @@ def main() -> None:
                                    task_nodes, padded, gmask, adjacency)
                 enc = encode(batch)
                 logits = np.asarray(score(enc, batch.grasp_poses, batch.grasp_mask))[:, : len(poses)]
-                labels = {t: grasps.task_labels(gs, obj.part_names, catalog.allowed_parts(cls, t)) == 1
-                          for t in tasks}
+                labels = {t: grasps.task_labels(gs, obj.part_names,
+                                                catalog.allowed_parts(cls, t)) == 1 for t in tasks}
                 rare = min(tasks, key=lambda t: (labels[t].mean() == 0, labels[t].mean()))
                 if setting == "complete" and cls not in shown:
                     k = tasks.index(rare)
@@ -174,7 +174,8 @@ def draw_fields(shown: dict, path: Path, source: str) -> None:
         ax.set_title(f"{cls} / {task}", fontsize=9)
         ax.set_axis_off()
         ax.set_box_aspect(np.ptp(cloud, axis=0) + 1e-6)
-    fig.suptitle(f"affordance field z'' (softmax; dark = 0, bright = its peak) and the task's positive grasps (x); "
+    fig.suptitle("affordance field z'' (softmax; dark = 0, bright = its peak) and the task's "
+                 "positive grasps (x); "
                  f"{source} shapes", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110, format="png")

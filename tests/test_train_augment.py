@@ -224,7 +224,8 @@ def test_warp_moves_points_grasps_and_rep_point_by_one_map():
     assert float(jnp.max(jnp.abs(out[mask] - pts[mask]))) > 1e-3           # it did warp
     # The warp keeps the order of points along z (monotone) and the unit frame's z range.
     c, r = _unit_frame_numpy(pts, mask)
-    z, z2 = (np.asarray(pts)[np.asarray(mask), 2] - c[2]) / r, (np.asarray(out)[np.asarray(mask), 2] - c[2]) / r
+    valid = np.asarray(mask)
+    z, z2 = (np.asarray(pts)[valid, 2] - c[2]) / r, (np.asarray(out)[valid, 2] - c[2]) / r
     np.testing.assert_array_equal(np.argsort(z, kind="stable"), np.argsort(z2, kind="stable"))
     axes, slopes = random_warp(jax.random.PRNGKey(0), cfg)
     np.testing.assert_allclose(axes @ axes.T, np.eye(2), atol=1e-6)

@@ -274,8 +274,8 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
 
 
 def test_foreign_shapes_are_watertight_labelled_and_outside_the_generator():
-    """The generalisation probe's objects (benchmarks/foreign_shapes.py): valid part-labelled solids,
-    with proportions the world's generator never draws (a mug wider than any generated one)."""
+    """The generalisation probe's objects (benchmarks/foreign_shapes.py): valid part-labelled
+    solids, with proportions the world's generator never draws (a mug wider than any generated)."""
     from benchmarks.foreign_shapes import FOREIGN, make_foreign
     for name in FOREIGN:
         obj = make_foreign(name, np.random.default_rng(0))
@@ -283,7 +283,7 @@ def test_foreign_shapes_are_watertight_labelled_and_outside_the_generator():
         assert set(np.unique(obj.face_part)) == set(range(len(obj.part_names))), name
         lo, hi = obj.mesh.bounds
         assert abs(lo[2]) < 1e-9 and abs(lo[0] + hi[0]) < 1e-9 and abs(lo[1] + hi[1]) < 1e-9, name
-    body = lambda o: np.ptp(o.mesh.triangles[o.face_part == 0][..., 1])     # diameter across the handle
+    body = lambda o: np.ptp(o.mesh.triangles[o.face_part == 0][..., 1])   # diameter, across handle
     generated = max(body(shapes.make_object("mug", s)) for s in range(4))
     assert body(make_foreign("mug", np.random.default_rng(1))) > generated
     with pytest.raises(ValueError, match="class_name"):

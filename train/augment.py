@@ -21,12 +21,14 @@ departure from SPEC §4, off by default): a monotone piecewise-linear map of the
 random horizontal coordinate, `warp_segments` equal segments of [-1, 1] each stretched by a
 log-uniform factor in [1/warp, warp] and renormalised so that [-1, 1] maps onto itself. It moves
 points, grasp positions and the representative point by the same map, so a neck, a head or a
-handle changes its length relative to the rest of the object while the part labels stay valid;
-the world's generator draws each class from one family of proportions, and this is what lets the
-model reach shapes outside it (`bench_heldout --shapes foreign`). Then, on the points only: jitter N(0, jitter_sigma) clipped at
-jitter_clip, and point dropout with a ratio U(0, max_dropout). Dropped points become *masked*
-(the reference replaces them by copies of point 0, which for a masked model would pile weight on
-one point and drag the normalisation's centre toward it); the first valid point is never dropped.
+handle changes its length relative to the rest of the object while each grasp keeps the part it
+touches (its rotation stays rigid, so its fit to a stretched surface is approximate). The world's
+generator draws each class from one family of proportions; this is what lets the model reach
+shapes outside it (`bench_heldout --shapes foreign`). Then, on the points only: jitter
+N(0, jitter_sigma) clipped at jitter_clip, and point dropout with a ratio U(0, max_dropout).
+Dropped points become *masked* (the reference replaces them by copies of point 0, which for a
+masked model would pile weight on one point and drag the normalisation's centre toward it); the
+first valid point is never dropped.
 """
 
 from __future__ import annotations
@@ -122,7 +124,8 @@ def warp_coordinate(c: jax.Array, slopes: jax.Array) -> jax.Array:
     width = 2.0 / k
     edges = -1.0 + width * jnp.arange(k)
     inside = jnp.clip(c[..., None] - edges, 0.0, width) @ slopes
-    return -1.0 + inside + slopes[0] * jnp.minimum(c + 1.0, 0.0) + slopes[-1] * jnp.maximum(c - 1.0, 0.0)
+    outside = slopes[0] * jnp.minimum(c + 1.0, 0.0) + slopes[-1] * jnp.maximum(c - 1.0, 0.0)
+    return -1.0 + inside + outside
 
 
 def random_warp(key: jax.Array, cfg: AugmentConfig):
@@ -132,12 +135,13 @@ def random_warp(key: jax.Array, cfg: AugmentConfig):
     axes = jnp.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
     axes = axes.at[1, :2].set(jnp.stack([jnp.cos(angle), jnp.sin(angle)]))
     log_w = jnp.log(cfg.warp)
-    slopes = jnp.exp(jax.random.uniform(k_slope, (2, cfg.warp_segments), minval=-log_w, maxval=log_w))
+    slopes = jnp.exp(jax.random.uniform(k_slope, (2, cfg.warp_segments), minval=-log_w,
+                                        maxval=log_w))
     return axes, slopes * cfg.warp_segments / jnp.sum(slopes, axis=1, keepdims=True)
 
 
 def apply_warp(axes, slopes, x: jax.Array) -> jax.Array:
-    """Warps points x [..., 3]: along each of the orthogonal axes [A, 3], c -> warp_coordinate(c)."""
+    """Warps points x [..., 3]: along each orthogonal axis [A, 3], c -> warp_coordinate(c)."""
     for axis, slope in zip(axes, slopes):
         c = x @ axis
         x = x + (warp_coordinate(c, slope) - c)[..., None] * axis
