@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train.augment import AugmentConfig, apply_similarity, augment, random_similarity
+from train.augment import (AugmentConfig, apply_similarity, augment, random_similarity,
+                           random_warp, warp_coordinate)
 from train.losses import affordance_loss, masked_bce, representative_point
 
 
@@ -201,14 +202,12 @@ def test_warp_matches_numpy_interp_and_fixes_the_ends():
         want = np.interp(c, knots, values)
         want[-2] = -1.0 - 0.3 * slopes[0]
         want[-1] = 1.0 + 0.2 * slopes[-1]
-        from train.augment import warp_coordinate
         got = warp_coordinate(jnp.asarray(c, jnp.float32), jnp.asarray(slopes, jnp.float32))
         np.testing.assert_allclose(got, want, atol=1e-5)
         assert abs(float(got[50]) + 1) < 1e-6 and abs(float(got[50 + k]) - 1) < 1e-5
 
 
 def test_warp_moves_points_grasps_and_rep_point_by_one_map():
-    from train.augment import apply_warp, random_warp
     rng = np.random.default_rng(4)
     pts, mask = _object(rng)
     poses = _random_poses(rng, 6)

@@ -175,10 +175,11 @@ def augment(key: jax.Array, points, mask, poses, rep_point, cfg: AugmentConfig):
         return points, mask, poses, rep_point
     k_sim, k_jit, k_ratio, k_drop = jax.random.split(key, 4)
     centre, radius = unit_frame(points, mask)
-    to_unit = lambda x: (x - centre) / radius
+    warp = lambda x: x
     if cfg.warp > 1:
         axes, slopes = random_warp(jax.random.fold_in(key, 1), cfg)  # warp off: streams unchanged
-        to_unit = lambda x, f=to_unit: apply_warp(axes, slopes, f(x))
+        warp = lambda x: apply_warp(axes, slopes, x)
+    to_unit = lambda x: warp((x - centre) / radius)
     unit_poses = poses.at[:, :3, 3].set(to_unit(poses[:, :3, 3]))
     s, rot, t = random_similarity(k_sim, cfg)
     pts, unit_poses, rep = apply_similarity(s, rot, t, to_unit(points), unit_poses, to_unit(rep_point))
