@@ -10,8 +10,10 @@ against float64 NumPy on a subset of views. Two NumPy baselines: the float32 ref
 (`planner.reference`, vectorised over points only) and the strongest NumPy we could write:
 float64, per view one [T, M] block through a matmul (`t = D U^T`, `perp^2 = |d|^2 - t^2`, safe in
 float64). The jitted planner runs twice, with `occlusion_query="brute"` (the reference) and
-"pruned" (the default), side by side; their d_i are compared entry by entry. Prints one table and
-a line per workload for the vectorised baseline.
+"pruned" (the default), side by side, and the pruned query once more with the views split over
+one CPU device per core (`PlannerConfig.view_devices`; XLA:CPU runs the pruned query's loops on one
+core); their d_i are compared entry by entry. Prints one table and a line per workload for the
+vectorised baseline.
 """
 
 from __future__ import annotations
@@ -24,14 +26,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from planner import PlannerConfig, brute_min_perp_distance, candidate_views, min_perp_distance
+from planner import (COMPILER_OPTIONS, PlannerConfig, brute_min_perp_distance, candidate_views,
+                     min_perp_distance)
+from planner.occlusion import split_views
 from planner import reference
 from planner.losses import compute_view_losses
 
 WORKLOADS = {"W1": (1024, 256, 4096), "W2": (4096, 1024, 16384)}
 NUMPY_VIEWS = {"W1": 64, "W2": 4}
-_jit = jax.jit(compute_view_losses)
-QUERIES = ("brute", "pruned")
+CORES = os.cpu_count() or 1
+# Row label -> (PlannerConfig settings, XLA compiler options). "pruned256" is the pruned query at
+# XLA:CPU's default vector width; the split row needs one JAX CPU device per core (main()).
+QUERIES = {"brute": (dict(occlusion_query="brute"), COMPILER_OPTIONS),
+           "pruned256": (dict(occlusion_query="pruned"), None),
+           "pruned": (dict(occlusion_query="pruned"), COMPILER_OPTIONS)}
+if CORES > 1:
+    QUERIES[f"split{CORES}"] = (dict(occlusion_query="pruned", view_devices=CORES),
+                                COMPILER_OPTIONS)
 
 
 def make_scene(v, t, m, seed=0):
@@ -76,17 +87,17 @@ def matmul_flops(n=2048, reps=5):
     return 2 * n**3 * reps / (time.perf_counter() - start)
 
 
-def compiled(args, cfg):
+def compiled(args, cfg, options=COMPILER_OPTIONS):
     start = time.perf_counter()
-    exe = _jit.lower(*args, cfg).compile()
+    exe = jax.jit(compute_view_losses, compiler_options=options).lower(*args, cfg).compile()
     seconds = time.perf_counter() - start
     mem = exe.memory_analysis()
     peak = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
     return exe, seconds, peak
 
 
-def timed_planner(args, cfg, reps):
-    exe, compile_s, peak = compiled(args, cfg)
+def timed_planner(args, cfg, reps, options):
+    exe, compile_s, peak = compiled(args, cfg, options)
     out = exe(*args, cfg)
     jax.block_until_ready(out)
     times = []
@@ -97,12 +108,21 @@ def timed_planner(args, cfg, reps):
     return out, dict(compile_s=compile_s, jax_s=min(times), peak_mb=peak / 2**20)
 
 
-def d_difference(args, cfg):
-    """(max |d_pruned - d_brute| over finite entries, whether they are bitwise equal)."""
+def queries() -> dict:
+    """The rows this machine can run (the split row needs more than one local device)."""
+    return {k: v for k, v in QUERIES.items()
+            if v[0].get("view_devices", 1) <= jax.local_device_count()}
+
+
+def d_difference(args, cfg, settings, options):
+    """(max |d - d_brute| over finite entries, whether they are bitwise equal) for the query of
+    `settings` compiled with `options`."""
     pos, x, obs, mask = args[0], args[1], args[4], args[5]
     brute = jax.jit(brute_min_perp_distance, static_argnums=(5, 6))(
         pos, x, obs, mask, cfg.cylinder_radius, cfg.view_chunk, cfg.obstacle_chunk)
-    pruned = jax.jit(min_perp_distance)(pos, x, obs, mask, cfg.cylinder_radius)
+    split = lambda *a: split_views(min_perp_distance, *a,
+                                   devices=settings.get("view_devices", 1))
+    pruned = jax.jit(split, compiler_options=options)(pos, x, obs, mask, cfg.cylinder_radius)
     brute, pruned = np.asarray(brute), np.asarray(pruned)
     both = np.isfinite(brute) & np.isfinite(pruned)
     same_inf = np.array_equal(np.isinf(brute), np.isinf(pruned))
@@ -114,8 +134,8 @@ def bench(name, cfg, reps):
     v, t, m = WORKLOADS[name]
     args = make_scene(v, t, m)
     rows = {}
-    for query in QUERIES:
-        out, rows[query] = timed_planner(args, cfg.replace(occlusion_query=query), reps)
+    for query, (settings, options) in queries().items():
+        out, rows[query] = timed_planner(args, cfg.replace(**settings), reps, options)
 
     k = NUMPY_VIEWS[name]
     sub = (args[0][:k],) + args[1:]
@@ -132,55 +152,62 @@ def bench(name, cfg, reps):
                                                                args[4])))
     vec_s = (time.perf_counter() - start) * v / kv
     err.append(float(np.max(np.abs(np.asarray(out.occ)[:kv] - strong))))
-    d_diff, bitwise = d_difference(args, cfg)
+    checks = {query: d_difference(args, cfg, *queries()[query]) for query in rows
+              if query != "brute"}
     for query, row in rows.items():
         row.update(name=name, query=query, shape=f"{v}x{t}x{m}", numpy_s=numpy_s,
                    numpy_views=k, speedup=numpy_s / row["jax_s"], vec_s=vec_s, vec_views=kv,
                    vec_speedup=vec_s / row["jax_s"], rate=v * t * m / row["jax_s"], err=err)
-    return rows, d_diff, bitwise
+    return rows, checks
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="W1 only")
     opts = parser.parse_args()
+    if CORES > 1:
+        jax.config.update("jax_num_cpu_devices", CORES)   # before JAX's first use
     cfg = PlannerConfig()
     flops = matmul_flops()
     print(f"devices: {jax.devices()}  cpu cores visible: {os.cpu_count()} "
           f"(shared with other users: timings are noisy)")
     print(f"float32 matmul 2048^2: {flops / 1e9:.1f} GFLOP/s; config view_chunk="
-          f"{cfg.view_chunk} obstacle_chunk={cfg.obstacle_chunk}")
+          f"{cfg.view_chunk} obstacle_chunk={cfg.obstacle_chunk}; compiler options "
+          f"{COMPILER_OPTIONS} (pruned256: XLA's defaults)")
     results = [bench("W1", cfg, reps=5)]
     if not opts.quick:
         results.append(bench("W2", cfg, reps=2))
-    head = (f"{'load':4} {'query':>6} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "
+    head = (f"{'load':4} {'query':>9} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "
             f"{'speedup':>8} {'Geval/s':>8} {'peak MB':>8} {'err orient':>10} {'err occ':>9} "
             f"{'err elev':>9}")
     print(head)
-    for rows, _, _ in results:
+    for rows, _ in results:
         for r in rows.values():
-            print(f"{r['name']:4} {r['query']:>6} {r['shape']:>16} {r['compile_s']:9.2f} "
+            print(f"{r['name']:4} {r['query']:>9} {r['shape']:>16} {r['compile_s']:9.2f} "
                   f"{r['jax_s']:8.3f} {r['numpy_s']:9.1f} {r['speedup']:7.1f}x "
                   f"{r['rate'] / 1e9:8.2f} {r['peak_mb']:8.1f} {r['err'][0]:10.1e} "
                   f"{r['err'][1]:9.1e} {r['err'][2]:9.1e}")
-    for rows, d_diff, bitwise in results:
-        b, p = rows["brute"], rows["pruned"]
+    for rows, checks in results:
+        b = rows["brute"]
         print(f"{b['name']}: numpy float64 vectorised (one T x M block per view, timed on "
               f"{b['vec_views']} views and scaled) {b['vec_s']:.2f} s; jax brute {b['jax_s']:.3f} s "
-              f"= {b['vec_speedup']:.1f}x; jax pruned {p['jax_s']:.3f} s = {p['vec_speedup']:.1f}x; "
-              f"pruned/brute {b['jax_s'] / p['jax_s']:.2f}x; max |d_pruned - d_brute| {d_diff:.1e}"
-              f" (bitwise equal: {bitwise}); max |occ_jax - occ_numpy64| {b['err'][3]:.1e}")
-    rows = [r for rows, _, _ in results for r in rows.values()]
+              f"= {b['vec_speedup']:.1f}x; max |occ_jax - occ_numpy64| {b['err'][3]:.1e}")
+        for query, (d_diff, bitwise) in checks.items():
+            p = rows[query]
+            print(f"  {query}: {p['jax_s']:.3f} s = {p['vec_speedup']:.1f}x the float64 NumPy, "
+                  f"{b['jax_s'] / p['jax_s']:.2f}x the brute force; max |d - d_brute| "
+                  f"{d_diff:.1e} (bitwise equal: {bitwise})")
+    rows = [r for rows, _ in results for r in rows.values()]
     print("* numpy (float32, loop over views, vectorised over points) timed on "
-          + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows[::2])
+          + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows[::len(queries())])
           + " and scaled to all views; errors: max |jax - float64 numpy| on those views.")
     print("  Geval/s = (view, target, obstacle) triples of the brute force per second (the pruned"
           " query tests fewer); ~20 flops each, so the brute force runs at "
           f"{rows[0]['rate'] * 20 / flops:.1%} of the matmul rate on W1.")
     if not opts.quick:
         args = make_scene(4096, 2048, 16384)
-        for query in QUERIES:
-            _, seconds, peak = compiled(args, cfg.replace(occlusion_query=query))
+        for query, (settings, options) in queries().items():
+            _, seconds, peak = compiled(args, cfg.replace(**settings), options)
             print(f"W3 4096x2048x16384 {query} (compiled only): compile {seconds:.2f} s, "
                   f"peak memory {peak / 2**20:.1f} MB (< 4 GB)")
 

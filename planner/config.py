@@ -23,8 +23,17 @@ TARGET_FIELDS = ("percentile", "dbscan_eps", "dbscan_min_samples")
 OCCLUSION_FIELDS = ("cylinder_radius", "occlusion_scale")
 WEIGHT_FIELDS = ("w1", "w2")
 VIEW_FIELDS = ("view_radius", "min_elevation", "max_elevation")
-STATIC_FIELDS = ("view_chunk", "obstacle_chunk", "target_capacity", "scene_chunk")
+STATIC_FIELDS = (
+    "view_chunk", "obstacle_chunk", "target_capacity", "scene_chunk", "view_devices")
 OCCLUSION_QUERIES = ("pruned", "brute")
+
+# XLA options of the planner's jitted entry points (`jax.jit(..., compiler_options=...)`); pass
+# them to your own `jax.jit` around the planner's kernels too. XLA:CPU vectorises for 256-bit
+# registers by default; on a CPU with AVX-512 the occlusion query runs ~1.2x faster with 512-bit
+# ones (`benchmarks/bench_planner.py`), with bitwise the same d_i (its arithmetic is elementwise
+# and its reductions are minima). LLVM caps the width at what the CPU has; other backends ignore
+# XLA:CPU options.
+COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 
 
 def _concrete_scalars(value):
@@ -71,6 +80,13 @@ class PlannerConfig:
       occlusion_query: static, which exact cylinder query computes d_i: "pruned"
         (`planner.min_perp_distance`, the default) or "brute" (`brute_min_perp_distance`, the
         reference, chunked by `view_chunk` and `obstacle_chunk`). Both give bitwise equal d_i.
+      view_devices: static, the number of local devices the occlusion query splits one scene's
+        candidate views over (`planner.occlusion.split_views`, `jax.shard_map`), >= 1; d_i are
+        bitwise unchanged. XLA:CPU runs the pruned query's loops on one core, so on a CPU host
+        started with one JAX device per core (`jax.config.update("jax_num_cpu_devices", N)`
+        before JAX's first use) `view_devices=N` uses every core. Inputs committed to a single
+        device, or a computation already sharded over those devices (as `jaxgrasp sweep` is),
+        need 1.
     """
 
     w1: float = 0.6
@@ -88,6 +104,7 @@ class PlannerConfig:
     target_capacity: int | None = struct.field(pytree_node=False, default=None)
     scene_chunk: int = struct.field(pytree_node=False, default=8)
     occlusion_query: str = struct.field(pytree_node=False, default="pruned")
+    view_devices: int = struct.field(pytree_node=False, default=1)
 
     def __post_init__(self):
         check_config(self)

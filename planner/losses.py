@@ -9,6 +9,7 @@ obstacles is 97 MB (brute) and 69 MB (pruned), `benchmarks/bench_planner.py`.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -16,6 +17,7 @@ import jax.numpy as jnp
 
 from jaxgrasp import _checks
 from planner import occlusion
+from planner.config import COMPILER_OPTIONS
 from jaxgrasp.geometry import safe_normalize
 
 
@@ -76,12 +78,13 @@ def compute_view_losses(positions, target_points, target_weights, target_mask, o
     w = normalized_weights(target_weights, target_mask)
     orient = orientation_loss(positions, target_points, w, centroid)
     if config.occlusion_query == "brute":
-        d = occlusion.brute_min_perp_distance(positions, target_points, obstacles, obstacle_mask,
-                                              config.cylinder_radius, config.view_chunk,
-                                              config.obstacle_chunk)
+        query = functools.partial(occlusion.brute_min_perp_distance,
+                                  view_chunk=config.view_chunk,
+                                  obstacle_chunk=config.obstacle_chunk)
     else:
-        d = occlusion.min_perp_distance(positions, target_points, obstacles, obstacle_mask,
-                                        config.cylinder_radius)
+        query = occlusion.min_perp_distance
+    d = occlusion.split_views(query, positions, target_points, obstacles, obstacle_mask,
+                              config.cylinder_radius, devices=config.view_devices)
     # d is materialised, so the weighted sum below compiles the same whichever query made it.
     d = jax.lax.optimization_barrier(d)
     occ = (1.0 / (1.0 + config.occlusion_scale * d)) @ w
@@ -130,4 +133,4 @@ def view_losses(positions, target_points, target_weights, target_mask, obstacles
                             obstacle_mask, centroid, config)
 
 
-_view_losses_jit = jax.jit(compute_view_losses)
+_view_losses_jit = jax.jit(compute_view_losses, compiler_options=COMPILER_OPTIONS)

@@ -72,6 +72,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import Mesh, PartitionSpec
 
 from jaxgrasp import chunking
 
@@ -297,3 +298,39 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
     # The first V (T) grouped indices are a permutation; the padding copies come after them.
     best = best[jnp.argsort(views.reshape(-1)[:v])][:, jnp.argsort(groups.reshape(-1)[:t])]
     return jnp.sqrt(best)
+
+
+def split_views(query, positions, *args, devices: int) -> jax.Array:
+    """`query(positions, *args)` [V, ...] with the views cut into `devices` contiguous blocks,
+    one per local device (`jax.shard_map`; the last view is repeated to fill the last block).
+
+    Each view's triples and their minimum do not depend on which views share its block, so d_i
+    are bitwise those of one call. XLA:CPU runs the pruned query's loops on one core; on a host
+    started with one CPU device per core this uses them all.
+
+    Args:
+      query: a cylinder query `(positions [Vb, 3], *args) -> [Vb, ...]` (static settings bound).
+      positions: [V, 3].
+      *args: the query's other inputs, replicated on every device.
+      devices: how many of `jax.local_devices()` to use, >= 1 (1 calls `query` directly).
+
+    Raises:
+      ValueError: fewer local devices than `devices`.
+    """
+    if devices == 1:
+        return query(positions, *args)
+    local = jax.local_devices()
+    if devices > len(local):
+        raise ValueError(
+            f"PlannerConfig.view_devices: expected at most the {len(local)} local "
+            f"{local[0].platform} device(s), got {devices}; on a CPU host call "
+            f"jax.config.update('jax_num_cpu_devices', {devices}) before JAX's first use")
+    v = positions.shape[0]
+    fill = -(-v // devices) * devices - v
+    padded = jnp.concatenate([positions, jnp.repeat(positions[-1:], fill, axis=0)])
+    mesh = Mesh(np.array(local[:devices]), ("views",))
+    # check_vma=False: the queries' loops carry values that vary over the views axis.
+    split = jax.shard_map(query, mesh=mesh, in_specs=(PartitionSpec("views"),)
+                          + (PartitionSpec(),) * len(args), out_specs=PartitionSpec("views"),
+                          check_vma=False)
+    return split(padded, *args)[:v]

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import _checks, chunking
-from planner.config import PlannerConfig, sweep_axes
+from planner.config import COMPILER_OPTIONS, PlannerConfig, sweep_axes
 from planner.losses import ViewLosses, compute_view_losses
 from planner.target import high_overflow, target_region
 from jaxgrasp.geometry import look_at_rotation
@@ -123,7 +123,7 @@ def inputs_valid(points, affordance, mask, scene_points, scene_mask, candidates)
     return finite & scores & outside & jnp.any(mask)
 
 
-_plan_jit = jax.jit(plan_unchecked)
+_plan_jit = jax.jit(plan_unchecked, compiler_options=COMPILER_OPTIONS)
 
 
 def _check_cloud(points, affordance, mask, scene_points, scene_mask, batched: bool = False):
@@ -228,7 +228,8 @@ def plan_scenes(points, affordance, mask, scene_points, scene_mask, candidates, 
     return chunking.chunked_map(chunk, xs, config.scene_chunk, strided=True)
 
 
-_plan_batch_jit = jax.jit(plan_scenes, static_argnames=("sweep",))
+_plan_batch_jit = jax.jit(plan_scenes, static_argnames=("sweep",),
+                         compiler_options=COMPILER_OPTIONS)
 
 
 def plan_batch(points, affordance, mask, scene_points, scene_mask, candidates,

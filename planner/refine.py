@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxgrasp import chunking
-from planner.config import PlannerConfig
+from planner.config import COMPILER_OPTIONS, PlannerConfig
 from planner.losses import (
     combine,
     compute_view_losses,
@@ -146,7 +146,8 @@ def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_ma
                         refined, exact, smooth)
 
 
-_refine_jit = jax.jit(_refine, static_argnames=("k", "steps"))
+_refine_jit = jax.jit(_refine, static_argnames=("k", "steps"),
+                      compiler_options=COMPILER_OPTIONS)
 
 
 def refine(result: PlanResult, points, affordance, mask, scene_points, scene_mask, candidates,

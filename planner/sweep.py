@@ -28,6 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from planner import outcomes, pipeline
 from planner.config import (
+    COMPILER_OPTIONS,
     OCCLUSION_FIELDS,
     TARGET_FIELDS,
     WEIGHT_FIELDS,
@@ -124,7 +125,8 @@ def _split_settings(fields, settings):
     return loss_fields, loss_values, weights, loss_index.reshape(-1)
 
 
-@functools.partial(jax.jit, static_argnames=("loss_fields",))
+@functools.partial(jax.jit, static_argnames=("loss_fields",),
+                   compiler_options=COMPILER_OPTIONS)
 def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, config,
                  loss_values, weights, loss_index, loss_fields):
     """best_index [B, K], overflow [B] (H exceeded the target capacity) for B episodes."""
@@ -160,6 +162,7 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
     check_episodes(outcomes, index)
     devices = jax.local_devices()
     mesh = Mesh(np.array(devices), ("episodes",))
+    config = config.replace(view_devices=1)   # the episodes are already spread over the devices
     chunk = -(-chunk // len(devices)) * len(devices)
     by_episode = NamedSharding(mesh, PartitionSpec("episodes"))
     replicated = NamedSharding(mesh, PartitionSpec())

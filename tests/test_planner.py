@@ -263,6 +263,7 @@ def test_plan_config_range_checks_name_the_field():
     for kwargs, field in [(dict(percentile=150.0), "percentile"), (dict(percentile=np.nan), "percentile"),
                           (dict(dbscan_eps=-1.0), "dbscan_eps"), (dict(w1=np.nan), "w1"),
                           (dict(w2=-0.1), "w2"), (dict(view_chunk=0), "view_chunk"),
+                          (dict(view_devices=0), "view_devices"),
                           (dict(target_capacity=-3), "target_capacity"),
                           (dict(cylinder_radius=0.0), "cylinder_radius"),
                           (dict(w1=np.array([0.1, -1.0])), "w1"),

@@ -184,3 +184,6 @@ def test_view_losses_unchanged_by_the_pruned_query():
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="occlusion_query"):
         planner.PlannerConfig(occlusion_query="fast")
+    # More view devices than the host has (CI: one): named, with the way to get more.
+    with pytest.raises(ValueError, match="PlannerConfig.view_devices.*jax_num_cpu_devices"):
+        planner.view_losses(*args, base.replace(view_devices=len(jax.local_devices()) + 1))

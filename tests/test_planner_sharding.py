@@ -1,6 +1,8 @@
-"""`plan_batch` over scenes sharded across devices equals the unsharded call (SPEC 9).
+"""`plan_batch` over scenes sharded across devices equals the unsharded call (SPEC 9); the
+occlusion query with one scene's views split over devices (`PlannerConfig.view_devices`) is
+bitwise the unsplit one.
 
-CI has one CPU device, so the check runs in a subprocess with 4 host devices forced through
+CI has one CPU device, so the checks run in a subprocess with 4 host devices forced through
 XLA_FLAGS (the flag must be set before JAX initialises).
 """
 
@@ -42,9 +44,53 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_plan_batch_sharded_over_host_devices_matches_unsharded():
+SPLIT_VIEWS = textwrap.dedent(
+    """
+    import sys
+    import jax, numpy as np
+    import planner
+    from planner.occlusion import split_views
+    sys.path.insert(0, "tests")
+    from test_planner_occlusion import _hard_scene
+
+    assert len(jax.devices()) == 4, jax.devices()
+    pos, x, o, omask = _hard_scene(8, v=22)     # over 3 devices: blocks of 8, 8 and 6 + 2 copies
+    assert len(pos) % 3
+    brute = lambda *a: planner.brute_min_perp_distance(*a, 4, 16)
+    pruned = lambda *a: planner.min_perp_distance(*a, 4, 7, 8)
+    for query in (brute, pruned):
+        want = np.asarray(jax.jit(query)(pos, x, o, omask, 0.03))
+        for devices in (1, 3, 4):
+            split = jax.jit(lambda *a: split_views(query, *a, devices=devices))
+            np.testing.assert_array_equal(np.asarray(split(pos, x, o, omask, 0.03)), want)
+    # Through the planner: plan_batch (vmapped scenes, chunks) with the views split over 2 devices.
+    rng = np.random.default_rng(0)
+    cloud = (rng.normal(size=(2, 60, 3)) * 0.03).astype(np.float32)
+    z = rng.random((2, 60)).astype(np.float32)
+    args = (cloud, z, np.ones((2, 60), bool), np.stack([o, o]), np.stack([omask, omask]), pos)
+    config = planner.PlannerConfig(percentile=50.0, dbscan_eps=0.1)
+    one = planner.plan_batch(*args, config)
+    two = planner.plan_batch(*args, config.replace(view_devices=2))
+    np.testing.assert_array_equal(np.asarray(two.best_index), np.asarray(one.best_index))
+    for a, b in zip(two.losses, one.losses):   # two programs: XLA may round the sums apart
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=0)
+    print("ok")
+    """
+)
+
+
+def _run_on_four_host_devices(script):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     root = Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")])
-    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                         timeout=600, cwd=root)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
+
+
+def test_plan_batch_sharded_over_host_devices_matches_unsharded():
+    _run_on_four_host_devices(SCRIPT)
+
+
+def test_views_split_over_host_devices_are_bitwise_the_unsplit_query():
+    _run_on_four_host_devices(SPLIT_VIEWS)
