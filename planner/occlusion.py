@@ -232,44 +232,107 @@ def _cumsum(mask, block: int = 64):
     return (inner + (jnp.cumsum(total) - total)[:, None]).reshape(-1)[:m].astype(jnp.int32)
 
 
-def _pruned_group(p, targets, obstacles, valid, radius, slab):
+def _frustum_keep(p, targets, obstacles, valid, radius):
+    """bool [M]: a superset of the obstacles in some cylinder of views p [Vg, 3] to targets
+    [Gt, Tg, 3], from the balls (b, rho_v) around the views and (c, rho_t) around the targets.
+
+    A point at s along p -> x is within (1 - s)|p - b| + s|x - c| of the point at s along
+    b -> c, so an obstacle o within r of p -> x at s* is within R(s*) = r + (1 - s*) rho_v +
+    s* rho_t of b + s* e (e = c - b). With s0 the closest point of the segment b -> c to o and
+    d = s* - s0, |o - b - s* e|^2 >= |o - b - s0 e|^2 + d^2 |e|^2, and R(s*) = R(s0) - d k with
+    k = rho_v - rho_t; maximising (R(s0) - d k)^2 - d^2 |e|^2 over d gives
+    |o - b - s0 e|^2 <= R(s0)^2 |e|^2 / (|e|^2 - k^2) when |e| > |k|. With R <= r + max(rho_v,
+    rho_t) the same holds as a capsule, used when it is tighter. Non-finite views and targets
+    are left out (no cylinder of theirs keeps anything).
+    """
+    def ball(points):
+        ok = jnp.all(jnp.isfinite(points), axis=-1)
+        centre = (jnp.sum(jnp.where(ok[:, None], points, 0.0), axis=0)
+                  / jnp.maximum(jnp.sum(ok), 1))
+        rho = jnp.max(jnp.where(ok, jnp.linalg.norm(points - centre, axis=-1), 0.0))
+        scale = jnp.max(jnp.where(ok[:, None], jnp.abs(points), 0.0))
+        return centre, rho * (1.0 + _REL), scale
+
+    b, rho_v, scale_v = ball(p)
+    c, rho_t, scale_t = ball(targets.reshape(-1, 3))
+    scale = scale_v + scale_t + jnp.max(jnp.where(valid[:, None], jnp.abs(obstacles), 0.0))
+    r = jnp.sqrt(jnp.square(radius * (1.0 + _REL)) + jnp.square(_RADIUS_SLACK * scale))
+    e = c - b
+    e2 = e @ e
+    rel = obstacles - b                                                             # [M, 3]
+    s = jnp.clip(rel @ e / jnp.maximum(e2, jnp.finfo(e.dtype).tiny), 0.0, 1.0)
+    off_sq = jnp.sum(jnp.square(rel - s[:, None] * e), axis=-1)
+    grow = lambda reach: jnp.square(reach * (1.0 + _REL) + _ABS * scale)
+    capsule = grow(r + jnp.maximum(rho_v, rho_t))
+    k2 = jnp.square(rho_v - rho_t)
+    cone = grow(r + (1.0 - s) * rho_v + s * rho_t) * e2 / jnp.where(e2 > 2.0 * k2, e2 - k2, 1.0)
+    bound = jnp.where(e2 > 2.0 * k2, jnp.minimum(cone, capsule), capsule)
+    return valid & (off_sq <= bound)
+
+
+def _compact(mask, size: int, fill: int):
+    """(int32 [size] the indices where bool [M] mask holds, in order, then `fill`; their count).
+    size >= M."""
+    m = mask.shape[0]
+    slot = _cumsum(mask) - 1
+    index = jnp.full(size, fill, jnp.int32).at[jnp.where(mask, slot, size)].set(
+        jnp.arange(m, dtype=jnp.int32), mode="drop")
+    return index, slot[-1] + 1
+
+
+def _pruned_group(p, targets, obstacles, valid, radius, slab, chunk):
     """[Vg, Gt, Tg] min kept perp^2 for one group of views p [Vg, 3], targets [Gt, Tg, 3]."""
     gt, tg = targets.shape[:2]
     u, length = jax.vmap(_rays, in_axes=(0, None))(p, targets.reshape(-1, 3))
     u, length = u.reshape(-1, gt, tg, 3), length.reshape(-1, gt, tg)
-    keep = _group_keep(p, u, length, obstacles, valid, radius)                      # [Gt, M]
     r2 = jnp.square(radius)
     m = obstacles.shape[0]
-    padded = -(-m // slab) * slab
+    # Index m is an extra NaN obstacle, never kept: it fills the ends of the lists.
+    xyz = [jnp.append(obstacles[:, k], jnp.nan) for k in range(3)]
+    listed = jnp.append(valid, False)
 
-    xyz = [obstacles[:, k] for k in range(3)]
+    # Level 1: one tapered capsule around all the group's cylinders; level 2: the cone test per
+    # (view, target group) on its survivors, `chunk` at a time, appended to one list of
+    # obstacle indices per target group.
+    near, near_count = _compact(_frustum_keep(p, targets, obstacles, valid, radius),
+                                -(-m // chunk) * chunk, m)
+    size = -(-m // slab) * slab
+
+    def add_chunk(state):
+        start, lists, counts = state
+        take = lax.dynamic_slice_in_dim(near, start, chunk)                         # [C]
+        obs = jnp.stack([c[take] for c in xyz], axis=-1)
+        keep = _group_keep(p, u, length, obs, listed[take], radius)                 # [Gt, C]
+        slot = jax.vmap(_cumsum)(keep) - 1 + counts[:, None]
+        lists = lists.at[jnp.arange(gt)[:, None], jnp.where(keep, slot, size)].set(
+            jnp.broadcast_to(take, keep.shape), mode="drop")
+        return start + chunk, lists, counts + jnp.sum(keep, axis=1, dtype=jnp.int32)
+
+    init = (0, jnp.full((gt, size), m, jnp.int32), jnp.zeros(gt, jnp.int32))
+    _, lists, counts = lax.while_loop(lambda s: s[0] < near_count, add_chunk, init)
 
     def one_target_group(args):
-        keep, u, length = args                                          # [M], [Vg, Tg, 3], [Vg, Tg]
+        index, count, u, length = args                        # [size], [], [Vg, Tg, 3], [Vg, Tg]
         u = [u[None, ..., k].swapaxes(0, 1) for k in range(3)]        # 3 x [Vg, 1, Tg]
-        slot = _cumsum(keep) - 1
-        count = slot[-1] + 1
-        index = jnp.zeros(padded, jnp.int32).at[jnp.where(keep, slot, padded)].set(
-            jnp.arange(m, dtype=jnp.int32), mode="drop")
 
         def body(state):
             start, best = state
             take = lax.dynamic_slice_in_dim(index, start, slab)                     # [S]
-            live = start + jnp.arange(slab) < count
             d = [c[take][None, :, None] - p[:, k, None, None] for k, c in enumerate(xyz)]
             sq = _kept_perp_sq_xyz(d, u, length[:, None], r2)                       # [Vg, S, Tg]
-            sq = jnp.where(live[None, :, None], sq, jnp.inf)
             return start + slab, jnp.minimum(best, jnp.min(sq, axis=1))
 
         init = jnp.full(length.shape, jnp.inf, p.dtype)
         return lax.while_loop(lambda s: s[0] < count, body, (0, init))[1]
 
-    best = lax.map(one_target_group, (keep, jnp.moveaxis(u, 1, 0), jnp.moveaxis(length, 1, 0)))
+    best = lax.map(one_target_group,
+                   (lists, counts, jnp.moveaxis(u, 1, 0), jnp.moveaxis(length, 1, 0)))
     return jnp.moveaxis(best, 0, 1)
 
 
 def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius,
-                      view_group: int = 16, target_group: int = 16, slab: int = 128) -> jax.Array:
+                      view_group: int = 16, target_group: int = 16, slab: int = 128,
+                      chunk: int = 128) -> jax.Array:
     """d [V, T], bitwise equal to `brute_min_perp_distance`, testing only the triples that survive
     a conservative cone test per (view, group of targets); see the module docstring.
 
@@ -293,7 +356,7 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
     groups = _kd_groups(target_points, min(target_group, t))                        # [Gt, Tg]
     targets = target_points[groups]
     best = lax.map(lambda idx: _pruned_group(positions[idx], targets, obstacles, valid, radius,
-                                             slab), views)                          # [Gv, Vg, Gt, Tg]
+                                             slab, chunk), views)                   # [Gv, Vg, Gt, Tg]
     best = best.reshape(views.size, groups.size)
     # The first V (T) grouped indices are a permutation; the padding copies come after them.
     best = best[jnp.argsort(views.reshape(-1)[:v])][:, jnp.argsort(groups.reshape(-1)[:t])]

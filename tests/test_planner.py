@@ -6,11 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 import planner
-from jaxgrasp.geometry import look_at_rotation
+from jaxgrasp.geometry import TOP_DOWN_TOLERANCE, look_at_rotation
 from planner import reference
 
 V, T, M, N = 10, 40, 60, 160
@@ -106,14 +106,21 @@ def test_look_at_top_down_and_level():
 
 @settings(deadline=None, max_examples=30)
 @given(st.lists(st.floats(-1, 1), min_size=6, max_size=6))
+@example([0.0, 0.0, 0.0, 0.0002, 0.0, 1.0])                     # nearly top-down: the fallback
 def test_look_at_is_rotation_towards_target(xs):
     p, target = np.array(xs[:3], np.float32), np.array(xs[3:], np.float32)
     assume(np.linalg.norm(p - target) >= 1e-2)
     r = np.asarray(look_at_rotation(jnp.asarray(p), jnp.asarray(target)))
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-5)
     assert abs(np.linalg.det(r) - 1) < 1e-5
-    np.testing.assert_allclose(r[:, 2], (target - p) / np.linalg.norm(target - p), atol=1e-5)
-    assert r[2, 0] == pytest.approx(0, abs=1e-5)                   # camera x is horizontal
+    v = (target - p) / np.linalg.norm(target - p)
+    np.testing.assert_allclose(r[:, 2], v, atol=1e-5)
+    tilt = np.linalg.norm(np.cross(v, [0.0, 0.0, 1.0]))
+    if tilt > 2 * TOP_DOWN_TOLERANCE:
+        assert r[2, 0] == pytest.approx(0, abs=1e-5)               # camera x is horizontal
+    elif tilt < TOP_DOWN_TOLERANCE / 2:                            # (documented) top-down fallback
+        ex = np.array([1.0, 0.0, 0.0]) - v[0] * v
+        np.testing.assert_allclose(r[:, 0], ex / np.linalg.norm(ex), atol=1e-4)
 
 
 def test_candidate_views_band_and_spread():

@@ -90,7 +90,7 @@ def test_chunked_map_and_chunks_match_direct():
         chunking.to_chunks((np.arange(5),), 0)
 
 
-_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7))
+_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7, 8))
 
 
 def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
@@ -114,7 +114,7 @@ def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
     return pos, x.astype(np.float32), o.astype(np.float32), omask
 
 
-@pytest.mark.parametrize("seed,groups", [(0, (4, 7, 8)), (1, (16, 16, 64)), (2, (3, 5, 1))])
+@pytest.mark.parametrize("seed,groups", [(0, (4, 7, 8, 16)), (1, (16, 16, 64, 128)), (2, (3, 5, 1, 1))])
 def test_pruned_query_is_bitwise_the_brute_force(seed, groups):
     radius = 0.03
     pos, x, o, omask = _hard_scene(seed, radius=radius)
@@ -187,3 +187,34 @@ def test_view_losses_unchanged_by_the_pruned_query():
     # More view devices than the host has (CI: one): named, with the way to get more.
     with pytest.raises(ValueError, match="PlannerConfig.view_devices.*jax_num_cpu_devices"):
         planner.view_losses(*args, base.replace(view_devices=len(jax.local_devices()) + 1))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
+    """`_frustum_keep` (the pruned query's first level) keeps every obstacle that some cylinder of
+    the view group keeps, float64 NumPy deciding; obstacles are planted just inside cylinders,
+    also next to the cameras and the targets, with views and targets from one point to wide."""
+    from planner.occlusion import _frustum_keep
+    rng = np.random.default_rng(seed)
+    radius, m = 0.03, 200
+    for spread_v, spread_t in ((0.0, 0.0), (0.1, 0.01), (0.01, 0.2), (0.3, 0.3)):
+        pos = rng.normal(size=3) * 0.5 + rng.normal(size=(6, 3)) * spread_v
+        x = rng.normal(size=3) * 0.05 + rng.normal(size=(2, 5, 3)) * spread_t   # 2 groups of 5
+        xs = x.reshape(-1, 3)
+        a, b, s = rng.integers(0, 6, m), rng.integers(0, 10, m), rng.random(m)
+        s[:20] = rng.random(20) * 1e-3                           # next to the camera
+        s[20:40] = 1.0 - rng.random(20) * 1e-3                   # next to the target
+        side = np.cross(xs[b] - pos[a], rng.normal(size=(m, 3)))
+        side /= np.linalg.norm(side, axis=1, keepdims=True)
+        o = pos[a] + s[:, None] * (xs[b] - pos[a]) + 0.999 * radius * side
+        o[-10:] = pos.mean(0) + 5.0 * (pos.mean(0) - xs.mean(0))          # far behind the views
+        o = o.astype(np.float32)
+        keep = np.asarray(_frustum_keep(pos.astype(np.float32), x.astype(np.float32), o,
+                                        np.ones(m, bool), radius))
+        d = np.stack([_numpy_d(pos, xs, o[k:k + 1].astype(np.float64), np.ones(1, bool), radius)
+                      for k in range(m)])                                   # [M, V, T]
+        inside = np.isfinite(d).any(axis=(1, 2))
+        assert inside.sum() > 150
+        assert keep[inside].all(), np.nonzero(inside & ~keep)
+        if spread_v < 0.3:
+            assert not keep[-10:].any()
