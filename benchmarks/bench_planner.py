@@ -174,7 +174,7 @@ def main():
     print(f"float32 matmul 2048^2: {flops / 1e9:.1f} GFLOP/s; config view_chunk="
           f"{cfg.view_chunk} obstacle_chunk={cfg.obstacle_chunk}; compiler options "
           f"{COMPILER_OPTIONS} (pruned256: XLA's defaults)")
-    results = [bench("W1", cfg, reps=5)]
+    results = [bench("W1", cfg, reps=10)]
     if not opts.quick:
         results.append(bench("W2", cfg, reps=2))
     head = (f"{'load':4} {'query':>9} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "

@@ -11,12 +11,14 @@ compilation, then warm); the compiled XLA temp memory of one sweep chunk at 1,02
 `plan_batch` unchunked vs chunked over scenes; and the TPE tuning curve against the grid optimum.
 With `--occlusion` it prints instead a percentile x cylinder_radius sweep (4 x 5 loss settings, so
 L_occ is recomputed per setting) run with the brute-force and with the pruned occlusion query,
-their wall times and whether every best index agrees.
+their wall times and whether every best index agrees, on one JAX CPU device per core (the sweep
+shards its episodes over them).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -71,6 +73,10 @@ def main():
     parser.add_argument("--occlusion", action="store_true",
                         help="only the percentile x cylinder_radius sweep, brute vs pruned query")
     opts = parser.parse_args()
+    if opts.occlusion and (os.cpu_count() or 1) > 1:
+        # One JAX CPU device per core (before JAX's first use): the sweep spreads its episodes
+        # over them, so the pruned query's loops, which XLA:CPU runs on one core, use them all.
+        jax.config.update("jax_num_cpu_devices", os.cpu_count())
     print(machine_line())
     folder = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
     _, build_s = timed(lambda: make_outcome_folder(folder, opts.episodes, 48, 2048, 2048, PAIRS,

@@ -1,10 +1,11 @@
 """View losses of Affordance-VP (SPEC 7.3-7.6), every term for every candidate view.
 
 The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`),
-pruned by default (`config.occlusion_query`). The brute force's working set grows with
-`view_chunk * T * obstacle_chunk`, the pruned query's with 16 views x (T / 16) x M (its cone tests
-for one group of views), neither with V: XLA's compiled peak for 4096 views x 2048 targets x 16384
-obstacles is 97 MB (brute) and 69 MB (pruned), `benchmarks/bench_planner.py`.
+pruned by default (`config.occlusion_query`), its views split over `config.view_devices` local
+devices. The brute force's working set grows with `view_chunk * T * obstacle_chunk`, the pruned
+query's with (T / 16) x M (the lists of one group of views), neither with V: XLA's compiled peak
+for 4096 views x 2048 targets x 16384 obstacles is 97 MB (brute) and 64 MB (pruned; 32 MB a device
+split over two), `benchmarks/bench_planner.py`.
 """
 
 from __future__ import annotations

@@ -11,54 +11,34 @@ the target axis the minor one, which XLA's CPU backend vectorises (about 4x fast
 reverse layout).
 
 `min_perp_distance` (the default of `compute_view_losses`) returns the same d_i bitwise and tests
-about 1/7 of the triples on `bench_planner`'s W1:
+about 1/6 of the triples on `bench_planner`'s W1:
 1. Views and targets are put in k-d tree order and cut into groups of 16 (static sizes).
-2. For a view p and a target group with rays u (unit) of lengths L: an obstacle at d = o - p
-   (distance D, direction n) that is kept for ray u lies within r of the ray and in front of p,
-   so |n - u| <= chord(asin(min(1, r / D))) (chord(a) = 2 sin(a/2)) and D^2 < L^2 + r^2. With
-   the group's axis a (normalised mean ray) and spread = max |u - a|, the triangle inequality
-   gives |n - a| <= chord + spread, tested as a dot product per (view, group, obstacle).
-   Obstacles closer than r to the camera always pass. The union over the 16 views of a group is
-   one survivor list per (view group, target group): 13.5 % of the obstacles on W1.
-3. Each list is compacted (cumsum as block matmuls, then a scatter) and tested `slab` survivors
-   at a time in a `lax.while_loop` that runs until every survivor is tested: there is no capacity
-   to overflow. Under `vmap` the loop runs to the longest list of the batch, masked.
+2. Level 1, per view group: a tapered capsule around every cylinder of the group, from the ball
+   around its views to the ball around all targets (`_frustum_keep`), one test per obstacle;
+   45 % of the obstacles pass on W1.
+3. Level 2, per (view, target group), on level 1's survivors `chunk` at a time: for rays u
+   (unit) of lengths L, an obstacle at d = o - p (distance D, direction n) that is kept for ray
+   u lies within r of the ray and in front of p, so |n - u| <= chord(asin(min(1, r / D)))
+   (chord(a) = 2 sin(a/2)) and D^2 < L^2 + r^2. With the group's axis a (normalised mean ray)
+   and spread = max |u - a|, the triangle inequality gives |n - a| <= chord + spread, tested as
+   a dot product. Obstacles closer than r to the camera always pass. The survivors of the 16
+   views are appended to one list per (view group, target group): 14 % of the obstacles on W1.
+4. Each list is tested `slab` survivors at a time in a `lax.while_loop` that runs until every
+   survivor is tested: there is no capacity to overflow. Under `vmap` the loop runs to the
+   longest list of the batch, masked.
 Exactness: a tested triple goes through `_kept_perp_sq_xyz`, the brute force's arithmetic on the
 same float inputs (o - p, and u and L from `_rays`), and the minimum does not depend on order, so
 d_i agree bitwise; pruning only drops obstacles outside every widened bound. The bounds absorb
 float error: r grows by 0.1 % and, in quadrature, by 1e-3 times the coordinate scale (the brute
-force's perp^2 < r^2 is rounded with an absolute error of ~1e-7 scale^2), chords by 0.1 % +
-1e-5, and the dot product test by 1e-5.
+force's perp^2 < r^2 is rounded with an absolute error of ~1e-7 scale^2), chords, ball radii and
+reaches by 0.1 % + 1e-5 (times the scale for lengths), and the dot product test by 1e-5.
 
-Measured on W1 (1024 views x 256 targets x 4096 obstacles, 2 shared CPU cores, process CPU
-time, XLA on one thread): brute force 0.52-0.58 s, pruned 0.16-0.18 s (cone tests ~50 ms,
-compaction ~11 ms, the slabs ~95 ms at ~0.6 ns per triple, the brute force's rate);
-`benchmarks/bench_planner.py` printed 0.529 s against 0.192 s wall (2.76x; ~44x the float64
-NumPy's quiet 8.4 s, short of the 100x target), and a percentile x cylinder_radius sweep
-(`bench_sweep.py --occlusion`, loaded machine) ran 1.70x faster; on a quiet machine
-`bench_planner --quick` printed 0.454 s brute against 0.123 s pruned (3.67x, 46.9x the float64
-NumPy). Slower or rejected designs:
-- per-view angular boxes of target groups of 32 compacted by a scatter over V x groups x M (the
-  scatter dominated), and Z-order tiles of obstacles with bounding spheres (50-87 % of triples
-  survive: W1's clutter is spread over a 0.5 m cube);
-- static 3-D blocks of 8-16 obstacles tested as spheres: 22-45 % of triples survive;
-- Z-order instead of k-d groups of views: groups 0.11-0.29 m wide, 23 % survive, no faster;
-- per-view structures (image-plane cells, per-view survivor lists) move V x M elements, and
-  XLA's CPU cumsum, scatter and sort cost ~10, ~25 and 85-135 ns an element out of cache
-  (40-500 ms on W1 alone); target-centred caps (the views a target group sees an obstacle from)
-  simulate to 8-11 % of triples but need a sort of all obstacles per target group (~35 ms);
-- target groups of 8 (minor axis too short to vectorise) and views grouped by 32 were slower;
-  (view, target) groups of 16 x 32, 32 x 16, 8 x 32, 32 x 32, 8 x 16 and slabs of 64 or 256
-  were within noise of 16 x 16 x 128 or slower (a later session, quiet machine);
-- compaction without the scatter (each slab finds its survivors by a 12-step binary search in
-  the cumsum) ran 0.88x, and one scatter for all target groups of a view group 0.77x.
-Where the time goes on W1 (wall, quiet, stages cut off one by one): rays ~4 ms, cone tests
-~31 ms, compaction ~20-38 ms, slabs ~50 ms. What bounds any design of this shape (float64 NumPy
-on W1): 2.6 % of the triples are in a cylinder; an exact list per (view, target group of 16)
-would hold 6.9 % of the obstacles and the union of those lists over a view group of 16 holds
-9.3 %, against the 13.5 % the cone test keeps. Exact lists would cut the slabs by at most ~1.45x
-and the compaction would not shrink, so 100x the float64 NumPy (~58 ms) needs another kind of
-algorithm.
+Throughput: XLA:CPU runs the loops on one core, so `split_views` (`PlannerConfig.view_devices`)
+spreads one scene's views over the local devices (on a CPU host, one JAX device per core), and
+the planner's jits ask XLA:CPU for 512-bit vectors (`config.COMPILER_OPTIONS`). On W1 (1024 views
+x 256 targets x 4096 obstacles, 2 cores) `benchmarks/bench_planner.py --quick` printed 0.045 s
+with both, against 0.452 s for the brute force and 6.07 s for the float64 vectorised NumPy (135x).
+`docs/occlusion.md` has the measurements, where the time goes, and the designs that were slower.
 
 Accuracy: `perp` is formed from difference vectors, never as `||o - p||^2 - t^2`, which loses the
 small perpendicular distances to cancellation in float32.
@@ -183,8 +163,10 @@ def _group_keep(p, u, length, obstacles, valid, radius):
     """bool [Gt, M]: obstacles that may lie in a cylinder of some view in p [Vg, 3] to some target
     of group g (rays u [Vg, Gt, Tg, 3], lengths [Vg, Gt, Tg]); a superset, see the module doc.
 
-    The per-(view, obstacle) terms are materialised first (`optimization_barrier`), so that the
-    [Vg, Gt, M] test is a dot product and a compare per element, M the minor axis.
+    The per-(view, obstacle) terms go through an `optimization_barrier` so that the [Vg, Gt, M]
+    test would be a dot product and a compare per element (M the minor axis); XLA:CPU (jax 0.10)
+    expands the barrier before fusion and recomputes them per element, which measured no slower
+    than materialising them through a loop carry (docs/occlusion.md).
     """
     ray_ok = jnp.isfinite(length) & (length > 0) & jnp.all(jnp.isfinite(u), axis=-1)
     axis = jnp.sum(jnp.where(ray_ok[..., None], u, 0.0), axis=2)                  # [Vg, Gt, 3]
