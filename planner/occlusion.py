@@ -36,8 +36,8 @@ reaches by 0.1 % + 1e-5 (times the scale for lengths), and the dot product test 
 Throughput: XLA:CPU runs the loops on one core, so `split_views` (`PlannerConfig.view_devices`)
 spreads one scene's views over the local devices (on a CPU host, one JAX device per core), and
 the planner's jits ask XLA:CPU for 512-bit vectors (`config.COMPILER_OPTIONS`). On W1 (1024 views
-x 256 targets x 4096 obstacles, 2 cores) `benchmarks/bench_planner.py --quick` printed 0.045 s
-with both, against 0.452 s for the brute force and 6.07 s for the float64 vectorised NumPy (135x).
+x 256 targets x 4096 obstacles, 2 cores) `benchmarks/bench_planner.py` printed 0.044 s with
+both, against 0.311 s for the brute force and 5.63 s for the float64 vectorised NumPy (128x).
 `docs/occlusion.md` has the measurements, where the time goes, and the designs that were slower.
 
 Accuracy: `perp` is formed from difference vectors, never as `||o - p||^2 - t^2`, which loses the
