@@ -218,3 +218,14 @@ def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
         assert keep[inside].all(), np.nonzero(inside & ~keep)
         if spread_v < 0.3:
             assert not keep[-10:].any()
+
+
+def test_compiler_options_leave_d_bitwise_unchanged():
+    """`planner.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
+    query compiled with it gives bitwise the d_i of XLA's defaults."""
+    pos, x, o, omask = _hard_scene(9)
+    query = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16)
+    default = jax.jit(query)(pos, x, o, omask, 0.03)
+    wide = jax.jit(query, compiler_options=planner.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
+    np.testing.assert_array_equal(np.asarray(wide), np.asarray(default))
+    np.testing.assert_array_equal(np.asarray(wide), _brute(pos, x, o, omask, 0.03, 4, 16))
