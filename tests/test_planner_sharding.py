@@ -74,6 +74,12 @@ SPLIT_VIEWS = textwrap.dedent(
     np.testing.assert_array_equal(np.asarray(two.best_index), np.asarray(one.best_index))
     for a, b in zip(two.losses, one.losses):   # two programs: XLA may round the sums apart
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=0)
+    # A swept (traced, batched) cylinder radius through the split query.
+    radii = config.replace(cylinder_radius=np.array([0.01, 0.03, 0.06], np.float32))
+    one = planner.plan_batch(*args, radii, sweep=("cylinder_radius",))
+    two = planner.plan_batch(*args, radii.replace(view_devices=2), sweep=("cylinder_radius",))
+    np.testing.assert_array_equal(np.asarray(two.best_index), np.asarray(one.best_index))
+    np.testing.assert_allclose(np.asarray(two.losses.occ), np.asarray(one.losses.occ), rtol=1e-6)
     print("ok")
     """
 )
