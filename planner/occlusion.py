@@ -316,7 +316,8 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
                       view_group: int = 16, target_group: int = 16, slab: int = 128,
                       chunk: int = 128) -> jax.Array:
     """d [V, T], bitwise equal to `brute_min_perp_distance`, testing only the triples that survive
-    a conservative cone test per (view, group of targets); see the module docstring.
+    a conservative test per group of views and then per (view, group of targets); see the module
+    docstring.
 
     Args:
       positions: [V, 3], V >= 1.
@@ -328,6 +329,8 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
         share one list of surviving obstacles.
       slab: static number of surviving obstacles tested per step (a `lax.while_loop` runs until
         every survivor of every group is tested, so nothing is ever dropped).
+      chunk: static number of the first level's survivors given the cone test per step (again
+        until all are done).
     """
     positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
     v, t, m = positions.shape[0], target_points.shape[0], obstacles.shape[0]
