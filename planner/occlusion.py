@@ -262,23 +262,23 @@ def _compact(mask, size: int, fill: int):
     return index, slot[-1] + 1
 
 
-def _pruned_group(p, targets, obstacles, valid, radius, slab, chunk):
-    """[Vg, Gt, Tg] min kept perp^2 for one group of views p [Vg, 3], targets [Gt, Tg, 3]."""
-    gt, tg = targets.shape[:2]
-    u, length = jax.vmap(_rays, in_axes=(0, None))(p, targets.reshape(-1, 3))
-    u, length = u.reshape(-1, gt, tg, 3), length.reshape(-1, gt, tg)
-    r2 = jnp.square(radius)
+def _lists_one_level(p, u, length, obstacles, valid, radius, size: int):
+    """(lists int32 [Gt, size], counts [Gt]): per target group the indices of the obstacles that
+    pass the cone test for some view of the group (`_group_keep`), then M (a NaN obstacle)."""
     m = obstacles.shape[0]
-    # Index m is an extra NaN obstacle, never kept: it fills the ends of the lists.
+    keep = _group_keep(p, u, length, obstacles, valid, radius)                      # [Gt, M]
+    return lax.map(lambda k: _compact(k, size, m), keep)
+
+
+def _lists_two_level(p, targets, u, length, obstacles, valid, radius, size: int, chunk: int):
+    """`_lists_one_level` after a first level: one tapered capsule around all the group's
+    cylinders (`_frustum_keep`); its survivors take the cone test `chunk` at a time, appended
+    to the lists."""
+    gt, m = targets.shape[0], obstacles.shape[0]
     xyz = [jnp.append(obstacles[:, k], jnp.nan) for k in range(3)]
     listed = jnp.append(valid, False)
-
-    # Level 1: one tapered capsule around all the group's cylinders; level 2: the cone test per
-    # (view, target group) on its survivors, `chunk` at a time, appended to one list of
-    # obstacle indices per target group.
     near, near_count = _compact(_frustum_keep(p, targets, obstacles, valid, radius),
                                 -(-m // chunk) * chunk, m)
-    size = -(-m // slab) * slab
 
     def add_chunk(state):
         start, lists, counts = state
@@ -291,7 +291,24 @@ def _pruned_group(p, targets, obstacles, valid, radius, slab, chunk):
         return start + chunk, lists, counts + jnp.sum(keep, axis=1, dtype=jnp.int32)
 
     init = (0, jnp.full((gt, size), m, jnp.int32), jnp.zeros(gt, jnp.int32))
-    _, lists, counts = lax.while_loop(lambda s: s[0] < near_count, add_chunk, init)
+    return lax.while_loop(lambda s: s[0] < near_count, add_chunk, init)[1:]
+
+
+def _pruned_group(p, targets, obstacles, valid, radius, slab, chunk, first_level: bool):
+    """[Vg, Gt, Tg] min kept perp^2 for one group of views p [Vg, 3], targets [Gt, Tg, 3]."""
+    gt, tg = targets.shape[:2]
+    u, length = jax.vmap(_rays, in_axes=(0, None))(p, targets.reshape(-1, 3))
+    u, length = u.reshape(-1, gt, tg, 3), length.reshape(-1, gt, tg)
+    r2 = jnp.square(radius)
+    m = obstacles.shape[0]
+    size = -(-m // slab) * slab
+    if first_level:
+        lists, counts = _lists_two_level(p, targets, u, length, obstacles, valid, radius, size,
+                                         chunk)
+    else:
+        lists, counts = _lists_one_level(p, u, length, obstacles, valid, radius, size)
+    # Index m, which fills the ends of the lists, is an extra NaN obstacle: never kept.
+    xyz = [jnp.append(obstacles[:, k], jnp.nan) for k in range(3)]
 
     def one_target_group(args):
         index, count, u, length = args                        # [size], [], [Vg, Tg, 3], [Vg, Tg]
@@ -314,7 +331,7 @@ def _pruned_group(p, targets, obstacles, valid, radius, slab, chunk):
 
 def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius,
                       view_group: int = 16, target_group: int = 16, slab: int = 128,
-                      chunk: int = 128) -> jax.Array:
+                      chunk: int = 128, first_level_views: int = 128) -> jax.Array:
     """d [V, T], bitwise equal to `brute_min_perp_distance`, testing only the triples that survive
     a conservative test per group of views and then per (view, group of targets); see the module
     docstring.
@@ -331,6 +348,10 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
         every survivor of every group is tested, so nothing is ever dropped).
       chunk: static number of the first level's survivors given the cone test per step (again
         until all are done).
+      first_level_views: static; the first level runs when V >= this. With few views a group
+        spans much of the view sphere and its capsule drops nothing (48 views: every obstacle
+        passes; 128: 46 % are dropped), and the sweeps' 48-view episodes ran 2-8 % slower with
+        it.
     """
     positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
     v, t, m = positions.shape[0], target_points.shape[0], obstacles.shape[0]
@@ -340,8 +361,9 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
     views = _kd_groups(positions, min(view_group, v))                               # [Gv, Vg]
     groups = _kd_groups(target_points, min(target_group, t))                        # [Gt, Tg]
     targets = target_points[groups]
+    first_level = v >= first_level_views
     best = lax.map(lambda idx: _pruned_group(positions[idx], targets, obstacles, valid, radius,
-                                             slab, chunk), views)                   # [Gv, Vg, Gt, Tg]
+                                             slab, chunk, first_level), views)      # [Gv, Vg, Gt, Tg]
     best = best.reshape(views.size, groups.size)
     # The first V (T) grouped indices are a permutation; the padding copies come after them.
     best = best[jnp.argsort(views.reshape(-1)[:v])][:, jnp.argsort(groups.reshape(-1)[:t])]

@@ -90,7 +90,7 @@ def test_chunked_map_and_chunks_match_direct():
         chunking.to_chunks((np.arange(5),), 0)
 
 
-_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7, 8))
+_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7, 8, 9))
 
 
 def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
@@ -114,7 +114,9 @@ def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
     return pos, x.astype(np.float32), o.astype(np.float32), omask
 
 
-@pytest.mark.parametrize("seed,groups", [(0, (4, 7, 8, 16)), (1, (16, 16, 64, 128)), (2, (3, 5, 1, 1))])
+# (view group, target group, slab, chunk, first_level_views): 0 forces the first level.
+@pytest.mark.parametrize("seed,groups", [(0, (4, 7, 8, 16, 0)), (1, (16, 16, 64, 128, 10**9)),
+                                         (2, (3, 5, 1, 1, 0)), (3, (4, 7, 8, 16, 10**9))])
 def test_pruned_query_is_bitwise_the_brute_force(seed, groups):
     radius = 0.03
     pos, x, o, omask = _hard_scene(seed, radius=radius)
@@ -129,9 +131,10 @@ def test_pruned_query_is_bitwise_the_brute_force(seed, groups):
     assert set(np.nonzero(~close)[1]) <= {3, 5, 33}
 
 
-def test_pruned_query_edge_cases():
+@pytest.mark.parametrize("first_level_views", [0, 10**9])
+def test_pruned_query_edge_cases(first_level_views):
     pos, x, o, omask = _hard_scene(3)
-    args = lambda o, m, r=0.03: (pos, x, o, m, r, 4, 7, 8)
+    args = lambda o, m, r=0.03: (pos, x, o, m, r, 4, 7, 8, 16, first_level_views)
     for mask in (np.zeros_like(omask), omask):
         np.testing.assert_array_equal(_fast(*args(o, mask)), _brute(pos, x, o, mask, 0.03, 4, 16))
     empty = planner.min_perp_distance(pos, x, np.zeros((0, 3), np.float32), np.zeros(0, bool),
@@ -145,9 +148,10 @@ def test_pruned_query_edge_cases():
     np.testing.assert_array_equal(_fast(*args(bad, omask)), _brute(pos, x, bad, omask, 0.03, 4, 16))
     for shift, r in ((0.0, 1e-4), (50.0, 0.03)):          # a tiny radius; far from the origin
         a = (pos + shift, x + shift, o + shift)
-        np.testing.assert_array_equal(_fast(*a, omask, r, 4, 7, 8), _brute(*a, omask, r, 4, 16))
+        np.testing.assert_array_equal(_fast(*a, omask, r, 4, 7, 8, 16, first_level_views),
+                                      _brute(*a, omask, r, 4, 16))
     same = np.repeat(x[:1], len(x), 0)
-    np.testing.assert_array_equal(_fast(pos, same, o, omask, 0.03, 4, 7, 8),
+    np.testing.assert_array_equal(_fast(pos, same, o, omask, 0.03, 4, 7, 8, 16, first_level_views),
                                   _brute(pos, same, o, omask, 0.03, 4, 16))
 
 
@@ -158,7 +162,7 @@ def test_pruned_query_traced_radius_and_vmap_over_scenes():
 
     def query(p, x, o, m, r):
         traces.append(1)
-        return planner.min_perp_distance(p, x, o, m, r, 4, 7, 8)
+        return planner.min_perp_distance(p, x, o, m, r, 4, 7, 8, 16, 0)
 
     jitted = jax.jit(jax.vmap(query))
     for radius in (0.03, 0.05):
@@ -224,7 +228,7 @@ def test_compiler_options_leave_d_bitwise_unchanged():
     """`planner.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
     query compiled with it gives bitwise the d_i of XLA's defaults."""
     pos, x, o, omask = _hard_scene(9)
-    query = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16)
+    query = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16, 0)
     default = jax.jit(query)(pos, x, o, omask, 0.03)
     wide = jax.jit(query, compiler_options=planner.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
     np.testing.assert_array_equal(np.asarray(wide), np.asarray(default))

@@ -58,7 +58,8 @@ SPLIT_VIEWS = textwrap.dedent(
     assert len(pos) % 3
     brute = lambda *a: planner.brute_min_perp_distance(*a, 4, 16)
     pruned = lambda *a: planner.min_perp_distance(*a, 4, 7, 8)
-    for query in (brute, pruned):
+    two_level = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16, 0)
+    for query in (brute, pruned, two_level):
         want = np.asarray(jax.jit(query)(pos, x, o, omask, 0.03))
         for devices in (1, 3, 4):
             split = jax.jit(lambda *a: split_views(query, *a, devices=devices))
