@@ -13,9 +13,9 @@ reverse layout).
 `min_perp_distance` (the default of `compute_view_losses`) returns the same d_i bitwise and tests
 about 1/6 of the triples on `bench_planner`'s W1:
 1. Views and targets are put in k-d tree order and cut into groups of 16 (static sizes).
-2. Level 1, per view group: a tapered capsule around every cylinder of the group, from the ball
-   around its views to the ball around all targets (`_frustum_keep`), one test per obstacle;
-   45 % of the obstacles pass on W1.
+2. Level 1, per view group, from 128 views up: a tapered capsule around every cylinder of the
+   group, from the ball around its views to the ball around all targets (`_frustum_keep`), one
+   test per obstacle; 45 % of the obstacles pass on W1 (with 48 views, all of them).
 3. Level 2, per (view, target group), on level 1's survivors `chunk` at a time: for rays u
    (unit) of lengths L, an obstacle at d = o - p (distance D, direction n) that is kept for ray
    u lies within r of the ray and in front of p, so |n - u| <= chord(asin(min(1, r / D)))
@@ -350,8 +350,8 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
         until all are done).
       first_level_views: static; the first level runs when V >= this. With few views a group
         spans much of the view sphere and its capsule drops nothing (48 views: every obstacle
-        passes; 128: 46 % are dropped), and the sweeps' 48-view episodes ran 2-8 % slower with
-        it.
+        passes; 128: 46 % are dropped), and the sweeps' 48-view episodes ran ~8 % slower with
+        it (docs/occlusion.md).
     """
     positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
     v, t, m = positions.shape[0], target_points.shape[0], obstacles.shape[0]
