@@ -9,11 +9,12 @@ subset of the views and scaled linearly (its cost is exactly linear in V); accur
 against float64 NumPy on a subset of views. Two NumPy baselines: the float32 reference loop
 (`planner.reference`, vectorised over points only) and the strongest NumPy we could write:
 float64, per view one [T, M] block through a matmul (`t = D U^T`, `perp^2 = |d|^2 - t^2`, safe in
-float64). The jitted planner runs twice, with `occlusion_query="brute"` (the reference) and
-"pruned" (the default), side by side, and the pruned query once more with the views split over
-one CPU device per core (`PlannerConfig.view_devices`; XLA:CPU runs the pruned query's loops on one
-core); their d_i are compared entry by entry. Prints one table and a line per workload for the
-vectorised baseline.
+float64). The jitted planner runs side by side with `occlusion_query="brute"` (the reference),
+with "pruned" (the default) at XLA:CPU's default vector width ("pruned256") and with
+`planner.COMPILER_OPTIONS` (512-bit, as the planner's own jits), and with the views also split
+over one JAX CPU device per core ("split<cores>", `PlannerConfig.view_devices`; XLA:CPU runs the
+pruned query's loops on one core); every d_i is compared with the brute force's entry by entry.
+Prints one table and a line per workload for the vectorised baseline.
 """
 
 from __future__ import annotations
