@@ -115,23 +115,28 @@ def queries() -> dict:
             if v[0].get("view_devices", 1) <= jax.local_device_count()}
 
 
-def d_difference(args, cfg, settings, options):
+def brute_d(args, cfg):
+    """d [V, T] of the brute-force query, the reference every other row is compared with."""
+    pos, x, obs, mask = args[0], args[1], args[4], args[5]
+    return np.asarray(jax.jit(brute_min_perp_distance, static_argnums=(5, 6))(
+        pos, x, obs, mask, cfg.cylinder_radius, cfg.view_chunk, cfg.obstacle_chunk))
+
+
+def d_difference(args, cfg, brute, settings, options):
     """(max |d - d_brute| over finite entries, whether they are bitwise equal) for the query of
     `settings` compiled with `options`."""
     pos, x, obs, mask = args[0], args[1], args[4], args[5]
-    brute = jax.jit(brute_min_perp_distance, static_argnums=(5, 6))(
-        pos, x, obs, mask, cfg.cylinder_radius, cfg.view_chunk, cfg.obstacle_chunk)
     split = lambda *a: split_views(min_perp_distance, *a,
                                    devices=settings.get("view_devices", 1))
-    pruned = jax.jit(split, compiler_options=options)(pos, x, obs, mask, cfg.cylinder_radius)
-    brute, pruned = np.asarray(brute), np.asarray(pruned)
+    pruned = np.asarray(jax.jit(split, compiler_options=options)(pos, x, obs, mask,
+                                                                 cfg.cylinder_radius))
     both = np.isfinite(brute) & np.isfinite(pruned)
     same_inf = np.array_equal(np.isinf(brute), np.isinf(pruned))
     diff = float(np.max(np.abs(brute[both] - pruned[both]), initial=0.0)) if same_inf else np.inf
     return diff, bool(np.array_equal(brute, pruned))
 
 
-def bench(name, cfg, reps):
+def bench(name, cfg, reps, numpy_reps=1):
     v, t, m = WORKLOADS[name]
     args = make_scene(v, t, m)
     rows = {}
@@ -148,16 +153,21 @@ def bench(name, cfg, reps):
     want = reference.view_losses(*f64)
     err = [float(np.max(np.abs(np.asarray(g)[:k] - w))) for g, w in zip(out, want)]
     kv = 4 * k
-    start = time.perf_counter()
-    strong = numpy_vectorised(*(a.astype(np.float64) for a in (args[0][:kv], args[1], args[2],
-                                                               args[4])))
-    vec_s = (time.perf_counter() - start) * v / kv
+    vec_args = [a.astype(np.float64) for a in (args[0][:kv], args[1], args[2], args[4])]
+    times = []
+    for _ in range(numpy_reps):          # best of a few, as the JAX rows (noise only adds time)
+        start = time.perf_counter()
+        strong = numpy_vectorised(*vec_args)
+        times.append(time.perf_counter() - start)
+    vec_s = min(times) * v / kv
     err.append(float(np.max(np.abs(np.asarray(out.occ)[:kv] - strong))))
-    checks = {query: d_difference(args, cfg, *queries()[query]) for query in rows
+    brute = brute_d(args, cfg)
+    checks = {query: d_difference(args, cfg, brute, *queries()[query]) for query in rows
               if query != "brute"}
     for query, row in rows.items():
         row.update(name=name, query=query, shape=f"{v}x{t}x{m}", numpy_s=numpy_s,
                    numpy_views=k, speedup=numpy_s / row["jax_s"], vec_s=vec_s, vec_views=kv,
+                   vec_reps=numpy_reps, reps=reps,
                    vec_speedup=vec_s / row["jax_s"], rate=v * t * m / row["jax_s"], err=err)
     return rows, checks
 
@@ -175,7 +185,7 @@ def main():
     print(f"float32 matmul 2048^2: {flops / 1e9:.1f} GFLOP/s; config view_chunk="
           f"{cfg.view_chunk} obstacle_chunk={cfg.obstacle_chunk}; compiler options "
           f"{COMPILER_OPTIONS} (pruned256: XLA's defaults)")
-    results = [bench("W1", cfg, reps=10)]
+    results = [bench("W1", cfg, reps=30, numpy_reps=3)]
     if not opts.quick:
         results.append(bench("W2", cfg, reps=2))
     head = (f"{'load':4} {'query':>9} {'VxTxM':>16} {'compile s':>9} {'jax s':>8} {'numpy s*':>9} "
@@ -190,8 +200,8 @@ def main():
                   f"{r['err'][1]:9.1e} {r['err'][2]:9.1e}")
     for rows, checks in results:
         b = rows["brute"]
-        print(f"{b['name']}: numpy float64 vectorised (one T x M block per view, timed on "
-              f"{b['vec_views']} views and scaled) {b['vec_s']:.2f} s; jax brute {b['jax_s']:.3f} s "
+        print(f"{b['name']}: numpy float64 vectorised (one T x M block per view, best of "
+              f"{b['vec_reps']} on {b['vec_views']} views, scaled) {b['vec_s']:.2f} s; jax brute {b['jax_s']:.3f} s "
               f"= {b['vec_speedup']:.1f}x; max |occ_jax - occ_numpy64| {b['err'][3]:.1e}")
         for query, (d_diff, bitwise) in checks.items():
             p = rows[query]
@@ -199,6 +209,8 @@ def main():
                   f"{b['jax_s'] / p['jax_s']:.2f}x the brute force; max |d - d_brute| "
                   f"{d_diff:.1e} (bitwise equal: {bitwise})")
     rows = [r for rows, _ in results for r in rows.values()]
+    print("jax s: the best of " + ", ".join(f"{r['reps']} calls on {r['name']}"
+                                        for r in rows[::len(queries())]) + ", compiled.")
     print("* numpy (float32, loop over views, vectorised over points) timed on "
           + ", ".join(f"{r['numpy_views']} views of {r['name']}" for r in rows[::len(queries())])
           + " and scaled to all views; errors: max |jax - float64 numpy| on those views.")

@@ -36,8 +36,8 @@ reaches by 0.1 % + 1e-5 (times the scale for lengths), and the dot product test 
 Throughput: XLA:CPU runs the loops on one core, so `split_views` (`PlannerConfig.view_devices`)
 spreads one scene's views over the local devices (on a CPU host, one JAX device per core), and
 the planner's jits ask XLA:CPU for 512-bit vectors (`config.COMPILER_OPTIONS`). On W1 (1024 views
-x 256 targets x 4096 obstacles, 2 cores) `benchmarks/bench_planner.py` printed 0.044 s with
-both, against 0.311 s for the brute force and 5.63 s for the float64 vectorised NumPy (128x).
+x 256 targets x 4096 obstacles, 2 cores) `benchmarks/bench_planner.py` printed 0.043 s with
+both, against 0.306 s for the brute force and 4.77 s for the float64 vectorised NumPy (110x).
 `docs/occlusion.md` has the measurements, where the time goes, and the designs that were slower.
 
 Accuracy: `perp` is formed from difference vectors, never as `||o - p||^2 - t^2`, which loses the
@@ -270,12 +270,12 @@ def _lists_one_level(p, u, length, obstacles, valid, radius, size: int):
     return lax.map(lambda k: _compact(k, size, m), keep)
 
 
-def _lists_two_level(p, targets, u, length, obstacles, valid, radius, size: int, chunk: int):
+def _lists_two_level(p, targets, u, length, obstacles, xyz, valid, radius, size: int,
+                     chunk: int):
     """`_lists_one_level` after a first level: one tapered capsule around all the group's
     cylinders (`_frustum_keep`); its survivors take the cone test `chunk` at a time, appended
-    to the lists."""
+    to the lists. xyz: the obstacles' coordinates, 3 x [M + 1] with a NaN obstacle last."""
     gt, m = targets.shape[0], obstacles.shape[0]
-    xyz = [jnp.append(obstacles[:, k], jnp.nan) for k in range(3)]
     listed = jnp.append(valid, False)
     near, near_count = _compact(_frustum_keep(p, targets, obstacles, valid, radius),
                                 -(-m // chunk) * chunk, m)
@@ -302,13 +302,13 @@ def _pruned_group(p, targets, obstacles, valid, radius, slab, chunk, first_level
     r2 = jnp.square(radius)
     m = obstacles.shape[0]
     size = -(-m // slab) * slab
-    if first_level:
-        lists, counts = _lists_two_level(p, targets, u, length, obstacles, valid, radius, size,
-                                         chunk)
-    else:
-        lists, counts = _lists_one_level(p, u, length, obstacles, valid, radius, size)
     # Index m, which fills the ends of the lists, is an extra NaN obstacle: never kept.
     xyz = [jnp.append(obstacles[:, k], jnp.nan) for k in range(3)]
+    if first_level:
+        lists, counts = _lists_two_level(p, targets, u, length, obstacles, xyz, valid, radius,
+                                         size, chunk)
+    else:
+        lists, counts = _lists_one_level(p, u, length, obstacles, valid, radius, size)
 
     def one_target_group(args):
         index, count, u, length = args                        # [size], [], [Vg, Tg, 3], [Vg, Tg]

@@ -6,6 +6,7 @@ import pytest
 
 import planner
 from jaxgrasp import chunking
+from planner.occlusion import _frustum_keep
 
 
 def _numpy_d(positions, targets, obstacles, obstacle_mask, radius):
@@ -198,7 +199,6 @@ def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
     """`_frustum_keep` (the pruned query's first level) keeps every obstacle that some cylinder of
     the view group keeps, float64 NumPy deciding; obstacles are planted just inside cylinders,
     also next to the cameras and the targets, with views and targets from one point to wide."""
-    from planner.occlusion import _frustum_keep
     rng = np.random.default_rng(seed)
     radius, m = 0.03, 200
     for spread_v, spread_t in ((0.0, 0.0), (0.1, 0.01), (0.01, 0.2), (0.3, 0.3)):
