@@ -26,8 +26,9 @@ import numpy as np
 from benchmarks.common import machine_line, print_table
 from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
-from planner import benchmark, policies, voxels
-from planner.benchmark_scoring import OracleScorer
+from planner import voxels
+from planner.bench import build as benchmark, policies
+from planner.bench.scoring import OracleScorer
 
 
 def main() -> None:

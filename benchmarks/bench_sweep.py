@@ -32,7 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from outcome_tables import make_outcome_folder  # noqa: E402
 
 from benchmarks.common import machine_line  # noqa: E402
-from planner import PlannerConfig, pipeline, sweep, tune  # noqa: E402
+from planner import PlannerConfig, pipeline
+from planner.bench import sweep, tune  # noqa: E402
 
 PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
 

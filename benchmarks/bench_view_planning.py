@@ -1,6 +1,6 @@
 """The view-planning benchmark end to end: build (timed) then the tables.
 
-Builds (or resumes) a benchmark folder with `planner.benchmark.build` and prints
+Builds (or resumes) a benchmark folder with `planner.bench.build.build` and prints
 `jaxgrasp benchmark run`'s tables, with the build's wall and CPU time per episode and the estimate
 for the default build (4 pairs x 30 episodes x 48 views) from them. On a shared machine the CPU
 time is the honest measure (wall time includes waiting for the other processes).
@@ -15,8 +15,8 @@ import argparse
 import time
 
 from benchmarks.common import machine_line
-from planner.benchmark import BuildSettings, build, parse_pairs
-from planner.benchmark_run import run
+from planner.bench.build import BuildSettings, build, parse_pairs
+from planner.bench.results import run
 
 
 def main() -> None:

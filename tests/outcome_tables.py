@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 import planner
-from planner import outcomes
+from planner.bench import outcomes
 
 
 def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:pour", "cup:drink"),

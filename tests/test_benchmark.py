@@ -8,8 +8,8 @@ import pytest
 
 import planner
 from jaxgrasp import cli
-from planner import benchmark, benchmark_run, outcomes
-from planner.benchmark_scoring import average_precision, top_correct
+from planner.bench import build, outcomes, results
+from planner.bench.scoring import average_precision, top_correct
 
 TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=0.25,
             cloud_grasps=8, fixed_grasps=8, cloud_points=256, obstacle_points=256, grid_size=8)
@@ -18,14 +18,14 @@ TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "b"
-    benchmark.build(out, benchmark.BuildSettings(**TINY), progress=False)
+    build.build(out, build.BuildSettings(**TINY), progress=False)
     return out
 
 
 def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built):
     tables, meta = outcomes.load_outcomes(built)
     assert meta["format_version"] == 1 and meta["pairs"] == ["cup:drink"]
-    assert meta["policies"] == list(planner.policies.POLICIES)
+    assert meta["policies"] == list(planner.bench.policies.POLICIES)
     e, r = 2, 3
     assert tables["ap"].shape == (e, r) and tables["top_correct"].dtype == bool
     assert tables["points"].shape == (e, 256, 3) and tables["view_positions"].shape == (e, r, 3)
@@ -52,23 +52,23 @@ def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
     assert cli.main(["benchmark", "run", str(built), "--views-n", "3"]) == 0
     text = capsys.readouterr().out
     tables, meta = outcomes.load_outcomes(built)
-    results = json.loads((built / "results.json").read_text())["results"]
+    summary = json.loads((built / "results.json").read_text())["results"]
     p = meta["policies"].index("oracle")
     choice = tables["policy_choice"][:, p, 0]
     want = tables["ap"][np.arange(2), choice].mean()
-    assert results["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
+    assert summary["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
     assert f"{100 * want:.1f}" in text and "Affordance-VP" in text and "n = 3" in text
     assert (built / "benchmark.png").stat().st_size > 10_000
 
 
 def test_bootstrap_interval_brackets_the_mean_and_is_degenerate_for_constants():
     rng = np.random.default_rng(0)
-    stat = benchmark_run.bootstrap_mean([0.0, 1.0, 1.0, 0.5, np.nan], rng)
+    stat = results.bootstrap_mean([0.0, 1.0, 1.0, 0.5, np.nan], rng)
     assert stat["n"] == 4 and stat["mean"] == pytest.approx(0.625)
     assert 0 <= stat["lo"] <= stat["mean"] <= stat["hi"] <= 1
-    const = benchmark_run.bootstrap_mean([0.3] * 5, rng)
+    const = results.bootstrap_mean([0.3] * 5, rng)
     assert const["lo"] == pytest.approx(0.3) and const["hi"] == pytest.approx(0.3)
-    assert benchmark_run.bootstrap_mean([np.nan], rng)["n"] == 0
+    assert results.bootstrap_mean([np.nan], rng)["n"] == 0
 
 
 def test_metrics_of_empty_and_positive_free_grasp_sets():
@@ -118,14 +118,14 @@ def test_a_folder_of_another_benchmark_is_refused_unless_overwrite(built, tmp_pa
 
 def test_resume_and_overwrite(built, tmp_path):
     out = tmp_path / "r"
-    s = benchmark.BuildSettings(**{**TINY, "episodes": 1})
-    benchmark.build(out, s, progress=False)
+    s = build.BuildSettings(**{**TINY, "episodes": 1})
+    build.build(out, s, progress=False)
     episode_file = next((out / "episodes").iterdir())
     stamp = episode_file.stat().st_mtime_ns
-    benchmark.build(out, s, progress=False)  # same settings: resumes, nothing recomputed
+    build.build(out, s, progress=False)  # same settings: resumes, nothing recomputed
     assert episode_file.stat().st_mtime_ns == stamp
-    t = benchmark.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
-    benchmark.build(out, t, overwrite=True, progress=False)
+    t = build.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
+    build.build(out, t, overwrite=True, progress=False)
     assert outcomes.load_outcomes(out)[1]["settings"]["seed"] == 5
 
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from jaxgrasp import cli
-from planner import demo
-from planner.demo import DemoOptions, format_report, run_demo
+from planner.bench import demo
+from planner.bench.demo import DemoOptions, format_report, run_demo
 
 
 def test_demo_with_oracle_reports_every_policy(tmp_path):

@@ -12,8 +12,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("jaxgrasp", "train", "planner")
-#: package -> the project packages it may import (besides itself).
-ALLOWED = {"jaxgrasp": set(), "train": {"jaxgrasp"}, "planner": {"jaxgrasp"}}
+#: layer -> the layers it may import (besides itself). `planner.bench` (the benchmark harness,
+#: sweeps and tuning) sits on the planning library `planner`, which never imports it back.
+ALLOWED = {"jaxgrasp": set(), "train": {"jaxgrasp"}, "planner": {"jaxgrasp"},
+           "planner.bench": {"jaxgrasp", "planner"}}
+
+
+def layer_of(module: str) -> str:
+    """The layer a module belongs to: `planner.bench...` or its top-level package."""
+    return "planner.bench" if module.split(".")[:2] == ["planner", "bench"] else module.split(".")[0]
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -56,8 +63,8 @@ def import_graph(root: Path) -> dict[str, set[str]]:
 def upward_imports(graph: dict[str, set[str]]) -> list[str]:
     out = []
     for mod, deps in graph.items():
-        pkg = mod.split(".")[0]
-        out += [f"{mod} imports {d}" for d in sorted(deps) if d.split(".")[0] not in ALLOWED[pkg] | {pkg}]
+        layer = layer_of(mod)
+        out += [f"{mod} imports {d}" for d in sorted(deps) if layer_of(d) not in ALLOWED[layer] | {layer}]
     return out
 
 
@@ -89,14 +96,14 @@ def _is_package(mod: str, graph) -> bool:
 
 def test_project_layers_hold():
     graph = import_graph(ROOT)
-    assert {"jaxgrasp.models.loading", "train.loop", "planner.demo"} <= set(graph)
+    assert {"jaxgrasp.models.loading", "train.loop", "planner.bench.demo"} <= set(graph)
     assert upward_imports(graph) == []
     assert cycles(graph) == []
 
 
 def test_inference_needs_no_train_code():
     graph = import_graph(ROOT)
-    assert not any(d.startswith("train") for d in graph["planner.demo"])
+    assert not any(d.startswith("train") for d in graph["planner.bench.demo"])
 
 
 @pytest.fixture
@@ -106,6 +113,7 @@ def fake_project(tmp_path):
             (tmp_path / pkg).mkdir()
             (tmp_path / pkg / "__init__.py").write_text("")
         for name, text in files.items():
+            (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
             (tmp_path / name).write_text(text)
         return tmp_path
     return make
@@ -126,6 +134,15 @@ def test_an_upward_import_is_caught(fake_project, source):
 def test_a_side_import_between_train_and_planner_is_caught(fake_project):
     root = fake_project({"planner/demo.py": "from train.checkpoint import load_model\n", "train/checkpoint.py": ""})
     assert upward_imports(import_graph(root)) == ["planner.demo imports train.checkpoint"]
+
+
+def test_the_planning_library_never_imports_its_harness(fake_project):
+    root = fake_project({
+        "planner/bench/__init__.py": "", "planner/bench/build.py": "import planner.pipeline\n",
+        "planner/pipeline.py": "def f():\n    import planner.bench.build\n",
+    })
+    assert upward_imports(import_graph(root)) == ["planner.pipeline imports planner.bench.build"]
+
 
 
 def test_a_cycle_is_caught_also_through_a_relative_and_a_lazy_import(fake_project):

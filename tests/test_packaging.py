@@ -95,7 +95,7 @@ def test_every_import_is_declared_in_the_right_extra():
     assert not base & {"trimesh", "scikit-learn", "matplotlib", "orbax-checkpoint", "embreex"}
     world = base | _requirement_names(extras["world"])
     layers = {"train": world | _requirement_names(extras["train"]),
-              # `jaxgrasp tune` (planner/tune.py) imports optuna only when it runs: its own extra.
+              # `jaxgrasp tune` (planner/bench/tune.py) imports optuna only when it runs: its own extra.
               "planner": world | _requirement_names(extras["plan"]) | _requirement_names(extras["tune"])}
     dists = packages_distributions()
     for package, declared in (("jaxgrasp", world | layers["train"] | layers["planner"]),

@@ -10,7 +10,8 @@ import pytest
 
 import planner
 from jaxgrasp.world import camera
-from planner import policies, voxels
+from planner import voxels
+from planner.bench import policies
 
 TINY = camera.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
 

@@ -8,7 +8,7 @@ from outcome_tables import make_outcome_folder
 
 import planner
 from jaxgrasp import cli
-from planner import sweep
+from planner.bench import sweep
 
 
 @pytest.fixture(scope="module")

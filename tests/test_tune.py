@@ -15,7 +15,7 @@ import pytest
 from outcome_tables import make_outcome_folder
 
 from jaxgrasp import cli
-from planner import sweep, tune
+from planner.bench import sweep, tune
 
 optuna = pytest.importorskip("optuna")
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""`jaxgrasp sweep` and `jaxgrasp tune`: parse arguments, call `planner.sweep` / `planner.tune`."""
+"""`jaxgrasp sweep` and `jaxgrasp tune`: parse arguments, call `planner.bench.sweep` / `planner.bench.tune`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner import sweep, tune
+from planner.bench import sweep, tune
 
 PAPER = {"w1": 0.6, "w2": 0.2}
 DEFAULT_GRID = ["w1=0:1:21", "w2=0:0.5:11"]

@@ -4,10 +4,10 @@ Per episode (`jaxgrasp.world.episode`): the initial view and each recorded view 
 (initial + r); on each fused target cloud grasps are sampled (`sample_grasps_on_cloud`, the paper's
 protocol), labelled from the mesh parts, and scored by the model; a fixed set of grasps sampled on
 the mesh is scored on the same clouds (the fixed-grasp protocol, which isolates scoring). Then every
-policy (`planner.policies`) chooses a first view from the initial observation (n = 2, looked up in
+policy (`planner.bench.policies`) chooses a first view from the initial observation (n = 2, looked up in
 the table) and a second one after fusing it (n = 3, rendered and scored here). Each episode is
 saved as it finishes (`DIR/episodes/`), so an interrupted build resumes; `outcomes.npz` is
-assembled at the end (`planner.outcomes`).
+assembled at the end (`planner.bench.outcomes`).
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from tqdm import tqdm
 from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.world import camera, catalog, grasps
 from jaxgrasp.world import episode as world_episode
-from planner import outcomes, policies, voxels
-from planner.benchmark_scoring import ModelScorer, OracleScorer, average_precision, top_correct
+from planner import voxels
+from planner.bench import outcomes, policies
+from planner.bench.scoring import ModelScorer, OracleScorer, average_precision, top_correct
 
 PAPER_PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
 SMALL_PART_PAIRS = ("mug:pour", "kettle:pour", "knife:cut", "hammer:hammer")

@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from planner import outcomes, pipeline
+from planner import pipeline
+from planner.bench import outcomes
 from planner.config import (
     COMPILER_OPTIONS,
     OCCLUSION_FIELDS,
@@ -52,7 +53,7 @@ class Outcomes(NamedTuple):
 
 
 def read_outcomes(folder) -> Outcomes:
-    """The outcome folder through `planner.outcomes.load_outcomes` (the benchmark's one reader of
+    """The outcome folder through `planner.bench.outcomes.load_outcomes` (the benchmark's one reader of
     its format: version, every array's name, shape and dtype), plus each episode's instance.
 
     Raises:

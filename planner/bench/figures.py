@@ -14,7 +14,7 @@ import numpy as np
 
 
 def draw_demo(result, path) -> Path:
-    """Writes the figure of a `planner.demo.DemoResult` to `path` (PNG, Agg backend)."""
+    """Writes the figure of a `planner.bench.demo.DemoResult` to `path` (PNG, Agg backend)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -77,14 +77,14 @@ def _yes(flag: bool) -> str:
 
 
 def draw_benchmark(results: dict, meta: dict, path) -> Path:
-    """Bar chart of `planner.benchmark_run.summarize` results: mean AP after one planned view per
+    """Bar chart of `planner.bench.results.summarize` results: mean AP after one planned view per
     pair and policy with bootstrap 95 % intervals, and the top-1 task-correct rate (PNG, Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from planner.policies import TITLES
+    from planner.bench.policies import TITLES
 
     pairs = list(meta["pairs"]) + ["mean of pairs"]
     names = list(results["ap_n2"])

@@ -5,7 +5,7 @@ project does not otherwise have; TPE needs nothing beyond Optuna and, on the syn
 reaches the grid optimum within 1 % in well under 40 trials (`benchmarks/bench_sweep.py`).
 
 Trials are asked `batch` at a time and evaluated in one vmapped planner call
-(`planner.sweep.best_indices`), then told one by one: every told value is committed to the storage
+(`planner.bench.sweep.best_indices`), then told one by one: every told value is committed to the storage
 (SQLite by default, any SQLAlchemy URL, e.g. PostgreSQL shared by several workers) before the
 next, so a killed run loses at most the batch in flight and rerunning the command continues the
 study. Episodes are split by object instance into a tuning part (the objective) and a held-out
@@ -18,7 +18,7 @@ import logging
 
 import numpy as np
 
-from planner import sweep
+from planner.bench import sweep
 
 # Search ranges of the sweepable fields (the sweep's default grid for w1 and w2).
 DEFAULT_RANGES = {"w1": (0.0, 1.0), "w2": (0.0, 0.5), "percentile": (80.0, 95.0),

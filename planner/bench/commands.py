@@ -58,8 +58,8 @@ def _plan(args: argparse.Namespace) -> int:
         print("jaxgrasp plan: only --demo is available from the command line; plan your own cloud "
               "with planner.plan(...) in Python", file=sys.stderr)
         return 2
-    from planner.benchmark_scoring import ModelNotFoundError
-    from planner.demo import DemoOptions, check_out, format_report, run_demo
+    from planner.bench.scoring import ModelNotFoundError
+    from planner.bench.demo import DemoOptions, check_out, format_report, run_demo
 
     check_out(args.out)
     opts = DemoOptions(class_name=args.class_name, task=args.task, seed=args.seed,
@@ -76,7 +76,7 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _benchmark_build(args: argparse.Namespace) -> int:
-    from planner.benchmark import BuildSettings, build, parse_pairs
+    from planner.bench.build import BuildSettings, build, parse_pairs
 
     given = {k: v for k, v in (("episodes", args.episodes), ("views", args.views)) if v is not None}
     common = dict(pairs=parse_pairs(args.pairs), seed=args.seed, checkpoint=args.checkpoint,
@@ -87,7 +87,7 @@ def _benchmark_build(args: argparse.Namespace) -> int:
 
 
 def _benchmark_run(args: argparse.Namespace) -> int:
-    from planner.benchmark_run import run
+    from planner.bench.results import run
 
     print(run(args.dir, args.views_n)[0])
     return 0

@@ -3,10 +3,10 @@
     result = run_demo(DemoOptions(class_name='pan', task='pour', oracle_affordance=True))
     print(format_report(result))
 
-It is one episode of the view-planning benchmark (`planner.benchmark`): an unseen target, an
+It is one episode of the view-planning benchmark (`planner.bench.build`): an unseen target, an
 initial view that sees under 30 % of the task region, recorded views on the hemisphere. Grasps are
 sampled on the observed cloud and scored by the shipped GCNGrasp-v2 (or the oracle of
-`oracle_affordance`); each policy of `planner.policies` picks the next recorded view, which is
+`oracle_affordance`); each policy of `planner.bench.policies` picks the next recorded view, which is
 fused with the initial one and the grasps re-sampled and re-scored. With `refine`, Affordance-VP's
 view is refined by gradient (`planner.refine`) and the free-form pose snapped to the nearest
 recorded view.
@@ -27,9 +27,9 @@ import planner
 from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
 from jaxgrasp.world.grasps import GraspSet
-from planner import benchmark, policies
-from planner.benchmark_scoring import ModelScorer, OracleScorer
-from planner.figure import draw_demo
+from planner.bench import build, policies
+from planner.bench.scoring import ModelScorer, OracleScorer
+from planner.bench.figures import draw_demo
 
 #: The policies the demo compares (the oracle needs every view's outcome, so it is left out).
 DEMO_POLICIES = ("affordance_vp", "affordance_ig", "entropy_ig", "rear_side_ig", "top", "random")
@@ -47,7 +47,7 @@ class DemoOptions:
       refine: refine Affordance-VP's view by gradient and snap it to the recorded views.
       out: PNG path, or None for no figure. checkpoint: model folder (default: the shipped one).
       num_views: recorded views R. image_scale: of the 640x480 camera.
-      cloud_grasps, cloud_points, obstacle_points: as in `planner.benchmark.BuildSettings`.
+      cloud_grasps, cloud_points, obstacle_points: as in `planner.bench.build.BuildSettings`.
     """
 
     class_name: str = "pan"
@@ -171,7 +171,7 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
         scorer = OracleScorer()
     elif scorer is None:
         scorer = _timed(latency, "model load", ModelScorer, opts.checkpoint)
-    settings = benchmark.BuildSettings(views=opts.num_views, image_scale=opts.image_scale,
+    settings = build.BuildSettings(views=opts.num_views, image_scale=opts.image_scale,
                                        cloud_grasps=opts.cloud_grasps, fixed_grasps=0,
                                        cloud_points=opts.cloud_points,
                                        obstacle_points=opts.obstacle_points)
@@ -181,10 +181,10 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     rng = np.random.default_rng([opts.seed, 1])
     fixed = _no_grasps()
     first = ep.fused([ep.initial]).target()
-    before = _timed(latency, "grasps + scores", benchmark.score_clouds, ep, scorer, [first],
+    before = _timed(latency, "grasps + scores", build.score_clouds, ep, scorer, [first],
                     fixed, settings, rng, opts.seed)[0]
     origin = first.points.mean(0)
-    obs = benchmark.observation(ep, [ep.initial], origin, before[4], settings, rng)
+    obs = build.observation(ep, [ep.initial], origin, before[4], settings, rng)
     config = policies.PolicyConfig()
     chosen = {}
     for p, name in enumerate(DEMO_POLICIES):
@@ -204,7 +204,7 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
                 chosen["affordance_vp"], index=snapped, position=obs.view_positions[snapped])
     indices = sorted({c.index for c in chosen.values()})
     clouds = [ep.fused([ep.initial, i]).target() for i in indices]
-    rows = dict(zip(indices, _timed(latency, "re-score the chosen views", benchmark.score_clouds,
+    rows = dict(zip(indices, _timed(latency, "re-score the chosen views", build.score_clouds,
                                     ep, scorer, clouds, fixed, settings, rng, opts.seed)))
     outcomes = {name: ViewOutcome(c.index, rows[c.index][0], rows[c.index][1],
                                   ep.visible([ep.initial, c.index]), c.seconds)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner import outcomes
-from planner.policies import TITLES
+from planner.bench import outcomes
+from planner.bench.policies import TITLES
 
 BOOTSTRAP = 2000
 
@@ -131,7 +131,7 @@ def run(directory, views_n: int = 3, figure: bool = True, seed: int = 0):
         {"pairs": meta["pairs"], "policies": meta["policies"], "results": results}, indent=1))
     text = format_results(results, meta, views_n)
     if figure:
-        from planner.figure import draw_benchmark
+        from planner.bench.figures import draw_benchmark
 
         text += f"\nfigure: {draw_benchmark(results, meta, directory / 'benchmark.png')}"
     return text, results
