@@ -118,3 +118,51 @@ def check_positive_int(name: str, value, maximum: int | None = None) -> int:
     if maximum is not None and value > maximum:
         raise ValueError(f"{name}: {value} is larger than the {maximum} available")
     return int(value)
+
+
+def _interval(low, high, low_open: bool, high_open: bool, integer: bool) -> str:
+    kind = "an integer" if integer else "a number"
+    if low is not None and high is not None:
+        return f"{kind} in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    if low is not None:
+        return f"{kind} {'>' if low_open else '>='} {low:g}"
+    if high is not None:
+        return f"{kind} {'<' if high_open else '<='} {high:g}"
+    return f"a finite {'integer' if integer else 'number'}"
+
+
+def check_range(name: str, value, low=None, high=None, *, low_open: bool = False,
+                high_open: bool = False, integer: bool = False, allow_inf: bool = False) -> None:
+    """The one range rule of every config and setting: `value` (a number or an array of them,
+    every entry checked) lies in the interval, is not NaN, is finite unless `allow_inf`, and is an
+    integer (not a bool) when `integer`. Traced values are skipped.
+
+    Args:
+      name: what the message names, e.g. 'PlannerConfig.w1', 'model.num_points' or '--episodes'.
+      value: the value to check.
+      low, high: the bounds (None: unbounded on that side); `low_open` / `high_open` exclude them.
+
+    Raises:
+      ValueError: `name: expected <interval>, got <value>`.
+    """
+    if not is_concrete(value):
+        return
+    expected = _interval(low, high, low_open, high_open, integer)
+    if integer and (isinstance(value, (bool, np.bool_))
+                    or not isinstance(value, (int, np.integer))):
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    try:
+        values = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {expected}, got {value!r}") from None
+    bad = np.isnan(values)
+    if not allow_inf:
+        bad |= np.isinf(values)
+    if low is not None:
+        bad |= (values <= low) if low_open else (values < low)
+    if high is not None:
+        bad |= (values >= high) if high_open else (values > high)
+    if bad.any():
+        shown = value if np.ndim(value) == 0 and isinstance(value, (int, float)) else values[bad][0]
+        raise ValueError(f"{name}: expected {expected}, got {float(shown):g}"
+                         if not isinstance(shown, int) else f"{name}: expected {expected}, got {shown}")
