@@ -18,7 +18,7 @@ import time
 import jax
 
 from benchmarks.common import block, machine_line, print_table, time_call
-from jaxgrasp.models import GCNGraspV1, GCNGraspV2, dummy_input, get_config
+from jaxgrasp.models import GCNGraspV1, GCNGraspV2, dummy_input, paper_config, small_config
 
 GRASPS = (1, 16, 64, 150, 256, 1024)
 NUM_NODES = 64  # about the size of TaskGrasp's pruned WordNet graph with tasks
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
 
-    config = get_config(args.config)
+    config = {"paper": paper_config, "small": small_config}[args.config]()
     print(machine_line())
     print(f"config: {args.config}, {config.num_points} points, K = {NUM_NODES} graph nodes, Bt = 1")
     init_batch = dummy_input(config.num_points, NUM_NODES, grasps=2)

@@ -190,7 +190,9 @@ def test_metrics_records_are_strict_json():
     "data.split='x'", "data.fold=4", "data.cloud_points=0",
     "augment.jitter_clip=1", "augment.jitter_clip=2.5", "augment.scale_lo=0", "augment.scale_lo=-1",
     "augment.scale_hi=0.5", "augment.max_dropout=1", "augment.rotate_axes=[3]",
-    "model.arch='v3'",
+    "model.arch='v3'", "model.num_points=0", "model.num_points=2000000000", "model.dense_points=0",
+    "model.contact_k=0", "model.embedding_dim=-1", "model.gcn_dropout=1.0", "model.score_chunk=0",
+    "data.cloud_points=1000000000", "train.lr_floor=1.0", "augment.warp=0.5", "augment.translate=1.0",
 ])
 def test_out_of_range_settings_name_the_field(item):
     key = item.split("=")[0]

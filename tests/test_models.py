@@ -1,5 +1,6 @@
 """GCNGrasp-v1/v2: configs, call contract, O(1) decoupling, task dependence, masks, validation."""
 
+import dataclasses
 import json
 
 import jax
@@ -8,15 +9,19 @@ import numpy as np
 import pytest
 
 from jaxgrasp.models import (
+    DEFAULT_MODEL_DIR,
     GCNGraspV1,
     GCNGraspV2,
     ModelConfig,
     check_input,
+    SAConfig,
     dummy_input,
-    get_config,
+    load_model,
     paper_config,
+    small_config,
     tiny_config,
 )
+from jaxgrasp.models.config import MAX_CHUNK, MAX_POINTS, MAX_RADIUS, MAX_WIDTH
 
 K = 5
 CONFIG = tiny_config()
@@ -33,10 +38,94 @@ def apply_fn(model):
     return jax.jit(lambda v, b: model.apply(v, b))
 
 
-@pytest.mark.parametrize("name", ["paper", "small", "tiny"])
-def test_config_json_round_trip(name):
-    config = get_config(name)
+@pytest.mark.parametrize("preset", [paper_config, small_config, tiny_config])
+def test_config_json_round_trip(preset):
+    config = preset()
     assert ModelConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def _sa(layer: int, **changes):
+    """tiny_config's SA layers with layer `layer` changed."""
+    sa = list(CONFIG.sa)
+    sa[layer] = SAConfig(**{**dataclasses.asdict(sa[layer]), **changes})
+    return tuple(sa)
+
+
+# (changes to tiny_config (128 points, dense_points 64), the message they must give)
+BAD_SIZES = [
+    (dict(num_points=0), f"model.num_points: expected an integer in [1, {MAX_POINTS}], got 0"),
+    (dict(num_points=-128), "model.num_points: expected an integer in [1, 524288], got -128"),
+    (dict(num_points=2_000_000_000), "model.num_points: expected an integer in [1, 524288], got 2000000000"),
+    (dict(num_points=2e9), "model.num_points: expected an integer in [1, 524288], got 2000000000.0"),
+    (dict(num_points=128.0), "model.num_points: expected an integer in [1, 524288], got 128.0"),
+    (dict(num_points=True), "model.num_points: expected an integer in [1, 524288], got True"),
+    (dict(num_points=float("nan")), "model.num_points: expected an integer in [1, 524288], got nan"),
+    (dict(num_points=16), "model.sa[0].npoint: expected an integer in [1, 16], got 32"),
+    (dict(sa=_sa(0, npoint=None)), "model.sa[0].npoint: expected an integer in [1, 128], got None (group-all)"),
+    (dict(sa=_sa(0, npoint=0)), "model.sa[0].npoint: expected an integer in [1, 128], got 0"),
+    (dict(sa=_sa(0, radii=(0.3, 0.0))), "model.sa[0].radii[1]: expected a number in (0, 2], got 0"),
+    (dict(sa=_sa(0, radii=(0.3, float("nan")))), "model.sa[0].radii[1]: expected a number in (0, 2], got nan"),
+    (dict(sa=_sa(0, radii=(0.3, MAX_RADIUS + 1))), "model.sa[0].radii[1]: expected a number in (0, 2], got 3"),
+    (dict(sa=_sa(0, nsamples=(8, 129))), "model.sa[0].nsamples[1]: expected an integer in [1, 128], got 129"),
+    (dict(sa=_sa(0, nsamples=(8, 8.0))), "model.sa[0].nsamples[1]: expected an integer in [1, 128], got 8.0"),
+    (dict(sa=_sa(0, nsamples=(8,))), "model.sa[0]: radii, nsamples and mlps need one entry per scale"),
+    (dict(sa=_sa(0, mlps=((8,), ()))), "model.sa[0].mlps[1]: expected at least one layer width, got ()"),
+    (dict(sa=_sa(0, mlps=((8,), (8, -16)))), "model.sa[0].mlps[1][1]: expected an integer in [1, 16384], got -16"),
+    (dict(sa=_sa(1, mlps=((16, MAX_WIDTH + 1),))), "model.sa[1].mlps[0][1]: expected an integer in [1, 16384], got 16385"),
+    (dict(sa=()), "model.sa: expected a tuple of at least one SAConfig, got ()"),
+    (dict(embed_mlp=(16, 0)), "model.embed_mlp[1]: expected an integer in [1, 16384], got 0"),
+    (dict(embed_mlp=16), "model.embed_mlp: expected a tuple of layer widths, got 16"),
+    (dict(embedding_dim=10**9), "model.embedding_dim: expected an integer in [1, 16384], got 1000000000"),
+    (dict(gcn_layers=(16, False)), "model.gcn_layers[1]: expected an integer in [1, 16384], got False"),
+    (dict(gcn_layers=()), "model.gcn_layers: expected at least one layer width, got ()"),
+    (dict(gcn_dropout=1.0), "model.gcn_dropout: expected a number in [0, 1), got 1"),
+    (dict(head_dropout=-0.1), "model.head_dropout: expected a number in [0, 1), got -0.1"),
+    (dict(head_dropout=float("nan")), "model.head_dropout: expected a number in [0, 1), got nan"),
+    (dict(dense_points=129), "model.dense_points: expected an integer in [1, 128], got 129"),
+    (dict(dense_points=0), "model.dense_points: expected an integer in [1, 128], got 0"),
+    (dict(fp_mlps=((16,), (0,))), "model.fp_mlps[1][0]: expected an integer in [1, 16384], got 0"),
+    (dict(contact_k=65), "model.contact_k: expected an integer in [1, 64], got 65"),
+    (dict(contact_mlp=()), "model.contact_mlp: expected at least one layer width, got ()"),
+    (dict(head_mlp=(16.5,)), "model.head_mlp[0]: expected an integer in [1, 16384], got 16.5"),
+    (dict(affordance_sa=SAConfig(65, (0.4,), (8,), ((8,),))),
+     "model.affordance_sa.npoint: expected an integer in [1, 64], got 65"),
+    (dict(affordance_mlp=(-8,)), "model.affordance_mlp[0]: expected an integer in [1, 16384], got -8"),
+    (dict(score_chunk=0), f"model.score_chunk: expected an integer in [1, {MAX_CHUNK}], got 0"),
+    (dict(v1_chunk=MAX_CHUNK + 1), "model.v1_chunk: expected an integer in [1, 65536], got 65537"),
+]
+
+
+@pytest.mark.parametrize("changes, message", BAD_SIZES, ids=[m.split(":")[0] for _, m in BAD_SIZES])
+def test_model_sizes_out_of_range_name_the_field(changes, message):
+    with pytest.raises(ValueError) as err:
+        CONFIG.replace(**changes)
+    assert str(err.value).startswith(message)
+
+
+def test_a_config_json_with_an_absurd_size_is_refused_when_read():
+    d = json.loads(json.dumps(CONFIG.to_dict()))
+    d["num_points"] = 2e9
+    with pytest.raises(ValueError, match=r"model\.num_points: expected an integer in \[1, 524288\], got 2000000000.0"):
+        ModelConfig.from_dict(d)
+    d = json.loads(json.dumps(CONFIG.to_dict()))
+    d["sa"][0]["nsamples"][0] = 8.5
+    with pytest.raises(ValueError, match=r"model\.sa\[0\]\.nsamples\[0\]: expected an integer"):
+        ModelConfig.from_dict(d)
+
+
+def test_a_model_folder_asking_for_an_absurd_size_is_refused_before_building(tmp_path):
+    config = json.loads((DEFAULT_MODEL_DIR / "config.json").read_text())
+    config["model"]["num_points"] = 2e9
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=r"not a readable model config: model\.num_points: expected an integer"):
+        load_model(tmp_path)
+
+
+def test_the_largest_sizes_are_accepted():
+    """Each bound is inclusive: a config at the limits builds (nothing is allocated)."""
+    CONFIG.replace(num_points=MAX_POINTS, embedding_dim=MAX_WIDTH, head_mlp=(MAX_WIDTH,), score_chunk=MAX_CHUNK,
+                   v1_chunk=MAX_CHUNK, dense_points=64, contact_k=64)
+    CONFIG.replace(sa=_sa(0, radii=(MAX_RADIUS, MAX_RADIUS), nsamples=(128, 128)))
 
 
 def test_bad_config_and_input_raise():

@@ -4,7 +4,8 @@ import dataclasses
 
 import pytest
 
-from train.config import ExperimentConfig, apply_overrides, load_config
+from train.augment import AugmentConfig
+from train.config import DataConfig, ExperimentConfig, TrainConfig, apply_overrides, load_config
 
 
 def test_overrides_nested_and_typed():
@@ -39,3 +40,22 @@ def test_round_trip_json():
     d["train"]["bogus"] = 1
     with pytest.raises(ValueError, match="train.bogus"):
         ExperimentConfig.from_dict(d)
+
+
+@pytest.mark.parametrize("section, changes, message", [
+    (TrainConfig, dict(steps=True), "train.steps: expected an integer >= 1, got True"),
+    (TrainConfig, dict(steps=2.5), "train.steps: expected an integer >= 1, got 2.5"),
+    (TrainConfig, dict(lr=float("inf")), "train.lr: expected a number > 0, got inf"),
+    (TrainConfig, dict(lr_floor=0.01), "train.lr_floor: expected a number in [0, 0.001], got 0.01"),
+    (TrainConfig, dict(lr_decay=0.0), "train.lr_decay: expected a number in (0, 1], got 0"),
+    (DataConfig, dict(fold=1.0), "data.fold: expected an integer in [0, 3], got 1.0"),
+    (DataConfig, dict(cloud_points=2**19 + 1), "data.cloud_points: expected an integer in [1, 524288], got 524289"),
+    (AugmentConfig, dict(rotate_axes=(2.0,)), "augment.rotate_axes: expected an integer in [0, 2], got 2.0"),
+    (AugmentConfig, dict(rotate_axes=2), "augment.rotate_axes: expected a tuple of axes among 0, 1, 2, got 2"),
+    (AugmentConfig, dict(warp_segments=True), "augment.warp_segments: expected an integer >= 1, got True"),
+    (AugmentConfig, dict(scale_hi=0.5), "augment.scale_hi: expected a number >= 0.8, got 0.5"),
+])
+def test_sections_refuse_wrong_types_and_ranges_naming_the_field(section, changes, message):
+    with pytest.raises(ValueError) as err:
+        section(**changes)
+    assert str(err.value) == message

@@ -38,6 +38,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jaxgrasp._checks import check_range
 from jaxgrasp.models.encoders import normalize_cloud
 
 
@@ -63,23 +64,22 @@ class AugmentConfig:
     warp_segments: int = 4
 
     def __post_init__(self):
+        check_range("augment.scale_lo", self.scale_lo, 0.0, low_open=True)
+        check_range("augment.scale_hi", self.scale_hi, self.scale_lo)
+        if not isinstance(self.rotate_axes, (tuple, list)):
+            raise ValueError(f"augment.rotate_axes: expected a tuple of axes among 0, 1, 2, got {self.rotate_axes!r}")
+        for axis in self.rotate_axes:
+            check_range("augment.rotate_axes", axis, 0, 2, integer=True)
         object.__setattr__(self, "rotate_axes", tuple(int(a) for a in self.rotate_axes))
-        checks = [
-            ("scale_lo", self.scale_lo > 0, "> 0"),
-            ("scale_hi", self.scale_hi >= self.scale_lo, f">= scale_lo ({self.scale_lo})"),
-            ("rotate_axes", all(a in (0, 1, 2) for a in self.rotate_axes), "axes among 0, 1, 2"),
-            ("perturb_sigma", self.perturb_sigma >= 0, ">= 0"),
-            ("perturb_clip", self.perturb_clip >= 0, ">= 0"),
-            ("translate", 0 <= self.translate < 1, "in [0, 1) of the unit radius"),
-            ("jitter_sigma", self.jitter_sigma >= 0, ">= 0"),
-            ("jitter_clip", 0 <= self.jitter_clip < 1, "in [0, 1) of the unit radius"),
-            ("max_dropout", 0 <= self.max_dropout < 1, "in [0, 1)"),
-            ("warp", self.warp >= 1, ">= 1 (1: no warp)"),
-            ("warp_segments", self.warp_segments >= 1, ">= 1"),
-        ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ValueError(f"augment.{name}: expected {expected}, got {getattr(self, name)!r}")
+        check_range("augment.perturb_sigma", self.perturb_sigma, 0.0)
+        check_range("augment.perturb_clip", self.perturb_clip, 0.0)
+        # translation and jitter are fractions of the unit radius
+        check_range("augment.translate", self.translate, 0.0, 1.0, high_open=True)
+        check_range("augment.jitter_sigma", self.jitter_sigma, 0.0)
+        check_range("augment.jitter_clip", self.jitter_clip, 0.0, 1.0, high_open=True)
+        check_range("augment.max_dropout", self.max_dropout, 0.0, 1.0, high_open=True)
+        check_range("augment.warp", self.warp, 1.0)  # 1: no warp
+        check_range("augment.warp_segments", self.warp_segments, 1, integer=True)
 
 
 def axis_rotation(axis: int, angle: jax.Array) -> jax.Array:

@@ -5,7 +5,7 @@ An experiment is `ExperimentConfig(model, train, data, augment)`. Configs are Py
 as `arg` (a variant of the file's config). `--set train.steps=100 --set model.num_points=512`
 overrides nested fields (values parsed as Python literals, checked against the field's type); an
 unknown key is an error that names it. Every section checks its ranges when it is built (also after
-an override), naming the field.
+an override) with the one range rule, `jaxgrasp._checks.check_range`, naming the field.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import dataclasses
 import importlib.util
 import inspect
 import json
-import math
 import sys
 import traceback
 import types
@@ -24,7 +23,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from jaxgrasp._checks import check_range
 from jaxgrasp.models import ModelConfig
+from jaxgrasp.models.config import MAX_POINTS
 from jaxgrasp.models.loading import model_section
 from train.augment import AugmentConfig
 
@@ -73,18 +74,18 @@ class TrainConfig:
     val_pairs: int = 0
 
     def __post_init__(self):
-        positive = ("steps", "pairs_per_batch", "grasps_per_pair", "lr_decay_samples", "eval_every",
-                    "checkpoint_every", "log_every")
-        for name in positive:
-            _require(self, name, getattr(self, name) >= 1, "an integer >= 1")
+        for name in ("steps", "pairs_per_batch", "grasps_per_pair", "lr_decay_samples", "eval_every",
+                     "checkpoint_every", "log_every"):
+            check_range(f"train.{name}", getattr(self, name), 1, integer=True)
         for name in ("warmup_steps", "seed", "val_pairs"):
-            _require(self, name, getattr(self, name) >= 0, "an integer >= 0")
-        for name in ("lr", "clip_norm"):
-            _require(self, name, math.isfinite(getattr(self, name)) and getattr(self, name) > 0, "a number > 0")
-        _require(self, "lr_floor", 0 <= self.lr_floor <= self.lr, "a number in [0, lr]")
-        _require(self, "lr_decay", 0 < self.lr_decay <= 1, "a number in (0, 1]")
-        _require(self, "omega", math.isfinite(self.omega) and self.omega >= 0, "a number >= 0")
-        _require(self, "schedule", self.schedule in SCHEDULES, f"one of {SCHEDULES}")
+            check_range(f"train.{name}", getattr(self, name), 0, integer=True)
+        check_range("train.lr", self.lr, 0.0, low_open=True)
+        check_range("train.clip_norm", self.clip_norm, 0.0, low_open=True)
+        check_range("train.lr_floor", self.lr_floor, 0.0, self.lr)
+        check_range("train.lr_decay", self.lr_decay, 0.0, 1.0, low_open=True)
+        check_range("train.omega", self.omega, 0.0)
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"train.schedule: expected one of {SCHEDULES}, got {self.schedule!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,9 +95,10 @@ class DataConfig:
     Attributes:
       root: data folder (the one holding `taskgrasp/` and `knowledge_graph/`).
       split: 'i', 'o' or 't'; fold: 0..3.
-      cloud_points: points stored per object on device; each step draws `model.num_points` of them.
+      cloud_points: points stored per object on device (at most `jaxgrasp.models.config.MAX_POINTS`);
+        each step draws `model.num_points` of them.
       synthetic_negatives: train on task1 False/Weak False pairs as all-negative pairs.
-      partial_views: rendered partial views per training object (`train.views.training_views`);
+      partial_views: rendered partial views per training object (`train.partial_views.training_views`);
         0 trains on complete shapes only.
       partial_prob: probability that a training sample uses one of its object's partial views.
     """
@@ -111,17 +113,12 @@ class DataConfig:
     partial_prob: float = 0.5
 
     def __post_init__(self):
-        _require(self, "split", self.split in ("i", "o", "t"), "'i', 'o' or 't'")
-        _require(self, "fold", self.fold in (0, 1, 2, 3), "0, 1, 2 or 3")
-        _require(self, "cloud_points", self.cloud_points >= 1, "an integer >= 1")
-        _require(self, "partial_views", self.partial_views >= 0, "an integer >= 0")
-        _require(self, "partial_prob", 0.0 <= self.partial_prob <= 1.0, "a probability in [0, 1]")
-
-
-def _require(section, name: str, ok: bool, expected: str) -> None:
-    """ValueError naming `<section>.<name>` unless `ok`."""
-    if not ok:
-        raise ValueError(f"{section.SECTION}.{name}: expected {expected}, got {getattr(section, name)!r}")
+        if self.split not in ("i", "o", "t"):
+            raise ValueError(f"data.split: expected 'i', 'o' or 't', got {self.split!r}")
+        check_range("data.fold", self.fold, 0, 3, integer=True)
+        check_range("data.cloud_points", self.cloud_points, 1, MAX_POINTS, integer=True)
+        check_range("data.partial_views", self.partial_views, 0, integer=True)
+        check_range("data.partial_prob", self.partial_prob, 0.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

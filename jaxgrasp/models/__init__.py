@@ -14,7 +14,6 @@ Call contract (docs/DESIGN.md):
 from jaxgrasp.models.config import (
     ModelConfig,
     SAConfig,
-    get_config,
     paper_config,
     small_config,
     tiny_config,
@@ -43,7 +42,6 @@ __all__ = [
     "check_input",
     "build_model",
     "dummy_input",
-    "get_config",
     "init_variables",
     "load_model",
     "paper_config",
