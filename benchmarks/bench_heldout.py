@@ -34,7 +34,7 @@ from jaxgrasp.models import GCNGraspV2, ModelInput, load_model
 from jaxgrasp.supervision import representative_point
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
 from train import metrics
-from train.views import random_eyes
+from train.partial_views import random_eyes
 
 
 def instances(cls: str, count: int, seed: int, source: str = "generator"):
@@ -52,7 +52,7 @@ def clouds(obj, rng, points: int) -> dict[str, np.ndarray]:
     """{'complete': [points, 3] surface samples, 'partial': one rendered view of it}."""
     complete = obj.sample_surface(points, rng)[0].astype(np.float32)
     sc = scene.Scene((obj,))
-    eye = random_eyes(rng, 1, radius=(0.5, 0.6), elevation=(15.0, 75.0))[0]
+    eye = random_eyes(rng, 1, radius=(0.5, 0.6), elevation_deg=(15.0, 75.0))[0]
     view = scene.observe(sc, camera.look_at(sc.centre + eye, sc.centre))
     return {"complete": complete, "partial": view.points[view.object_index == 0].astype(np.float32)}
 

@@ -13,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from train import batches
-from train.views import training_views
+from train.partial_views import training_views
 
 
 @runtime_checkable

@@ -5,7 +5,7 @@ Protocol: score every test line of the split whose (object, task) pair is a Stag
 synthetic negatives are training-only); group by instance, by class (`name2wn`) and by task;
 sklearn average precision per group, groups without a positive skipped; plain means.
 Settings: 'complete' feeds the object's full (fused) cloud; 'partial' one rendered view of it
-(`train.views.partial_cloud`), with the same grasps and labels.
+(`train.partial_views.partial_cloud`), with the same grasps and labels.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxgrasp.data.taskgrasp import SPLIT_MODE_NAMES
 from train import batches, metrics, scoring
-from train.views import partial_cloud
+from train.partial_views import partial_cloud
 
 SETTINGS = ("complete", "partial")
 

@@ -1,6 +1,7 @@
 """Partial views of TaskGrasp-world objects: one rendered depth view, back-projected, in the frame
 of the object's (mean-centred) cloud, for evaluation (the "partial" setting) and for training on
-incomplete inputs.
+incomplete inputs. (The planner's candidate camera positions are another thing: `planner.views`.)
+Camera elevations are in degrees (`*_deg`), distances in metres.
 
 The object's mesh is rebuilt from its scan's meta.json (`jaxgrasp.data.object_mesh`, synthetic world
 only) and rendered alone on the table. Grasps and labels stay those of the complete object, so the
@@ -17,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgrasp._checks import check_range
+
 EVAL_RADIUS = 0.55
-EVAL_ELEVATION = (20.0, 70.0)
+EVAL_ELEVATION_DEG = (20.0, 70.0)
 
 
 def _render_object(data, obj: str, eyes: np.ndarray) -> list[np.ndarray]:
@@ -47,16 +50,17 @@ def partial_cloud(data, obj: str, seed: int = 0) -> np.ndarray:
     """
     from jaxgrasp.world import scene
 
-    eyes = scene.candidate_eyes(np.zeros(3), 16, EVAL_RADIUS, EVAL_ELEVATION)
+    eyes = scene.candidate_eyes(np.zeros(3), 16, EVAL_RADIUS, EVAL_ELEVATION_DEG)
     eye = eyes[np.random.default_rng([seed, zlib.crc32(obj.encode())]).integers(len(eyes))]
     return _render_object(data, obj, eye[None])[0]
 
 
-def random_eyes(rng: np.random.Generator, count: int, radius=(0.45, 0.7), elevation=(10.0, 80.0)) -> np.ndarray:
+def random_eyes(rng: np.random.Generator, count: int, radius=(0.45, 0.7),
+                elevation_deg=(10.0, 80.0)) -> np.ndarray:
     """[count, 3] camera offsets from the object's centre: azimuth uniform, elevation (degrees)
     and distance (metres) uniform in their ranges."""
     az = rng.uniform(0, 2 * np.pi, count)
-    el = np.radians(rng.uniform(*elevation, count))
+    el = np.radians(rng.uniform(*elevation_deg, count))
     r = rng.uniform(*radius, count)
     return np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], -1)
 
@@ -73,8 +77,7 @@ def training_views(data, objects, count: int, seed: int = 0, progress: bool = Fa
     """
     from tqdm import tqdm
 
-    if count < 0:
-        raise ValueError(f"data.partial_views: expected >= 0, got {count}")
+    check_range("count", count, 0, integer=True)
     out = {}
     for obj in tqdm(list(objects), desc="partial views", disable=not progress, dynamic_ncols=True):
         path = Path(cache_dir) / f"{obj}-{seed}-{count}.npz" if cache_dir is not None else None

@@ -1,5 +1,6 @@
-"""Training on partial views: the sampler draws a pair's complete cloud or one of its views at the
-configured rate, and the affordance loss is measured in the model's unit frame."""
+"""Training on partial views: the cameras that render them (elevations in degrees), the sampler
+drawing a pair's complete cloud or one of its views at the configured rate, and the affordance
+loss measured in the model's unit frame."""
 
 import jax
 import numpy as np
@@ -9,6 +10,7 @@ from fakes import FakeTaskGrasp
 from train import batches
 from train.augment import AugmentConfig
 from train.data import graph_of
+from train.partial_views import random_eyes
 
 
 def _views(data, count):
@@ -19,6 +21,20 @@ def _views(data, count):
         pts = data.cloud(obj)[:, :3]
         out[obj] = [pts[pts[:, 0] > 0], pts[pts[:, 1] > 0]][:count]
     return out
+
+
+@pytest.mark.parametrize("elevation_deg", [(30.0, 30.0), (10.0, 80.0)])
+def test_random_eyes_take_elevations_in_degrees(elevation_deg):
+    eyes = random_eyes(np.random.default_rng(0), 200, radius=(0.45, 0.7), elevation_deg=elevation_deg)
+    distance = np.linalg.norm(eyes, axis=1)
+    elevation = np.degrees(np.arcsin(eyes[:, 2] / distance))
+    assert eyes.shape == (200, 3)
+    assert np.all((distance >= 0.45 - 1e-12) & (distance <= 0.7 + 1e-12))
+    assert np.all((elevation >= elevation_deg[0] - 1e-9) & (elevation <= elevation_deg[1] + 1e-9))
+    if elevation_deg[0] == elevation_deg[1]:
+        np.testing.assert_allclose(eyes[:, 2] / distance, 0.5)  # sin 30 degrees
+    else:
+        assert elevation.max() - elevation.min() > 50  # the band is used, not a radian-sized sliver
 
 
 @pytest.fixture(scope="module")
