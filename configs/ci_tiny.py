@@ -1,4 +1,4 @@
-"""ci_tiny: the tiny model, a few steps; for tests and CI, seconds on one CPU core.
+"""ci_tiny: the tiny model (`tiny_config`) for 30 steps, for tests and CI.
 
     jaxgrasp train --config configs/ci_tiny.py --workdir runs/ci_tiny
 """

@@ -1,7 +1,9 @@
 """The base of the configs: what `small` and `paper` share, and their variants by argument.
 
 `configs/<name>.py:<arg>` passes `<arg>` to `get_config`; the variants here are the architectures:
-'v2' (the default, GCNGrasp-v2) and 'v1' (the GCNGrasp-v1 baseline).
+'v2' (the default, GCNGrasp-v2) and 'v1' (the GCNGrasp-v1 baseline). The model sizes are the
+presets of `jaxgrasp.models` (`paper_config`, `small_config`, `tiny_config`); a config file picks
+one and sets the train, data and augment sections around it.
 """
 
 from jaxgrasp.models import ModelConfig
@@ -31,4 +33,6 @@ def data_config(**changes) -> DataConfig:
 
 def experiment(model: ModelConfig, arch: str, train: TrainConfig, data: DataConfig,
                augment: AugmentConfig) -> ExperimentConfig:
+    """The experiment of a preset's model sizes (`jaxgrasp.models`, the one source of them) built
+    as architecture `arch`."""
     return ExperimentConfig(model=model.replace(arch=arch), train=train, data=data, augment=augment)

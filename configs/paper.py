@@ -1,9 +1,10 @@
-"""paper: SPEC §4 sizes (v1's PointNet++ MSG encoder, 4096 points, E = 300); needs a GPU.
+"""paper: SPEC §4 sizes (v1's PointNet++ MSG encoder, 4096 points, E = 300), sized for a GPU.
 
     jaxgrasp train --config configs/paper.py --workdir runs/paper_v2_i0
     jaxgrasp train --config configs/paper.py:v1 --workdir runs/paper_v1_i0
 
-v1: 16 grasps per step; v2: pairs of up to 25 grasps, so 4 pairs ~ 100 grasps per step.
+Both architectures draw 4 pairs of up to 25 grasps a step (up to 100 grasps); v2 scores a pair's
+grasps in one encoder pass, v1 encodes each grasp.
 """
 
 from common import arch_of, data_config, experiment, train_config

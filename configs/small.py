@@ -1,4 +1,4 @@
-"""small: the shipped model; 1024 points, single-scale SA; trains on 2 CPU cores in ~24 minutes.
+"""small: the shipped model (`jaxgrasp/assets/models/small/`): 1024 points, single-scale SA, sized for CPUs.
 
     jaxgrasp make-dataset --out data/world
     jaxgrasp train --config configs/small.py --workdir runs/small_v2_i0 --export jaxgrasp/assets/models/small
@@ -21,15 +21,15 @@ def get_config(arg: str | None = None):
     arch = arch_of(arg)
     common = {"schedule": "cosine", "warmup_steps": 100, "omega": 1.0}
     if arch == "v1":
-        # v1 pays one encoder pass per grasp (~30x v2's cost per sample): 8 grasp slots per pair.
+        # v1 pays one encoder pass per grasp (v2 one per pair): 8 grasp slots per pair.
         train = train_config(steps=400, grasps_per_pair=8, eval_every=200, checkpoint_every=100, log_every=20, **common)
     else:
-        # Every grasp of a pair a step (the world has 64 per object): v2's cost barely grows with B.
+        # Every grasp of a pair a step (the default world labels 64 per object): v2 encodes the
+        # pair once for all of them.
         train = train_config(steps=8000, grasps_per_pair=64, eval_every=500, checkpoint_every=250, log_every=50, **common)
     return experiment(
         small_config(), arch, train,
-        # Task1 synthetic negatives would be 2/3 of the pairs and are never evaluated; on a CPU
-        # budget the steps go to the Stage-2 pairs.
+        # Task1 synthetic negatives are never evaluated: the steps go to the Stage-2 pairs.
         data_config(cloud_points=2048, synthetic_negatives=False, partial_views=6, partial_prob=0.4),
         # The proportion warp (train.augment, a departure from SPEC 4): the generator draws each
         # class from one family of proportions; warped training reaches shapes outside it.

@@ -3,9 +3,9 @@
 SPEC §4's sizes (translation 0.1, jitter sigma 0.01 clipped at 0.05) are in the frame the reference
 loader augments in: the cloud centred on its mean and divided by its max radius. GCNGrasp's models
 normalise their input the same way (`jaxgrasp.models.encoders.normalize_cloud`), so this module
-maps a sample into that frame, augments there, and maps back. Applied in metres instead, the
-jitter is 4-16x too large for our 5-30 cm objects (against a first ball radius of 0.2) and washes
-out the small task parts that the affordance field has to find.
+maps a sample into that frame, augments there, and maps back: applied in metres, the same sizes
+would be out of scale with small objects (the small model's first ball radius is 0.2 in the unit
+frame) and wash out the small task parts that the affordance field has to find.
 
 One similarity `x -> s R x + t` is drawn per sample and applied to the points, the grasp positions
 and the representative point alike, so labels stay valid:
@@ -23,8 +23,8 @@ log-uniform factor in [1/warp, warp] and renormalised so that [-1, 1] maps onto 
 points, grasp positions and the representative point by the same map, so a neck, a head or a
 handle changes its length relative to the rest of the object while each grasp keeps the part it
 touches (its rotation stays rigid, so its fit to a stretched surface is approximate). The world's
-generator draws each class from one family of proportions; this is what lets the model reach
-shapes outside it (`bench_heldout --shapes foreign`). Then, on the points only: jitter
+generator draws each class from one family of proportions; the warp lets training reach shapes
+outside it (`bench_heldout --shapes foreign` tests on such shapes). Then, on the points only: jitter
 N(0, jitter_sigma) clipped at jitter_clip, and point dropout with a ratio U(0, max_dropout).
 Dropped points become *masked* (the reference replaces them by copies of point 0, which for a
 masked model would pile weight on one point and drag the normalisation's centre toward it); the
@@ -67,7 +67,8 @@ class AugmentConfig:
         check_range("augment.scale_lo", self.scale_lo, 0.0, low_open=True)
         check_range("augment.scale_hi", self.scale_hi, self.scale_lo)
         if not isinstance(self.rotate_axes, (tuple, list)):
-            raise ValueError(f"augment.rotate_axes: expected a tuple of axes among 0, 1, 2, got {self.rotate_axes!r}")
+            raise ValueError("augment.rotate_axes: expected a tuple of axes among 0, 1, 2, "
+                             f"got {self.rotate_axes!r}")
         for axis in self.rotate_axes:
             check_range("augment.rotate_axes", axis, 0, 2, integer=True)
         object.__setattr__(self, "rotate_axes", tuple(int(a) for a in self.rotate_axes))

@@ -1,6 +1,6 @@
 """Partial views of TaskGrasp-world objects: one rendered depth view, back-projected, in the frame
 of the object's (mean-centred) cloud, for evaluation (the "partial" setting) and for training on
-incomplete inputs. (The planner's candidate camera positions are another thing: `planner.views`.)
+incomplete inputs (not the planner's candidate camera positions).
 Camera elevations are in degrees (`*_deg`), distances in metres.
 
 The object's mesh is rebuilt from its scan's meta.json (`jaxgrasp.data.object_mesh`, synthetic world
@@ -72,8 +72,8 @@ def training_views(data, objects, count: int, seed: int = 0, progress: bool = Fa
     Views are drawn from a wider band than the evaluation's (elevation 10-80 degrees, 0.45-0.7 m),
     from a stream of their own (seeded by (seed, object id, 1)), so they never repeat the
     evaluation camera by construction. With `cache_dir`, each object's views are kept in
-    `<cache_dir>/<obj>-<seed>-<count>.npz` and read back on the next run (rendering costs about a
-    second per object); a cache file that cannot be read is rendered again and replaced.
+    `<cache_dir>/<obj>-<seed>-<count>.npz` and read back on the next run (views are rendered once
+    per data set); a cache file that cannot be read is rendered again and replaced.
     """
     from tqdm import tqdm
 

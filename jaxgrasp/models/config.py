@@ -172,7 +172,8 @@ class ModelConfig:
         check_range("model.gcn_dropout", self.gcn_dropout, 0.0, 1.0, high_open=True)
         check_range("model.dense_points", self.dense_points, 1, self.num_points, integer=True)
         if not isinstance(self.fp_mlps, tuple) or len(self.fp_mlps) != len(self.sa):
-            raise ValueError(f"model.fp_mlps: expected one MLP per SA layer ({len(self.sa)}), got {self.fp_mlps!r}")
+            raise ValueError(f"model.fp_mlps: expected one MLP per SA layer ({len(self.sa)}), "
+                             f"got {self.fp_mlps!r}")
         for i, mlp in enumerate(self.fp_mlps):
             _check_widths(f"model.fp_mlps[{i}]", mlp, empty_ok=False)
         check_range("model.contact_k", self.contact_k, 1, self.dense_points, integer=True)
