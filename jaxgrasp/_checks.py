@@ -120,14 +120,20 @@ def check_positive_int(name: str, value, maximum: int | None = None) -> int:
     return int(value)
 
 
+def _bound(value) -> str:
+    """A bound as written: integers in full (2**19 as 524288), other numbers by `:g`."""
+    return str(int(value)) if isinstance(value, (int, np.integer)) else f"{value:g}"
+
+
 def _interval(low, high, low_open: bool, high_open: bool, integer: bool) -> str:
     kind = "an integer" if integer else "a number"
+    lo, hi = _bound(low) if low is not None else None, _bound(high) if high is not None else None
     if low is not None and high is not None:
-        return f"{kind} in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        return f"{kind} in {'(' if low_open else '['}{lo}, {hi}{')' if high_open else ']'}"
     if low is not None:
-        return f"{kind} {'>' if low_open else '>='} {low:g}"
+        return f"{kind} {'>' if low_open else '>='} {lo}"
     if high is not None:
-        return f"{kind} {'<' if high_open else '<='} {high:g}"
+        return f"{kind} {'<' if high_open else '<='} {hi}"
     return f"a finite {'integer' if integer else 'number'}"
 
 
@@ -135,7 +141,7 @@ def check_range(name: str, value, low=None, high=None, *, low_open: bool = False
                 high_open: bool = False, integer: bool = False, allow_inf: bool = False) -> None:
     """The one range rule of every config and setting: `value` (a number or an array of them,
     every entry checked) lies in the interval, is not NaN, is finite unless `allow_inf`, and is an
-    integer (not a bool) when `integer`. Traced values are skipped.
+    integer when `integer`; a bool is never a number here. Traced values are skipped.
 
     Args:
       name: what the message names, e.g. 'PlannerConfig.w1', 'model.num_points' or '--episodes'.
@@ -148,9 +154,11 @@ def check_range(name: str, value, low=None, high=None, *, low_open: bool = False
     if not is_concrete(value):
         return
     expected = _interval(low, high, low_open, high_open, integer)
-    if integer and (isinstance(value, (bool, np.bool_))
-                    or not isinstance(value, (int, np.integer))):
+    if isinstance(value, (bool, np.bool_)) or (
+            integer and not isinstance(value, (int, np.integer))):
         raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    if np.ndim(value) and np.asarray(value).dtype == bool:
+        raise ValueError(f"{name}: expected {expected}, got a bool array")
     try:
         values = np.asarray(value, dtype=np.float64).ravel()
     except (TypeError, ValueError):

@@ -30,6 +30,8 @@ def test_values_in_range_pass(value, low, high, kw):
     (0, 1, None, dict(integer=True), "x: expected an integer >= 1, got 0"),
     (np.array([0.5, 1.5, 2.0]), 0.0, 1.0, {}, "x: expected a number in [0, 1], got 1.5"),
     ("a", 0.0, 1.0, {}, "x: expected a number in [0, 1], got 'a'"),
+    (True, 0.0, 1.0, {}, "x: expected a number in [0, 1], got True"),
+    (2 ** 21, 1, 2 ** 20, dict(integer=True), "x: expected an integer in [1, 1048576], got 2097152"),
 ])
 def test_values_out_of_range_are_named(value, low, high, kw, message):
     with pytest.raises(ValueError) as err:
