@@ -9,6 +9,7 @@ Call contract (docs/DESIGN.md):
                                mutable=['batch_stats'])
 
     model, variables, config, graph = load_model()          # the shipped small model
+    scored = score_grasps(model, variables, graph, [cloud], [poses], 'pan.n.01', 'pour')
 """
 
 from jaxgrasp.models.config import (
@@ -26,6 +27,7 @@ from jaxgrasp.models.loading import (
     init_variables,
     load_model,
 )
+from jaxgrasp.models.scoring import GraspScores, score_batch, score_grasps
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input, dummy_input
 from jaxgrasp.models.v1 import GCNGraspV1
 from jaxgrasp.models.v2 import Encoding, GCNGraspV2
@@ -36,6 +38,7 @@ __all__ = [
     "Encoding",
     "GCNGraspV1",
     "GCNGraspV2",
+    "GraspScores",
     "ModelConfig",
     "ModelInput",
     "ModelOutput",
@@ -47,6 +50,8 @@ __all__ = [
     "init_variables",
     "load_model",
     "paper_config",
+    "score_batch",
+    "score_grasps",
     "small_config",
     "tiny_config",
 ]
