@@ -49,7 +49,7 @@ def run_config(name: str, args, total: int, grasps: int, pairs: int) -> tuple:
 
 def score_state(cfg, state, data, graph, test) -> dict:
     arrays, index = test
-    s = scoring.score_pairs(scoring.make_score_fn(state.model), state.variables, arrays,
+    s = scoring.score_pairs(state.model, state.variables, arrays,
                             jnp.asarray(graph.adjacency()), cfg.model.num_points)
     m = scoring.split_metrics(s.logits, arrays, index, data.object_class, data.name2wn)
     m["E_peak"] = scoring.peak_error(s, arrays, index)

@@ -33,7 +33,7 @@ def run(tmp_path_factory):
 
 def _train_bce(state, data, graph, cfg):
     (arrays, _), _ = train_data.split_arrays(data, graph, cfg)
-    s = scoring.score_pairs(scoring.make_score_fn(state.model), state.variables, arrays, graph.adjacency(),
+    s = scoring.score_pairs(state.model, state.variables, arrays, graph.adjacency(),
                             cfg.model.num_points)
     return float(masked_bce(s.logits, arrays.labels, arrays.grasp_mask))
 

@@ -77,8 +77,7 @@ def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chun
     if key not in cache:
         cache[key] = test_arrays(data, graph, split, fold, setting, key[-1])
     arrays, index = cache[key]
-    score_fn = scoring.make_score_fn(model)
-    s = scoring.score_pairs(score_fn, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
+    s = scoring.score_pairs(model, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
     out = scoring.split_metrics(s.logits, arrays, index, data.object_class, data.name2wn)
     out["E_peak"] = scoring.peak_error(s, arrays, index)
     out.update(method=method_name(config), split=split, fold=fold, setting=setting, checkpoint=str(model_dir))

@@ -152,8 +152,7 @@ def validate(run: Run, done: int) -> dict | None:
     if run.val is None:
         return None
     arrays, index = run.val
-    score_fn = scoring.make_score_fn(run.state.model)
-    s = scoring.score_pairs(score_fn, run.state.variables, arrays, run.adjacency, run.config.model.num_points)
+    s = scoring.score_pairs(run.state.model, run.state.variables, arrays, run.adjacency, run.config.model.num_points)
     bad = ~np.isfinite(s.logits) & np.asarray(arrays.grasp_mask)
     if bad.any():
         raise NonFiniteScoresError(done, [index.pairs[p] for p in np.flatnonzero(bad.any(1))])

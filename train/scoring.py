@@ -1,62 +1,28 @@
-"""Scoring whole splits with a model, in fixed-size chunks (one compile), and their metrics."""
+"""Scoring whole splits with a model (`jaxgrasp.models.score_batch`: fixed blocks, one compile),
+and their metrics."""
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-from collections.abc import Callable
-
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgrasp.models import GraspScores, score_batch
 from train import metrics
 from train.batches import PairArrays, PairIndex, eval_inputs
 
 
-@dataclasses.dataclass(frozen=True)
-class PairScores:
-    """Model outputs for every pair of a split (host arrays).
+def score_pairs(model, variables, arrays: PairArrays, adjacency, num_points: int,
+                chunk: int = 8) -> GraspScores:
+    """Scores every pair of `arrays` (un-augmented, the first `num_points` stored points),
+    `chunk` pairs per model call.
 
-    logits: [P, G]; affordance: [P, N''] or None; affordance_points: [P, N'', 3] or None.
+    Returns:
+      `GraspScores`: logits [P, G] (0 on padded grasp slots), affordance_points [P, N'', 3] and
+      affordance [P, N''] (None for GCNGrasp-v1).
     """
-
-    logits: np.ndarray
-    affordance: np.ndarray | None
-    affordance_points: np.ndarray | None
-
-
-@functools.lru_cache(maxsize=16)
-def make_score_fn(model) -> Callable:
-    """jit(variables, inputs) -> (logits, affordance, affordance_points) in inference mode.
-
-    Cached per model (flax modules hash by their fields), so repeated evaluations compile once.
-    """
-
-    def score(variables, inputs):
-        out = model.apply(variables, inputs, train=False)
-        return out.logits, out.affordance, out.affordance_points
-
-    return jax.jit(score)
-
-
-def score_pairs(score_fn, variables, arrays: PairArrays, adjacency, num_points: int, chunk: int = 8) -> PairScores:
-    """Scores all pairs of `arrays`, `chunk` pairs per call (the last chunk padded)."""
-    n = arrays.num_pairs
-    logits, aff, aff_pts = [], [], []
-    for start in range(0, n, chunk):
-        idx = np.arange(start, start + chunk) % n
-        out = score_fn(variables, eval_inputs(arrays, adjacency, jnp.asarray(idx), num_points))
-        keep = min(chunk, n - start)
-        logits.append(np.asarray(out[0])[:keep])
-        if out[1] is not None:
-            aff.append(np.asarray(out[1])[:keep])
-            aff_pts.append(np.asarray(out[2])[:keep])
-    return PairScores(
-        np.concatenate(logits),
-        np.concatenate(aff) if aff else None,
-        np.concatenate(aff_pts) if aff_pts else None,
-    )
+    batch = eval_inputs(arrays, adjacency, jnp.arange(arrays.num_pairs), num_points)
+    return score_batch(model, variables, batch, cloud_chunk=chunk,
+                       grasp_chunk=max(1, arrays.grasps.shape[1]))
 
 
 MIN_SELECTION_GROUPS = 3
@@ -89,7 +55,7 @@ def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, obje
     return out
 
 
-def peak_error(pair_scores: PairScores, arrays: PairArrays, index: PairIndex) -> float:
+def peak_error(pair_scores: GraspScores, arrays: PairArrays, index: PairIndex) -> float:
     """E_peak over the Stage-2 pairs with a representative point; NaN for a model without affordance.
 
     The bounding box is that of the stored object cloud (all C points), the X the model observed.
