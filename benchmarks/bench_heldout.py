@@ -22,15 +22,14 @@ import argparse
 import json
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
 from benchmarks import foreign_shapes
 from benchmarks.common import machine_line
 from jaxgrasp import gripper
-from jaxgrasp.models import GCNGraspV2, ModelInput, load_model
+from jaxgrasp.data.clouds import subsample_and_pad
+from jaxgrasp.models import load_model, score_grasps
 from jaxgrasp.supervision import representative_point
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
 from train import metrics
@@ -72,10 +71,6 @@ def main() -> None:
     args.out = args.out or ("results/foreign" if args.shapes == "foreign" else "results/heldout")
     print(machine_line())
     model, variables, config, graph = load_model(args.checkpoint)
-    n = config.num_points
-    adjacency = jnp.asarray(graph.adjacency())
-    encode = jax.jit(lambda b: model.apply(variables, b, method=GCNGraspV2.encode))
-    score = jax.jit(lambda e, g, m: model.apply(variables, e, g, m, method=GCNGraspV2.score))
     pooled: dict = {}
     peaks: dict = {"complete": [], "partial": []}
     shown: dict = {}        # class -> the first instance's field for its rarest task (the figure)
@@ -91,40 +86,31 @@ def main() -> None:
             poses = np.asarray(gs.poses, np.float32)
             tasks = [t for c, t in jobs if c == cls]
             for setting, cloud in clouds(obj, rng, args.points).items():
-                # Fixed shapes (every class padded to all tasks, every set to `--grasps`): one compile.
-                rows = len(catalog.TASKS)
-                idx = rng.permutation(len(cloud))[:n]
-                pts = np.zeros((rows, n, 3), np.float32)
-                pts[:, : len(idx)] = cloud[idx]
-                mask = np.zeros((rows, n), bool)
-                mask[:, : len(idx)] = True
-                task_nodes = np.array([graph.index(t) for t in tasks] * rows, np.int32)[:rows]
-                padded = np.tile(np.eye(4, dtype=np.float32), (rows, args.grasps, 1, 1))
-                padded[:, : len(poses)] = poses
-                gmask = np.zeros((rows, args.grasps), bool)
-                gmask[:, : len(poses)] = True
-                batch = ModelInput(pts, mask, np.full(rows, graph.index(catalog.get_class(cls).synset), np.int32),
-                                   task_nodes, padded, gmask, adjacency)
-                enc = encode(batch)
-                logits = np.asarray(score(enc, batch.grasp_poses, batch.grasp_mask))[:, : len(poses)]
+                # One subsample of the cloud for every task; blocks of all tasks x `--grasps`
+                # grasps (one compile for every class).
+                pts, mask = subsample_and_pad(cloud, config.num_points, rng)
+                scored = score_grasps(model, variables, graph, [pts[mask]] * len(tasks),
+                                      [poses] * len(tasks), catalog.get_class(cls).synset, tasks,
+                                      seed=None, cloud_chunk=len(catalog.TASKS),
+                                      grasp_chunk=args.grasps)
                 labels = {t: grasps.task_labels(gs, obj.part_names,
                                                 catalog.allowed_parts(cls, t)) == 1 for t in tasks}
                 rare = min(tasks, key=lambda t: (labels[t].mean() == 0, labels[t].mean()))
                 if setting == "complete" and cls not in shown:
                     k = tasks.index(rare)
-                    shown[cls] = (rare, pts[k][mask[k]], np.asarray(enc.affordance_points[k]),
-                                  np.asarray(enc.affordance[k]),
+                    shown[cls] = (rare, pts[mask], scored[k].affordance_points,
+                                  scored[k].affordance,
                                   np.asarray(gripper.grasp_centres(poses))[labels[rare]])
                 for k, task in enumerate(tasks):
                     y = labels[task]
                     s, lab = pooled.setdefault((setting, f"{cls}/{task}"), ([], []))
-                    s += logits[k].tolist()
+                    s += scored[k].logits.tolist()
                     lab += y.tolist()
                     u, has = representative_point(gripper.grasp_centres(poses), y.astype(np.float32), np.ones(len(y), bool))
                     if bool(has):
                         peaks[setting].append(float(metrics.peak_errors(
-                            enc.affordance[k : k + 1], enc.affordance_points[k : k + 1], np.asarray(u)[None],
-                            pts[k : k + 1], mask[k : k + 1])[0]))
+                            scored[k].affordance[None], scored[k].affordance_points[None],
+                            np.asarray(u)[None], pts[None], mask[None])[0]))
     report = {"machine": machine_line(), "args": vars(args), "settings": {}}
     for setting in ("complete", "partial"):
         keys = sorted(k for st, k in pooled if st == setting)

@@ -28,7 +28,7 @@ from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
 from planner import voxels
 from planner.bench import build as benchmark, policies
-from planner.bench.scoring import OracleScorer
+from planner.bench.scoring import OracleScorer, ScoringTask
 
 
 def main() -> None:
@@ -40,18 +40,19 @@ def main() -> None:
     ep = world_episode.make_episode("cup", "drink", 1, num_views=s.views,
                                     intr=camera.Intrinsics().scaled(s.image_scale))
     first = ep.fused([ep.initial]).target()
-    field = OracleScorer().score(ep, [first.points], [np.zeros((0, 4, 4))], 0)[0][1]
+    field = OracleScorer().score([first.points], [np.zeros((0, 4, 4))], [np.zeros((0, 2, 3))],
+                                 ScoringTask(ep.class_name, ep.task, ep.region), 0)[0].affordance_at
     origin = first.points.mean(0)
     obs = benchmark.observation(ep, [ep.initial], origin, field, s, np.random.default_rng(0),
                                 view_outcomes=np.zeros(s.views, np.float32))
     config = policies.PolicyConfig()
     rows = []
-    for p, (name, choose) in enumerate(policies.POLICIES.items()):
+    for p, policy in enumerate(policies.POLICIES.values()):
         key = jax.random.PRNGKey(p)
-        compile_s = choose(key, obs, config).seconds
-        times = sorted(choose(key, obs, config).seconds for _ in range(args.repeats))
-        rows.append([policies.TITLES[name], f"{1e3 * times[len(times) // 2]:.2f}",
-                     f"{1e3 * compile_s:.0f}"])
+        compile_s = benchmark.decide(policy, key, obs, config).seconds
+        times = sorted(benchmark.decide(policy, key, obs, config).seconds
+                       for _ in range(args.repeats))
+        rows.append([policy.title, f"{1e3 * times[len(times) // 2]:.2f}", f"{1e3 * compile_s:.0f}"])
     pose = ep.poses[ep.initial].copy()
     pose[:3, 3] -= origin
     depth, pose = ep.views[ep.initial].image.depth, pose.astype(np.float32)

@@ -1,8 +1,9 @@
 """The view-planning benchmark end to end: build (timed) then the tables.
 
-Builds (or resumes) a benchmark folder with `planner.bench.build.build` and prints
-`jaxgrasp benchmark run`'s tables, with the build's wall and CPU time per episode and the estimate
-for the default build (4 pairs x 30 episodes x 48 views) from them. On a shared machine the CPU
+Builds (or resumes) a benchmark folder with `planner.bench.build_benchmark` and prints
+`jaxgrasp benchmark run`'s tables (`planner.bench.run_benchmark`), with the build's wall and CPU
+time per episode and the estimate for the default build (4 pairs x 30 episodes x 48 views) from
+them. On a shared machine the CPU
 time is the honest measure (wall time includes waiting for the other processes).
 
 Run: python -m benchmarks.bench_view_planning --out runs/bench [--quick] [--pairs ...]
@@ -15,8 +16,8 @@ import argparse
 import time
 
 from benchmarks.common import machine_line
-from planner.bench.build import BuildSettings, build, parse_pairs
-from planner.bench.results import run
+from planner.bench.build import BuildSettings, build_benchmark, parse_pairs
+from planner.bench.results import run_benchmark
 
 
 def main() -> None:
@@ -33,7 +34,7 @@ def main() -> None:
     kw = dict(pairs=parse_pairs(args.pairs), **given)
     settings = BuildSettings.quick(**kw) if args.quick else BuildSettings(**kw)
     wall, cpu = time.perf_counter(), time.process_time()
-    build(args.out, settings, overwrite=args.overwrite)
+    build_benchmark(args.out, settings, overwrite=args.overwrite)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     count = len(settings.pairs) * settings.episodes
     full = 4 * 30 * 48 / (count * settings.views)
@@ -42,7 +43,7 @@ def main() -> None:
           f"per episode (model load and compilation included; 0 for resumed episodes)")
     print(f"estimate for the default build (4 x 30 x 48, scaling with episodes x views): "
           f"{wall * full / 60:.0f} min wall at this load, {cpu * full / 60:.0f} min CPU")
-    print(run(args.out)[0])
+    print(run_benchmark(args.out).format())
 
 
 if __name__ == "__main__":

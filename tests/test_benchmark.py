@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import planner
+import planner.bench
 from jaxgrasp import cli
 from planner.bench import build, outcomes, results
 from planner.bench.scoring import average_precision, top_correct
@@ -16,10 +17,23 @@ TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
+def benchmark(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "b"
-    build.build(out, build.BuildSettings(**TINY), progress=False)
-    return out
+    return planner.bench.build_benchmark(out, planner.bench.BuildSettings(**TINY), progress=False)
+
+
+@pytest.fixture(scope="module")
+def built(benchmark):
+    return benchmark.folder
+
+
+def test_build_returns_the_tables_it_wrote(benchmark):
+    tables, meta = outcomes.load_outcomes(benchmark)
+    assert meta == benchmark.meta and set(tables) == set(benchmark.tables)
+    for name, array in tables.items():
+        np.testing.assert_array_equal(benchmark.tables[name], array)
+    again = planner.bench.load_benchmark(benchmark.folder)
+    assert again.meta == benchmark.meta
 
 
 def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built):
@@ -46,6 +60,10 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
         assert tables["policy_choice"][k, p, 0] == np.argmax(ap)
     assert np.all(tables["policy_choice"][:, meta["policies"].index("initial")] ==
                   tables["initial_index"][:, None])
+    # A policy that reads the tabulated outcomes is not asked for a second view.
+    assert np.all(tables["policy_choice"][:, p, 1] == -1)
+    assert np.all(np.isnan(tables["ap_step3"][:, p]))
+    assert np.all(tables["policy_seconds"][:, :p] >= 0)
 
 
 def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
@@ -58,17 +76,52 @@ def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
     want = tables["ap"][np.arange(2), choice].mean()
     assert summary["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
     assert f"{100 * want:.1f}" in text and "Affordance-VP" in text and "n = 3" in text
+    assert text.endswith(f"figure: {built / 'benchmark.png'}\n")
     assert (built / "benchmark.png").stat().st_size > 10_000
+
+
+def test_run_benchmark_returns_what_the_cli_prints_and_results_json_holds(benchmark, capsys):
+    r = planner.bench.run_benchmark(benchmark, figure=False)
+    assert r.pairs == ("cup:drink",) and r.policies == tuple(benchmark.meta["policies"])
+    # Every statistic is a bootstrap over the episodes' values, looked up in the tables.
+    values = results.per_policy(benchmark.tables, benchmark.meta)
+    for metric, by_policy in r.stats.items():
+        for name, row in by_policy.items():
+            v = values[metric][name]
+            assert row["cup:drink"].n == np.sum(~np.isnan(v))
+            if row["cup:drink"].n:
+                assert row["cup:drink"].mean == pytest.approx(np.nanmean(v))
+    initial = benchmark.meta["policies"].index("initial")
+    assert np.all(values["ap_n2"]["initial"] == benchmark.tables["ap_initial"])
+    seconds = benchmark.tables["policy_seconds"][:, initial]
+    assert r.seconds["initial"].max == pytest.approx(np.nanmax(seconds))
+    saved = json.loads((benchmark.folder / "results.json").read_text())
+    assert saved == json.loads(json.dumps(r.to_json()))
+    again = results.BenchmarkResults.from_json(saved, benchmark.meta)
+    assert json.dumps(again.to_json()) == json.dumps(r.to_json())
+    assert again.format(2) == r.format(2)
+    assert cli.main(["benchmark", "run", str(benchmark.folder), "--views-n", "2"]) == 0
+    assert capsys.readouterr().out.startswith(r.format(2) + "\n")
+    with pytest.raises(ValueError, match="views_n: expected 1, 2 or 3"):
+        r.format(4)
 
 
 def test_bootstrap_interval_brackets_the_mean_and_is_degenerate_for_constants():
     rng = np.random.default_rng(0)
-    stat = results.bootstrap_mean([0.0, 1.0, 1.0, 0.5, np.nan], rng)
-    assert stat["n"] == 4 and stat["mean"] == pytest.approx(0.625)
-    assert 0 <= stat["lo"] <= stat["mean"] <= stat["hi"] <= 1
-    const = results.bootstrap_mean([0.3] * 5, rng)
-    assert const["lo"] == pytest.approx(0.3) and const["hi"] == pytest.approx(0.3)
-    assert results.bootstrap_mean([np.nan], rng)["n"] == 0
+    stat = results.bootstrap_interval([0.0, 1.0, 1.0, 0.5, np.nan], rng)
+    assert stat.n == 4 and stat.mean == pytest.approx(0.625)
+    assert 0 <= stat.lo <= stat.mean <= stat.hi <= 1
+    const = results.bootstrap_interval([0.3] * 5, rng)
+    assert const.lo == pytest.approx(0.3) and const.hi == pytest.approx(0.3)
+    assert results.bootstrap_interval([np.nan], rng).n == 0
+    values = np.random.default_rng(0).random(200)
+    mean, lo, hi, n = results.bootstrap_interval(values)
+    assert lo < mean < hi and mean == pytest.approx(values.mean()) and n == 200
+    sem = values.std(ddof=1) / np.sqrt(len(values))
+    assert hi - lo == pytest.approx(2 * 1.96 * sem, rel=0.15)  # normal approximation
+    # A seed gives the same draws as a fresh generator of it.
+    assert results.bootstrap_interval([0.1, 0.9, 0.4], 7) == results.bootstrap_interval(
+        [0.1, 0.9, 0.4], np.random.default_rng(7))
 
 
 def test_metrics_of_empty_and_positive_free_grasp_sets():
@@ -119,13 +172,13 @@ def test_a_folder_of_another_benchmark_is_refused_unless_overwrite(built, tmp_pa
 def test_resume_and_overwrite(built, tmp_path):
     out = tmp_path / "r"
     s = build.BuildSettings(**{**TINY, "episodes": 1})
-    build.build(out, s, progress=False)
+    build.build_benchmark(out, s, progress=False)
     episode_file = next((out / "episodes").iterdir())
     stamp = episode_file.stat().st_mtime_ns
-    build.build(out, s, progress=False)  # same settings: resumes, nothing recomputed
+    build.build_benchmark(out, s, progress=False)  # same settings: resumes, nothing recomputed
     assert episode_file.stat().st_mtime_ns == stamp
     t = build.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
-    build.build(out, t, overwrite=True, progress=False)
+    build.build_benchmark(out, t, overwrite=True, progress=False)
     assert outcomes.load_outcomes(out)[1]["settings"]["seed"] == 5
 
 
@@ -134,8 +187,9 @@ def test_resume_and_overwrite(built, tmp_path):
     (["--pairs", "cup:juggle"], "unknown task 'juggle'"),
     (["--pairs", "hammer:drink"], "does not afford"),
     (["--pairs", "cup"], "'cup' is not class:task"),
-    (["--views", "1"], "at least 2 recorded views"),
-    (["--episodes", "0"], "--episodes: expected >= 1"),
+    (["--views", "1"], "--views: expected an integer >= 2, got 1"),
+    (["--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
+    (["--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
 ])
 def test_bad_build_arguments_are_named_and_write_nothing(tmp_path, capsys, args, message):
     out = tmp_path / "x"

@@ -30,7 +30,7 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
     for name, v in r.policies.items():
         assert v.index != r.episode.initial and 0 <= v.ap <= 1
         assert r.visible_before <= v.visible <= 1
-        assert re.search(rf"^{re.escape(demo.policies.TITLES[name])}\s+{v.index}\s+{v.ap:.4f}",
+        assert re.search(rf"^{re.escape(demo.policies.POLICIES[name].title)}\s+{v.index}\s+{v.ap:.4f}",
                          text, re.MULTILINE)
     assert r.policies["top"].index == 0  # recorded view 0 is straight above
     assert "ORACLE" in text and out.is_file() and out.stat().st_size > 10_000

@@ -1,6 +1,7 @@
 """Occupancy grid, visibility and information gains (against NumPy brute force), and the
 policies' shared interface."""
 
+import dataclasses
 import math
 
 import jax
@@ -11,7 +12,7 @@ import pytest
 import planner
 from jaxgrasp.world import camera
 from planner import voxels
-from planner.bench import policies
+from planner.bench import build, policies
 
 TINY = camera.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
 
@@ -208,18 +209,25 @@ def _observation(rng, views=6):
 @pytest.mark.parametrize("name", list(policies.POLICIES))
 def test_every_policy_shares_one_signature_and_skips_taken_views(name):
     obs = _observation(np.random.default_rng(0))
-    choice = policies.POLICIES[name](jax.random.PRNGKey(0), obs, policies.PolicyConfig())
-    assert isinstance(choice, policies.ViewChoice) and choice.seconds >= 0
+    policy = policies.POLICIES[name]
+    decision = build.decide(policy, jax.random.PRNGKey(0), obs, policies.PolicyConfig())
+    choice = decision.choice
+    assert isinstance(choice, policies.ViewChoice) and decision.seconds >= 0
     assert choice.scores.shape == (6,)
     np.testing.assert_array_equal(choice.position, obs.view_positions[choice.index])
-    if name == "initial":
+    # Pure: the same inputs give the same choice.
+    again = policy.choose(jax.random.PRNGKey(0), obs, policies.PolicyConfig())
+    assert again.index == choice.index and np.array_equal(again.scores, choice.scores)
+    if not policy.takes_a_view:
         assert choice.index == obs.initial
         return
     assert not obs.visited[choice.index] and choice.scores[1] == -np.inf
     best = np.flatnonzero(choice.scores == choice.scores.max())
     assert choice.index == best[0]
-    if name == "oracle":
+    if policy.needs_view_outcomes:
         assert choice.index == 2  # 0.99 is taken; 0.5 twice: the lower index
+        with pytest.raises(ValueError, match="no view_outcomes"):
+            policy.choose(None, dataclasses.replace(obs, view_outcomes=None), policies.PolicyConfig())
     if name == "top":
         assert choice.index == 5
 
@@ -233,3 +241,13 @@ def test_affordance_vp_is_the_planners_argmin():
     total[obs.visited] = np.inf
     assert choice.index == int(np.argmin(total))
     np.testing.assert_allclose(choice.scores[~obs.visited], -total[~obs.visited], rtol=1e-6)
+
+
+def test_the_registry_says_which_policies_the_harness_treats_apart():
+    assert [n for n, p in policies.POLICIES.items() if not p.takes_a_view] == ["initial"]
+    assert [n for n, p in policies.POLICIES.items() if p.needs_view_outcomes] == ["oracle"]
+    assert policies.entry("top") is policies.POLICIES["top"]
+    gone = policies.entry("a_policy_of_another_version")
+    assert gone.title == "a_policy_of_another_version" and gone.takes_a_view
+    with pytest.raises(ValueError, match="not in this version's registry"):
+        gone.choose(None, None, None)

@@ -63,14 +63,6 @@ def test_sweep_command_files_and_table(folder, tmp_path, capsys):
     assert "pan:pour" in text and "mean [95% CI]" in text
 
 
-def test_bootstrap_interval_brackets_the_mean():
-    values = np.random.default_rng(0).random(200)
-    mean, lo, hi = sweep.bootstrap_interval(values)
-    assert lo < mean < hi and mean == pytest.approx(values.mean())
-    sem = values.std(ddof=1) / np.sqrt(len(values))
-    assert hi - lo == pytest.approx(2 * 1.96 * sem, rel=0.15)  # normal approximation
-
-
 @pytest.mark.parametrize("args,message", [
     (["--grid", "bogus=0:1:3"], "unknown"),
     (["--grid", "view_chunk=1:4:2"], "not a traced field"),

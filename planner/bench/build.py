@@ -1,32 +1,46 @@
 """`jaxgrasp benchmark build`: episodes, every recorded view's outcome, and the policies' choices.
 
+    benchmark = build_benchmark('runs/bench', BuildSettings.quick())   # -> Benchmark
+    benchmark.tables['ap']                                             # [E, R]
+
 Per episode (`jaxgrasp.world.episode`): the initial view and each recorded view r are fused
 (initial + r); on each fused target cloud grasps are sampled (`sample_grasps_on_cloud`, the paper's
 protocol), labelled from the mesh parts, and scored by the model; a fixed set of grasps sampled on
-the mesh is scored on the same clouds (the fixed-grasp protocol, which isolates scoring). Then every
-policy (`planner.bench.policies`) chooses a first view from the initial observation (n = 2, looked up in
-the table) and a second one after fusing it (n = 3, rendered and scored here). Each episode is
-saved as it finishes (`DIR/episodes/`), so an interrupted build resumes; `outcomes.npz` is
-assembled at the end (`planner.bench.outcomes`).
+the mesh is scored on the same clouds (the fixed-grasp protocol, which isolates scoring). Then
+every policy (`planner.bench.policies`) chooses a first view from the initial observation (n = 2,
+looked up in the table) and a second one after fusing it (n = 3, rendered and scored here); the
+harness times each decision. Each episode is saved as it finishes (`DIR/episodes/`), so an
+interrupted build resumes; `outcomes.npz` is assembled at the end (`planner.bench.outcomes`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
 from tqdm import tqdm
 
+from jaxgrasp._checks import check_range
 from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.world import camera, catalog, grasps
 from jaxgrasp.world import episode as world_episode
 from planner import voxels
 from planner.bench import outcomes, policies
-from planner.bench.scoring import ModelScorer, OracleScorer, average_precision, top_correct
+from planner.bench.scoring import (
+    ModelScorer,
+    OracleScorer,
+    ScoringTask,
+    average_precision,
+    top_correct,
+)
 
 PAPER_PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
 SMALL_PART_PAIRS = ("mug:pour", "kettle:pour", "knife:cut", "hammer:hammer")
@@ -88,10 +102,17 @@ def parse_pairs(text: str) -> tuple:
 
 
 def check_settings(s: BuildSettings) -> None:
-    if s.episodes < 1:
-        raise ValueError(f"--episodes: expected >= 1, got {s.episodes}")
-    if s.views < 2:
-        raise ValueError(f"--views: need at least 2 recorded views, got {s.views}")
+    """ValueError naming the first setting out of range (by its CLI argument where it has one)
+    or a bad pair."""
+    check_range("--episodes", s.episodes, 1, integer=True)
+    check_range("--views", s.views, 2, integer=True)  # a policy needs a view besides the initial
+    check_range("--seed", s.seed, 0, integer=True)
+    for name in ("cloud_grasps", "grasp_contacts", "cloud_points", "obstacle_points", "grid_size"):
+        check_range(f"BuildSettings.{name}", getattr(s, name), 1, integer=True)
+    check_range("BuildSettings.fixed_grasps", s.fixed_grasps, 0, integer=True)
+    for name in ("image_scale", "grid_extent"):
+        check_range(f"BuildSettings.{name}", getattr(s, name), 0, low_open=True)
+    check_range("BuildSettings.box_margin", s.box_margin, 0)
     for p in s.pairs:
         world_episode.check_pair(*p.split(":"))
 
@@ -130,7 +151,7 @@ def prepare_folder(out: Path, s: BuildSettings, model: dict, overwrite: bool) ->
                              "folder")
         if overwrite and not same:
             shutil.rmtree(out / "episodes", ignore_errors=True)
-            for name in (outcomes.OUTCOMES, outcomes.META, "results.json", "benchmark.png"):
+            for name in (outcomes.OUTCOMES, outcomes.META, outcomes.RESULTS, outcomes.FIGURE):
                 (out / name).unlink(missing_ok=True)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     try:
@@ -167,8 +188,25 @@ def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_
         lo.astype(np.float32), hi.astype(np.float32), cam, view_outcomes)
 
 
-def score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed):
-    """Per fused target cloud: (ap, top_correct, ap_fixed, top_correct_fixed, affordance_at)."""
+class CloudOutcome(NamedTuple):
+    """The outcome of one fused target cloud.
+
+    Attributes:
+      ap, top_correct: of the grasps sampled on the cloud (the paper's protocol).
+      ap_fixed, top_correct_fixed: of the fixed grasps sampled on the mesh.
+      affordance_at: the scorer's field, world points [Q, 3] -> [Q].
+    """
+
+    ap: float
+    top_correct: bool
+    ap_fixed: float
+    top_correct_fixed: bool
+    affordance_at: Callable[[np.ndarray], np.ndarray]
+
+
+def score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed) -> list[CloudOutcome]:
+    """The `CloudOutcome` of each fused target cloud: grasps sampled on it and the fixed ones,
+    labelled and scored by `scorer` (`ModelScorer` or `OracleScorer`, one signature)."""
     sampled = [world_episode.labelled_cloud_grasps(ep, c, s.cloud_grasps, rng, s.grasp_contacts)
                for c in clouds]
     fixed_labels = grasps.task_labels(fixed, ep.scene.target.part_names,
@@ -179,15 +217,32 @@ def score_clouds(ep, scorer, clouds, fixed, s: BuildSettings, rng, seed):
             (np.zeros((0, 4, 4), np.float32), np.zeros((0, 2, 3), np.float32))
         poses.append(np.concatenate([own[0], fixed.poses]))
         contacts.append(np.concatenate([own[1], fixed.contacts]))
-    kw = {"contacts": contacts} if isinstance(scorer, OracleScorer) else {}
-    scored = scorer.score(ep, [c.points for c in clouds], poses, seed, **kw)
+    scored = scorer.score([c.points for c in clouds], poses, contacts,
+                          ScoringTask(ep.class_name, ep.task, ep.region), seed)
     rows = []
-    for (found, labels), (scores, field) in zip(sampled, scored):
+    for (_, labels), (scores, field) in zip(sampled, scored):
         own, rest = scores[:len(labels)], scores[len(labels):]
-        rows.append((average_precision(labels, own), top_correct(labels, own),
-                     average_precision(fixed_labels, rest), top_correct(fixed_labels, rest),
-                     field))
+        rows.append(CloudOutcome(average_precision(labels, own), top_correct(labels, own),
+                                 average_precision(fixed_labels, rest),
+                                 top_correct(fixed_labels, rest), field))
     return rows
+
+
+class Decision(NamedTuple):
+    """A policy's choice and its wall time (s, until its arrays are ready; a first call includes
+    compilation)."""
+
+    choice: policies.ViewChoice
+    seconds: float
+
+
+def decide(policy: policies.Policy, key, obs: policies.Observation,
+           config: policies.PolicyConfig) -> Decision:
+    """Runs and times one decision of `policy` (the policies do not time themselves)."""
+    start = time.perf_counter()
+    choice = policy.choose(key, obs, config)
+    jax.block_until_ready((choice.index, choice.position, choice.scores))
+    return Decision(choice, time.perf_counter() - start)
 
 
 def build_episode(pair: str, k: int, s: BuildSettings, scorer, config: policies.PolicyConfig):
@@ -204,41 +259,43 @@ def build_episode(pair: str, k: int, s: BuildSettings, scorer, config: policies.
     rows = score_clouds(ep, scorer, clouds, fixed, s, rng, seed)
     first, table = rows[0], rows[1:]
     origin = clouds[0].points.mean(0)
-    ap = np.array([r[0] for r in table], np.float32)
-    obs = observation(ep, [ep.initial], origin, first[4], s, rng, view_outcomes=ap)
-    names = list(policies.POLICIES)
-    choice = np.full((len(names), 2), -1, np.int32)
-    seconds = np.full((len(names), 2), np.nan, np.float32)
+    ap = np.array([r.ap for r in table], np.float32)
+    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=ap)
+    registry = list(policies.POLICIES.values())
+    choice = np.full((len(registry), 2), -1, np.int32)
+    seconds = np.full((len(registry), 2), np.nan, np.float32)
     key = jax.random.PRNGKey(seed)
-    for p, name in enumerate(names):
-        c = policies.POLICIES[name](jax.random.fold_in(key, p), obs, config)
-        choice[p, 0], seconds[p, 0] = c.index, c.seconds
-    # Step 2: each policy (but the oracle, whose n = 3 table would need R^2 renders) chooses again.
+    for p, policy in enumerate(registry):
+        d = decide(policy, jax.random.fold_in(key, p), obs, config)
+        choice[p, 0], seconds[p, 0] = d.choice.index, d.seconds
+    # Step 2: each policy chooses again after fusing its first view, but those that read the
+    # tabulated outcomes (the n = 3 table would need R^2 renders).
     step3 = {}
-    for p, name in enumerate(names):
-        if name == "oracle":
+    for p, policy in enumerate(registry):
+        if policy.needs_view_outcomes:
             continue
         c1 = int(choice[p, 0])
         visited = sorted({ep.initial, c1})
-        obs2 = observation(ep, visited, origin, table[c1][4], s, np.random.default_rng([seed, 2]))
-        c = policies.POLICIES[name](jax.random.fold_in(key, 100 + p), obs2, config)
-        choice[p, 1], seconds[p, 1] = (ep.initial, c.seconds) if name == "initial" else \
-            (c.index, c.seconds)
+        obs2 = observation(ep, visited, origin, table[c1].affordance_at, s,
+                           np.random.default_rng([seed, 2]))
+        d = decide(policy, jax.random.fold_in(key, 100 + p), obs2, config)
+        choice[p, 1], seconds[p, 1] = d.choice.index, d.seconds
         step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
     keys = list(step3)
     scored3 = score_clouds(ep, scorer, [ep.fused(v).target() for v in keys], fixed, s, rng, seed)
-    ap3 = np.full(len(names), np.nan, np.float32)
-    top3 = np.zeros(len(names), bool)
-    vis3 = np.full(len(names), np.nan, np.float32)
+    ap3 = np.full(len(registry), np.nan, np.float32)
+    top3 = np.zeros(len(registry), bool)
+    vis3 = np.full(len(registry), np.nan, np.float32)
     for v, row in zip(keys, scored3):
         for p in step3[v]:
-            ap3[p], top3[p], vis3[p] = row[0], row[1], ep.visible(v)
+            ap3[p], top3[p], vis3[p] = row.ap, row.top_correct, ep.visible(v)
     return {
-        "ap": ap, "top_correct": np.array([r[1] for r in table]),
-        "ap_fixed": np.array([r[2] for r in table], np.float32),
-        "top_correct_fixed": np.array([r[3] for r in table]),
-        "ap_initial": np.float32(first[0]), "top_correct_initial": np.bool_(first[1]),
-        "ap_fixed_initial": np.float32(first[2]), "top_correct_fixed_initial": np.bool_(first[3]),
+        "ap": ap, "top_correct": np.array([r.top_correct for r in table]),
+        "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
+        "top_correct_fixed": np.array([r.top_correct_fixed for r in table]),
+        "ap_initial": np.float32(first.ap), "top_correct_initial": np.bool_(first.top_correct),
+        "ap_fixed_initial": np.float32(first.ap_fixed),
+        "top_correct_fixed_initial": np.bool_(first.top_correct_fixed),
         "visible": np.array([ep.visible([ep.initial, r]) for r in views], np.float32),
         "visible_initial": np.float32(ep.visible([ep.initial])),
         "pair": np.int32(s.pairs.index(pair)), "initial_index": np.int32(ep.initial),
@@ -263,8 +320,33 @@ def _model_meta(s: BuildSettings, scorer) -> dict:
             "export": json.loads(export.read_text()) if export.is_file() else None}
 
 
-def build(out, s: BuildSettings, overwrite: bool = False, progress: bool = True) -> Path:
-    """Builds (or resumes) the benchmark folder `out`; returns it. See the module docstring.
+@dataclasses.dataclass(frozen=True)
+class Benchmark:
+    """A built benchmark folder and its loaded outcome tables (a path-like: `Path(benchmark)`).
+
+    Attributes:
+      folder: the folder (meta.json, outcomes.npz, episodes/).
+      tables: name -> array, as `planner.bench.outcomes.ARRAYS` names them.
+      meta: meta.json (pairs, policies, settings, model, seeds).
+    """
+
+    folder: Path
+    tables: dict
+    meta: dict
+
+    def __fspath__(self) -> str:
+        return os.fspath(self.folder)
+
+
+def load_benchmark(folder) -> Benchmark:
+    """The `Benchmark` of a built folder, its tables checked (`outcomes.load_outcomes`)."""
+    tables, meta = outcomes.load_outcomes(folder)
+    return Benchmark(Path(folder), tables, meta)
+
+
+def build_benchmark(out, s: BuildSettings, overwrite: bool = False,
+                    progress: bool = True) -> Benchmark:
+    """Builds (or resumes) the benchmark folder `out`. See the module docstring.
 
     Raises:
       ValueError: bad settings or pairs, or `out` holds another benchmark and not `overwrite`.
@@ -296,4 +378,4 @@ def build(out, s: BuildSettings, overwrite: bool = False, progress: bool = True)
             rows.append({name: data[name] for name in data.files})
     tables = {name: np.stack([r[name] for r in rows]) for name in outcomes.ARRAYS}
     outcomes.save_outcomes(out, tables, meta)
-    return out
+    return load_benchmark(out)

@@ -49,7 +49,8 @@ def register_benchmark(subparsers) -> None:
     b.set_defaults(func=_benchmark_build)
     r = sub.add_parser("run", help="print the tables of a built benchmark folder")
     r.add_argument("dir", metavar="DIR")
-    r.add_argument("--views-n", type=int, default=3, help="largest n of the AP tables (1-3)")
+    r.add_argument("--views-n", type=int, default=3, choices=(1, 2, 3),
+                   help="largest n of the AP tables")
     r.set_defaults(func=_benchmark_run)
 
 
@@ -76,18 +77,23 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _benchmark_build(args: argparse.Namespace) -> int:
-    from planner.bench.build import BuildSettings, build, parse_pairs
+    from planner.bench.build import BuildSettings, build_benchmark, parse_pairs
 
     given = {k: v for k, v in (("episodes", args.episodes), ("views", args.views)) if v is not None}
     common = dict(pairs=parse_pairs(args.pairs), seed=args.seed, checkpoint=args.checkpoint,
                   oracle=args.oracle, **given)
     settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
-    print(f"benchmark written to {build(args.out, settings, overwrite=args.overwrite)}")
+    benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite)
+    print(f"benchmark written to {benchmark.folder}")
     return 0
 
 
 def _benchmark_run(args: argparse.Namespace) -> int:
-    from planner.bench.results import run
+    from pathlib import Path
 
-    print(run(args.dir, args.views_n)[0])
+    from planner.bench.outcomes import FIGURE
+    from planner.bench.results import run_benchmark
+
+    print(run_benchmark(args.dir).format(args.views_n))
+    print(f"figure: {Path(args.dir) / FIGURE}")
     return 0

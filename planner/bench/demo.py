@@ -28,8 +28,8 @@ from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
 from jaxgrasp.world.grasps import GraspSet
 from planner.bench import build, policies
+from planner.bench.figures import draw_demo, yes_no
 from planner.bench.scoring import ModelScorer, OracleScorer
-from planner.bench.figures import draw_demo
 
 #: The policies the demo compares (the oracle needs every view's outcome, so it is left out).
 DEMO_POLICIES = ("affordance_vp", "affordance_ig", "entropy_ig", "rear_side_ig", "top", "random")
@@ -184,12 +184,13 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     before = _timed(latency, "grasps + scores", build.score_clouds, ep, scorer, [first],
                     fixed, settings, rng, opts.seed)[0]
     origin = first.points.mean(0)
-    obs = build.observation(ep, [ep.initial], origin, before[4], settings, rng)
+    obs = build.observation(ep, [ep.initial], origin, before.affordance_at, settings, rng)
     config = policies.PolicyConfig()
-    chosen = {}
+    chosen, seconds = {}, {}
     for p, name in enumerate(DEMO_POLICIES):
-        chosen[name] = policies.POLICIES[name](jax.random.PRNGKey(p), obs, config)
-        latency[f"{name} decision"] = chosen[name].seconds
+        chosen[name], seconds[name] = build.decide(policies.POLICIES[name],
+                                                   jax.random.PRNGKey(p), obs, config)
+        latency[f"{name} decision"] = seconds[name]
     plan_args = (obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
                  obs.view_positions, config.planner)
     result = planner.plan(*plan_args)
@@ -206,15 +207,15 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     clouds = [ep.fused([ep.initial, i]).target() for i in indices]
     rows = dict(zip(indices, _timed(latency, "re-score the chosen views", build.score_clouds,
                                     ep, scorer, clouds, fixed, settings, rng, opts.seed)))
-    outcomes = {name: ViewOutcome(c.index, rows[c.index][0], rows[c.index][1],
-                                  ep.visible([ep.initial, c.index]), c.seconds)
+    outcomes = {name: ViewOutcome(c.index, rows[c.index].ap, rows[c.index].top_correct,
+                                  ep.visible([ep.initial, c.index]), seconds[name])
                 for name, c in chosen.items()}
     planned = outcomes["affordance_vp"]
     fused = ep.fused([ep.initial, planned.index]).target()
     new = np.all(fused.viewpoints == ep.views[planned.index].viewpoint, axis=1)
     out = DemoResult(
         options=opts, score_source="oracle" if opts.oracle_affordance else "model", episode=ep,
-        origin_world=origin, ap_before=before[0], top_correct_before=before[1],
+        origin_world=origin, ap_before=before.ap, top_correct_before=before.top_correct,
         visible_before=ep.visible([ep.initial]), policies=outcomes, ap_after=planned.ap,
         top_correct_after=planned.top_correct, visible_after=planned.visible,
         initial_pose_world=ep.poses[ep.initial], planned_pose_world=ep.poses[planned.index],
@@ -262,14 +263,11 @@ def format_report(r: DemoResult) -> str:
     lines += ["", f"{'next view':32s}{'view':>6s}{'AP':>10s}{'top grasp':>11s}{'visible':>9s}"
                   f"{'decision s':>12s}",
               f"{'none (initial view only)':32s}{ep.initial:6d}{r.ap_before:10.4f}"
-              f"{_yes(r.top_correct_before):>11s}{r.visible_before:9.1%}{'':>12s}"]
-    lines += [f"{policies.TITLES[name]:32s}{v.index:6d}{v.ap:10.4f}{_yes(v.top_correct):>11s}"
+              f"{yes_no(r.top_correct_before):>11s}{r.visible_before:9.1%}{'':>12s}"]
+    lines += [f"{policies.POLICIES[name].title:32s}{v.index:6d}{v.ap:10.4f}"
+              f"{yes_no(v.top_correct):>11s}"
               f"{v.visible:9.1%}{v.seconds:12.3f}" for name, v in r.policies.items()]
     lines += ["", "latency (s): " + ", ".join(f"{k} {v:.3f}" for k, v in r.latency.items())]
     if r.figure:
         lines.append(f"figure: {r.figure}")
     return "\n".join(lines)
-
-
-def _yes(flag: bool) -> str:
-    return "yes" if flag else "no"

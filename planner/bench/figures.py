@@ -62,7 +62,7 @@ def draw_demo(result, path) -> Path:
     fig.suptitle(
         f"{o.class_name} / {o.task} (seed {o.seed}, {r.score_source} scores)   "
         f"AP {r.ap_before:.3f} -> {r.ap_after:.3f}   "
-        f"top grasp correct {_yes(r.top_correct_before)} -> {_yes(r.top_correct_after)}   "
+        f"top grasp correct {yes_no(r.top_correct_before)} -> {yes_no(r.top_correct_after)}   "
         f"task region visible {r.visible_before:.0%} -> {r.visible_after:.0%}", fontsize=12)
     fig.tight_layout()
     path = Path(path)
@@ -72,38 +72,40 @@ def draw_demo(result, path) -> Path:
     return path
 
 
-def _yes(flag: bool) -> str:
+def yes_no(flag: bool) -> str:
+    """'yes' or 'no', as the demo's report and figure print a flag."""
     return "yes" if flag else "no"
 
 
-def draw_benchmark(results: dict, meta: dict, path) -> Path:
-    """Bar chart of `planner.bench.results.summarize` results: mean AP after one planned view per
+def draw_benchmark(results, path) -> Path:
+    """Bar chart of `planner.bench.results.BenchmarkResults`: mean AP after one planned view per
     pair and policy with bootstrap 95 % intervals, and the top-1 task-correct rate (PNG, Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from planner.bench.policies import TITLES
+    from planner.bench.policies import entry
 
-    pairs = list(meta["pairs"]) + ["mean of pairs"]
-    names = list(results["ap_n2"])
+    pairs = list(results.pairs) + ["mean of pairs"]
+    names = list(results.stats["ap_n2"])
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.5))
     width = 0.8 / len(names)
     for ax, metric, label in ((axes[0], "ap_n2", "mean AP after one planned view"),
                               (axes[1], "top_correct_n2", "top grasp task-correct rate")):
         for j, name in enumerate(names):
-            stats = [results[metric][name][p] for p in pairs]
-            mean = np.array([s["mean"] for s in stats])
-            err = np.array([[s["mean"] - s.get("lo", s["mean"]) for s in stats],
-                            [s.get("hi", s["mean"]) - s["mean"] for s in stats]])
+            stats = [results.stats[metric][name][p] for p in results.pairs]
+            # The mean of pairs has no interval: its bar has no error bar.
+            mean = np.array([s.mean for s in stats] + [results.mean_of_pairs[metric][name]])
+            err = np.array([[s.mean - s.lo for s in stats] + [0.0],
+                            [s.hi - s.mean for s in stats] + [0.0]])
             ax.bar(np.arange(len(pairs)) + (j - len(names) / 2 + 0.5) * width, mean, width,
-                   yerr=np.nan_to_num(err), capsize=2, label=TITLES.get(name, name))
+                   yerr=np.nan_to_num(err), capsize=2, label=entry(name).title)
         ax.set(xticks=np.arange(len(pairs)), ylabel=label, ylim=(0, 1.05), title=label)
         ax.set_xticklabels(pairs, rotation=20, fontsize=8)
     axes[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"view-planning benchmark ({meta['settings']['episodes']} episodes per pair, "
-                 f"{meta['settings']['views']} recorded views; 95 % bootstrap intervals)")
+    fig.suptitle(f"view-planning benchmark ({results.settings['episodes']} episodes per pair, "
+                 f"{results.settings['views']} recorded views; 95 % bootstrap intervals)")
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=100)

@@ -22,6 +22,8 @@ import numpy as np
 
 FORMAT_VERSION = 1
 OUTCOMES, META = "outcomes.npz", "meta.json"
+#: What `planner.bench.results.run_benchmark` writes beside them.
+RESULTS, FIGURE = "results.json", "benchmark.png"
 
 #: name -> (shape in the symbols E, R, N, M, P and literal ints, dtype kind: f float, b bool, i int).
 ARRAYS = {

@@ -1,11 +1,13 @@
 """View-selection policies behind one signature (as mctx's policies share one):
 
-    choice = POLICIES['affordance_vp'](key, observation, config)    # -> ViewChoice
+    choice = POLICIES['affordance_vp'].choose(key, observation, config)    # -> ViewChoice
 
-Every policy picks one of the episode's recorded views that has not been taken yet (except
-'initial', which keeps the initial view): the score of each view is in `ViewChoice.scores`
-(higher is better; -inf for views already taken) and ties go to the lowest index. `seconds` is the
-wall time of the decision (until its arrays are ready), compile included on a first call.
+Every policy is a pure function of its inputs that picks one of the episode's recorded views not
+taken yet (except those that take no view, which keep the initial one): the score of each view is
+in `ViewChoice.scores` (higher is better; -inf for views already taken) and ties go to the lowest
+index. A `Policy` entry of the registry says what the harness must know about a policy (its title,
+whether it reads the tabulated view outcomes, whether it takes a view), so the harness never asks
+for a policy by name; the harness also times each decision.
 
 Policies: 'initial' (no new view), 'random', 'top' (the recorded view nearest straight above the
 cloud), 'affordance_vp' (`planner.plan`, score -L_nbv), 'entropy_ig' (occupancy-entropy gain,
@@ -17,7 +19,7 @@ its tabulated outcome; an upper bound, not a planner).
 from __future__ import annotations
 
 import dataclasses
-import time
+from collections.abc import Callable
 
 import jax
 import numpy as np
@@ -40,7 +42,8 @@ class Observation:
       grid: `voxels.Grid` integrated from the depth views taken so far.
       box_lo, box_hi: [3] the target box (observed target bounds, padded).
       camera: `voxels.Camera` of the recorded views.
-      view_outcomes: [R] float32 outcome of each view (oracle only), or None.
+      view_outcomes: [R] float32 tabulated outcome of each view (for the policies that read it,
+        `Policy.needs_view_outcomes`), or None.
     """
 
     points: np.ndarray
@@ -67,13 +70,11 @@ class ViewChoice:
       index: [] int, the chosen recorded view.
       position: [3] its camera centre (object frame).
       scores: [R] float32 per-view scores (higher is better, -inf where not eligible).
-      seconds: wall time of the decision.
     """
 
     index: int
     position: np.ndarray
     scores: np.ndarray
-    seconds: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,45 +90,40 @@ class PolicyConfig:
     affordance_sigma: float = 0.03
 
 
-def _pick(obs: Observation, scores, start: float) -> ViewChoice:
-    """The best eligible view of `scores` [R] (unvisited; ties: lowest index), timed from `start`."""
-    scores = np.where(obs.visited, -np.inf, np.asarray(jax.block_until_ready(scores), np.float32))
+def _pick(obs: Observation, scores) -> ViewChoice:
+    """The best eligible view of `scores` [R] (unvisited; ties: lowest index)."""
+    scores = np.where(obs.visited, -np.inf, np.asarray(scores, np.float32))
     scores = np.where(np.isnan(scores), -np.inf, scores)
     index = int(np.argmax(scores))
-    return ViewChoice(index, obs.view_positions[index], scores, time.perf_counter() - start)
+    return ViewChoice(index, obs.view_positions[index], scores)
 
 
 def initial_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """No new view: the initial one again (n = 1 in the tables)."""
-    start = time.perf_counter()
     scores = np.full(len(obs.view_positions), -np.inf, np.float32)
     scores[obs.initial] = 0.0
-    return ViewChoice(obs.initial, obs.view_positions[obs.initial], scores,
-                      time.perf_counter() - start)
+    return ViewChoice(obs.initial, obs.view_positions[obs.initial], scores)
 
 
 def random_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """A uniformly random unvisited view (scores are i.i.d. uniform draws from `key`)."""
-    start = time.perf_counter()
-    return _pick(obs, jax.random.uniform(key, (len(obs.view_positions),)), start)
+    return _pick(obs, jax.random.uniform(key, (len(obs.view_positions),)))
 
 
 def top_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """The unvisited view nearest to straight above the cloud's centroid at the views' distance
     (the free-form top pose snapped to the recorded views); score -distance."""
-    start = time.perf_counter()
     centroid = obs.points[obs.mask].mean(0)
     radius = np.median(np.linalg.norm(obs.view_positions - obs.look_target, axis=1))
     above = centroid + np.array([0.0, 0.0, radius], np.float32)
-    return _pick(obs, -np.linalg.norm(obs.view_positions - above, axis=1), start)
+    return _pick(obs, -np.linalg.norm(obs.view_positions - above, axis=1))
 
 
 def affordance_vp(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Affordance-VP: `planner.plan` over the recorded views, score -L_nbv."""
-    start = time.perf_counter()
     result = planner.plan(obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
                           obs.view_positions, config.planner)
-    return _pick(obs, -result.losses.total, start)
+    return _pick(obs, -result.losses.total)
 
 
 def _gains(obs: Observation, weights=None):
@@ -139,43 +135,69 @@ def _gains(obs: Observation, weights=None):
 
 def entropy_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Occupancy-entropy information gain (Isler et al. 2016), target box only."""
-    start = time.perf_counter()
-    return _pick(obs, _gains(obs)[0], start)
+    return _pick(obs, _gains(obs)[0])
 
 
 def rear_side_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Rear-side voxel information gain (`voxels.rear_side_gain`)."""
-    start = time.perf_counter()
-    return _pick(obs, _gains(obs)[2], start)
+    return _pick(obs, _gains(obs)[2])
 
 
 def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Ours: the entropy gain with each voxel weighted by the affordance field at its centre (the
     field says where the task is, the grid what is still unseen there)."""
-    start = time.perf_counter()
     weights = voxels.affordance_weights(obs.grid, obs.points, obs.affordance, obs.mask,
                                         config.affordance_sigma)
-    return _pick(obs, _gains(obs, weights)[1], start)
+    return _pick(obs, _gains(obs, weights)[1])
 
 
 def oracle(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """The unvisited view with the best tabulated outcome (needs `obs.view_outcomes`)."""
-    start = time.perf_counter()
     if obs.view_outcomes is None:
         raise ValueError("oracle: the observation has no view_outcomes")
-    return _pick(obs, obs.view_outcomes, start)
+    return _pick(obs, obs.view_outcomes)
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """A registry entry: the policy and what the harness needs to know about it.
+
+    Attributes:
+      choose: `choose(key, observation, config) -> ViewChoice`.
+      title: what the tables print.
+      needs_view_outcomes: it reads `Observation.view_outcomes`, the tabulated outcome of every
+        recorded view (known for the first view only: after it, that table would need a render
+        per pair of views, so the harness does not ask it again).
+      takes_a_view: False for a policy that keeps the initial view (its n = 2 and n = 3 rows are
+        the initial view's outcome).
+    """
+
+    choose: Callable[..., ViewChoice]
+    title: str
+    needs_view_outcomes: bool = False
+    takes_a_view: bool = True
 
 
 #: Name -> policy, in table order.
 POLICIES = {
-    "initial": initial_view, "random": random_view, "top": top_view,
-    "entropy_ig": entropy_ig, "rear_side_ig": rear_side_ig, "affordance_vp": affordance_vp,
-    "affordance_ig": affordance_ig, "oracle": oracle,
+    "initial": Policy(initial_view, "initial view only", takes_a_view=False),
+    "random": Policy(random_view, "random view"),
+    "top": Policy(top_view, "top view"),
+    "entropy_ig": Policy(entropy_ig, "occupancy-entropy IG"),
+    "rear_side_ig": Policy(rear_side_ig, "rear-side voxel IG"),
+    "affordance_vp": Policy(affordance_vp, "Affordance-VP"),
+    "affordance_ig": Policy(affordance_ig, "affordance-weighted IG (ours)"),
+    "oracle": Policy(oracle, "oracle best view", needs_view_outcomes=True),
 }
-#: Name -> what the tables print.
-TITLES = {
-    "initial": "initial view only", "random": "random view", "top": "top view",
-    "entropy_ig": "occupancy-entropy IG", "rear_side_ig": "rear-side voxel IG",
-    "affordance_vp": "Affordance-VP", "affordance_ig": "affordance-weighted IG (ours)",
-    "oracle": "oracle best view",
-}
+
+
+def entry(name: str) -> Policy:
+    """`POLICIES[name]`; for a policy that a folder of another version names and this registry
+    lacks, a stand-in titled by its name that takes a view and cannot be run."""
+    if name in POLICIES:
+        return POLICIES[name]
+
+    def missing(key, obs, config):
+        raise ValueError(f"policy {name!r}: not in this version's registry")
+
+    return Policy(missing, name)

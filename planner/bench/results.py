@@ -1,4 +1,8 @@
-"""`jaxgrasp benchmark run DIR`: the tables of a built benchmark, by lookup (no rendering, no model).
+"""`jaxgrasp benchmark run DIR`: a built benchmark's tables, by lookup (no rendering, no model).
+
+    results = run_benchmark('runs/bench')        # -> BenchmarkResults; writes results.json, PNG
+    results.stats['ap_n2']['affordance_vp']['cup:drink'].mean
+    print(results.format())
 
 Per pair and policy, means over episodes with bootstrap 95 % intervals (episodes resampled with
 replacement within the pair): mean AP after n = 1, 2, 3 views (the paper's Table III), the rate at
@@ -8,68 +12,143 @@ the fixed-grasp protocol, the share of the task region seen, and each policy's d
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from planner.bench import outcomes
-from planner.bench.policies import TITLES
+from planner.bench.policies import entry
 
 BOOTSTRAP = 2000
+#: metric -> the outcome table it looks up after one planned view (n = 2).
+_AFTER_ONE_VIEW = {"ap_n2": "ap", "top_correct_n2": "top_correct", "ap_fixed_n2": "ap_fixed",
+                   "top_correct_fixed_n2": "top_correct_fixed", "visible_n2": "visible"}
+METRICS = ("ap_n1", "ap_n2", "ap_n3", "top_correct_n2", "ap_fixed_n2", "top_correct_fixed_n2",
+           "visible_n2")
+MEAN_OF_PAIRS = "mean of pairs"
 
 
-def bootstrap_mean(values, rng: np.random.Generator, resamples: int = BOOTSTRAP) -> dict:
-    """{'mean', 'lo', 'hi', 'n'}: the mean of `values` [K] (NaN dropped) and the 2.5 / 97.5
-    percentiles of the means of `resamples` resamples; NaN fields when no value is left."""
+class Interval(NamedTuple):
+    """A mean and its percentile bootstrap 95 % interval over n values."""
+
+    mean: float
+    lo: float
+    hi: float
+    n: int
+
+
+class DecisionTime(NamedTuple):
+    """A policy's decision time (s) over all its decisions: median and max."""
+
+    median: float
+    max: float
+
+
+def bootstrap_interval(values, rng: np.random.Generator | int = 0,
+                       resamples: int = BOOTSTRAP) -> Interval:
+    """The mean of `values` [K] (NaN dropped) and the 2.5 / 97.5 percentiles of the means of
+    `resamples` resamples drawn from `rng` (a generator, advanced, or a seed); NaN fields and
+    n = 0 when no value is left."""
     v = np.asarray(values, np.float64)
     v = v[~np.isnan(v)]
     if len(v) == 0:
-        return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "n": 0}
-    means = v[rng.integers(0, len(v), (resamples, len(v)))].mean(1)
+        return Interval(float("nan"), float("nan"), float("nan"), 0)
+    means = v[np.random.default_rng(rng).integers(0, len(v), (resamples, len(v)))].mean(1)
     lo, hi = np.percentile(means, [2.5, 97.5])
-    return {"mean": float(v.mean()), "lo": float(lo), "hi": float(hi), "n": int(len(v))}
+    return Interval(float(v.mean()), float(lo), float(hi), int(len(v)))
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkResults:
+    """The statistics of a built benchmark (`results.json` holds all but `settings`, `model`).
+
+    Attributes:
+      pairs: 'class:task' names; policies: policy names, in table order (meta.json's).
+      settings, model: meta.json's record of the build.
+      stats: metric (`METRICS`) -> policy -> pair -> `Interval` over that pair's episodes.
+      mean_of_pairs: metric -> policy -> the mean of the pair means.
+      seconds: policy -> `DecisionTime` over every decision of the build.
+    """
+
+    pairs: tuple[str, ...]
+    policies: tuple[str, ...]
+    settings: dict
+    model: dict
+    stats: dict
+    mean_of_pairs: dict
+    seconds: dict
+
+    def format(self, views_n: int = 3) -> str:
+        """The printed tables (`views_n` = the largest n of the AP tables, 1, 2 or 3)."""
+        if views_n not in (1, 2, 3):
+            raise ValueError(f"views_n: expected 1, 2 or 3, got {views_n!r}")
+        return _format(self, views_n)
+
+    def to_json(self) -> dict:
+        """The content of results.json: {'pairs', 'policies', 'results'}."""
+        out: dict = {}
+        for metric, by_policy in self.stats.items():
+            out[metric] = {}
+            for name, row in by_policy.items():
+                out[metric][name] = {p: row[p]._asdict() for p in self.pairs}
+                out[metric][name][MEAN_OF_PAIRS] = {"mean": self.mean_of_pairs[metric][name],
+                                                    "n": len(self.pairs)}
+        out["seconds"] = {name: t._asdict() for name, t in self.seconds.items()}
+        return {"pairs": list(self.pairs), "policies": list(self.policies), "results": out}
+
+    @staticmethod
+    def from_json(data: dict, meta: dict) -> BenchmarkResults:
+        """Inverse of `to_json`, with the settings and model of the folder's `meta`."""
+        results = data["results"]
+        stats = {m: {name: {p: Interval(**row[p]) for p in data["pairs"]}
+                     for name, row in by_policy.items()}
+                 for m, by_policy in results.items() if m != "seconds"}
+        mean_of_pairs = {m: {name: row[MEAN_OF_PAIRS]["mean"] for name, row in by_policy.items()}
+                         for m, by_policy in results.items() if m != "seconds"}
+        seconds = {name: DecisionTime(**t) for name, t in results["seconds"].items()}
+        return BenchmarkResults(tuple(data["pairs"]), tuple(data["policies"]), meta["settings"],
+                                meta["model"], stats, mean_of_pairs, seconds)
 
 
 def per_policy(tables: dict, meta: dict) -> dict:
     """metric -> policy -> [E] float values (NaN where a policy did not run)."""
     e = np.arange(len(tables["pair"]))
-    names = meta["policies"]
-    metrics: dict = {m: {} for m in ("ap_n1", "ap_n2", "ap_n3", "top_correct_n2", "ap_fixed_n2",
-                                     "top_correct_fixed_n2", "visible_n2")}
-    for p, name in enumerate(names):
+    metrics: dict = {m: {} for m in METRICS}
+    for p, name in enumerate(meta["policies"]):
         first = tables["policy_choice"][:, p, 0]
-        initial = name == "initial"
-        lookup = {"ap_n2": "ap", "top_correct_n2": "top_correct", "ap_fixed_n2": "ap_fixed",
-                  "top_correct_fixed_n2": "top_correct_fixed", "visible_n2": "visible"}
-        for metric, array in lookup.items():
-            base = array.replace("_n2", "")
-            metrics[metric][name] = (tables[f"{base}_initial"].astype(np.float64) if initial
-                                     else tables[array][e, first].astype(np.float64))
+        moved = entry(name).takes_a_view
+        for metric, array in _AFTER_ONE_VIEW.items():
+            metrics[metric][name] = (tables[array][e, first] if moved
+                                     else tables[f"{array}_initial"]).astype(np.float64)
         metrics["ap_n1"][name] = tables["ap_initial"].astype(np.float64)
-        metrics["ap_n3"][name] = (tables["ap_initial"].astype(np.float64) if initial
-                                  else tables["ap_step3"][:, p].astype(np.float64))
+        metrics["ap_n3"][name] = (tables["ap_step3"][:, p] if moved
+                                  else tables["ap_initial"]).astype(np.float64)
     return metrics
 
 
-def summarize(tables: dict, meta: dict, seed: int = 0) -> dict:
-    """The results: metric -> policy -> pair (and 'mean of pairs') -> bootstrap dict."""
+def summarize(tables: dict, meta: dict, seed: int = 0) -> BenchmarkResults:
+    """The `BenchmarkResults` of outcome tables; the bootstrap draws from one generator of `seed`,
+    metric by metric, policy by policy, pair by pair."""
     rng = np.random.default_rng(seed)
-    metrics = per_policy(tables, meta)
-    out: dict = {}
-    for metric, by_policy in metrics.items():
-        out[metric] = {}
+    pairs = tuple(meta["pairs"])
+    stats: dict = {}
+    mean_of_pairs: dict = {}
+    for metric, by_policy in per_policy(tables, meta).items():
+        stats[metric], mean_of_pairs[metric] = {}, {}
         for name, values in by_policy.items():
-            row = {pair: bootstrap_mean(values[tables["pair"] == i], rng)
-                   for i, pair in enumerate(meta["pairs"])}
-            pair_means = [row[p]["mean"] for p in meta["pairs"]]
-            row["mean of pairs"] = {"mean": float(np.mean(pair_means)), "n": len(pair_means)}
-            out[metric][name] = row
+            row = {pair: bootstrap_interval(values[tables["pair"] == i], rng)
+                   for i, pair in enumerate(pairs)}
+            stats[metric][name] = row
+            mean_of_pairs[metric][name] = float(np.mean([row[p].mean for p in pairs]))
     seconds = tables["policy_seconds"].astype(np.float64)
-    out["seconds"] = {name: {"median": float(np.nanmedian(seconds[:, p])),
-                             "max": float(np.nanmax(seconds[:, p]))}
-                      for p, name in enumerate(meta["policies"])}
-    return out
+    times = {name: DecisionTime(float(np.nanmedian(seconds[:, p])), float(np.nanmax(seconds[:, p])))
+             for p, name in enumerate(meta["policies"])}
+    return BenchmarkResults(pairs, tuple(meta["policies"]), meta["settings"], meta["model"],
+                            stats, mean_of_pairs, times)
 
 
 def _table(headers, rows) -> str:
@@ -80,12 +159,14 @@ def _table(headers, rows) -> str:
     return "\n".join(lines)
 
 
-def _cell(stat: dict, scale: float = 100.0) -> str:
-    if stat.get("n", 0) == 0 or np.isnan(stat["mean"]):
+def _cell(stat: Interval, scale: float = 100.0) -> str:
+    if stat.n == 0 or np.isnan(stat.mean):
         return "-"
-    if "lo" not in stat:
-        return f"{scale * stat['mean']:.1f}"
-    return f"{scale * stat['mean']:.1f} [{scale * stat['lo']:.1f}, {scale * stat['hi']:.1f}]"
+    return f"{scale * stat.mean:.1f} [{scale * stat.lo:.1f}, {scale * stat.hi:.1f}]"
+
+
+def _mean_cell(mean: float, scale: float = 100.0) -> str:
+    return "-" if np.isnan(mean) else f"{scale * mean:.1f}"
 
 
 SECTIONS = (
@@ -98,40 +179,41 @@ SECTIONS = (
 )
 
 
-def format_results(results: dict, meta: dict, views_n: int = 3) -> str:
-    """The printed tables (`views_n` = the largest n of the AP tables, 2 or 3)."""
-    pairs = meta["pairs"]
-    headers = ["policy"] + pairs + ["mean of pairs"]
-    blocks = [f"benchmark: {len(pairs)} pairs, settings {json.dumps(meta['settings'])}",
-              f"model: {json.dumps(meta['model'])}"]
+def _format(r: BenchmarkResults, views_n: int) -> str:
+    headers = ["policy", *r.pairs, MEAN_OF_PAIRS]
+    blocks = [f"benchmark: {len(r.pairs)} pairs, settings {json.dumps(r.settings)}",
+              f"model: {json.dumps(r.model)}"]
     for key, title in SECTIONS:
         for n in (range(1, views_n + 1) if "{n}" in key else [None]):
             metric = key.format(n=n) if n else key
-            # n = 1 is the initial view for every policy: one row says it.
-            shown = {"initial": results[metric]["initial"]} if metric == "ap_n1" \
-                else results[metric]
-            rows = [[TITLES.get(name, name)] + [_cell(r[p]) for p in pairs]
-                    + [_cell(r["mean of pairs"])] for name, r in shown.items()]
+            # n = 1 is the initial view for every policy: the rows that take no view say it.
+            shown = [name for name in r.stats[metric]
+                     if metric != "ap_n1" or not entry(name).takes_a_view]
+            rows = [[entry(name).title] + [_cell(r.stats[metric][name][p]) for p in r.pairs]
+                    + [_mean_cell(r.mean_of_pairs[metric][name])] for name in shown]
             blocks.append(f"\n{title.format(n=n)}\n{_table(headers, rows)}")
-    rows = [[TITLES.get(name, name), f"{1e3 * r['median']:.1f}", f"{1e3 * r['max']:.0f}"]
-            for name, r in results["seconds"].items()]
+    rows = [[entry(name).title, f"{1e3 * t.median:.1f}", f"{1e3 * t.max:.0f}"]
+            for name, t in r.seconds.items()]
     blocks.append("\ndecision time per view over all decisions, ms (the max includes the first "
                   "call's compilation)\n" + _table(["policy", "median ms", "max ms"], rows))
     return "\n".join(blocks)
 
 
-def run(directory, views_n: int = 3, figure: bool = True, seed: int = 0):
-    """(text, results): loads DIR's outcomes, writes DIR/results.json and DIR/benchmark.png."""
-    if views_n not in (1, 2, 3):
-        raise ValueError(f"--views-n: expected 1, 2 or 3, got {views_n}")
-    directory = Path(directory)
-    tables, meta = outcomes.load_outcomes(directory)
+def run_benchmark(folder: str | os.PathLike, figure: bool = True,
+                  seed: int = 0) -> BenchmarkResults:
+    """The `BenchmarkResults` of a built folder (a path or a `Benchmark`, bootstrap `seed`);
+    writes FOLDER/results.json and, with `figure`, FOLDER/benchmark.png.
+
+    Raises:
+      ValueError: a folder whose tables do not load (the message names the array).
+      FileNotFoundError: no meta.json or outcomes.npz.
+    """
+    folder = Path(folder)
+    tables, meta = outcomes.load_outcomes(folder)
     results = summarize(tables, meta, seed)
-    (directory / "results.json").write_text(json.dumps(
-        {"pairs": meta["pairs"], "policies": meta["policies"], "results": results}, indent=1))
-    text = format_results(results, meta, views_n)
+    (folder / outcomes.RESULTS).write_text(json.dumps(results.to_json(), indent=1))
     if figure:
         from planner.bench.figures import draw_benchmark
 
-        text += f"\nfigure: {draw_benchmark(results, meta, directory / 'benchmark.png')}"
-    return text, results
+        draw_benchmark(results, folder / outcomes.FIGURE)
+    return results

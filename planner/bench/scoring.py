@@ -1,28 +1,55 @@
-"""Grasp scoring for episodes: the model (GCNGrasp-v2 logits and its affordance field) or an oracle
-from the world's part labels, behind one call, plus the metrics of one scored grasp set.
+"""Grasp scoring for the benchmark: the model (GCNGrasp-v2 logits and its affordance field) or an
+oracle from the world's part labels, behind one signature, plus the metrics of one scored grasp set.
 
-    scorer = ModelScorer(None)                       # the shipped model
-    fields = scorer.score(episode, clouds, grasp_poses, seed=0)
-    logits, affordance_at = fields[0]                # [G], callable: world points [Q, 3] -> [Q]
+    scorer = ModelScorer(None)                       # the shipped model; or OracleScorer()
+    scored = scorer.score(clouds, poses, contacts, ScoringTask(class_name, task, region), seed=0)
+    scored[0].scores, scored[0].affordance_at        # [G], callable: world points [Q, 3] -> [Q]
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
-import jax
 import numpy as np
 from scipy.spatial import cKDTree
 from sklearn.metrics import average_precision_score
 
 import planner
 from jaxgrasp import gripper
-from jaxgrasp.models import DEFAULT_MODEL_DIR, ModelInput, load_model
+from jaxgrasp.models import DEFAULT_MODEL_DIR, load_model, score_grasps
 from jaxgrasp.world import catalog
 
 
 class ModelNotFoundError(FileNotFoundError):
     """No trained model folder where one was looked for."""
+
+
+class ScoringTask(NamedTuple):
+    """What clouds are scored for.
+
+    Attributes:
+      class_name: the target's catalog class; task: the task.
+      region: [K, 3] world points of the whole task region, hidden parts included: ground truth
+        that only the model-free `OracleScorer` reads.
+    """
+
+    class_name: str
+    task: str
+    region: np.ndarray
+
+
+class ScoredCloud(NamedTuple):
+    """A scorer's output for one cloud.
+
+    Attributes:
+      scores: [G] float32 grasp scores (higher: more likely task-correct).
+      affordance_at: world points [Q, 3] -> [Q] float32 affordance.
+    """
+
+    scores: np.ndarray
+    affordance_at: Callable[[np.ndarray], np.ndarray]
 
 
 def average_precision(labels, scores) -> float:
@@ -40,9 +67,10 @@ def top_correct(labels, scores) -> bool:
 
 
 class ModelScorer:
-    """A GCNGrasp-v2 folder, jitted over fixed-size batches of clouds (one compile)."""
+    """A GCNGrasp-v2 folder behind `jaxgrasp.models.score_grasps` (model calls on blocks of
+    `cloud_chunk` clouds x `grasp_chunk` grasps: one compile)."""
 
-    def __init__(self, directory: str | None, batch: int = 8, max_grasps: int = 128):
+    def __init__(self, directory: str | None, cloud_chunk: int = 8, grasp_chunk: int = 128):
         path = Path(directory) if directory else DEFAULT_MODEL_DIR
         if not (path / "config.json").is_file():
             raise ModelNotFoundError(
@@ -55,49 +83,28 @@ class ModelScorer:
         if self.config.arch != "v2":
             raise ValueError(f"{path}: the planner needs GCNGrasp-v2's affordance, got model "
                              f"{self.config.arch!r}")
-        self.adjacency = self.graph.adjacency()
-        self.batch, self.max_grasps = batch, max_grasps
-        self._apply = jax.jit(lambda v, b: self.model.apply(v, b, train=False))
+        self.cloud_chunk, self.grasp_chunk = cloud_chunk, grasp_chunk
 
-    def score(self, episode, clouds, grasp_poses, seed: int):
-        """Per cloud [P_i, 3] (world) and its grasps [G_i, 4, 4] (world, G_i <= max_grasps):
-        (logits [G_i], affordance_at) with affordance_at(world points [Q, 3]) -> [Q] the model's
-        z'' upsampled (`planner.upsample_affordance`). Clouds go `batch` at a time, padded."""
-        n, b, g = self.config.num_points, self.batch, self.max_grasps
-        synset = catalog.get_class(episode.class_name).synset
-        out = []
-        for start in range(0, len(clouds), b):
-            chunk = list(range(start, min(start + b, len(clouds))))
-            points = np.zeros((b, n, 3), np.float32)
-            point_mask = np.zeros((b, n), bool)
-            poses = np.tile(np.eye(4, dtype=np.float32), (b, g, 1, 1))
-            grasp_mask = np.zeros((b, g), bool)
-            means = np.zeros((b, 3), np.float32)
-            for slot, i in enumerate(chunk):
-                cloud = np.asarray(clouds[i], np.float32)
-                means[slot] = cloud.mean(0)
-                idx = np.random.default_rng([seed, i]).permutation(len(cloud))[:n]
-                points[slot, :len(idx)] = cloud[idx] - means[slot]
-                point_mask[slot, :len(idx)] = True
-                count = len(grasp_poses[i])
-                if count > g:
-                    raise ValueError(f"grasp_poses[{i}]: {count} grasps, at most {g}")
-                poses[slot, :count] = grasp_poses[i]
-                poses[slot, :count, :3, 3] -= means[slot]
-                grasp_mask[slot, :count] = True
-            point_mask[len(chunk):, :] = point_mask[0]
-            points[len(chunk):] = points[0]
-            index = np.full(b, self.graph.index(synset), np.int32)
-            batch = ModelInput(points=points, point_mask=point_mask, class_index=index,
-                               task_index=np.full(b, self.graph.index(episode.task), np.int32),
-                               grasp_poses=poses, grasp_mask=grasp_mask, adjacency=self.adjacency)
-            result = self._apply(self.variables, batch)
-            logits, xs, zs = (np.asarray(a) for a in (result.logits, result.affordance_points,
-                                                      result.affordance))
-            for slot, i in enumerate(chunk):
-                out.append((logits[slot, :len(grasp_poses[i])],
-                            _upsampled(xs[slot] + means[slot], zs[slot])))
-        return out
+    def score(self, clouds, poses, contacts, task: ScoringTask, seed: int) -> list[ScoredCloud]:
+        """Per cloud [P_i, 3] (world) and its grasps [G_i, 4, 4] (world): the model's logits and
+        its z'' upsampled (`planner.upsample_affordance`). Each cloud is scored in the frame of
+        its mean and subsampled with the generator (seed, i). `contacts` and `task.region` are
+        not read: the model sees only the clouds."""
+        means = [np.asarray(c, np.float32).mean(0) for c in clouds]
+        centred = [np.asarray(c, np.float32) - m for c, m in zip(clouds, means)]
+        shifted = [_translated(p, -m) for p, m in zip(poses, means)]
+        scored = score_grasps(self.model, self.variables, self.graph, centred, shifted,
+                              catalog.get_class(task.class_name).synset, task.task, seed=seed,
+                              cloud_chunk=self.cloud_chunk, grasp_chunk=self.grasp_chunk)
+        return [ScoredCloud(s.logits, _upsampled(s.affordance_points + m, s.affordance))
+                for s, m in zip(scored, means)]
+
+
+def _translated(poses, offset) -> np.ndarray:
+    """[G, 4, 4] poses moved by `offset` [3]."""
+    out = np.array(poses, np.float32).reshape(-1, 4, 4)
+    out[:, :3, 3] += offset
+    return out
 
 
 def _upsampled(field_points, field_values):
@@ -114,26 +121,25 @@ class OracleScorer:
     def __init__(self, sigma: float = 0.03, seen_sigma: float = 0.01):
         self.sigma, self.seen_sigma = sigma, seen_sigma
 
-    def score(self, episode, clouds, grasp_poses, seed: int, contacts=None):
-        """As `ModelScorer.score`; `contacts` [i] -> [G_i, 2, 3] the grasps' contact points
-        (default: the grasp centres stand in for both contacts)."""
-        tree_region = cKDTree(episode.region)
+    def score(self, clouds, poses, contacts, task: ScoringTask, seed: int) -> list[ScoredCloud]:
+        """As `ModelScorer.score`; `contacts` [i] -> [G_i, 2, 3] the grasps' contact points, and
+        `task.region` the truth. `seed` is not read: the oracle draws nothing."""
+        tree_region = cKDTree(task.region)
 
         def affordance_at(query):
             return np.exp(-tree_region.query(np.asarray(query))[0] / self.sigma).astype(np.float32)
 
         out = []
-        for i, (cloud, poses) in enumerate(zip(clouds, grasp_poses)):
-            if len(poses) == 0:
-                out.append((np.zeros(0, np.float32), affordance_at))
+        for cloud, grasps, pair in zip(clouds, poses, contacts):
+            if len(grasps) == 0:
+                out.append(ScoredCloud(np.zeros(0, np.float32), affordance_at))
                 continue
-            centres = _grasp_centres(poses)
-            pair = contacts[i] if contacts is not None else np.stack([centres, centres], 1)
             tree = cKDTree(cloud)
-            _, nearest = tree.query(centres)
-            d, _ = tree.query(pair.reshape(-1, 3))
+            _, nearest = tree.query(_grasp_centres(grasps))
+            d, _ = tree.query(np.asarray(pair).reshape(-1, 3))
             seen = np.exp(-d.reshape(-1, 2).max(1) / self.seen_sigma)
-            out.append(((affordance_at(cloud)[nearest] * seen).astype(np.float32), affordance_at))
+            out.append(ScoredCloud((affordance_at(cloud)[nearest] * seen).astype(np.float32),
+                                   affordance_at))
         return out
 
 

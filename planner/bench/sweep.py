@@ -1,8 +1,8 @@
 """Planner sweeps on the benchmark's outcome tables: a setting costs a planner call and a lookup.
 
-The outcome folder (`DIR/outcomes.npz`, `DIR/meta.json`, format of the view-planning benchmark,
-issue 11) holds, per episode e, the planner's inputs from the initial view and the outcome of every
-recorded view r (`ap[e, r]`, `top_correct[e, r]`, ...). A setting k is scored by
+The outcome folder (`DIR/outcomes.npz`, `DIR/meta.json`, `planner.bench.outcomes`) holds, per
+episode e, the planner's inputs from the initial view and the outcome of every recorded view r
+(`ap[e, r]`, `top_correct[e, r]`, ...). A setting k is scored by
 `best_index[k, e] = plan(inputs_e, views_e, setting_k).best_index` and
 `per_episode[k, e] = table[e, best_index[k, e]]`.
 
@@ -28,6 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from planner import pipeline
 from planner.bench import outcomes
+from planner.bench.results import bootstrap_interval
 from planner.config import (
     COMPILER_OPTIONS,
     OCCLUSION_FIELDS,
@@ -218,15 +219,6 @@ def score(outcomes: Outcomes, best_index: np.ndarray, objective: str, episodes=N
     return table[index[None, :], best_index]
 
 
-def bootstrap_interval(values, reps: int = 2000, level: float = 0.95, seed: int = 0):
-    """(mean, lo, hi): percentile bootstrap interval of the mean of `values` [n]."""
-    values = np.asarray(values, np.float64)
-    rng = np.random.default_rng(seed)
-    means = values[rng.integers(0, len(values), (reps, len(values)))].mean(axis=1)
-    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
-    return float(values.mean()), float(lo), float(hi)
-
-
 def top_settings_table(outcomes: Outcomes, fields, settings, per_episode, top: int = 5,
                        episodes=None) -> str:
     """The `top` settings by mean objective, with per-pair means and 95 % bootstrap intervals."""
@@ -239,7 +231,7 @@ def top_settings_table(outcomes: Outcomes, fields, settings, per_episode, top: i
     lines = ["rank  " + "  ".join(f"{f:>10}" for f in fields) + "   mean [95% CI]          "
              + "  ".join(f"{n:>14}" for n in names)]
     for rank, k in enumerate(order, 1):
-        mean, lo, hi = bootstrap_interval(per_episode[k])
+        mean, lo, hi, _ = bootstrap_interval(per_episode[k])
         cells = []
         for p in range(len(names)):
             sel = per_episode[k, pair == p]
@@ -250,8 +242,8 @@ def top_settings_table(outcomes: Outcomes, fields, settings, per_episode, top: i
 
 
 def _half_width(values):
-    _, lo, hi = bootstrap_interval(values, reps=500)
-    return (hi - lo) / 2
+    interval = bootstrap_interval(values, resamples=500)
+    return (interval.hi - interval.lo) / 2
 
 
 def heatmap(path, fields, settings, objective) -> bool:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.bench import sweep, tune
+from planner.bench.results import bootstrap_interval
 
 PAPER = {"w1": 0.6, "w2": 0.2}
 DEFAULT_GRID = ["w1=0:1:21", "w2=0:0.5:11"]
@@ -94,7 +95,7 @@ def run_tune(args: argparse.Namespace) -> int:
         values = sweep.score(outcomes, sweep.best_indices(outcomes, fields, setting[None], config,
                                                           args.chunk, index),
                              args.objective, index)[0]
-        return sweep.bootstrap_interval(values)
+        return bootstrap_interval(values)
 
     rows = [("TPE best", np.array([best.params[f] for f in fields]), best.value)]
     grid_optimum = None
@@ -109,7 +110,7 @@ def run_tune(args: argparse.Namespace) -> int:
         paper = np.array([PAPER[f] for f in fields])
         rows.append(("paper", paper, None))
     for name, setting, tuned in rows:
-        mean, lo, hi = held_out(setting)
+        mean, lo, hi, _ = held_out(setting)
         params = ", ".join(f"{f}={v:.4g}" for f, v in zip(fields, setting))
         tuned_s = f"tuning {tuned:.4f}  " if tuned is not None else ""
         print(f"{name:>12}: {params}  {tuned_s}held-out {mean:.4f} [{lo:.4f}, {hi:.4f}]")
