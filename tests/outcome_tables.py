@@ -1,7 +1,7 @@
-"""A synthetic benchmark outcome folder that follows issue 11's contract exactly (tests only).
+"""A synthetic benchmark outcome folder in the format of `planner.bench.outcomes` (tests only).
 
-Until the benchmark that writes real outcome tables is merged, sweeps and tuning are tested on
-these: scenes like the planner tests' (an object blob with a task bump, a clutter cluster beside
+Sweeps and tuning are tested on these rather than on a built benchmark, because here the optimum
+is known: scenes like the planner tests' (an object blob with a task bump, a clutter cluster beside
 it, recorded views on a band) and per-view outcomes that are a known, noisy, decreasing function
 of the planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has a findable optimum.
 """

@@ -1,14 +1,14 @@
 """Bayesian tuning of planner settings on the outcome tables, with Optuna as the study layer.
 
-Sampler: Optuna's TPE (multivariate). Optuna's GP sampler needs PyTorch, a ~1 GB dependency this
-project does not otherwise have; TPE needs nothing beyond Optuna and, on the synthetic tables,
-reaches the grid optimum within 1 % in well under 40 trials (`benchmarks/bench_sweep.py`).
+Sampler: Optuna's TPE (multivariate). Optuna's GP sampler needs PyTorch, a dependency this project
+does not otherwise have; TPE needs nothing beyond Optuna (how fast it finds the grid optimum:
+`benchmarks/bench_sweep.py`, README).
 
 Trials are asked `batch` at a time and evaluated in one vmapped planner call
-(`planner.bench.sweep.best_indices`), then told one by one: every told value is committed to the storage
-(SQLite by default, any SQLAlchemy URL, e.g. PostgreSQL shared by several workers) before the
-next, so a killed run loses at most the batch in flight and rerunning the command continues the
-study. Episodes are split by object instance into a tuning part (the objective) and a held-out
+(`planner.bench.sweep.best_indices`), then told one by one: every told value is committed to the
+storage (SQLite by default, any SQLAlchemy URL, e.g. PostgreSQL shared by several workers) before
+the next, so a killed run loses at most the batch in flight and rerunning the command continues
+the study. Episodes are split by object instance into a tuning part (the objective) and a held-out
 part (reported).
 """
 
