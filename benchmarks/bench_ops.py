@@ -11,7 +11,7 @@ import jax
 import numpy as np
 
 from benchmarks.common import machine_line, print_table, time_call
-from jaxgrasp import _point_kernels as _k
+from jaxgrasp import ops
 
 
 def numpy_fps(points: np.ndarray, n: int) -> np.ndarray:
@@ -45,14 +45,14 @@ def main() -> None:
     print(machine_line())
     rng = np.random.default_rng(0)
     points = (rng.normal(size=(4096, 3)) * 0.1).astype(np.float32)
-    fps = jax.jit(lambda p: _k.farthest_point_sampling(p, 512, np.ones(4096, bool)))
+    fps = jax.jit(lambda p: ops.farthest_point_sampling_unchecked(p, 512, np.ones(4096, bool)))
     centers = points[numpy_fps(points, 512)]
-    bq = jax.jit(lambda p, c: _k.ball_query(p, c, 0.1, 32, np.ones(4096, bool)))
+    bq = jax.jit(lambda p, c: ops.ball_query_unchecked(p, c, 0.1, 32, np.ones(4096, bool)))
     np.testing.assert_array_equal(np.asarray(fps(points)), numpy_fps(points, 512))
     np.testing.assert_array_equal(np.asarray(bq(points, centers)), numpy_ball_query(points, centers, 0.1, 32))
 
     query = (rng.normal(size=(6 * 1024, 3)) * 0.1).astype(np.float32)
-    knn = jax.jit(lambda q, p: _k.knn(q, p, 16, np.ones(512, bool))[1])
+    knn = jax.jit(lambda q, p: ops.knn_unchecked(q, p, 16, np.ones(512, bool))[1])
     np.testing.assert_array_equal(np.asarray(knn(query, centers)), numpy_knn(query, centers, 16))
 
     rows = []

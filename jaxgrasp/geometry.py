@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import _checks
-from jaxgrasp import _point_kernels as _k
+from jaxgrasp import ops
 
 __all__ = [
     "TOP_DOWN_TOLERANCE", "band_directions", "fibonacci_sphere", "look_at_rotation",
@@ -98,4 +98,4 @@ def band_directions(count: int, min_elevation_rad: float, max_elevation_rad: flo
         raise ValueError(f"elevation band [{min_elevation_rad}, {max_elevation_rad}] rad holds "
                          f"only {len(band)} of {dense} dense points; need {count} (raise dense)")
     band = jnp.asarray(band, jnp.float32)
-    return band[_k.farthest_point_sampling(band, count, jnp.ones((len(band),), bool))]
+    return band[ops.farthest_point_sampling_unchecked(band, count, jnp.ones((len(band),), bool))]

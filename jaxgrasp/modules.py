@@ -3,8 +3,8 @@
 Every module takes a batch axis `Bt` (one cloud per row) and vmaps the per-cloud point ops over
 it. Padded points are marked by a bool mask (True = real point): they are never sampled, never
 grouped, never win a max-pool and never enter BatchNorm statistics. Modules are called inside the
-models' jitted code, so they use the unchecked kernels of `jaxgrasp._point_kernels`; shapes are
-validated once at the model entry.
+models' jitted code, so they use the unchecked kernels of `jaxgrasp.ops` (`<op>_unchecked`);
+shapes are validated once at the model entry.
 
 BatchNorm follows PyTorch's defaults (momentum 0.1, i.e. Flax momentum 0.9; epsilon 1e-5).
 `train=True` normalises with the (masked) batch statistics and updates the running averages in the
@@ -19,7 +19,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp import _point_kernels as _k
+from jaxgrasp import ops
 
 __all__ = [
     "BN_EPSILON",
@@ -126,9 +126,9 @@ def group_points(
     """
     parts = []
     if use_xyz or features is None:
-        parts.append(_k.gather_points(xyz, idx) - centres[:, None, :])
+        parts.append(ops.gather_points_unchecked(xyz, idx) - centres[:, None, :])
     if features is not None:
-        parts.append(_k.gather_points(features, idx))
+        parts.append(ops.gather_points_unchecked(features, idx))
     return jnp.concatenate(parts, axis=-1)
 
 
@@ -186,12 +186,12 @@ class SetAbstraction(nn.Module):
             pooled = masked_max(h, mask, axis=1)[:, None, :]
             return jnp.zeros_like(xyz[:, :1]), pooled, jnp.any(mask, axis=1, keepdims=True)
 
-        centre_idx = jax.vmap(lambda p, m: _k.farthest_point_sampling(p, self.npoint, m))(xyz, mask)
-        new_xyz = _k.batched_gather(xyz, centre_idx)
-        new_mask = _k.batched_gather(mask, centre_idx)
+        centre_idx = jax.vmap(lambda p, m: ops.farthest_point_sampling_unchecked(p, self.npoint, m))(xyz, mask)
+        new_xyz = ops.batched_gather_unchecked(xyz, centre_idx)
+        new_mask = ops.batched_gather_unchecked(mask, centre_idx)
         outputs = []
         for radius, k, widths in zip(self.radii, self.nsamples, self.mlps, strict=True):
-            idx = jax.vmap(lambda p, c, m: _k.ball_query(p, c, radius, k, m))(xyz, new_xyz, mask)
+            idx = jax.vmap(lambda p, c, m: ops.ball_query_unchecked(p, c, radius, k, m))(xyz, new_xyz, mask)
             if features is None:
                 grouped = jax.vmap(lambda p, c, i: group_points(p, None, c, i))(xyz, new_xyz, idx)
             else:
@@ -232,7 +232,7 @@ class FeaturePropagation(nn.Module):
                 coarse_features, xyz.shape[:2] + coarse_features.shape[-1:]
             )
         else:
-            interpolated = jax.vmap(_k.three_nn_interpolate)(xyz, coarse_xyz, coarse_features, coarse_mask)
+            interpolated = jax.vmap(ops.three_nn_interpolate_unchecked)(xyz, coarse_xyz, coarse_features, coarse_mask)
         h = interpolated if skip is None else jnp.concatenate([interpolated, skip], axis=-1)
         return SharedMLP(self.mlp)(h, mask, train)
 
@@ -297,7 +297,7 @@ def contact_query(xyz: jax.Array, mask: jax.Array, control: jax.Array, k: int) -
     Returns:
       int32 [B, 6, k] indices into xyz, nearest first (ties: lower index), valid points only.
     """
-    idx = _k.knn(control.reshape(-1, 3), xyz, k, mask)[1]
+    idx = ops.knn_unchecked(control.reshape(-1, 3), xyz, k, mask)[1]
     return idx.reshape(control.shape[:-1] + (k,))
 
 
@@ -346,7 +346,7 @@ class ContactGraspHead(nn.Module):
 
         def regroup(y):  # [Bt, N' + 6B, W] -> [Bt, B, 6, k, W]
             per_point, per_control = y[:, :n], y[:, n:]
-            grouped = _k.batched_gather(per_point, idx.reshape(bt, -1)).reshape(idx.shape + y.shape[-1:])
+            grouped = ops.batched_gather_unchecked(per_point, idx.reshape(bt, -1)).reshape(idx.shape + y.shape[-1:])
             return grouped - per_control.reshape(bt, b, 6, 1, -1)
 
         h = SharedMLP(self.mlp)(rows, grasp_mask, train, regroup=regroup)  # [Bt, B, 6, k, C'']

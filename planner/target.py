@@ -55,7 +55,7 @@ def masked_percentile(values: jax.Array, mask: jax.Array, q) -> jax.Array:
 
 def _neighbours(points: jax.Array, mask: jax.Array, eps) -> jax.Array:
     """[N, N] bool: both valid and distance <= eps (from coordinate differences, fused by XLA)."""
-    sq = ops.sq_distances(points, points)
+    sq = ops.sq_distances_unchecked(points, points)
     return (sq <= jnp.square(eps)) & mask[:, None] & mask[None, :]
 
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from np_reference import np_ball_query, np_fps, np_knn, np_three_nn
 
-from jaxgrasp import _point_kernels, ops
+from jaxgrasp import ops
 
 
 def cloud(seed, n, scale=1.0):
@@ -124,10 +124,32 @@ def test_three_nn_exact_hit_and_fewer_than_three_sources_and_grad():
     mask = np.array([True, True, False])
     out = ops.three_nn_interpolate(np.array([[0, 0, 0], [0.5, 0, 0]], np.float32), pts, vals, mask)
     np.testing.assert_allclose(np.asarray(out), [2.0, 3.0], atol=1e-5)
-    g = jax.grad(lambda q: _point_kernels.three_nn_interpolate(q, jnp.asarray(pts), jnp.asarray(vals)[:, None], jnp.asarray(mask)).sum())(
+    g = jax.grad(lambda q: ops.three_nn_interpolate_unchecked(q, jnp.asarray(pts), jnp.asarray(vals)[:, None], jnp.asarray(mask)).sum())(
         jnp.zeros((1, 3))
     )
     assert np.isfinite(np.asarray(g)).all()
+
+
+# --------------------------------------------------------------------------- distances, gathers
+
+
+def test_sq_distances_and_gathers_match_numpy():
+    a, b = cloud(7, 5, 10.0) + 100.0, cloud(8, 4, 10.0) + 100.0    # far from the origin
+    want = ((a[:, None].astype(np.float64) - b[None]) ** 2).sum(-1)
+    np.testing.assert_allclose(np.asarray(ops.sq_distances(a, b)), want, rtol=1e-5)
+    values = np.arange(12, dtype=np.float32).reshape(6, 2)
+    idx = np.array([[5, 0], [2, 2]])
+    np.testing.assert_array_equal(ops.gather_points(values, idx), values[idx])
+    rows = np.stack([values, -values])
+    np.testing.assert_array_equal(ops.batched_gather(rows, idx), [values[idx[0]], -values[idx[1]]])
+    mask = np.array([True, False, True, True, False, True])
+    np.testing.assert_array_equal(ops.gather_points(mask, idx), mask[idx])
+    with pytest.raises(ValueError, match=r"idx: expected indices in \[0, 6\), got 0 to 6"):
+        ops.gather_points(values, np.array([0, 6]))
+    with pytest.raises(ValueError, match=r"idx: expected shape \[2, \*\]"):
+        ops.batched_gather(rows, idx[:1])
+    with pytest.raises(ValueError, match="idx: expected an integer dtype"):
+        ops.gather_points(values, np.array([0.0]))
 
 
 # --------------------------------------------------------------------------- property tests
@@ -142,7 +164,7 @@ def test_knn_property_against_numpy(seed, n, k, dup):
     mask = np.random.default_rng(seed + 1).random(n) > 0.2
     mask[:k] = True
     query = np.round(cloud(seed + 2, 5), 1)
-    sq, idx = jax.jit(_point_kernels.knn, static_argnums=2)(query, pts, k, mask)
+    sq, idx = jax.jit(ops.knn_unchecked, static_argnums=2)(query, pts, k, mask)
     ref_sq, ref_idx = np_knn(query, pts, k, mask)
     np.testing.assert_array_equal(np.asarray(idx), ref_idx)
     np.testing.assert_allclose(np.asarray(sq), ref_sq, rtol=1e-5, atol=1e-6)
@@ -155,7 +177,7 @@ def test_ball_query_property_against_numpy(seed, radius):
     mask = np.random.default_rng(seed).random(30) > 0.3
     mask[0] = True
     centers = cloud(seed + 1, 4)
-    got = jax.jit(_point_kernels.ball_query, static_argnums=3)(pts, centers, radius, 8, mask)
+    got = jax.jit(ops.ball_query_unchecked, static_argnums=3)(pts, centers, radius, 8, mask)
     sq = ((centers[:, None].astype(np.float64) - pts[None]) ** 2).sum(-1)
     if np.any(np.abs(sq - radius**2) < 1e-5):
         return  # a point on the sphere within float32 error: either answer is right

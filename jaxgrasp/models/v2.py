@@ -26,7 +26,6 @@ import jax
 import jax.numpy as jnp
 
 from jaxgrasp import _checks, chunking, gripper, modules, ops
-from jaxgrasp import _point_kernels as _k
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.encoders import KnowledgeGCN, PointNetEncoder, normalize_cloud
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input
@@ -132,7 +131,7 @@ class GCNGraspV2(nn.Module):
         levels, embedding = self.encoder(xyz, None, mask, train)
         h2 = self.knowledge(embedding, batch.class_index, batch.task_index, batch.adjacency, None, train)
 
-        dense_idx = jax.vmap(lambda p, m: _k.farthest_point_sampling(p, c.dense_points, m))(xyz, mask)
+        dense_idx = jax.vmap(lambda p, m: ops.farthest_point_sampling_unchecked(p, c.dense_points, m))(xyz, mask)
         dense = (ops.batched_gather(xyz, dense_idx), None, ops.batched_gather(mask, dense_idx))
         fine_levels = [dense] + levels[:-1]
         coarse_xyz, features, coarse_mask = levels[-1]

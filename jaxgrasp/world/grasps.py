@@ -21,7 +21,7 @@ import jax
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jaxgrasp import _point_kernels, gripper
+from jaxgrasp import gripper, ops
 from jaxgrasp.world import render
 from jaxgrasp.world.shapes import PartMesh
 
@@ -49,7 +49,7 @@ FINGER_CLEARANCE = 0.002
 #: Label of a grasp whose contacts/centre straddle allowed and other parts (TaskGrasp "unclear").
 UNCLEAR = 0
 
-_fps = jax.jit(_point_kernels.farthest_point_sampling, static_argnums=1)
+_fps = jax.jit(ops.farthest_point_sampling_unchecked, static_argnums=1)
 
 
 @dataclasses.dataclass(frozen=True)
