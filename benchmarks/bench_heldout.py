@@ -53,7 +53,7 @@ def clouds(obj, rng, points: int) -> dict[str, np.ndarray]:
     complete = obj.sample_surface(points, rng)[0].astype(np.float32)
     sc = scene.Scene((obj,))
     eye = random_eyes(rng, 1, radius=(0.5, 0.6), elevation=(15.0, 75.0))[0]
-    view = scene.observe(sc, camera.look_at(sc.centre + eye, sc.centre))
+    view = scene.observe(sc, camera.look_at_pose(sc.centre + eye, sc.centre))
     return {"complete": complete, "partial": view.points[view.object_index == 0].astype(np.float32)}
 
 

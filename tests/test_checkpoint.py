@@ -73,7 +73,7 @@ def test_shipped_model_loads_and_scores_a_scene():
     cls = catalog.get_class("mug")
     mesh = shapes.make_object(cls.name, 3)
     sc = scene.Scene((mesh,))
-    view = scene.observe(sc, camera.look_at(sc.centre + np.array([0.4, 0.2, 0.35]), sc.centre))
+    view = scene.observe(sc, camera.look_at_pose(sc.centre + np.array([0.4, 0.2, 0.35]), sc.centre))
     pts = view.points[view.object_index == 0]
     mean = pts.mean(0)
     assert config.arch == "v2"  # the shipped config.json names it train.model (written before model.arch)

@@ -52,7 +52,7 @@ def test_integrate_matches_numpy_per_voxel(seed):
     grid = grid._replace(log_odds=jnp.asarray(rng.uniform(-2.5, 3.0, (4, 4, 4)), jnp.float32))
     eye = rng.normal(size=3)
     eye = 0.5 * eye / np.linalg.norm(eye) + [0, 0, 0.3]
-    pose = camera.look_at(eye, rng.uniform(-0.05, 0.05, 3))
+    pose = camera.look_at_pose(eye, rng.uniform(-0.05, 0.05, 3))
     depth = rng.uniform(0.2, 0.9, (TINY.height, TINY.width)).astype(np.float32)
     depth[rng.random(depth.shape) < 0.3] = 0.0
     got = voxels.integrate(grid, depth, pose.astype(np.float32), voxels.camera_of(TINY))
@@ -64,7 +64,7 @@ def test_integrate_matches_numpy_per_voxel(seed):
 def test_integrate_a_plane_seen_from_above():
     # Grid voxels of 0.1 m with centres at z = -0.15, -0.05, 0.05, 0.15; the plane z = -0.05.
     grid = voxels.empty_grid(np.zeros(3), size=4, extent=0.4)
-    pose = camera.look_at([0, 0, 1.0], [0, 0, 0])
+    pose = camera.look_at_pose([0, 0, 1.0], [0, 0, 0])
     intr = camera.Intrinsics(64, 64, 20.0, 20.0, 31.5, 31.5)
     depth = np.full((64, 64), 1.05, np.float32)  # camera z of the plane
     got = np.asarray(voxels.integrate(grid, depth, pose.astype(np.float32),

@@ -73,7 +73,7 @@ def test_union_is_the_outer_surface_of_the_solids_and_keeps_their_labels(name):
 
 def test_look_at_is_opencv():
     for eye in ([0.5, 0.2, 0.4], [0.0, 0.0, 0.6]):
-        pose = camera.look_at(eye, [0, 0, 0])
+        pose = camera.look_at_pose(eye, [0, 0, 0])
         r = pose[:3, :3]
         # float32 rotation (one JAX implementation, jaxgrasp.geometry, shared with the planner)
         np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)
@@ -86,7 +86,7 @@ def test_look_at_is_opencv():
 def test_depth_matches_ray_plane(use_embree):
     # A box's top face and the analytic table: both are planes.
     eye = np.array([0.3, -0.2, 0.5])
-    pose = camera.look_at(eye, [0, 0, 0])
+    pose = camera.look_at_pose(eye, [0, 0, 0])
     top = 0.05
     box = trimesh.creation.box([0.2, 0.2, 2 * top])
     img = render.render_depth(box, pose, SMALL, table_z=0.0, use_embree=use_embree)
@@ -109,7 +109,7 @@ def test_depth_matches_ray_sphere(use_embree):
     radius, centre = 0.1, np.array([0.0, 0.0, 0.1])
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=radius).apply_translation(centre)
     eye = np.array([0.0, -0.45, 0.35])
-    pose = camera.look_at(eye, centre)
+    pose = camera.look_at_pose(eye, centre)
     img = render.render_depth(sphere, pose, SMALL, use_embree=use_embree)
     d = camera.pixel_directions(SMALL) @ pose[:3, :3].T  # camera z = 1: t is the depth
     oc = eye - centre
@@ -259,7 +259,7 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
 
     intr = camera.Intrinsics(64, 48, 50.0, 55.0, 20.3, 30.7)   # principal point off centre
     eye, target = np.array([0.4, -0.3, 0.5]), np.zeros(3)
-    pose = camera.look_at(eye, target)
+    pose = camera.look_at_pose(eye, target)
     pts = np.random.default_rng(5).uniform(-0.6, 0.6, (4000, 3))
     uv, z = camera.project(pts, intr, pose)
     expected = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) \

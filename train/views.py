@@ -31,7 +31,7 @@ def _render_object(data, obj: str, eyes: np.ndarray) -> list[np.ndarray]:
     offset = data.cloud_mean(obj)
     out = []
     for eye in np.asarray(eyes, np.float64).reshape(-1, 3):
-        view = scene.observe(sc, camera.look_at(sc.centre + eye, sc.centre))
+        view = scene.observe(sc, camera.look_at_pose(sc.centre + eye, sc.centre))
         points = view.points[view.object_index == 0]
         if len(points) == 0:
             raise ValueError(f"{obj}: the partial view from offset {np.round(eye, 3).tolist()} saw no point of the object")

@@ -95,7 +95,7 @@ def _write_object(tg, obj, cls, rng, views, intr, voxel, max_points, noise, num_
     sc = scene.Scene((mesh,))
     radius = float(rng.uniform(0.5, 0.65))
     eyes = scene.candidate_eyes(sc.centre, views, radius, (20.0, 70.0))
-    observed = [scene.observe(sc, camera.look_at(e, sc.centre), intr,
+    observed = [scene.observe(sc, camera.look_at_pose(e, sc.centre), intr,
                               noise_rng=rng if noise else None) for e in eyes]
     cloud = scene.fuse(observed, voxel).target()
     while len(cloud.points) > max_points:

@@ -18,7 +18,7 @@ __all__ = [
     "Intrinsics",
     "backproject",
     "check_pose",
-    "look_at",
+    "look_at_pose",
     "pixel_directions",
     "project",
 ]
@@ -61,7 +61,7 @@ def check_pose(pose, name: str = "pose") -> np.ndarray:
     return pose
 
 
-def look_at(eye, target) -> np.ndarray:
+def look_at_pose(eye, target) -> np.ndarray:
     """Camera-to-world pose [4, 4] float64 at `eye` [3] looking at `target` [3], image 'up' toward
     world +z: SPEC 7.2's rule, `jaxgrasp.geometry.look_at_rotation` (the planner's too)."""
     eye, target = (np.asarray(a, np.float32).reshape(3) for a in (eye, target))

@@ -100,7 +100,7 @@ def recorded_poses(centre, count: int, radius: float = 0.6,
         ring = np.stack([np.cos(elev) * np.cos(azimuth), np.cos(elev) * np.sin(azimuth),
                          np.full(n, np.sin(elev))], 1)
         eyes.extend(centre + radius * ring)
-    return np.stack([camera.look_at(e, centre) for e in eyes])
+    return np.stack([camera.look_at_pose(e, centre) for e in eyes])
 
 
 def snap_to_recorded(view_positions, position) -> int:

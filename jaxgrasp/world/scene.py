@@ -137,7 +137,7 @@ def candidate_poses(scene: Scene, count: int = 32, radius: float = 0.6,
                     elevation_deg=(15.0, 75.0)) -> np.ndarray:
     """[count, 4, 4] look-at poses toward the target from `candidate_eyes`."""
     c = scene.centre
-    return np.stack([camera.look_at(e, c) for e in candidate_eyes(c, count, radius, elevation_deg)])
+    return np.stack([camera.look_at_pose(e, c) for e in candidate_eyes(c, count, radius, elevation_deg)])
 
 
 @dataclasses.dataclass(frozen=True)
