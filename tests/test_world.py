@@ -33,6 +33,24 @@ def test_catalog_table_is_consistent_and_task_dependent():
     assert catalog.object_id(13, "mug") == "013_mug"
 
 
+def test_world_imports_no_data_module():
+    """The world and the data format share TaskGrasp's labels through `jaxgrasp.labels`; the
+    data writer imports the world, so the world never imports `jaxgrasp.data` back."""
+    import ast
+    from pathlib import Path
+
+    world = Path(catalog.__file__).parent
+    for path in world.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [f"{node.module}.{a.name}" for a in node.names]
+                     if isinstance(node, ast.ImportFrom) else [])
+            assert not any(n.startswith("jaxgrasp.data") for n in names), (path.name, names)
+    from jaxgrasp import labels
+    from jaxgrasp.data import taskgrasp
+    assert catalog.TASK1_POSITIVE is labels.TASK1_POSITIVE is taskgrasp.TASK1_POSITIVE
+
+
 @pytest.mark.parametrize("name", [c.name for c in catalog.CLASSES])
 def test_shapes_are_watertight_labelled_and_seeded(name):
     obj = shapes.make_object(name, 7)

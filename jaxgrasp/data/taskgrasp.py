@@ -31,10 +31,8 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxgrasp.data import safe_pickle
+from jaxgrasp.labels import GRASP_LABELS, TASK1_LABELS, TASK1_POSITIVE
 
-TASK1_LABELS = ("True", "Weak True", "False", "Weak False")
-STAGE2_LABELS = ("True", "Weak True")
-GRASP_LABELS = (1, 0, -1, -2)
 SYNTHETIC_GRASPS = 25
 SPLIT_MODES = ("i", "o", "t")
 #: What each split mode holds out (the paper's names).
@@ -194,7 +192,7 @@ class TaskGraspData:
     @property
     def task1_negative_pairs(self) -> list:
         """(obj, task) pairs labelled False / Weak False, in task1 order."""
-        return [p for p, lab in self.task1.items() if lab not in STAGE2_LABELS]
+        return [p for p, lab in self.task1.items() if lab not in TASK1_POSITIVE]
 
     def synthetic_lines(self, num_grasps: int = SYNTHETIC_GRASPS) -> list:
         """The Stage-1 negatives: every grasp id of every False / Weak False pair, label -1."""
@@ -383,6 +381,6 @@ def load_taskgrasp(root: str) -> TaskGraspData:
     missing = [o for o in objects if o not in name2wn]
     if missing:
         raise ValueError(f"{misc_path}: name2wn has no class for objects {missing[:5]}")
-    stage2 = {p for p, lab in task1.items() if lab in STAGE2_LABELS}
+    stage2 = {p for p, lab in task1.items() if lab in TASK1_POSITIVE}
     return TaskGraspData(root, objects, tasks, list(classes), name2wn, list(misc), graph, seeds,
                          task1, lines, trailing, stage2)

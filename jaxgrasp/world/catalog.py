@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 
-# TaskGrasp's Stage-1 labels (the format's): the positive ones make a Stage-2 pair (grasps are
-# labelled); the others become synthetic negatives for training. The graph's root synset.
-from jaxgrasp.data.taskgrasp import STAGE2_LABELS as TASK1_POSITIVE
-from jaxgrasp.data.taskgrasp import TASK1_LABELS
+# TaskGrasp's Stage-1 labels (the format's, `jaxgrasp.labels`); the graph's root synset.
 from jaxgrasp.graph import ROOT
+from jaxgrasp.labels import TASK1_LABELS, TASK1_POSITIVE
 
 __all__ = [
     "CLASSES",
