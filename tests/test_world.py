@@ -197,7 +197,7 @@ def test_labels_follow_part_table(mug_grasps):
     assert not ((drink == 1) & (handover == 1)).any()
 
 
-def test_scene_views_fusion_and_hidden_view():
+def test_scene_views_fusion_and_visibility():
     obj = shapes.make_object("mug", 1)
     sc = scene.make_scene(obj, np.random.default_rng(0), num_occluders=2)
     assert len(sc.objects) == 3
@@ -216,12 +216,12 @@ def test_scene_views_fusion_and_hidden_view():
     agree = sc.target.nearest_part(tgt.points) == tgt.part
     assert agree.mean() > 0.95
     region = scene.task_region_points(sc, "drink", count=200)
-    i = scene.pick_hidden_view(sc, poses, region, intr=SMALL.scaled(4.0))
-    assert scene.visible_fraction(sc, poses[i], region, SMALL.scaled(4.0)) < 0.3
-    seen = scene.visible_mask(sc, poses[i], region, SMALL.scaled(4.0))
     big = SMALL.scaled(4.0)
-    one_by_one = [scene.visible_fraction(sc, poses[i], p[None], big) for p in region[:20]]
-    np.testing.assert_array_equal(seen[:20], np.array(one_by_one) > 0)
+    for pose in poses[::6]:
+        seen = scene.visible_mask(sc, pose, region, big)
+        assert scene.visible_fraction(sc, pose, region, big) == pytest.approx(seen.mean())
+        one_by_one = [scene.visible_fraction(sc, pose, p[None], big) for p in region[:20]]
+        np.testing.assert_array_equal(seen[:20], np.array(one_by_one) > 0)
 
 
 def test_cloud_grasps_get_mesh_labels():

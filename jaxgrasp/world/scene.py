@@ -6,8 +6,8 @@ Typical use (the planner demo and the view-planning benchmark):
     scene = make_scene(obj, np.random.default_rng(0), num_occluders=2)
     poses = candidate_poses(scene, count=32)                 # the scene's recorded views
     region = task_region_points(scene, 'pour')               # ground truth of the task region
-    first = pick_hidden_view(scene, poses, region)           # < 30 % of the region visible
-    view = observe(scene, poses[first])                      # partial cloud with parts and ids
+    seen = visible_fraction(scene, poses[0], region)         # share of the region in view
+    view = observe(scene, poses[0])                          # partial cloud with parts and ids
     cloud = fuse([view, observe(scene, poses[7])])           # multi-view fusion, voxel grid
 
 Frames: the world is the table frame (z up, table at z = 0, target near the origin). Clouds are
@@ -35,7 +35,6 @@ __all__ = [
     "fuse",
     "make_scene",
     "observe",
-    "pick_hidden_view",
     "place",
     "task_region_points",
     "visible_fraction",
@@ -264,23 +263,3 @@ def visible_fraction(scene: Scene, pose: np.ndarray, points: np.ndarray,
     """Share of surface `points` [P, 3] seen from `pose` (see `visible_mask`); 0 for none."""
     seen = visible_mask(scene, pose, points, intr, tol, use_embree)
     return float(seen.mean()) if len(seen) else 0.0
-
-
-def pick_hidden_view(scene: Scene, poses: np.ndarray, region: np.ndarray, max_visible: float = 0.3,
-                     min_target_pixels: int = 200, rng: np.random.Generator | None = None,
-                     intr: camera.Intrinsics = camera.Intrinsics()) -> int:
-    """Index of a candidate pose that sees under `max_visible` of the task `region` but still sees
-    the target (at least `min_target_pixels` pixels). Picks the most hidden one, or a random
-    qualifying one when `rng` is given; ValueError when no candidate qualifies."""
-    frac = np.array([visible_fraction(scene, p, region, intr) for p in poses])
-    ok = frac < max_visible
-    if min_target_pixels:
-        small = intr.scaled(0.25)
-        for i in np.flatnonzero(ok):
-            seen = np.count_nonzero(observe(scene, poses[i], small).object_index == 0) * 16
-            ok[i] = seen >= min_target_pixels
-    if not ok.any():
-        raise ValueError(f"no candidate view sees under {max_visible:.0%} of the task region "
-                         f"(lowest {frac.min():.0%})")
-    idx = np.flatnonzero(ok)
-    return int(rng.choice(idx)) if rng is not None else int(idx[np.argmin(frac[idx])])
