@@ -186,7 +186,7 @@ def test_make_dataset_command_reports_bad_views(tmp_path, capsys):
     from jaxgrasp import cli
 
     assert cli.main(["make-dataset", "--out", str(tmp_path / "x"), "--views", "0"]) == 1
-    assert "views: expected an int >= 1, got 0" in capsys.readouterr().err
+    assert "views: expected an integer >= 1, got 0" in capsys.readouterr().err
 
 
 def test_fps_without_mask_checks_the_count():

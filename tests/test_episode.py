@@ -21,15 +21,15 @@ def test_recorded_poses_top_view_then_rings_facing_the_centre(count):
     axis = (centre - eyes) / 0.6
     np.testing.assert_allclose(poses[:, :3, 2], axis, atol=1e-6)  # look-at is float32 (jaxgrasp.geometry)
     elevation = np.degrees(np.arcsin((eyes[1:, 2] - centre[2]) / 0.6))
-    rings = world_episode.RING_ELEVATIONS[:count - 1]
+    rings = world_episode.RING_ELEVATIONS_DEG[:count - 1]
     assert set(np.round(elevation, 3)) == set(np.round(rings, 3))  # float32 look-at poses
     assert len(np.unique(np.round(eyes, 9), axis=0)) == count
 
 
 def test_fewer_than_two_views_is_refused():
-    with pytest.raises(ValueError, match="at least 2 recorded views"):
+    with pytest.raises(ValueError, match="views: expected an integer >= 2, got 1"):
         world_episode.recorded_poses(np.zeros(3), 1)
-    with pytest.raises(ValueError, match="at least 2 recorded views"):
+    with pytest.raises(ValueError, match="views: expected an integer >= 2, got 1"):
         world_episode.make_episode("cup", "drink", 0, num_views=1)
 
 

@@ -6,8 +6,7 @@ Names resolve lazily so that `jaxgrasp.data.commands` (imported by `jaxgrasp --h
 import importlib
 
 #: `make_dataset`'s default size: 13 classes x 15 instances = 195 objects (TaskGrasp has 191),
-#: 64 labelled grasps each, about 3.5 minutes on 2 cores. Here so that `jaxgrasp --help` does not
-#: import the world.
+#: 64 labelled grasps each. Here so that `jaxgrasp --help` does not import the world.
 DEFAULT_INSTANCES_PER_CLASS = 15
 #: Antipodal grasps labelled per object. TaskGrasp has about 25; 64 gives a small task part (a
 #: mug's handle, ~11 % of the grasps) a few positives per object instead of two or three.

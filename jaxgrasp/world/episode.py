@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 
+from jaxgrasp import _checks
 from jaxgrasp.world import camera, catalog, grasps, shapes
 from jaxgrasp.world import scene as world_scene
 
@@ -25,7 +26,7 @@ MAX_VISIBLE = 0.3
 #: Shape seeds of episode targets start here; data sets draw theirs below (never trained on).
 UNSEEN_SHAPE_SEEDS = 1 << 31
 #: Elevations (degrees above the table plane) of the rings of recorded views, below the top view.
-RING_ELEVATIONS = (15.0, 35.0, 55.0, 75.0)
+RING_ELEVATIONS_DEG = (15.0, 35.0, 55.0, 75.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -73,7 +74,7 @@ class Episode:
 
 
 def recorded_poses(centre, count: int, radius: float = 0.6,
-                   elevations=RING_ELEVATIONS) -> np.ndarray:
+                   elevations_deg=RING_ELEVATIONS_DEG) -> np.ndarray:
     """[count, 4, 4] look-at poses toward `centre`: view 0 straight above, then rings.
 
     The `count - 1` ring views are shared among the rings in proportion to each ring's
@@ -83,10 +84,9 @@ def recorded_poses(centre, count: int, radius: float = 0.6,
     Raises:
       ValueError: count < 2 (a planner needs at least two views to choose from).
     """
-    if count < 2:
-        raise ValueError(f"views: need at least 2 recorded views, got {count}")
-    elevations = np.radians(np.asarray(elevations[:count - 1], np.float64))
-    weights = np.cos(elevations)
+    _checks.check_range("views", count, 2, integer=True)
+    elevations_rad = np.radians(np.asarray(elevations_deg[:count - 1], np.float64))
+    weights = np.cos(elevations_rad)
     per_ring = np.maximum(1, np.floor(weights / weights.sum() * (count - 1))).astype(int)
     while per_ring.sum() < count - 1:
         per_ring[np.argmax(weights * (count - 1) / weights.sum() - per_ring)] += 1
@@ -95,10 +95,10 @@ def recorded_poses(centre, count: int, radius: float = 0.6,
     centre = np.asarray(centre, np.float64)
     eyes = [centre + [0.0, 0.0, radius]]
     golden = np.pi * (3.0 - np.sqrt(5.0))
-    for k, (elev, n) in enumerate(zip(elevations, per_ring)):
-        azimuth = k * golden + 2 * np.pi * np.arange(n) / n
-        ring = np.stack([np.cos(elev) * np.cos(azimuth), np.cos(elev) * np.sin(azimuth),
-                         np.full(n, np.sin(elev))], 1)
+    for k, (elev_rad, n) in enumerate(zip(elevations_rad, per_ring)):
+        azimuth_rad = k * golden + 2 * np.pi * np.arange(n) / n
+        ring = np.stack([np.cos(elev_rad) * np.cos(azimuth_rad),
+                         np.cos(elev_rad) * np.sin(azimuth_rad), np.full(n, np.sin(elev_rad))], 1)
         eyes.extend(centre + radius * ring)
     return np.stack([camera.look_at_pose(e, centre) for e in eyes])
 
@@ -138,8 +138,7 @@ def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
       ValueError: unknown or non-affording pair, num_views < 2, or no qualifying draw.
     """
     check_pair(class_name, task)
-    if num_views < 2:
-        raise ValueError(f"views: need at least 2 recorded views, got {num_views}")
+    _checks.check_range("views", num_views, 2, integer=True)
     pixels = min_target_pixels * intr.width * intr.height / (640 * 480)
     for attempt in range(max_attempts):
         rng = np.random.default_rng([seed, attempt])
