@@ -11,9 +11,10 @@ against float64 NumPy on a subset of views. Two NumPy baselines: the float32 ref
 float64, per view one [T, M] block through a matmul (`t = D U^T`, `perp^2 = |d|^2 - t^2`, safe in
 float64). The jitted planner runs side by side with `occlusion_query="brute"` (the reference),
 with "pruned" (the default) at XLA:CPU's default vector width ("pruned256") and with
-`planner.COMPILER_OPTIONS` (512-bit, as the planner's own jits), and with the views also split
-over one JAX CPU device per core ("split<cores>", `PlannerConfig.view_devices`; XLA:CPU runs the
-pruned query's loops on one core); every d_i is compared with the brute force's entry by entry.
+`planner.config.COMPILER_OPTIONS` (512-bit, as the planner's own jits), and with the views also
+split over one JAX CPU device per core ("split<cores>", `PlannerConfig.view_devices`; XLA:CPU runs
+the pruned query's loops on one core); every d_i is compared with the brute force's entry by
+entry.
 Prints one table and a line per workload for the vectorised baseline.
 """
 
@@ -27,11 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from planner import (COMPILER_OPTIONS, PlannerConfig, brute_min_perp_distance, candidate_views,
-                     min_perp_distance)
-from planner.occlusion import split_views
-from planner import reference
-from planner.losses import compute_view_losses
+from planner import PlannerConfig, candidate_views, reference
+from planner.config import COMPILER_OPTIONS
+from planner.losses import view_losses_unchecked
+from planner.occlusion import brute_min_perp_distance, min_perp_distance, split_views
 
 WORKLOADS = {"W1": (1024, 256, 4096), "W2": (4096, 1024, 16384)}
 NUMPY_VIEWS = {"W1": 64, "W2": 4}
@@ -50,7 +50,8 @@ def make_scene(v, t, m, seed=0):
     """Views on the default band; targets a blob; obstacles: the object's other points + clutter."""
     rng = np.random.default_rng(seed)
     cfg = PlannerConfig()
-    pos = np.asarray(candidate_views(v, 0.5, cfg.min_elevation, cfg.max_elevation, density=8))
+    pos = np.asarray(candidate_views(v, 0.5, cfg.min_elevation_deg, cfg.max_elevation_deg,
+                                     density=8))
     x = rng.normal(scale=0.02, size=(t, 3)) + [0.04, 0, 0.03]
     z = rng.random(t)
     obs = np.concatenate([rng.normal(scale=0.05, size=(m // 2, 3)),
@@ -90,7 +91,7 @@ def matmul_flops(n=2048, reps=5):
 
 def compiled(args, cfg, options=COMPILER_OPTIONS):
     start = time.perf_counter()
-    exe = jax.jit(compute_view_losses, compiler_options=options).lower(*args, cfg).compile()
+    exe = jax.jit(view_losses_unchecked, compiler_options=options).lower(*args, cfg).compile()
     seconds = time.perf_counter() - start
     mem = exe.memory_analysis()
     peak = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes

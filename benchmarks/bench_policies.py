@@ -55,14 +55,14 @@ def main() -> None:
     pose = ep.poses[ep.initial].copy()
     pose[:3, 3] -= origin
     depth, pose = ep.views[ep.initial].image.depth, pose.astype(np.float32)
-    cam = voxels.camera_of(ep.intrinsics)
+    cam = voxels.depth_camera(ep.intrinsics)
     start = time.perf_counter()
-    jax.block_until_ready(voxels.integrate(obs.grid, depth, pose, cam))
+    jax.block_until_ready(voxels.integrate_depth(obs.grid, depth, pose, cam))
     compile_s = time.perf_counter() - start
     times = []
     for _ in range(args.repeats):
         start = time.perf_counter()
-        jax.block_until_ready(voxels.integrate(obs.grid, depth, pose, cam))
+        jax.block_until_ready(voxels.integrate_depth(obs.grid, depth, pose, cam))
         times.append(time.perf_counter() - start)
     rows.append(["(grid update from one depth image)", f"{1e3 * sorted(times)[len(times) // 2]:.2f}",
                  f"{1e3 * compile_s:.0f}"])

@@ -33,6 +33,7 @@ from outcome_tables import make_outcome_folder  # noqa: E402
 
 from benchmarks.common import machine_line  # noqa: E402
 from planner import PlannerConfig, pipeline
+from planner.config import COMPILER_OPTIONS
 from planner.bench import sweep, tune  # noqa: E402
 
 PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
@@ -111,12 +112,14 @@ def main():
           f" MB; 1000 episodes run as 125 such calls (outputs [1024, 1000] int32: 4 MB)")
     views = jnp.asarray(np.tile(a["view_positions"][:1, :1], (1, 1024, 1))
                         + np.linspace(0, 1e-3, 1024)[None, :, None], jnp.float32)
+    plan_batch = jax.jit(pipeline.plan_batch_unchecked, static_argnames=("sweep",),
+                         compiler_options=COMPILER_OPTIONS)    # plan_batch's own program
     for b in (1, 8):
         scenes = [jnp.asarray(np.repeat(a[n][:1], b, 0)) for n in sweep._INPUTS[:5]]
         row = []
         for chunk in (b, 1):
-            low = pipeline._plan_batch_jit.lower(*scenes, jnp.repeat(views, b, 0),
-                                                 PlannerConfig(scene_chunk=chunk))
+            low = plan_batch.lower(*scenes, jnp.repeat(views, b, 0),
+                                   PlannerConfig(scene_chunk=chunk))
             row.append(temp_mb(low))
         print(f"plan_batch {b} scenes x 1024 views x 2048 points: XLA temp {row[0]:.0f} MB "
               f"unchunked (scene_chunk={b}), {row[1]:.0f} MB with scene_chunk=1")

@@ -2,7 +2,8 @@
 
 One implementation each of the look-at rule and of the spherical view band. Both are pure JAX, so
 the planner traces them inside its jitted code; NumPy callers (the world's renderer) pass arrays
-and take `np.asarray` of the result. Angles are radians (the `_rad` argument names say so).
+and take `np.asarray` of the result. Elevations are degrees (`_deg` names), as everywhere in the
+project; the band converts them to radians in float64 NumPy.
 """
 
 from __future__ import annotations
@@ -67,17 +68,17 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
 
 
-def band_directions(count: int, min_elevation_rad: float, max_elevation_rad: float,
+def band_directions(count: int, min_elevation_deg: float, max_elevation_deg: float,
                     dense: int) -> jax.Array:
     """`count` unit directions spread evenly over the elevation band of the sphere.
 
     Farthest point sampling (from the band's first spiral point) over a Fibonacci sphere of
-    `dense` points restricted to elevations in [min_elevation_rad, max_elevation_rad] above the
+    `dense` points restricted to elevations in [min_elevation_deg, max_elevation_deg] above the
     horizontal plane. Deterministic: the same arguments give the same directions.
 
     Args:
       count: number of directions, a static int >= 1.
-      min_elevation_rad, max_elevation_rad: the band, radians in [-pi/2, pi/2].
+      min_elevation_deg, max_elevation_deg: the band, static degrees in [-90, 90].
       dense: points of the spiral over the whole sphere.
 
     Returns:
@@ -88,14 +89,15 @@ def band_directions(count: int, min_elevation_rad: float, max_elevation_rad: flo
     """
     count = _checks.check_positive_int("count", count)
     dense = _checks.check_positive_int("dense", dense)
-    if not -math.pi / 2 <= min_elevation_rad <= max_elevation_rad <= math.pi / 2:
-        raise ValueError(f"elevation band: need -pi/2 <= min <= max <= pi/2 (radians), got "
-                         f"[{min_elevation_rad}, {max_elevation_rad}]")
+    if not -90.0 <= min_elevation_deg <= max_elevation_deg <= 90.0:
+        raise ValueError(f"elevation band: need -90 <= min <= max <= 90 (degrees), got "
+                         f"[{min_elevation_deg}, {max_elevation_deg}]")
+    lo_rad, hi_rad = np.radians(np.asarray([min_elevation_deg, max_elevation_deg], np.float64))
     sphere = fibonacci_sphere(dense)
-    elevation = np.arcsin(np.clip(sphere[:, 2], -1.0, 1.0))
-    band = sphere[(elevation >= min_elevation_rad) & (elevation <= max_elevation_rad)]
+    elevation_rad = np.arcsin(np.clip(sphere[:, 2], -1.0, 1.0))
+    band = sphere[(elevation_rad >= lo_rad) & (elevation_rad <= hi_rad)]
     if len(band) < count:
-        raise ValueError(f"elevation band [{min_elevation_rad}, {max_elevation_rad}] rad holds "
+        raise ValueError(f"elevation band [{min_elevation_deg}, {max_elevation_deg}] deg holds "
                          f"only {len(band)} of {dense} dense points; need {count} (raise dense)")
     band = jnp.asarray(band, jnp.float32)
     return band[ops.farthest_point_sampling_unchecked(band, count, jnp.ones((len(band),), bool))]

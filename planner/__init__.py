@@ -1,26 +1,36 @@
-"""Affordance-VP, the paper's affordance-guided next-best-view planner (SPEC section 7).
+"""Affordance-VP, the paper's affordance-guided next-best-view planner (SPEC section 7), and the
+voxel information-gain planners it is compared with (SPEC section 10).
 
-The flat public surface is `__all__`; the modules' other public names (`compute_view_losses`,
-`plan_scenes`, ...) are unchecked kernels for use inside this package.
+`__all__` is the user API. Every other name is used through its module: the cylinder queries
+(`planner.occlusion`), the target-region steps (`planner.target`), the settings machinery
+(`planner.config`: `COMPILER_OPTIONS`, `sweep_axes`, `traced_fields`), the field-of-view test
+(`planner.candidates`), the steps of the voxel gains (`planner.voxels`) and the NumPy reference
+(`planner.reference`). Unchecked, traceable kernels are a documented internal API named
+`<name>_unchecked` beside their checked `<name>`: `planner.pipeline.plan_unchecked`,
+`planner.pipeline.plan_batch_unchecked`, `planner.losses.view_losses_unchecked`,
+`planner.target.dbscan_unchecked`.
 """
 
-from planner.config import COMPILER_OPTIONS, PlannerConfig, sweep_axes, traced_fields
+from planner.candidates import candidate_views
+from planner.config import PlannerConfig
 from planner.losses import ViewLosses, view_losses
-from planner.occlusion import brute_min_perp_distance, min_perp_distance
 from planner.pipeline import PlanResult, plan, plan_batch
 from planner.refine import RefineResult, refine
-from planner.target import (
-    dbscan,
-    largest_cluster,
-    masked_percentile,
-    target_region,
-    upsample_affordance,
+from planner.target import dbscan, upsample_affordance
+from planner.voxels import (
+    DepthCamera,
+    OccupancyGrid,
+    ViewGains,
+    affordance_weights,
+    depth_camera,
+    empty_grid,
+    integrate_depth,
+    view_gains,
 )
-from planner.views import candidate_views, in_field_of_view, look_at
 
 __all__ = [
-    "COMPILER_OPTIONS", "PlanResult", "PlannerConfig", "RefineResult", "ViewLosses", "brute_min_perp_distance",
-    "candidate_views", "dbscan", "in_field_of_view",
-    "largest_cluster", "look_at", "masked_percentile", "min_perp_distance", "plan", "plan_batch", "refine",
-    "sweep_axes", "target_region", "traced_fields", "upsample_affordance", "view_losses",
+    "DepthCamera", "OccupancyGrid", "PlanResult", "PlannerConfig", "RefineResult", "ViewGains",
+    "ViewLosses", "affordance_weights", "candidate_views", "dbscan", "depth_camera", "empty_grid",
+    "integrate_depth", "plan", "plan_batch", "refine", "upsample_affordance", "view_gains",
+    "view_losses",
 ]

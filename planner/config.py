@@ -2,37 +2,39 @@
 
 `PlannerConfig` is a pytree: the numeric settings are traced leaves, so a jitted planner called with
 new weights, percentile, DBSCAN radius or cylinder radius reuses its compiled code, and
-`jax.vmap` can sweep them (see `planner.sweep_axes`). Only the chunk sizes and the target
-capacity, which set array shapes, are static (`pytree_node=False`): changing them recompiles.
+`jax.vmap` can sweep them (`sweep_axes`). Only the chunk sizes, the target capacity, the query and
+the device count, which set array shapes or the program, are static (`pytree_node=False`):
+changing them recompiles.
 
-Values are range-checked when a config is built, naming the field; traced values (inside
-`jit`/`vmap`, where JAX rebuilds the config from tracers) cannot be checked and are skipped.
+Values are range-checked (`jaxgrasp._checks.check_range`) when a config is built, naming the
+field; traced values (inside `jit`/`vmap`, where JAX rebuilds the config from tracers) cannot be
+checked and are skipped.
 """
 
 from __future__ import annotations
 
-import math
-
 import jax
 import numpy as np
 from flax import struct
+
+from jaxgrasp import _checks
 
 # Traced fields by the stage of `plan` they enter: the target region, the occlusion query, the
 # final weighted sum, and the candidate generator / refinement (not used by `plan` itself).
 TARGET_FIELDS = ("percentile", "dbscan_eps", "dbscan_min_samples")
 OCCLUSION_FIELDS = ("cylinder_radius", "occlusion_scale")
 WEIGHT_FIELDS = ("w1", "w2")
-VIEW_FIELDS = ("view_radius", "min_elevation", "max_elevation")
+VIEW_FIELDS = ("view_radius", "min_elevation_deg", "max_elevation_deg")
 STATIC_FIELDS = (
     "view_chunk", "obstacle_chunk", "target_capacity", "scene_chunk", "view_devices")
 OCCLUSION_QUERIES = ("pruned", "brute")
 
 # XLA options of the planner's jitted entry points (`jax.jit(..., compiler_options=...)`); pass
 # them to your own `jax.jit` around the planner's kernels too. XLA:CPU vectorises for 256-bit
-# registers by default; on a CPU with AVX-512 the occlusion query runs ~1.2x faster with 512-bit
-# ones (`benchmarks/bench_planner.py`), with bitwise the same d_i (its arithmetic is elementwise
-# and its reductions are minima). LLVM caps the width at what the CPU has; other backends ignore
-# XLA:CPU options.
+# registers by default; the occlusion query is faster with 512-bit ones on a CPU with AVX-512
+# (README, docs/occlusion.md), with bitwise the same d_i (its arithmetic is elementwise and its
+# reductions are minima). LLVM caps the width at what the CPU has; other backends ignore XLA:CPU
+# options.
 COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 
 
@@ -63,9 +65,9 @@ class PlannerConfig:
       cylinder_radius: r_cyl of the occlusion cylinder query, metres, > 0.
       occlusion_scale: the 1000 in `1 / (1 + 1000 d_i)`, 1/metres, >= 0.
       view_radius: camera distance from the centroid for generated candidates and refinement, > 0.
-      min_elevation, max_elevation: elevation band of the view sphere, radians above the
-        centroid's horizontal plane, -pi/2 <= min <= max <= pi/2. 90 degrees is excluded by
-        default: L_elev is infinite there.
+      min_elevation_deg, max_elevation_deg: elevation band of the view sphere, degrees above the
+        centroid's horizontal plane, -90 <= min <= max <= 90. 90 is excluded by default: L_elev
+        is infinite there.
       view_chunk: views scored together (static, >= 1); memory grows with
         `view_chunk * targets * obstacle_chunk`.
       obstacle_chunk: obstacles per step of the brute-force running minimum (static, >= 1).
@@ -78,8 +80,9 @@ class PlannerConfig:
       scene_chunk: scenes evaluated together by `plan_batch` (static, >= 1): its memory is that
         of `scene_chunk` scenes, whatever the batch size.
       occlusion_query: static, which exact cylinder query computes d_i: "pruned"
-        (`planner.min_perp_distance`, the default) or "brute" (`brute_min_perp_distance`, the
-        reference, chunked by `view_chunk` and `obstacle_chunk`). Both give bitwise equal d_i.
+        (`planner.occlusion.min_perp_distance`, the default) or "brute"
+        (`planner.occlusion.brute_min_perp_distance`, the reference, chunked by `view_chunk` and
+        `obstacle_chunk`). Both give bitwise equal d_i.
       view_devices: static, the number of local devices the occlusion query splits one scene's
         candidate views over (`planner.occlusion.split_views`, `jax.shard_map`), >= 1; d_i are
         bitwise unchanged. XLA:CPU runs the pruned query's loops on one core, so on a CPU host
@@ -97,8 +100,8 @@ class PlannerConfig:
     cylinder_radius: float = 0.03
     occlusion_scale: float = 1000.0
     view_radius: float = 0.5
-    min_elevation: float = math.radians(15.0)
-    max_elevation: float = math.radians(75.0)
+    min_elevation_deg: float = 15.0
+    max_elevation_deg: float = 75.0
     view_chunk: int = struct.field(pytree_node=False, default=16)
     obstacle_chunk: int = struct.field(pytree_node=False, default=512)
     target_capacity: int | None = struct.field(pytree_node=False, default=None)
@@ -110,44 +113,34 @@ class PlannerConfig:
         check_config(self)
 
 
+# (low, high, low_open) of each traced field: `_checks.check_range`'s interval.
 _RANGES = {
-    "w1": (0.0, math.inf), "w2": (0.0, math.inf), "percentile": (0.0, 100.0),
-    "dbscan_min_samples": (1.0, math.inf), "occlusion_scale": (0.0, math.inf),
-    "min_elevation": (-math.pi / 2, math.pi / 2), "max_elevation": (-math.pi / 2, math.pi / 2),
+    "w1": (0.0, None, False), "w2": (0.0, None, False), "percentile": (0.0, 100.0, False),
+    "dbscan_eps": (0.0, None, True), "dbscan_min_samples": (1.0, None, False),
+    "cylinder_radius": (0.0, None, True), "occlusion_scale": (0.0, None, False),
+    "view_radius": (0.0, None, True),
+    "min_elevation_deg": (-90.0, 90.0, False), "max_elevation_deg": (-90.0, 90.0, False),
 }
-_POSITIVE = ("dbscan_eps", "cylinder_radius", "view_radius")
 
 
 def check_config(config: PlannerConfig) -> None:
     """Raises ValueError naming the first out-of-range field; traced values are skipped."""
     for name in STATIC_FIELDS:
         value = getattr(config, name)
-        if value is None and name == "target_capacity":
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"PlannerConfig.{name}: expected an int >= 1"
-                             f"{' or None' if name == 'target_capacity' else ''}, got {value!r}")
+        if value is not None or name != "target_capacity":
+            _checks.check_range(f"PlannerConfig.{name}", value, 1, integer=True)
     if config.occlusion_query not in OCCLUSION_QUERIES:
         raise ValueError(f"PlannerConfig.occlusion_query: expected one of {OCCLUSION_QUERIES}, "
                          f"got {config.occlusion_query!r}")
-    for name in (*_RANGES, *_POSITIVE):
-        values = _concrete_scalars(getattr(config, name))
-        if values is None:
-            continue
-        if np.isnan(values).any():
-            raise ValueError(f"PlannerConfig.{name}: got NaN")
-        if name in _POSITIVE:
-            if (values <= 0).any():
-                raise ValueError(f"PlannerConfig.{name}: expected > 0, got {values.min():g}")
-            continue
-        lo, hi = _RANGES[name]
-        if (values < lo).any() or (values > hi).any():
-            bad = values[(values < lo) | (values > hi)][0]
-            raise ValueError(f"PlannerConfig.{name}: expected a value in [{lo:g}, {hi:g}], "
-                             f"got {bad:g}")
-    lo, hi = _concrete_scalars(config.min_elevation), _concrete_scalars(config.max_elevation)
+    for name, (low, high, low_open) in _RANGES.items():
+        value = getattr(config, name)
+        # JAX rebuilds configs from tracers and from placeholders that are not numbers.
+        if _concrete_scalars(value) is not None:
+            _checks.check_range(f"PlannerConfig.{name}", value, low, high, low_open=low_open)
+    lo = _concrete_scalars(config.min_elevation_deg)
+    hi = _concrete_scalars(config.max_elevation_deg)
     if lo is not None and hi is not None and lo.size == hi.size and (lo > hi).any():
-        raise ValueError("PlannerConfig.min_elevation: must not exceed max_elevation")
+        raise ValueError("PlannerConfig.min_elevation_deg: must not exceed max_elevation_deg")
 
 
 def traced_fields() -> tuple[str, ...]:

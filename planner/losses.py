@@ -1,11 +1,11 @@
 """View losses of Affordance-VP (SPEC 7.3-7.6), every term for every candidate view.
 
-The occlusion term is the expensive one: the cylinder query of SPEC 7.4 (`planner.occlusion`),
-pruned by default (`config.occlusion_query`), its views split over `config.view_devices` local
-devices. The brute force's working set grows with `view_chunk * T * obstacle_chunk`, the pruned
-query's with (T / 16) x M (the lists of one group of views), neither with V: XLA's compiled peak
-for 4096 views x 2048 targets x 16384 obstacles is 97 MB (brute) and 64 MB (pruned; 32 MB a device
-split over two), `benchmarks/bench_planner.py`.
+`view_losses` checks its arguments and calls `view_losses_unchecked`, its traceable kernel, which
+`plan` and `refine` call inside their jits (a documented internal API). The occlusion term is the
+cylinder query of SPEC 7.4 (`planner.occlusion`), pruned by default (`config.occlusion_query`),
+its views split over `config.view_devices` local devices. Neither query's working set grows with
+V: the brute force's grows with `view_chunk * T * obstacle_chunk`, the pruned query's with
+(T / 16) x M (the lists of one group of views); docs/occlusion.md has the compiled peaks.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxgrasp import _checks
+from jaxgrasp.geometry import safe_normalize
 from planner import occlusion
 from planner.config import COMPILER_OPTIONS
-from jaxgrasp.geometry import safe_normalize
 
 
 class ViewLosses(NamedTuple):
@@ -73,9 +73,9 @@ def combine(orient, occ, elev, w1, w2) -> jax.Array:
     return orient + w1 * occ + jnp.where(w2 != 0, w2 * elev, 0.0)
 
 
-def compute_view_losses(positions, target_points, target_weights, target_mask, obstacles,
-                        obstacle_mask, centroid, config) -> ViewLosses:
-    """Unchecked, traceable kernel of `view_losses` (same arguments, no checks)."""
+def view_losses_unchecked(positions, target_points, target_weights, target_mask, obstacles,
+                          obstacle_mask, centroid, config) -> ViewLosses:
+    """`view_losses` without checks, traceable (same arguments)."""
     w = normalized_weights(target_weights, target_mask)
     orient = orientation_loss(positions, target_points, w, centroid)
     if config.occlusion_query == "brute":
@@ -134,4 +134,4 @@ def view_losses(positions, target_points, target_weights, target_mask, obstacles
                             obstacle_mask, centroid, config)
 
 
-_view_losses_jit = jax.jit(compute_view_losses, compiler_options=COMPILER_OPTIONS)
+_view_losses_jit = jax.jit(view_losses_unchecked, compiler_options=COMPILER_OPTIONS)

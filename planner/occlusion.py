@@ -7,22 +7,22 @@ For camera p, target x and obstacle o, with `u = (x - p)/||x - p||`, `t = u.(o -
 `brute_min_perp_distance` (the reference) tests every (view, target, obstacle) triple, chunked so
 that memory stays bounded: `lax.map` over chunks of views and, inside, `lax.scan` over chunks of
 obstacles keeping a running minimum of perp^2. The obstacle axis is the reduced, major axis and
-the target axis the minor one, which XLA's CPU backend vectorises (about 4x faster than the
-reverse layout).
+the target axis the minor one, the layout XLA's CPU backend vectorises.
 
-`min_perp_distance` (the default of `compute_view_losses`) returns the same d_i bitwise and tests
-about 1/6 of the triples on `bench_planner`'s W1:
+`min_perp_distance` (the default of `planner.losses.view_losses`) returns the same d_i bitwise and
+tests only the triples that survive two conservative bounds:
 1. Views and targets are put in k-d tree order and cut into groups of 16 (static sizes).
-2. Level 1, per view group, from 128 views up: a tapered capsule around every cylinder of the
-   group, from the ball around its views to the ball around all targets (`_frustum_keep`), one
-   test per obstacle; 45 % of the obstacles pass on W1 (with 48 views, all of them).
+2. Level 1, per view group, from `first_level_views` views up: a tapered capsule around every
+   cylinder of the group, from the ball around its views to the ball around all targets
+   (`frustum_keep`), one test per obstacle. With fewer views a group spans much of the view
+   sphere and its capsule drops (almost) nothing, so level 1 is skipped.
 3. Level 2, per (view, target group), on level 1's survivors `chunk` at a time: for rays u
    (unit) of lengths L, an obstacle at d = o - p (distance D, direction n) that is kept for ray
    u lies within r of the ray and in front of p, so |n - u| <= chord(asin(min(1, r / D)))
    (chord(a) = 2 sin(a/2)) and D^2 < L^2 + r^2. With the group's axis a (normalised mean ray)
    and spread = max |u - a|, the triangle inequality gives |n - a| <= chord + spread, tested as
    a dot product. Obstacles closer than r to the camera always pass. The survivors of the 16
-   views are appended to one list per (view group, target group): 14 % of the obstacles on W1.
+   views are appended to one list per (view group, target group).
 4. Each list is tested `slab` survivors at a time in a `lax.while_loop` that runs until every
    survivor is tested: there is no capacity to overflow. Under `vmap` the loop runs to the
    longest list of the batch, masked.
@@ -33,12 +33,13 @@ float error: r grows by 0.1 % and, in quadrature, by 1e-3 times the coordinate s
 force's perp^2 < r^2 is rounded with an absolute error of ~1e-7 scale^2), chords, ball radii and
 reaches by 0.1 % + 1e-5 (times the scale for lengths), and the dot product test by 1e-5.
 
-Throughput: XLA:CPU runs the loops on one core, so `split_views` (`PlannerConfig.view_devices`)
+Devices: XLA:CPU runs the loops on one core, so `split_views` (`PlannerConfig.view_devices`)
 spreads one scene's views over the local devices (on a CPU host, one JAX device per core), and
-the planner's jits ask XLA:CPU for 512-bit vectors (`config.COMPILER_OPTIONS`). On W1 (1024 views
-x 256 targets x 4096 obstacles, 2 cores) `benchmarks/bench_planner.py` printed 0.043 s with
-both, against 0.306 s for the brute force and 4.77 s for the float64 vectorised NumPy (110x).
-`docs/occlusion.md` has the measurements, where the time goes, and the designs that were slower.
+the planner's jits ask XLA:CPU for 512-bit vectors (`planner.config.COMPILER_OPTIONS`).
+`docs/occlusion.md` has the measurements behind these choices and the designs that were slower.
+
+Internal API: `frustum_keep`, level 1's bound, is documented for its test (it must keep every
+obstacle some cylinder of the group keeps); the underscored helpers are private.
 
 Accuracy: `perp` is formed from difference vectors, never as `||o - p||^2 - t^2`, which loses the
 small perpendicular distances to cancellation in float32.
@@ -164,9 +165,8 @@ def _group_keep(p, u, length, obstacles, valid, radius):
     of group g (rays u [Vg, Gt, Tg, 3], lengths [Vg, Gt, Tg]); a superset, see the module doc.
 
     The per-(view, obstacle) terms go through an `optimization_barrier` so that the [Vg, Gt, M]
-    test would be a dot product and a compare per element (M the minor axis); XLA:CPU (jax 0.10)
-    expands the barrier before fusion and recomputes them per element, which measured no slower
-    than materialising them through a loop carry (docs/occlusion.md).
+    test is a dot product and a compare per element (M the minor axis); XLA:CPU may expand the
+    barrier before fusion and recompute them per element (docs/occlusion.md).
     """
     ray_ok = jnp.isfinite(length) & (length > 0) & jnp.all(jnp.isfinite(u), axis=-1)
     axis = jnp.sum(jnp.where(ray_ok[..., None], u, 0.0), axis=2)                  # [Vg, Gt, 3]
@@ -204,8 +204,8 @@ def _group_keep(p, u, length, obstacles, valid, radius):
 
 
 def _cumsum(mask, block: int = 64):
-    """Inclusive int32 cumsum of bool [M], as block matmuls (exact: float32 sums of 0/1 < 2^24);
-    about 3x faster than `jnp.cumsum` on XLA's CPU backend."""
+    """Inclusive int32 cumsum of bool [M], as block matmuls (exact: float32 sums of 0/1 < 2^24),
+    which XLA's CPU backend runs faster than `jnp.cumsum` (docs/occlusion.md)."""
     m = mask.shape[0]
     pad = -(-m // block) * block
     b = jnp.concatenate([mask, jnp.zeros(pad - m, bool)]).astype(jnp.float32).reshape(-1, block)
@@ -214,7 +214,7 @@ def _cumsum(mask, block: int = 64):
     return (inner + (jnp.cumsum(total) - total)[:, None]).reshape(-1)[:m].astype(jnp.int32)
 
 
-def _frustum_keep(p, targets, obstacles, valid, radius):
+def frustum_keep(p, targets, obstacles, valid, radius):
     """bool [M]: a superset of the obstacles in some cylinder of views p [Vg, 3] to targets
     [Gt, Tg, 3], from the balls (b, rho_v) around the views and (c, rho_t) around the targets.
 
@@ -273,11 +273,11 @@ def _lists_one_level(p, u, length, obstacles, valid, radius, size: int):
 def _lists_two_level(p, targets, u, length, obstacles, xyz, valid, radius, size: int,
                      chunk: int):
     """`_lists_one_level` after a first level: one tapered capsule around all the group's
-    cylinders (`_frustum_keep`); its survivors take the cone test `chunk` at a time, appended
+    cylinders (`frustum_keep`); its survivors take the cone test `chunk` at a time, appended
     to the lists. xyz: the obstacles' coordinates, 3 x [M + 1] with a NaN obstacle last."""
     gt, m = targets.shape[0], obstacles.shape[0]
     listed = jnp.append(valid, False)
-    near, near_count = _compact(_frustum_keep(p, targets, obstacles, valid, radius),
+    near, near_count = _compact(frustum_keep(p, targets, obstacles, valid, radius),
                                 -(-m // chunk) * chunk, m)
 
     def add_chunk(state):
@@ -349,9 +349,8 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
       chunk: static number of the first level's survivors given the cone test per step (again
         until all are done).
       first_level_views: static; the first level runs when V >= this. With few views a group
-        spans much of the view sphere and its capsule drops nothing (48 views: every obstacle
-        passes; 128: 46 % are dropped), and the sweeps' 48-view episodes ran ~8 % slower with
-        it (docs/occlusion.md).
+        spans much of the view sphere and its capsule drops (almost) nothing, so the first level
+        only costs time (docs/occlusion.md has the measured threshold).
     """
     positions, target_points, obstacles = map(jnp.asarray, (positions, target_points, obstacles))
     v, t, m = positions.shape[0], target_points.shape[0], obstacles.shape[0]

@@ -4,11 +4,11 @@ The exact L_nbv is piecewise constant in the occlusion term (an obstacle is in a
 and its argmin is only as good as the candidate set. `refine` starts from the k best candidates
 and takes projected gradient steps of a smoothed L_nbv on the view sphere, parameterised by
 azimuth and elevation around the centroid (radius fixed per start, elevation clipped to the
-config's band). Smoothing: sigmoid gates replace the cylinder's hard membership tests, and
-d_i's min becomes a max over obstacles of `gate * 1/(1 + scale perp)` (the same value as the
-exact term when every gate is 0 or 1). The refined poses are then scored with the exact L_nbv,
-and the result says whether that exact loss beat the best candidate: refinement never claims an
-improvement the exact loss does not show.
+config's band, `min_elevation_deg` to `max_elevation_deg`). Smoothing: sigmoid gates replace the
+cylinder's hard membership tests, and d_i's min becomes a max over obstacles of
+`gate * 1/(1 + scale perp)` (the same value as the exact term when every gate is 0 or 1). The
+refined poses are then scored with the exact L_nbv, and the result says whether that exact loss
+beat the best candidate: refinement never claims an improvement the exact loss does not show.
 """
 
 from __future__ import annotations
@@ -17,19 +17,20 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
-from jaxgrasp import chunking
+from jaxgrasp import _checks, chunking
+from jaxgrasp.geometry import look_at_rotation
 from planner.config import COMPILER_OPTIONS, PlannerConfig
 from planner.losses import (
     combine,
-    compute_view_losses,
     elevation_loss,
     normalized_weights,
     orientation_loss,
+    view_losses_unchecked,
 )
-from planner.pipeline import PlanResult, scene_arrays
-from jaxgrasp.geometry import look_at_rotation
+from planner.pipeline import PlanResult, loss_inputs
 
 
 class RefineResult(NamedTuple):
@@ -84,38 +85,48 @@ def _smooth_occlusion(position, targets, weights, obstacles, obstacle_mask, conf
 
 
 def _angles(offset):
+    """(azimuth_rad, elevation_rad, radius) of an offset [3] from the centroid."""
     rho = jnp.sqrt(jnp.square(offset[0]) + jnp.square(offset[1]))
     return jnp.arctan2(offset[1], offset[0]), jnp.arctan2(offset[2], rho), jnp.linalg.norm(offset)
 
 
-def _point(azimuth, elevation, radius, centroid):
-    return centroid + radius * jnp.stack([jnp.cos(elevation) * jnp.cos(azimuth),
-                                          jnp.cos(elevation) * jnp.sin(azimuth),
-                                          jnp.sin(elevation)])
+def _point(azimuth_rad, elevation_rad, radius, centroid):
+    return centroid + radius * jnp.stack([jnp.cos(elevation_rad) * jnp.cos(azimuth_rad),
+                                          jnp.cos(elevation_rad) * jnp.sin(azimuth_rad),
+                                          jnp.sin(elevation_rad)])
 
 
-def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_mask, candidates,
-            config: PlannerConfig, k: int, steps: int, step_size, sharpness):
-    scene = scene_arrays(points, affordance, mask, scene_points, scene_mask, result.target_mask,
+def _radians(degrees):
+    """float32 radians of a band edge in degrees: rounded once from float64 when concrete, so a
+    band in degrees gives the float32 nearest its radians; in float32 when traced."""
+    if _checks.is_concrete(degrees):
+        return np.float32(np.radians(np.asarray(degrees, np.float64)))
+    return jnp.radians(degrees)
+
+
+def _refine(result: PlanResult, points, affordance, mask, obstacles, obstacle_mask, candidates,
+            config: PlannerConfig, band_rad, k: int, steps: int, step_size, sharpness):
+    inputs = loss_inputs(points, affordance, mask, obstacles, obstacle_mask, result.target_mask,
                          config.target_capacity)
-    weights = normalized_weights(scene.target_weights, scene.target_mask)
-    c = scene.centroid
-    chunk = max(1, min(config.obstacle_chunk, scene.obstacles.shape[0]))
-    (obs, valid), pad = chunking.to_chunks((scene.obstacles, scene.obstacle_mask), chunk)
+    weights = normalized_weights(inputs.target_weights, inputs.target_mask)
+    c = inputs.centroid
+    chunk = max(1, min(config.obstacle_chunk, inputs.obstacles.shape[0]))
+    (obs, valid), pad = chunking.to_chunks((inputs.obstacles, inputs.obstacle_mask), chunk)
     valid = valid & pad
 
     def smooth_loss(angles, radius):
         p = _point(angles[0], angles[1], radius, c)[None]
-        orient = orientation_loss(p, scene.target_points, weights, c)[0]
+        orient = orientation_loss(p, inputs.target_points, weights, c)[0]
         elev = elevation_loss(p, c)[0]
-        occ = _smooth_occlusion(p[0], scene.target_points, weights, obs, valid, config, sharpness)
+        occ = _smooth_occlusion(p[0], inputs.target_points, weights, obs, valid, config,
+                                sharpness)
         return combine(orient, occ, elev, config.w1, config.w2)
 
     value_and_grad = jax.value_and_grad(smooth_loss)
 
     def descend(start):
-        azimuth, elevation, radius = _angles(start - c)
-        angles = jnp.stack([azimuth, elevation])
+        azimuth_rad, elevation_rad, radius = _angles(start - c)
+        angles = jnp.stack([azimuth_rad, elevation_rad])
 
         # Steepest descent in arc length on the sphere: the azimuth metric is cos(elevation)^2.
         def step(angles, i):
@@ -125,7 +136,7 @@ def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_ma
             norm = jnp.sqrt(jnp.square(grad[0]) / cos2 + jnp.square(grad[1]))
             size = step_size * (1.0 - i / steps)
             moved = angles - size * direction / jnp.maximum(norm, 1e-12)
-            moved = moved.at[1].set(jnp.clip(moved[1], config.min_elevation, config.max_elevation))
+            moved = moved.at[1].set(jnp.clip(moved[1], band_rad[0], band_rad[1]))
             return moved, value
 
         angles, values = lax.scan(step, angles, jnp.arange(steps, dtype=jnp.float32))
@@ -135,9 +146,9 @@ def _refine(result: PlanResult, points, affordance, mask, scene_points, scene_ma
     order = jnp.argsort(jnp.where(jnp.isnan(result.losses.total), jnp.inf, result.losses.total))
     starts = order[:k].astype(jnp.int32)
     refined, smooth = jax.vmap(descend)(candidates[starts])
-    exact = compute_view_losses(refined, scene.target_points, scene.target_weights,
-                                scene.target_mask, scene.obstacles, scene.obstacle_mask, c,
-                                config).total
+    exact = view_losses_unchecked(refined, inputs.target_points, inputs.target_weights,
+                                  inputs.target_mask, inputs.obstacles, inputs.obstacle_mask, c,
+                                  config).total
     exact = jnp.where(jnp.isnan(exact), jnp.inf, exact)
     best = jnp.argmin(exact)
     discrete_total = result.losses.total[result.best_index]
@@ -150,7 +161,7 @@ _refine_jit = jax.jit(_refine, static_argnames=("k", "steps"),
                       compiler_options=COMPILER_OPTIONS)
 
 
-def refine(result: PlanResult, points, affordance, mask, scene_points, scene_mask, candidates,
+def refine(result: PlanResult, points, affordance, mask, obstacles, obstacle_mask, candidates,
            config: PlannerConfig = PlannerConfig(), k: int = 4, steps: int = 16,
            step_size: float = 0.1, sharpness: float = 8.0) -> RefineResult:
     """Refines `plan`'s choice by projected gradient descent of a smoothed L_nbv.
@@ -158,8 +169,8 @@ def refine(result: PlanResult, points, affordance, mask, scene_points, scene_mas
     Args:
       result: the `PlanResult` of `plan` on the same inputs (its target cluster and losses are
         reused).
-      points, affordance, mask, scene_points, scene_mask, candidates, config: as for `plan`
-        (scene_points/scene_mask may be None).
+      points, affordance, mask, obstacles, obstacle_mask, candidates, config: as for `plan`
+        (obstacles/obstacle_mask may be None).
       k: number of best candidates to start from (static, <= V).
       steps: gradient steps per start (static).
       step_size: initial arc step in radians; it decays linearly to 0 over the steps.
@@ -170,11 +181,12 @@ def refine(result: PlanResult, points, affordance, mask, scene_points, scene_mas
     """
     candidates = jnp.asarray(candidates, jnp.float32)
     k = min(int(k), candidates.shape[0])
-    if scene_points is None:
-        scene_points, scene_mask = jnp.zeros((0, 3)), jnp.zeros((0,), bool)
-    elif scene_mask is None:
-        scene_mask = jnp.ones(jnp.shape(scene_points)[0], bool)
+    if obstacles is None:
+        obstacles, obstacle_mask = jnp.zeros((0, 3)), jnp.zeros((0,), bool)
+    elif obstacle_mask is None:
+        obstacle_mask = jnp.ones(jnp.shape(obstacles)[0], bool)
+    band_rad = (_radians(config.min_elevation_deg), _radians(config.max_elevation_deg))
     return _refine_jit(result, jnp.asarray(points, jnp.float32),
                        jnp.asarray(affordance, jnp.float32), jnp.asarray(mask),
-                       jnp.asarray(scene_points, jnp.float32), jnp.asarray(scene_mask),
-                       candidates, config, k, steps, step_size, sharpness)
+                       jnp.asarray(obstacles, jnp.float32), jnp.asarray(obstacle_mask),
+                       candidates, config, band_rad, k, steps, step_size, sharpness)

@@ -2,7 +2,8 @@
 
 Everything works on fixed shapes with masks, so it jits and vmaps. DBSCAN builds the full [N, N]
 neighbour matrix: O(N^2) time and bool memory (16 MB at N = 4096), fine for object clouds; much
-larger clouds would need a spatial grid.
+larger clouds would need a spatial grid. `dbscan` checks its arguments and calls
+`dbscan_unchecked`, the traceable kernel `target_region` uses (a documented internal API).
 """
 
 from __future__ import annotations
@@ -59,8 +60,8 @@ def _neighbours(points: jax.Array, mask: jax.Array, eps) -> jax.Array:
     return (sq <= jnp.square(eps)) & mask[:, None] & mask[None, :]
 
 
-def _dbscan(points: jax.Array, mask: jax.Array, eps, min_samples) -> jax.Array:
-    """Unchecked DBSCAN kernel; see `dbscan`."""
+def dbscan_unchecked(points: jax.Array, mask: jax.Array, eps, min_samples) -> jax.Array:
+    """`dbscan` without checks, traceable (same arguments)."""
     n = points.shape[0]
     adj = _neighbours(points, mask, eps)
     core = mask & (jnp.sum(adj, axis=1) >= min_samples)
@@ -109,7 +110,7 @@ def dbscan(points, mask, eps, min_samples) -> jax.Array:
     points = _checks.check_points("points", points)
     mask = _checks.check_mask("mask", mask, points.shape[0], min_valid=0)
     _checks.check_finite("points", points, mask)
-    return _dbscan(points, mask, eps, min_samples)
+    return dbscan_unchecked(points, mask, eps, min_samples)
 
 
 def largest_cluster(labels: jax.Array) -> jax.Array:
@@ -142,12 +143,12 @@ def target_region(points, affordance, mask, config) -> tuple[jax.Array, jax.Arra
     high = mask & (z >= masked_percentile(z, mask, config.percentile))
     capacity = config.target_capacity
     if capacity is None or capacity >= points.shape[0]:
-        labels = _dbscan(points, high, config.dbscan_eps, config.dbscan_min_samples)
+        labels = dbscan_unchecked(points, high, config.dbscan_eps, config.dbscan_min_samples)
     else:
         idx = jnp.nonzero(high, size=capacity, fill_value=points.shape[0])[0]
         slots = idx < points.shape[0]
-        compact = _dbscan(points[jnp.minimum(idx, points.shape[0] - 1)], slots,
-                          config.dbscan_eps, config.dbscan_min_samples)
+        compact = dbscan_unchecked(points[jnp.minimum(idx, points.shape[0] - 1)], slots,
+                                   config.dbscan_eps, config.dbscan_min_samples)
         labels = jnp.full(points.shape[:1], -1, jnp.int32).at[idx].set(compact, mode="drop")
     cluster = largest_cluster(labels)
     return high, jnp.where(jnp.any(cluster), cluster, high)

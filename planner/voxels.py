@@ -1,8 +1,12 @@
 """Occupancy voxel grids and the information gain of candidate views (SPEC section 10).
 
-A `Grid` holds log-odds over a cube around the target, integrated from depth images; the gains
-ray-march a candidate camera's subsampled pixel grid through it. Everything is jitted, and the
-per-view scores are vmapped over candidate views, so scoring R views costs one call.
+The voxel-IG planners' API (in `planner.__all__`): an `OccupancyGrid` holds log-odds over a cube
+around the target (`empty_grid`), integrated from depth images (`integrate_depth`, with the
+camera's `DepthCamera` from `depth_camera`); `view_gains` scores candidate views by ray-marching
+each camera's subsampled pixel grid through it: occupancy entropy (Isler et al. 2016), the same
+weighted by the affordance field (`affordance_weights`), and rear-side voxels. Both are jitted,
+and the per-view gains are vmapped over candidate views, so scoring R views costs one call. The
+other functions are the steps of one view, used through this module.
 
 Integration is projective (as TSDF fusion in VGN): each voxel centre is projected into the depth
 image; a centre in front of the measured depth (by more than half a voxel diagonal) is a miss, one
@@ -31,7 +35,7 @@ def _logit(p: float) -> float:
     return math.log(p / (1.0 - p))
 
 
-class Grid(NamedTuple):
+class OccupancyGrid(NamedTuple):
     """An occupancy grid.
 
     Attributes:
@@ -45,8 +49,9 @@ class Grid(NamedTuple):
     voxel: jax.Array
 
 
-class Camera(NamedTuple):
-    """Pinhole intrinsics as traced scalars (so new cameras never recompile), in pixels."""
+class DepthCamera(NamedTuple):
+    """Pinhole intrinsics of the depth images as traced scalars (so new cameras never
+    recompile), in pixels: `world.camera.Intrinsics` as a pytree."""
 
     fx: jax.Array
     fy: jax.Array
@@ -56,19 +61,19 @@ class Camera(NamedTuple):
     height: jax.Array
 
 
-def camera_of(intr) -> Camera:
-    """`Camera` of a `jaxgrasp.world.camera.Intrinsics`."""
-    return Camera(*(jnp.float32(getattr(intr, k)) for k in Camera._fields))
+def depth_camera(intr) -> DepthCamera:
+    """`DepthCamera` of a `jaxgrasp.world.camera.Intrinsics`."""
+    return DepthCamera(*(jnp.float32(getattr(intr, k)) for k in DepthCamera._fields))
 
 
-def empty_grid(centre, size: int = 40, extent: float = 0.4) -> Grid:
+def empty_grid(centre, size: int = 40, extent: float = 0.4) -> OccupancyGrid:
     """A `size`^3 grid of prior voxels over the cube of side `extent` centred on `centre` [3]."""
     voxel = extent / size
     origin = jnp.asarray(centre, jnp.float32) - 0.5 * extent
-    return Grid(jnp.zeros((size,) * 3, jnp.float32), origin, jnp.float32(voxel))
+    return OccupancyGrid(jnp.zeros((size,) * 3, jnp.float32), origin, jnp.float32(voxel))
 
 
-def voxel_centres(grid: Grid) -> jax.Array:
+def voxel_centres(grid: OccupancyGrid) -> jax.Array:
     """[S, S, S, 3] centres of the voxels."""
     s = grid.log_odds.shape[0]
     i = jnp.arange(s, dtype=jnp.float32) + 0.5
@@ -76,23 +81,24 @@ def voxel_centres(grid: Grid) -> jax.Array:
     return grid.origin + grid.voxel * ijk
 
 
-def probability(grid: Grid) -> jax.Array:
+def probability(grid: OccupancyGrid) -> jax.Array:
     """[S, S, S] occupancy probability."""
     return jax.nn.sigmoid(grid.log_odds)
 
 
 @jax.jit
-def integrate(grid: Grid, depth: jax.Array, pose: jax.Array, cam: Camera) -> Grid:
+def integrate_depth(grid: OccupancyGrid, depth: jax.Array, pose: jax.Array,
+                    cam: DepthCamera) -> OccupancyGrid:
     """The grid after one depth image.
 
     Args:
-      grid: the `Grid`.
+      grid: the `OccupancyGrid`.
       depth: [H, W] float32 camera z in metres, 0 where nothing was hit.
       pose: [4, 4] camera-to-world pose (OpenCV axes).
-      cam: its `Camera`.
+      cam: its `DepthCamera`.
 
     Returns:
-      the updated `Grid` (log-odds clamped to [logit P_MIN, logit P_MAX]).
+      the updated `OccupancyGrid` (log-odds clamped to [logit P_MIN, logit P_MAX]).
     """
     h, w = depth.shape
     local = (voxel_centres(grid) - pose[:3, 3]) @ pose[:3, :3]
@@ -128,7 +134,7 @@ class Rays(NamedTuple):
     valid: jax.Array
 
 
-def view_rays(position, target, box_lo, box_hi, grid: Grid, cam: Camera,
+def view_rays(position, target, box_lo, box_hi, grid: OccupancyGrid, cam: DepthCamera,
               rays: tuple[int, int] = (32, 24)) -> Rays:
     """The ray samples of a camera at `position` [3] looking at `target` [3].
 
@@ -203,14 +209,14 @@ def rear_side_gain(rays: Rays, prob_flat, in_box_flat) -> jax.Array:
     return jnp.sum(marks).astype(jnp.float32)
 
 
-def in_box(grid: Grid, box_lo, box_hi) -> jax.Array:
+def in_box(grid: OccupancyGrid, box_lo, box_hi) -> jax.Array:
     """[S^3] bool, voxel centre inside the box [box_lo, box_hi]."""
     c = voxel_centres(grid).reshape(-1, 3)
     return jnp.all((c >= box_lo) & (c <= box_hi), -1)
 
 
 @functools.partial(jax.jit, static_argnames=("chunk", "support"))
-def affordance_weights(grid: Grid, points, affordance, mask, sigma, chunk: int = 4096,
+def affordance_weights(grid: OccupancyGrid, points, affordance, mask, sigma, chunk: int = 4096,
                        support: int = 256) -> jax.Array:
     """[S^3] affordance field at the voxel centres: max_j z_j exp(-|x - x_j|^2 / (2 sigma^2)) over
     the `support` valid points [N, 3] of highest z [N], z scaled to a maximum of 1 (all 0 when
@@ -232,19 +238,34 @@ def affordance_weights(grid: Grid, points, affordance, mask, sigma, chunk: int =
     return jax.lax.map(block, centres.reshape(-1, chunk, 3)).reshape(-1)[:count]
 
 
+class ViewGains(NamedTuple):
+    """The information gains of candidate views, each [R] float32 (higher is better).
+
+    Attributes:
+      entropy: occupancy-entropy IG over the target box (`entropy_gain`, weights 1).
+      weighted_entropy: the same with each voxel weighted by the affordance field.
+      rear_side: rear-side voxel IG (`rear_side_gain`).
+    """
+
+    entropy: jax.Array
+    weighted_entropy: jax.Array
+    rear_side: jax.Array
+
+
 @jax.jit
-def score_views(grid: Grid, positions, target, box_lo, box_hi, cam: Camera, weight_flat):
+def view_gains(grid: OccupancyGrid, positions, target, box_lo, box_hi, cam: DepthCamera,
+               weight_flat) -> ViewGains:
     """Entropy, weighted-entropy and rear-side gains of every candidate position [R, 3].
 
     Args:
-      grid: the `Grid` of the views so far.
+      grid: the `OccupancyGrid` of the views so far.
       positions: [R, 3] camera centres; target [3] the point they look at.
       box_lo, box_hi: [3] the target box (the gains count voxels inside it only).
-      cam: the candidate cameras' `Camera`.
+      cam: the candidate cameras' `DepthCamera`.
       weight_flat: [S^3] affordance weights for the weighted gain (`affordance_weights`).
 
     Returns:
-      (entropy [R], weighted entropy [R], rear side [R]) float32.
+      `ViewGains`.
     """
     prob = probability(grid).reshape(-1)
     box = in_box(grid, box_lo, box_hi)
@@ -254,4 +275,4 @@ def score_views(grid: Grid, positions, target, box_lo, box_hi, cam: Camera, weig
         return (entropy_gain(rays, prob, box.astype(jnp.float32)),
                 entropy_gain(rays, prob, box * weight_flat), rear_side_gain(rays, prob, box))
 
-    return jax.vmap(one)(positions)
+    return ViewGains(*jax.vmap(one)(positions))

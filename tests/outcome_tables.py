@@ -23,7 +23,7 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     cfg = planner.PlannerConfig(dbscan_eps=0.05)
-    ring = np.asarray(planner.candidate_views(views, 0.5, cfg.min_elevation, cfg.max_elevation))
+    ring = np.asarray(planner.candidate_views(views, 0.5, cfg.min_elevation_deg, cfg.max_elevation_deg))
     points = rng.normal(scale=0.04, size=(episodes, n, 3))
     points -= points.mean(axis=1, keepdims=True)
     bump = points[np.arange(episodes), rng.integers(0, n, episodes)]

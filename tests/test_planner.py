@@ -1,6 +1,7 @@
 """Views, losses, plan, sweeps and refinement against the NumPy float64 reference (SPEC 7)."""
 
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +16,7 @@ from planner import reference
 
 V, T, M, N = 10, 40, 60, 160
 CFG = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)  # exercises chunk padding
-_losses = jax.jit(planner.losses.compute_view_losses)
+_losses = jax.jit(planner.losses.view_losses_unchecked)
 
 
 def _scene(seed, top_down=False, obstacles=True):
@@ -97,9 +98,9 @@ def test_occluder_raises_occlusion_for_that_view_only():
 
 
 def test_look_at_top_down_and_level():
-    r = np.asarray(planner.look_at(jnp.array([0.0, 0, 1]), jnp.zeros(3)))
+    r = np.asarray(look_at_rotation(jnp.array([0.0, 0, 1]), jnp.zeros(3)))
     np.testing.assert_allclose(r, [[1, 0, 0], [0, -1, 0], [0, 0, -1]], atol=1e-6)
-    r = np.asarray(planner.look_at(jnp.array([-1.0, 0, 0]), jnp.zeros(3)))
+    r = np.asarray(look_at_rotation(jnp.array([-1.0, 0, 0]), jnp.zeros(3)))
     np.testing.assert_allclose(r[:, 2], [1, 0, 0], atol=1e-6)      # optical axis
     np.testing.assert_allclose(r[:, 1], [0, 0, -1], atol=1e-6)     # image down = world down
 
@@ -124,11 +125,11 @@ def test_look_at_is_rotation_towards_target(xs):
 
 
 def test_candidate_views_band_and_spread():
-    lo, hi = math.radians(20), math.radians(70)
+    lo, hi = 20.0, 70.0
     views = np.asarray(planner.candidate_views(32, 0.4, lo, hi))
     np.testing.assert_allclose(np.linalg.norm(views, axis=1), 0.4, rtol=1e-5)
     elevation = np.arcsin(views[:, 2] / 0.4)
-    assert (elevation >= lo - 1e-5).all() and (elevation <= hi + 1e-5).all()
+    assert (elevation >= np.radians(lo) - 1e-5).all() and (elevation <= np.radians(hi) + 1e-5).all()
     np.testing.assert_array_equal(views, planner.candidate_views(32, 0.4, lo, hi))
     gaps = np.linalg.norm(views[:, None] - views[None], axis=-1) + np.eye(32)
     assert gaps.min() > 0.5 * 0.4 * math.sqrt(4 * math.pi * 0.42 / 32)  # about even spread
@@ -137,10 +138,10 @@ def test_candidate_views_band_and_spread():
 
 
 def test_in_field_of_view():
-    r = planner.look_at(jnp.array([0.5, 0, 0.2]), jnp.zeros(3))
+    r = look_at_rotation(jnp.array([0.5, 0, 0.2]), jnp.zeros(3))
     pts = jnp.array([[0.0, 0, 0], [0.5, 0, -2.0], [1.0, 0, 0.2]])
-    np.testing.assert_array_equal(planner.in_field_of_view(r, jnp.array([0.5, 0, 0.2]), pts),
-                                  [True, False, False])
+    got = planner.candidates.in_field_of_view(r, jnp.array([0.5, 0, 0.2]), pts)
+    np.testing.assert_array_equal(got, [True, False, False])
 
 
 def _object(seed):
@@ -149,30 +150,31 @@ def _object(seed):
     hot = pts[int(rng.integers(N))]
     aff = np.exp(-np.sum((pts - hot) ** 2, 1) / 0.002) + 0.01 * rng.random(N)
     mask = rng.random(N) > 0.1
-    scene = rng.normal(scale=0.1, size=(24, 3)) + [0.1, 0, 0]
-    smask = rng.random(24) > 0.2
+    obs = rng.normal(scale=0.1, size=(24, 3)) + [0.1, 0, 0]
+    omask = rng.random(24) > 0.2
     c = pts[mask].mean(0)
-    cand = np.asarray(planner.candidate_views(V, 0.5, CFG.min_elevation, CFG.max_elevation)) + c
+    cand = np.asarray(planner.candidate_views(V, 0.5, CFG.min_elevation_deg,
+                                              CFG.max_elevation_deg)) + c
     return [np.asarray(a, np.float32) if a.dtype.kind == "f" else a
-            for a in (pts, aff, mask, scene, smask, cand)]
+            for a in (pts, aff, mask, obs, omask, cand)]
 
 
 def test_plan_matches_reference_pipeline():
-    pts, aff, mask, scene, smask, cand = _object(0)
-    res = planner.plan(pts, aff, mask, scene, smask, cand, CFG)
+    pts, aff, mask, obs, omask, cand = _object(0)
+    res = planner.plan(pts, aff, mask, obs, omask, cand, CFG)
     _, target = reference.target_region(pts, aff, mask)
     np.testing.assert_array_equal(res.target_mask, target)
     c = pts[mask].astype(np.float64).mean(0)
     want = reference.view_losses(cand.astype(np.float64), pts.astype(np.float64), aff, target,
-                                 np.concatenate([pts, scene]).astype(np.float64),
-                                 np.concatenate([mask & ~target, smask]), c)
+                                 np.concatenate([pts, obs]).astype(np.float64),
+                                 np.concatenate([mask & ~target, omask]), c)
     np.testing.assert_allclose(res.losses.total, want[3], atol=2e-3)
     assert int(res.best_index) == int(np.argmin(want[3]))
     np.testing.assert_allclose(res.position, cand[res.best_index])
-    np.testing.assert_allclose(res.rotation, planner.look_at(res.position, res.centroid),
+    np.testing.assert_allclose(res.rotation, look_at_rotation(res.position, res.centroid),
                                atol=1e-6)
     # A capacity that holds C* gives the same answer, faster.
-    small = planner.plan(pts, aff, mask, scene, smask, cand, CFG.replace(target_capacity=48))
+    small = planner.plan(pts, aff, mask, obs, omask, cand, CFG.replace(target_capacity=48))
     assert not small.target_overflow and int(small.best_index) == int(res.best_index)
     np.testing.assert_allclose(small.losses.total, res.losses.total, atol=1e-5)
 
@@ -211,43 +213,66 @@ def test_new_settings_do_not_retrace():
 
 
 def test_bad_inputs():
-    pts, aff, mask, scene, smask, cand = _object(5)
+    pts, aff, mask, obs, omask, cand = _object(5)
     with pytest.raises(ValueError, match="empty"):
-        planner.plan(pts[:0], aff[:0], mask[:0], scene, smask, cand, CFG)
+        planner.plan(pts[:0], aff[:0], mask[:0], obs, omask, cand, CFG)
     with pytest.raises(ValueError, match="mask"):
-        planner.plan(pts, aff, np.zeros(N, bool), scene, smask, cand, CFG)
+        planner.plan(pts, aff, np.zeros(N, bool), obs, omask, cand, CFG)
     with pytest.raises(ValueError, match="affordance.*NaN"):
-        planner.plan(pts, np.where(mask, np.nan, aff).astype(np.float32), mask, scene, smask,
+        planner.plan(pts, np.where(mask, np.nan, aff).astype(np.float32), mask, obs, omask,
                      cand, CFG)
     with pytest.raises(ValueError, match="affordance.*0"):
-        planner.plan(pts, np.zeros(N, np.float32), mask, scene, smask, cand, CFG)
+        planner.plan(pts, np.zeros(N, np.float32), mask, obs, omask, cand, CFG)
     with pytest.raises(ValueError, match="inside the object"):
-        planner.plan(pts, aff, mask, scene, smask, cand * 0.01, CFG)
+        planner.plan(pts, aff, mask, obs, omask, cand * 0.01, CFG)
     with pytest.raises(ValueError, match="V = 0"):
-        planner.plan(pts, aff, mask, scene, smask, cand[:0], CFG)
+        planner.plan(pts, aff, mask, obs, omask, cand[:0], CFG)
     with pytest.raises(ValueError, match="affordance"):
-        planner.plan(pts, aff[:-1], mask, scene, smask, cand, CFG)
-    # Under jit the checks cannot raise: finite losses, and the scene is flagged invalid with
-    # index -1 rather than a plausible-looking view.
+        planner.plan(pts, aff[:-1], mask, obs, omask, cand, CFG)
+    # Under jit (the kernel, as in a caller's jit) the checks cannot raise: finite losses, and
+    # the scene is flagged invalid with index -1 rather than a plausible-looking view.
+    jitted = jax.jit(lambda *a: planner.pipeline.plan_unchecked(*a, CFG))
     for bad in (np.zeros(N, np.float32), np.full(N, np.nan, np.float32)):
-        res = planner.pipeline._plan_jit(pts, bad, mask, scene, smask, cand, CFG)
+        res = jitted(pts, bad, mask, obs, omask, cand)
         assert np.isfinite(res.losses.total).all()
         assert not bool(res.valid) and int(res.best_index) == -1
-    good = planner.pipeline._plan_jit(pts, aff, mask, scene, smask, cand, CFG)
+    good = jitted(pts, aff, mask, obs, omask, cand)
     assert bool(good.valid) and 0 <= int(good.best_index) < V
 
 
+def test_each_input_condition_is_both_the_eager_error_and_the_traced_flag():
+    pts, aff, mask, obs, omask, cand = _object(12)
+    i, j = int(np.argmax(mask)), int(np.argmax(omask))
+    nan_at = lambda a, k: np.where(np.arange(len(a)).reshape((-1,) + (1,) * (a.ndim - 1)) == k,
+                                   np.nan, a).astype(a.dtype)
+    negative = aff.copy()
+    negative[i] = -1.0
+    good = (pts, aff, mask, obs, omask, cand)
+    swap = lambda k, value: good[:k] + (value,) + good[k + 1:]
+    # One scene per condition, in `INPUT_CONDITIONS` order, failing that condition first.
+    cases = [swap(2, np.zeros(N, bool)), swap(0, nan_at(pts, i)), swap(1, nan_at(aff, i)),
+             swap(3, nan_at(obs, j)), swap(5, nan_at(cand, 3)), swap(1, negative),
+             swap(1, np.zeros(N, np.float32)), swap(5, cand * 0.01)]
+    kernel = jax.jit(lambda *a: planner.pipeline.plan_unchecked(*a, CFG))
+    assert len(cases) == len(planner.pipeline.INPUT_CONDITIONS)
+    for args, (name, problem) in zip(cases, planner.pipeline.INPUT_CONDITIONS):
+        with pytest.raises(ValueError, match=re.escape(f"{name}: {problem}")):
+            planner.plan(*args, CFG)
+        assert not bool(kernel(*args).valid), (name, problem)
+    assert bool(kernel(*good).valid)
+
+
 def test_refine_descends_its_smoothed_loss_and_reports_the_numpy_exact_loss():
-    pts, aff, mask, scene, smask, cand = _object(6)
-    res = planner.plan(pts, aff, mask, scene, smask, cand, CFG)
-    ref = planner.refine(res, pts, aff, mask, scene, smask, cand, CFG, k=2, steps=4)
+    pts, aff, mask, obs, omask, cand = _object(6)
+    res = planner.plan(pts, aff, mask, obs, omask, cand, CFG)
+    ref = planner.refine(res, pts, aff, mask, obs, omask, cand, CFG, k=2, steps=4)
     # The exact loss of the returned pose, recomputed independently in float64 NumPy.
     target = np.asarray(res.target_mask)
     c = np.asarray(res.centroid, np.float64)
     want = reference.view_losses(np.asarray(ref.position, np.float64)[None],
                                  pts.astype(np.float64), aff, target,
-                                 np.concatenate([pts, scene]).astype(np.float64),
-                                 np.concatenate([mask & ~target, smask]), c)[3][0]
+                                 np.concatenate([pts, obs]).astype(np.float64),
+                                 np.concatenate([mask & ~target, omask]), c)[3][0]
     assert float(ref.total) == pytest.approx(want, abs=2e-3)
     # The descent does not raise the smoothed loss it follows, on any start.
     smooth = np.asarray(ref.smooth_totals)
@@ -255,15 +280,15 @@ def test_refine_descends_its_smoothed_loss_and_reports_the_numpy_exact_loss():
     # `improved` compares against the candidate's exact loss, recomputed here in NumPy.
     start = reference.view_losses(cand[int(res.best_index)][None].astype(np.float64),
                                   pts.astype(np.float64), aff, target,
-                                  np.concatenate([pts, scene]).astype(np.float64),
-                                  np.concatenate([mask & ~target, smask]), c)[3][0]
+                                  np.concatenate([pts, obs]).astype(np.float64),
+                                  np.concatenate([mask & ~target, omask]), c)[3][0]
     if abs(want - start) > 2e-3:
         assert bool(ref.improved) == (want < start)
     offset = np.asarray(ref.refined) - c
     np.testing.assert_allclose(np.linalg.norm(offset, axis=1), 0.5, rtol=1e-4)
     elevation = np.arcsin(offset[:, 2] / np.linalg.norm(offset, axis=1))
-    assert (elevation >= CFG.min_elevation - 1e-4).all()
-    assert (elevation <= CFG.max_elevation + 1e-4).all()
+    assert (elevation >= np.radians(CFG.min_elevation_deg) - 1e-4).all()
+    assert (elevation <= np.radians(CFG.max_elevation_deg) + 1e-4).all()
 
 
 def test_plan_config_range_checks_name_the_field():
@@ -274,7 +299,9 @@ def test_plan_config_range_checks_name_the_field():
                           (dict(target_capacity=-3), "target_capacity"),
                           (dict(cylinder_radius=0.0), "cylinder_radius"),
                           (dict(w1=np.array([0.1, -1.0])), "w1"),
-                          (dict(min_elevation=1.0, max_elevation=0.5), "min_elevation")]:
+                          (dict(min_elevation_deg=60.0, max_elevation_deg=30.0),
+                           "min_elevation_deg"),
+                          (dict(max_elevation_deg=91.0), "max_elevation_deg")]:
         with pytest.raises(ValueError, match=f"PlannerConfig.{field}"):
             planner.PlannerConfig(**kwargs)
     with pytest.raises(ValueError, match="PlannerConfig.percentile"):
@@ -296,7 +323,7 @@ def test_plan_batch_checks_each_scene_and_flags_bad_scenes_under_jit():
     bad_aff[1][0] = -1.0
     with pytest.raises(ValueError, match="scene 0: affordance"):
         planner.plan_batch(*bad_aff, CFG)
-    res = jax.jit(lambda *a: planner.pipeline.plan_scenes(*a, CFG))(*bad)
+    res = jax.jit(lambda *a: planner.pipeline.plan_batch_unchecked(*a, CFG))(*bad)
     assert bool(res.valid[0]) and not bool(res.valid[1]) and int(res.best_index[1]) == -1
 
 
@@ -311,7 +338,8 @@ def test_plan_batch_chunked_over_scenes_equals_unchunked_and_bounds_memory():
 
     def temp_bytes(chunk):
         args = [np.concatenate([a] * 4) for a in stacked]  # 12 scenes
-        lowered = planner.pipeline._plan_batch_jit.lower(*args, CFG.replace(scene_chunk=chunk))
+        lowered = jax.jit(planner.pipeline.plan_batch_unchecked).lower(
+            *args, CFG.replace(scene_chunk=chunk))
         return lowered.compile().memory_analysis().temp_size_in_bytes
 
     # 12 scenes one at a time need a fraction of the working memory of 12 together.

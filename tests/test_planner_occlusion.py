@@ -6,7 +6,7 @@ import pytest
 
 import planner
 from jaxgrasp import chunking
-from planner.occlusion import _frustum_keep
+from planner.occlusion import frustum_keep
 
 
 def _numpy_d(positions, targets, obstacles, obstacle_mask, radius):
@@ -51,7 +51,7 @@ def _adversarial(seed, v=12, t=70, m=150, radius=0.03):
     return f32(pos), f32(x), tmask, f32(o), omask
 
 
-_brute = jax.jit(planner.brute_min_perp_distance, static_argnums=(5, 6))
+_brute = jax.jit(planner.occlusion.brute_min_perp_distance, static_argnums=(5, 6))
 
 
 @pytest.mark.parametrize("seed,view_chunk,obstacle_chunk", [(0, 5, 32), (1, 12, 7)])
@@ -91,7 +91,7 @@ def test_chunked_map_and_chunks_match_direct():
         chunking.to_chunks((np.arange(5),), 0)
 
 
-_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7, 8, 9))
+_fast = jax.jit(planner.occlusion.min_perp_distance, static_argnums=(5, 6, 7, 8, 9))
 
 
 def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
@@ -138,8 +138,8 @@ def test_pruned_query_edge_cases(first_level_views):
     args = lambda o, m, r=0.03: (pos, x, o, m, r, 4, 7, 8, 16, first_level_views)
     for mask in (np.zeros_like(omask), omask):
         np.testing.assert_array_equal(_fast(*args(o, mask)), _brute(pos, x, o, mask, 0.03, 4, 16))
-    empty = planner.min_perp_distance(pos, x, np.zeros((0, 3), np.float32), np.zeros(0, bool),
-                                      0.03)
+    empty = planner.occlusion.min_perp_distance(pos, x, np.zeros((0, 3), np.float32),
+                                                np.zeros(0, bool), 0.03)
     assert empty.shape == (len(pos), len(x)) and np.isinf(empty).all()
     # Every obstacle survives (a huge radius): the loop over slabs of 8 must test all 120.
     np.testing.assert_array_equal(_fast(*args(o, omask, 10.0)), _brute(pos, x, o, omask, 10.0, 4, 16))
@@ -163,7 +163,7 @@ def test_pruned_query_traced_radius_and_vmap_over_scenes():
 
     def query(p, x, o, m, r):
         traces.append(1)
-        return planner.min_perp_distance(p, x, o, m, r, 4, 7, 8, 16, 0)
+        return planner.occlusion.min_perp_distance(p, x, o, m, r, 4, 7, 8, 16, 0)
 
     jitted = jax.jit(jax.vmap(query))
     for radius in (0.03, 0.05):
@@ -196,7 +196,7 @@ def test_view_losses_unchanged_by_the_pruned_query():
 
 @pytest.mark.parametrize("seed", range(4))
 def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
-    """`_frustum_keep` (the pruned query's first level) keeps every obstacle that some cylinder of
+    """`frustum_keep` (the pruned query's first level) keeps every obstacle that some cylinder of
     the view group keeps, float64 NumPy deciding; obstacles are planted just inside cylinders,
     also next to the cameras and the targets, with views and targets from one point to wide."""
     rng = np.random.default_rng(seed)
@@ -213,7 +213,7 @@ def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
         o = pos[a] + s[:, None] * (xs[b] - pos[a]) + 0.999 * radius * side
         o[-10:] = pos.mean(0) + 5.0 * (pos.mean(0) - xs.mean(0))          # far behind the views
         o = o.astype(np.float32)
-        keep = np.asarray(_frustum_keep(pos.astype(np.float32), x.astype(np.float32), o,
+        keep = np.asarray(frustum_keep(pos.astype(np.float32), x.astype(np.float32), o,
                                         np.ones(m, bool), radius))
         d = np.stack([_numpy_d(pos, xs, o[k:k + 1].astype(np.float64), np.ones(1, bool), radius)
                       for k in range(m)])                                   # [M, V, T]
@@ -225,11 +225,11 @@ def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
 
 
 def test_compiler_options_leave_d_bitwise_unchanged():
-    """`planner.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
+    """`planner.config.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
     query compiled with it gives bitwise the d_i of XLA's defaults."""
     pos, x, o, omask = _hard_scene(9)
-    query = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16, 0)
+    query = lambda *a: planner.occlusion.min_perp_distance(*a, 4, 7, 8, 16, 0)
     default = jax.jit(query)(pos, x, o, omask, 0.03)
-    wide = jax.jit(query, compiler_options=planner.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
+    wide = jax.jit(query, compiler_options=planner.config.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
     np.testing.assert_array_equal(np.asarray(wide), np.asarray(default))
     np.testing.assert_array_equal(np.asarray(wide), _brute(pos, x, o, omask, 0.03, 4, 16))

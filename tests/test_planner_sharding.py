@@ -26,11 +26,12 @@ SCRIPT = textwrap.dedent(
     affordance = np.exp(-((points - points[:, :1]) ** 2).sum(-1) / 0.002).astype(np.float32)
     mask = rng.random((b, n)) > 0.1
     mask[:, 0] = True
-    scene = (rng.normal(size=(b, m, 3)) * 0.03 + [0.15, 0.0, 0.05]).astype(np.float32)
-    scene_mask = np.ones((b, m), bool)
+    obstacles = (rng.normal(size=(b, m, 3)) * 0.03 + [0.15, 0.0, 0.05]).astype(np.float32)
+    obstacle_mask = np.ones((b, m), bool)
     config = planner.PlannerConfig(dbscan_eps=0.05)
-    candidates = planner.candidate_views(32, config.view_radius, config.min_elevation, config.max_elevation)
-    args = (points, affordance, mask, scene, scene_mask)
+    candidates = planner.candidate_views(32, config.view_radius, config.min_elevation_deg,
+                                         config.max_elevation_deg)
+    args = (points, affordance, mask, obstacles, obstacle_mask)
 
     expected = planner.plan_batch(*args, candidates, config)
     mesh = Mesh(np.array(jax.devices()), ("scenes",))
@@ -56,9 +57,9 @@ SPLIT_VIEWS = textwrap.dedent(
     assert len(jax.devices()) == 4, jax.devices()
     pos, x, o, omask = _hard_scene(8, v=22)     # over 3 devices: blocks of 8, 8 and 6 + 2 copies
     assert len(pos) % 3
-    brute = lambda *a: planner.brute_min_perp_distance(*a, 4, 16)
-    pruned = lambda *a: planner.min_perp_distance(*a, 4, 7, 8)
-    two_level = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16, 0)
+    brute = lambda *a: planner.occlusion.brute_min_perp_distance(*a, 4, 16)
+    pruned = lambda *a: planner.occlusion.min_perp_distance(*a, 4, 7, 8)
+    two_level = lambda *a: planner.occlusion.min_perp_distance(*a, 4, 7, 8, 16, 0)
     for query in (brute, pruned, two_level):
         want = np.asarray(jax.jit(query)(pos, x, o, omask, 0.03))
         for devices in (1, 3, 4):

@@ -12,8 +12,8 @@ import planner
 from planner import reference
 
 N = 120
-_dbscan = jax.jit(planner.target._dbscan)
-_percentile = jax.jit(planner.masked_percentile)
+_dbscan = jax.jit(planner.target.dbscan_unchecked)
+_percentile = jax.jit(planner.target.masked_percentile)
 
 
 def _sklearn_labels(points, mask, eps, min_samples):
@@ -66,7 +66,7 @@ def test_dbscan_public_checks_and_vmap():
     pts, mask = _blobs(4)
     with pytest.raises(ValueError, match="points"):
         planner.dbscan(pts[:, :2], mask, 0.03, 5)
-    batched = jax.vmap(planner.target._dbscan, in_axes=(0, 0, None, None))(
+    batched = jax.vmap(planner.target.dbscan_unchecked, in_axes=(0, 0, None, None))(
         np.stack([pts, pts[::-1]]), np.stack([mask, mask[::-1]]), 0.03, 5)
     np.testing.assert_array_equal(batched[0], planner.dbscan(pts, mask, 0.03, 5))
     np.testing.assert_array_equal(batched[1], _sklearn_labels(pts[::-1], mask[::-1], 0.03, 5))
@@ -74,8 +74,8 @@ def test_dbscan_public_checks_and_vmap():
 
 def test_largest_cluster_ties_lowest_label():
     labels = jnp.array([-1, 1, 1, 0, 0, 2], jnp.int32)
-    np.testing.assert_array_equal(planner.largest_cluster(labels), [0, 0, 0, 1, 1, 0])
-    assert not planner.largest_cluster(jnp.full(4, -1, jnp.int32)).any()
+    np.testing.assert_array_equal(planner.target.largest_cluster(labels), [0, 0, 0, 1, 1, 0])
+    assert not planner.target.largest_cluster(jnp.full(4, -1, jnp.int32)).any()
 
 
 @settings(deadline=None, max_examples=30)
@@ -102,12 +102,12 @@ def test_target_region_matches_reference_and_falls_back():
     rng = np.random.default_rng(5)
     aff = np.exp(-np.sum((pts - pts[3]) ** 2, 1) / 0.01).astype(np.float32) + 0.01 * rng.random(N)
     cfg = planner.PlannerConfig()
-    high, target = jax.jit(planner.target_region)(pts, aff.astype(np.float32), mask, cfg)
+    high, target = jax.jit(planner.target.target_region)(pts, aff.astype(np.float32), mask, cfg)
     want_high, want_target = reference.target_region(pts, aff, mask)
     np.testing.assert_array_equal(high, want_high)
     np.testing.assert_array_equal(target, want_target)
     # No cluster (min_samples larger than H): C* = H.
-    high, target = jax.jit(planner.target_region)(pts, aff, mask, cfg.replace(dbscan_min_samples=N))
+    high, target = jax.jit(planner.target.target_region)(pts, aff, mask, cfg.replace(dbscan_min_samples=N))
     np.testing.assert_array_equal(target, high)
     assert high.sum() > 0
 

@@ -55,7 +55,7 @@ def test_integrate_matches_numpy_per_voxel(seed):
     pose = camera.look_at_pose(eye, rng.uniform(-0.05, 0.05, 3))
     depth = rng.uniform(0.2, 0.9, (TINY.height, TINY.width)).astype(np.float32)
     depth[rng.random(depth.shape) < 0.3] = 0.0
-    got = voxels.integrate(grid, depth, pose.astype(np.float32), voxels.camera_of(TINY))
+    got = voxels.integrate_depth(grid, depth, pose.astype(np.float32), voxels.depth_camera(TINY))
     want = _integrate_numpy(np.asarray(grid.log_odds), np.asarray(grid.origin),
                             float(grid.voxel), depth, pose, TINY)
     np.testing.assert_allclose(np.asarray(got.log_odds), want, atol=1e-5)
@@ -67,15 +67,15 @@ def test_integrate_a_plane_seen_from_above():
     pose = camera.look_at_pose([0, 0, 1.0], [0, 0, 0])
     intr = camera.Intrinsics(64, 64, 20.0, 20.0, 31.5, 31.5)
     depth = np.full((64, 64), 1.05, np.float32)  # camera z of the plane
-    got = np.asarray(voxels.integrate(grid, depth, pose.astype(np.float32),
-                                      voxels.camera_of(intr)).log_odds)
+    got = np.asarray(voxels.integrate_depth(grid, depth, pose.astype(np.float32),
+                                      voxels.depth_camera(intr)).log_odds)
     np.testing.assert_allclose(got[:, :, 2:], _logit(voxels.P_MISS), atol=1e-6)
     np.testing.assert_allclose(got[:, :, 1], _logit(voxels.P_HIT), atol=1e-6)
     np.testing.assert_allclose(got[:, :, 0], 0.0, atol=1e-6)  # behind the surface: unknown
     # Repeated views saturate at the clamp.
     g = grid
     for _ in range(20):
-        g = voxels.integrate(g, depth, pose.astype(np.float32), voxels.camera_of(intr))
+        g = voxels.integrate_depth(g, depth, pose.astype(np.float32), voxels.depth_camera(intr))
     np.testing.assert_allclose(np.asarray(g.log_odds)[:, :, 1], _logit(voxels.P_MAX), atol=1e-5)
     np.testing.assert_allclose(np.asarray(g.log_odds)[:, :, 3], _logit(voxels.P_MIN), atol=1e-5)
 
@@ -133,7 +133,7 @@ def test_entropy_and_rear_side_gains_match_numpy(seed):
 
 def test_rays_cross_the_grid_and_known_space_has_no_rear_side_gain():
     grid = voxels.empty_grid(np.zeros(3), size=6, extent=0.3)
-    cam = voxels.camera_of(TINY)
+    cam = voxels.depth_camera(TINY)
     lo, hi = jnp.full(3, -0.1), jnp.full(3, 0.1)
     # One ray through the centre of the box's image, straight down off the voxel boundaries: it
     # walks one (i, j) column through every z layer, top to bottom.
@@ -145,27 +145,27 @@ def test_rays_cross_the_grid_and_known_space_has_no_rear_side_gain():
         assert len(set(map(tuple, ijk[:, :2]))) == 1
         assert list(ijk[:, 2]) == sorted(ijk[:, 2], reverse=True) and set(ijk[:, 2]) == set(range(6))
     free = grid._replace(log_odds=jnp.full((6, 6, 6), _logit(0.12), jnp.float32))
-    scores = voxels.score_views(free, jnp.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.2]]), jnp.zeros(3),
+    scores = voxels.view_gains(free, jnp.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.2]]), jnp.zeros(3),
                                 lo, hi, cam, jnp.ones(216))
     assert np.all(np.asarray(scores[2]) == 0)  # nothing unknown behind a surface
-    prior = voxels.score_views(grid, jnp.array([[0.0, 0.0, 1.0]]), jnp.zeros(3), lo, hi, cam,
+    prior = voxels.view_gains(grid, jnp.array([[0.0, 0.0, 1.0]]), jnp.zeros(3), lo, hi, cam,
                                jnp.ones(216))
     full = grid._replace(log_odds=jnp.full((6, 6, 6), _logit(0.97), jnp.float32))
-    opaque = voxels.score_views(full, jnp.array([[0.0, 0.0, 1.0]]), jnp.zeros(3), lo, hi, cam,
+    opaque = voxels.view_gains(full, jnp.array([[0.0, 0.0, 1.0]]), jnp.zeros(3), lo, hi, cam,
                                 jnp.ones(216))
     # Occupied voxels hide what lies behind them and carry little entropy.
     assert float(prior[0][0]) > float(opaque[0][0]) > 0 and float(opaque[2][0]) == 0
 
 
-def test_score_views_is_the_per_view_gain():
+def test_view_gains_is_the_per_view_gain():
     rng = np.random.default_rng(3)
     grid = voxels.empty_grid(np.zeros(3), size=5, extent=0.3)
     grid = grid._replace(log_odds=jnp.asarray(rng.normal(0, 2, (5, 5, 5)), jnp.float32))
-    cam = voxels.camera_of(TINY)
+    cam = voxels.depth_camera(TINY)
     lo, hi = jnp.full(3, -0.08), jnp.full(3, 0.1)
     positions = jnp.asarray(rng.normal(size=(3, 3)) * 0.2 + [0, 0, 0.6], jnp.float32)
     weights = jnp.asarray(rng.random(125), jnp.float32)
-    h, hw, rear = voxels.score_views(grid, positions, jnp.zeros(3), lo, hi, cam, weights)
+    h, hw, rear = voxels.view_gains(grid, positions, jnp.zeros(3), lo, hi, cam, weights)
     prob = voxels.probability(grid).reshape(-1)
     box = voxels.in_box(grid, lo, hi)
     for r in range(3):
@@ -201,7 +201,7 @@ def _observation(rng, views=6):
         points, affordance, np.ones(64, bool), np.zeros((8, 3), np.float32), np.zeros(8, bool),
         positions.astype(np.float32), np.zeros(3, np.float32), visited, 1,
         voxels.empty_grid(np.zeros(3), 8, 0.3), np.full(3, -0.1, np.float32),
-        np.full(3, 0.1, np.float32), voxels.camera_of(TINY),
+        np.full(3, 0.1, np.float32), voxels.depth_camera(TINY),
         view_outcomes=np.array([0.2, 0.99, 0.5, 0.5, 0.1, 0.3], np.float32))
 
 

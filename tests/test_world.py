@@ -253,7 +253,7 @@ def test_spread_is_fps_from_start(n, start):
 def test_band_directions_are_fps_over_the_band_and_shared_with_the_planner():
     import planner
 
-    lo, hi = np.radians(20.0), np.radians(70.0)
+    lo, hi = 20.0, 70.0
     got = np.asarray(geometry.band_directions(16, lo, hi, 600))
     # Independent: the golden-angle spiral by hand, the band by elevation, FPS in NumPy.
     i = np.arange(600) + 0.5
@@ -261,15 +261,15 @@ def test_band_directions_are_fps_over_the_band_and_shared_with_the_planner():
     phi = np.pi * (3 - np.sqrt(5)) * i
     sphere = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], 1)
     elevation = np.arcsin(sphere[:, 2])
-    band = sphere[(elevation >= lo) & (elevation <= hi)].astype(np.float32)
+    band = sphere[(elevation >= np.radians(lo)) & (elevation <= np.radians(hi))].astype(np.float32)
     np.testing.assert_allclose(got, band[np_fps(band, 16, np.ones(len(band), bool))], atol=1e-6)
-    eyes = scene.candidate_eyes(np.array([0.1, 0.2, 0.3]), 16, 0.5, (20.0, 70.0), dense=600)
+    eyes = scene.candidate_eyes(np.array([0.1, 0.2, 0.3]), 16, 0.5, (lo, hi), dense=600)
     np.testing.assert_allclose(eyes, [0.1, 0.2, 0.3] + 0.5 * got, atol=1e-6)
     views = np.asarray(planner.candidate_views(16, 0.5, lo, hi, density=600 // 16))
     dense = np.asarray(geometry.band_directions(16, lo, hi, 16 * (600 // 16)))
     np.testing.assert_allclose(views, 0.5 * dense, atol=1e-6)
     with pytest.raises(ValueError, match="holds only"):
-        geometry.band_directions(16, lo, lo + 1e-4, 600)
+        geometry.band_directions(16, lo, lo + 1e-3, 600)
 
 
 def test_planner_field_of_view_uses_the_intrinsics_principal_point():
@@ -282,9 +282,9 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
     uv, z = camera.project(pts, intr, pose)
     expected = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) \
         & (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
-    got = np.asarray(planner.in_field_of_view(pose[:3, :3].astype(np.float32),
-                                              eye.astype(np.float32), pts.astype(np.float32),
-                                              intrinsics=intr))
+    got = np.asarray(planner.candidates.in_field_of_view(
+        pose[:3, :3].astype(np.float32), eye.astype(np.float32), pts.astype(np.float32),
+        intrinsics=intr))
     assert 0.05 < expected.mean() < 0.95
     # Points within float32 rounding of the image border may go either way.
     near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]), 1) < 1e-3

@@ -22,7 +22,7 @@ import dataclasses
 import numpy as np
 import trimesh
 
-from jaxgrasp import geometry
+from jaxgrasp import _checks, geometry
 from jaxgrasp.world import camera, catalog, render, shapes
 from jaxgrasp.world.render import TABLE
 
@@ -93,8 +93,7 @@ def make_scene(target: shapes.PartMesh, rng: np.random.Generator, num_occluders:
     Occluders stand on the table around the target, their footprint circles `ring[0]` to `ring[1]`
     metres clear of the target's, and not overlapping one another.
     """
-    if not 0 <= num_occluders <= 4:
-        raise ValueError(f"num_occluders: expected 0-4, got {num_occluders}")
+    _checks.check_range("num_occluders", num_occluders, 0, 4, integer=True)
     names = occluder_classes or [c.name for c in catalog.CLASSES]
     objs = [place(target, rng.uniform(0, 2 * np.pi))]
     circles = [(np.zeros(2), _footprint(objs[0]))]
@@ -127,7 +126,7 @@ def candidate_eyes(centre, count: int, radius: float = 0.6, elevation_deg=(15.0,
     `jaxgrasp.geometry.band_directions` (SPEC section 7, the planner's sampler) over `dense`
     spiral points, the band given in degrees above the table plane. Deterministic.
     """
-    lo, hi = (np.radians(e) for e in elevation_deg)
+    lo, hi = elevation_deg
     return np.asarray(centre) + radius * np.asarray(geometry.band_directions(count, lo, hi, dense),
                                                     np.float64)
 
@@ -136,7 +135,8 @@ def candidate_poses(scene: Scene, count: int = 32, radius: float = 0.6,
                     elevation_deg=(15.0, 75.0)) -> np.ndarray:
     """[count, 4, 4] look-at poses toward the target from `candidate_eyes`."""
     c = scene.centre
-    return np.stack([camera.look_at_pose(e, c) for e in candidate_eyes(c, count, radius, elevation_deg)])
+    eyes = candidate_eyes(c, count, radius, elevation_deg)
+    return np.stack([camera.look_at_pose(e, c) for e in eyes])
 
 
 @dataclasses.dataclass(frozen=True)

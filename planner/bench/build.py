@@ -153,11 +153,11 @@ def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_
     lo = points[mask].min(0) - s.box_margin
     hi = points[mask].max(0) + s.box_margin
     grid = voxels.empty_grid((lo + hi) / 2, s.grid_size, s.grid_extent)
-    cam = voxels.camera_of(ep.intrinsics)
+    cam = voxels.depth_camera(ep.intrinsics)
     for i in visited:
         pose = ep.poses[i].copy()
         pose[:3, 3] -= origin
-        grid = voxels.integrate(grid, ep.views[i].image.depth, pose.astype(np.float32), cam)
+        grid = voxels.integrate_depth(grid, ep.views[i].image.depth, pose.astype(np.float32), cam)
     seen = np.zeros(len(ep.poses), bool)
     seen[list(visited)] = True
     return policies.Observation(

@@ -37,9 +37,9 @@ class Observation:
       obstacles: [M, 3] float32 other objects' observed points; obstacle_mask [M] bool.
       view_positions: [R, 3] float32 recorded camera centres; look_target [3] the point they face.
       visited: [R] bool, recorded views already taken; initial: the initial view's index.
-      grid: `voxels.Grid` integrated from the depth views taken so far.
+      grid: `voxels.OccupancyGrid` integrated from the depth views taken so far.
       box_lo, box_hi: [3] the target box (observed target bounds, padded).
-      camera: `voxels.Camera` of the recorded views.
+      camera: `voxels.DepthCamera` of the recorded views.
       view_outcomes: [R] float32 outcome of each view (oracle only), or None.
     """
 
@@ -52,10 +52,10 @@ class Observation:
     look_target: np.ndarray
     visited: np.ndarray
     initial: int
-    grid: voxels.Grid
+    grid: voxels.OccupancyGrid
     box_lo: np.ndarray
     box_hi: np.ndarray
-    camera: voxels.Camera
+    camera: voxels.DepthCamera
     view_outcomes: np.ndarray | None = None
 
 
@@ -133,8 +133,8 @@ def affordance_vp(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
 def _gains(obs: Observation, weights=None):
     if weights is None:
         weights = np.zeros(obs.grid.log_odds.size, np.float32)
-    return voxels.score_views(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
-                              obs.box_hi, obs.camera, weights)
+    return voxels.view_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
+                             obs.box_hi, obs.camera, weights)
 
 
 def entropy_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:

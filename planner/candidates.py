@@ -1,6 +1,7 @@
-"""Candidate camera positions and camera orientation (SPEC 7.2).
+"""Candidate camera positions and the field-of-view test (SPEC 7.2).
 
 Positions are in the object frame (origin at the centroid c, z up); add c for another frame.
+Camera orientation is `jaxgrasp.geometry.look_at_rotation`, the rule the world's cameras share.
 """
 
 from __future__ import annotations
@@ -10,22 +11,22 @@ import jax.numpy as jnp
 
 from jaxgrasp import _checks
 from jaxgrasp.geometry import band_directions
-from jaxgrasp.geometry import look_at_rotation
 from jaxgrasp.world.camera import Intrinsics
 
 
-def candidate_views(n: int, radius: float, min_elevation: float, max_elevation: float,
+def candidate_views(n: int, radius: float, min_elevation_deg: float, max_elevation_deg: float,
                     density: int = 32) -> jax.Array:
     """Evenly spread camera positions on a spherical band around the origin.
 
     Farthest point sampling (starting at the band's first spiral point) over a Fibonacci sphere
     with `density * n` points over the whole sphere, keeping those with elevation in
-    [min_elevation, max_elevation]. Deterministic: the same arguments give the same views.
+    [min_elevation_deg, max_elevation_deg]. Deterministic: the same arguments give the same views.
 
     Args:
       n: number of views, a static int >= 1.
       radius: distance from the centroid, metres.
-      min_elevation, max_elevation: radians above the horizontal plane, in [-pi/2, pi/2].
+      min_elevation_deg, max_elevation_deg: degrees above the horizontal plane, in [-90, 90]
+        (`PlannerConfig`'s band).
       density: dense points per requested view over the full sphere.
 
     Returns:
@@ -35,28 +36,8 @@ def candidate_views(n: int, radius: float, min_elevation: float, max_elevation: 
       ValueError: n < 1, bad band, or a band too thin to hold n dense points.
     """
     n = _checks.check_positive_int("n", n)
-    if not radius > 0:
-        raise ValueError(f"radius: expected > 0, got {radius}")
-    return radius * band_directions(n, min_elevation, max_elevation, density * n)
-
-
-def look_at(position, target) -> jax.Array:
-    """Camera rotation looking from `position` at `target` (SPEC 7.2, OpenCV axes).
-
-    `v = (target - p)/||target - p||`, `rx = v x [0,0,1]`, `R = [rx/|rx|, (v x rx)/|v x rx|, v]`:
-    camera x is horizontal, camera y points down the image (towards -z in the world for a level
-    camera). Top-down views (||rx|| < 1e-3) use `rx = [1,0,0]` projected orthogonal to v.
-
-    Args:
-      position: [3] float camera centre.
-      target: [3] float point to look at.
-
-    Returns:
-      [3, 3] float32 rotation, columns camera x, y, z (world <- camera).
-    """
-    position = _checks.check_array("position", position, (3,))
-    target = _checks.check_array("target", target, (3,))
-    return look_at_rotation(position, target)
+    _checks.check_range("radius", radius, 0.0, low_open=True)
+    return radius * band_directions(n, min_elevation_deg, max_elevation_deg, density * n)
 
 
 def in_field_of_view(rotation, position, points, mask=None,
