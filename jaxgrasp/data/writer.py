@@ -19,6 +19,7 @@ import networkx as nx
 import numpy as np
 from tqdm import tqdm
 
+from jaxgrasp import _checks
 from jaxgrasp.data import DEFAULT_GRASPS_PER_OBJECT, DEFAULT_INSTANCES_PER_CLASS
 from jaxgrasp.data.taskgrasp import SPLIT_MODES, SPLIT_PARTS, parse_task1_line, parse_task2_line
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
@@ -50,10 +51,8 @@ def make_dataset(out_dir: str, instances_per_class: int = DEFAULT_INSTANCES_PER_
     for name, value, least in (("instances_per_class", instances_per_class, 1),
                                ("views", views, 1), ("grasps_per_object", grasps_per_object, 1),
                                ("max_points", max_points, 20)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise ValueError(f"{name}: expected an int >= {least}, got {value!r}")
-    if not voxel > 0:
-        raise ValueError(f"voxel: expected a positive size in metres, got {voxel!r}")
+        _checks.check_range(name, value, least, integer=True)
+    _checks.check_range("voxel", voxel, 0.0, low_open=True)
     names = list(classes) if classes is not None else [c.name for c in catalog.CLASSES]
     cls = [catalog.get_class(n) for n in names]
     tg = os.path.join(out_dir, "taskgrasp")
@@ -95,7 +94,7 @@ def _write_object(tg, obj, cls, rng, views, intr, voxel, max_points, noise, num_
     sc = scene.Scene((mesh,))
     radius = float(rng.uniform(0.5, 0.65))
     eyes = scene.candidate_eyes(sc.centre, views, radius, (20.0, 70.0))
-    observed = [scene.observe(sc, camera.look_at(e, sc.centre), intr,
+    observed = [scene.observe(sc, camera.look_at_pose(e, sc.centre), intr,
                               noise_rng=rng if noise else None) for e in eyes]
     cloud = scene.fuse(observed, voxel).target()
     while len(cloud.points) > max_points:

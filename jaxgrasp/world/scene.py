@@ -6,8 +6,8 @@ Typical use (the planner demo and the view-planning benchmark):
     scene = make_scene(obj, np.random.default_rng(0), num_occluders=2)
     poses = candidate_poses(scene, count=32)                 # the scene's recorded views
     region = task_region_points(scene, 'pour')               # ground truth of the task region
-    first = pick_hidden_view(scene, poses, region)           # < 30 % of the region visible
-    view = observe(scene, poses[first])                      # partial cloud with parts and ids
+    seen = visible_fraction(scene, poses[0], region)         # share of the region in view
+    view = observe(scene, poses[0])                          # partial cloud with parts and ids
     cloud = fuse([view, observe(scene, poses[7])])           # multi-view fusion, voxel grid
 
 Frames: the world is the table frame (z up, table at z = 0, target near the origin). Clouds are
@@ -22,7 +22,7 @@ import dataclasses
 import numpy as np
 import trimesh
 
-from jaxgrasp import geometry
+from jaxgrasp import _checks, geometry
 from jaxgrasp.world import camera, catalog, render, shapes
 from jaxgrasp.world.render import TABLE
 
@@ -35,7 +35,6 @@ __all__ = [
     "fuse",
     "make_scene",
     "observe",
-    "pick_hidden_view",
     "place",
     "task_region_points",
     "visible_fraction",
@@ -94,8 +93,7 @@ def make_scene(target: shapes.PartMesh, rng: np.random.Generator, num_occluders:
     Occluders stand on the table around the target, their footprint circles `ring[0]` to `ring[1]`
     metres clear of the target's, and not overlapping one another.
     """
-    if not 0 <= num_occluders <= 4:
-        raise ValueError(f"num_occluders: expected 0-4, got {num_occluders}")
+    _checks.check_range("num_occluders", num_occluders, 0, 4, integer=True)
     names = occluder_classes or [c.name for c in catalog.CLASSES]
     objs = [place(target, rng.uniform(0, 2 * np.pi))]
     circles = [(np.zeros(2), _footprint(objs[0]))]
@@ -128,7 +126,7 @@ def candidate_eyes(centre, count: int, radius: float = 0.6, elevation_deg=(15.0,
     `jaxgrasp.geometry.band_directions` (SPEC section 7, the planner's sampler) over `dense`
     spiral points, the band given in degrees above the table plane. Deterministic.
     """
-    lo, hi = (np.radians(e) for e in elevation_deg)
+    lo, hi = elevation_deg
     return np.asarray(centre) + radius * np.asarray(geometry.band_directions(count, lo, hi, dense),
                                                     np.float64)
 
@@ -137,7 +135,8 @@ def candidate_poses(scene: Scene, count: int = 32, radius: float = 0.6,
                     elevation_deg=(15.0, 75.0)) -> np.ndarray:
     """[count, 4, 4] look-at poses toward the target from `candidate_eyes`."""
     c = scene.centre
-    return np.stack([camera.look_at(e, c) for e in candidate_eyes(c, count, radius, elevation_deg)])
+    eyes = candidate_eyes(c, count, radius, elevation_deg)
+    return np.stack([camera.look_at_pose(e, c) for e in eyes])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,23 +263,3 @@ def visible_fraction(scene: Scene, pose: np.ndarray, points: np.ndarray,
     """Share of surface `points` [P, 3] seen from `pose` (see `visible_mask`); 0 for none."""
     seen = visible_mask(scene, pose, points, intr, tol, use_embree)
     return float(seen.mean()) if len(seen) else 0.0
-
-
-def pick_hidden_view(scene: Scene, poses: np.ndarray, region: np.ndarray, max_visible: float = 0.3,
-                     min_target_pixels: int = 200, rng: np.random.Generator | None = None,
-                     intr: camera.Intrinsics = camera.Intrinsics()) -> int:
-    """Index of a candidate pose that sees under `max_visible` of the task `region` but still sees
-    the target (at least `min_target_pixels` pixels). Picks the most hidden one, or a random
-    qualifying one when `rng` is given; ValueError when no candidate qualifies."""
-    frac = np.array([visible_fraction(scene, p, region, intr) for p in poses])
-    ok = frac < max_visible
-    if min_target_pixels:
-        small = intr.scaled(0.25)
-        for i in np.flatnonzero(ok):
-            seen = np.count_nonzero(observe(scene, poses[i], small).object_index == 0) * 16
-            ok[i] = seen >= min_target_pixels
-    if not ok.any():
-        raise ValueError(f"no candidate view sees under {max_visible:.0%} of the task region "
-                         f"(lowest {frac.min():.0%})")
-    idx = np.flatnonzero(ok)
-    return int(rng.choice(idx)) if rng is not None else int(idx[np.argmin(frac[idx])])
