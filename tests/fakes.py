@@ -1,4 +1,4 @@
-"""Test helpers: a tiny in-memory TaskGrasp-like data set (no files) and the shared tiny config.
+"""Test support: a tiny in-memory TaskGrasp-like data set (no files) and the shared tiny config.
 
 `FakeTaskGrasp` implements `train.data.TaskGraspSource` in full (tests/test_train_data.py checks it
 against the real `TaskGraspData`). Objects are boxes elongated along x; the grasp at x > 0 is right
@@ -85,11 +85,20 @@ class FakeTaskGrasp:
         return train, test, test
 
 
-def tiny_config(steps: int = 40):
-    """ci_tiny with settings the tests share (so that all of them hit one compiled train step)."""
+#: The steps of `tiny_config`: enough for the training loss to fall well clear of its start.
+TINY_STEPS = 100
+
+
+def tiny_config():
+    """ci_tiny with the settings every training test uses.
+
+    One config for all of them: `TrainConfig` is static in the jitted train step, so a second
+    config would compile the step again.
+    """
     from train.config import apply_overrides, load_config
 
     return apply_overrides(
         load_config("configs/ci_tiny.py"),
-        [f"train.steps={steps}", "train.eval_every=1000", "train.checkpoint_every=10", "train.log_every=10", "augment.enabled=false"],
+        [f"train.steps={TINY_STEPS}", "train.eval_every=1000", "train.checkpoint_every=10",
+         "train.log_every=10", "augment.enabled=false"],
     )

@@ -1,4 +1,6 @@
-"""NumPy brute-force versions of SPEC section 2, shared by the op and module tests."""
+"""NumPy brute-force references the tests check against: SPEC section 2's point ops (shared by
+the op and module tests) and average precision from its definition (the metric and evaluation
+tests)."""
 
 import numpy as np
 
@@ -38,3 +40,17 @@ def np_three_nn(query, points, values, mask):
     w = 1.0 / (np.sqrt(sq) + 1e-8)
     w /= w.sum(1, keepdims=True)
     return (values[idx] * w[..., None]).sum(1)
+
+
+def np_average_precision(labels, scores):
+    """Average precision from its definition, independently of sklearn: sum over the distinct
+    score thresholds (descending) of (recall step) x (precision at that threshold)."""
+    labels = np.asarray(labels, bool)
+    scores = np.asarray(scores, np.float64)
+    ap, prev_recall = 0.0, 0.0
+    for t in np.unique(scores)[::-1]:
+        sel = scores >= t
+        recall = labels[sel].sum() / labels.sum()
+        ap += (recall - prev_recall) * labels[sel].mean()
+        prev_recall = recall
+    return ap

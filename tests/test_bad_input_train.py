@@ -31,32 +31,20 @@ from train.checkpoint import (
     export_model,
 )
 from train.config import apply_overrides, load_config
-from train.data import graph_of
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """A workdir stopped at step 20, with step 10 kept beside it (as a best checkpoint would be)."""
-    data = FakeTaskGrasp()
-    graph = graph_of(data)
-    cfg = tiny_config()
-    workdir = tmp_path_factory.mktemp("bad_input_run")
-    loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=10)
-    step10 = tmp_path_factory.mktemp("step10") / "10"
-    shutil.copytree(workdir / CHECKPOINTS / "10", step10)
-    result = loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=20)
-    shutil.copytree(step10, workdir / CHECKPOINTS / "10")
-    return data, graph, cfg, workdir, result
+@pytest.fixture
+def run(tiny_run):
+    """The shared tiny run (tests/conftest.py): stopped at step 20, step 10 kept beside; read-only."""
+    return tiny_run
 
 
 @pytest.fixture
-def workdir(run, tmp_path):
+def workdir(tiny_workdir):
     """A private copy of the run's workdir."""
-    out = tmp_path / "work"
-    shutil.copytree(run[3], out)
-    return out
+    return tiny_workdir
 
 
 def _train(run, workdir, cfg=None, **kw):

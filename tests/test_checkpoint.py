@@ -5,23 +5,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from fakes import FakeTaskGrasp, tiny_config
 
 from jaxgrasp.models import DEFAULT_MODEL_DIR, CheckpointMismatchError, load_model
 from train import loop
 from train.checkpoint import Checkpoints, export_model, load_run
 from train.config import apply_overrides
-from train.data import graph_of
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    data = FakeTaskGrasp()
-    graph = graph_of(data)
-    cfg = tiny_config()
-    workdir = tmp_path_factory.mktemp("ckpt_run")
-    result = loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=20)
-    return data, graph, cfg, workdir, result
+@pytest.fixture
+def run(tiny_run):
+    """The shared tiny run (tests/conftest.py), read-only."""
+    return tiny_run
 
 
 def test_best_and_latest_are_kept(tmp_path):
@@ -43,11 +37,11 @@ def test_restore_against_a_different_state_fails_clearly(run):
     ckpts.close()
 
 
-def test_resuming_with_another_model_config_names_the_difference(run):
-    data, graph, cfg, workdir, _ = run
+def test_resuming_with_another_model_config_names_the_difference(run, tiny_workdir):
+    data, graph, cfg, _, _ = run
     other = apply_overrides(cfg, ["model.contact_k=2"])
     with pytest.raises(CheckpointMismatchError, match="model.contact_k: checkpoint 4 vs config 2"):
-        loop.train(other, workdir, data=data, graph=graph, progress=False)
+        loop.train(other, tiny_workdir, data=data, graph=graph, progress=False)
 
 
 def test_export_and_load_model_round_trip(run, tmp_path):
@@ -87,6 +81,6 @@ def test_shipped_model_loads_and_scores_a_scene():
         grasp_poses=jnp.asarray(poses)[None], grasp_mask=jnp.ones((1, 6), bool),
         adjacency=jnp.asarray(graph.adjacency()),
     )
-    out = model.apply(variables, batch, train=False)
+    out = jax.jit(lambda v, b: model.apply(v, b, train=False))(variables, batch)
     assert out.logits.shape == (1, 6) and bool(jnp.all(jnp.isfinite(out.logits)))
     assert out.affordance is not None and float(out.affordance.sum()) == pytest.approx(1.0, abs=1e-4)

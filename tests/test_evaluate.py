@@ -5,24 +5,19 @@ average precision."""
 
 import json
 
+import jax
 import numpy as np
 import pytest
-from fakes import FakeTaskGrasp, tiny_config
-from test_metrics import _ap_numpy
+from np_reference import np_average_precision
 
 from jaxgrasp.models import ModelInput, load_model
-from train import evaluate, loop
-from train.data import graph_of
+from train import evaluate
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    data = FakeTaskGrasp()
-    graph = graph_of(data)
-    cfg = tiny_config(30)
-    workdir = tmp_path_factory.mktemp("evalrun")
-    loop.train(cfg, workdir, data=data, graph=graph, progress=False)
-    return data, graph, workdir
+@pytest.fixture
+def trained(tiny_run):
+    """(data, graph, workdir) of the shared tiny run (tests/conftest.py), read-only."""
+    return tiny_run.data, tiny_run.graph, tiny_run.workdir
 
 
 def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
@@ -30,6 +25,7 @@ def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
     rec = evaluate.evaluate_model(workdir, data, "i", 0, "complete")
     arrays, index = evaluate.test_arrays(data, graph, "i", 0, "complete", 2048)
     model, variables, config, _ = load_model(workdir)
+    apply = jax.jit(lambda v, b: model.apply(v, b, train=False))  # every pair has one shape
     n = config.num_points
     scores, labels, objs, tasks, classes = [], [], [], [], []
     adjacency = graph.adjacency()
@@ -41,7 +37,7 @@ def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
             class_index=np.asarray(arrays.class_node[p : p + 1]), task_index=np.asarray(arrays.task_node[p : p + 1]),
             grasp_poses=np.asarray(arrays.grasps[p])[valid][None], grasp_mask=np.ones((1, valid.sum()), bool),
             adjacency=adjacency)
-        logits = np.asarray(model.apply(variables, batch, train=False).logits[0])
+        logits = np.asarray(apply(variables, batch).logits[0])
         scores += logits.tolist()
         labels += np.asarray(arrays.labels[p])[valid].tolist()
         objs += [obj] * len(logits)
@@ -51,15 +47,16 @@ def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
     objs, tasks, classes = np.asarray(objs), np.asarray(tasks), np.asarray(classes)
 
     def grouped(groups):
-        return np.mean([_ap_numpy(labels[groups == g], scores[groups == g]) for g in np.unique(groups)
-                        if labels[groups == g].any()])
+        return np.mean([np_average_precision(labels[groups == g], scores[groups == g])
+                        for g in np.unique(groups) if labels[groups == g].any()])
 
     assert rec["mAP_ins"] == pytest.approx(grouped(objs), abs=1e-5)
     assert rec["mAP_task"] == pytest.approx(grouped(tasks), abs=1e-5)
     keys = np.char.add(np.char.add(classes.astype(str), "/"), tasks.astype(str))
     assert set(rec["pairs"]) == {k for k in np.unique(keys) if labels[keys == k].any()}
     for k, row in rec["pairs"].items():
-        assert row["AP"] == pytest.approx(_ap_numpy(labels[keys == k], scores[keys == k]), abs=1e-5)
+        ap = np_average_precision(labels[keys == k], scores[keys == k])
+        assert row["AP"] == pytest.approx(ap, abs=1e-5)
         assert row["base"] == pytest.approx(labels[keys == k].mean())
     assert rec["mAP_pair"] == pytest.approx(np.mean([v["AP"] for v in rec["pairs"].values()]))
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from np_reference import np_average_precision
 from sklearn.metrics import average_precision_score
 
 from train import metrics
@@ -58,20 +59,6 @@ def test_e_peak_hand_made_field():
     assert e == pytest.approx((0.3 + 2) / 2 / np.sqrt(3), rel=1e-5)
 
 
-def _ap_numpy(labels, scores):
-    """Average precision from its definition, independently of sklearn: sum over the distinct
-    score thresholds (descending) of (recall step) x (precision at that threshold)."""
-    labels = np.asarray(labels, bool)
-    scores = np.asarray(scores, np.float64)
-    ap, prev_recall = 0.0, 0.0
-    for t in np.unique(scores)[::-1]:
-        sel = scores >= t
-        recall = labels[sel].sum() / labels.sum()
-        ap += (recall - prev_recall) * labels[sel].mean()
-        prev_recall = recall
-    return ap
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_pair_table_against_a_numpy_ap_with_ties_and_base_rates(seed):
     rng = np.random.default_rng(seed)
@@ -86,7 +73,7 @@ def test_pair_table_against_a_numpy_ap_with_ties_and_base_rates(seed):
     for key, row in table.items():
         c, t = key.split("/")
         sel = (classes == c) & (tasks == t)
-        ap = _ap_numpy(labels[sel], scores[sel])
+        ap = np_average_precision(labels[sel], scores[sel])
         base = labels[sel].mean()
         assert row["AP"] == pytest.approx(ap, abs=1e-12)
         assert row["base"] == pytest.approx(base)
@@ -100,7 +87,7 @@ def test_pair_table_perfect_and_reversed_rankings():
     perfect = metrics.pair_table(scores, labels, ["a"] * 5, ["t"] * 5)["a/t"]
     assert perfect["AP"] == pytest.approx(1.0) and perfect["lift"] == pytest.approx(1.0)
     worst = metrics.pair_table(-scores, labels, ["a"] * 5, ["t"] * 5)["a/t"]
-    assert worst["AP"] == pytest.approx(_ap_numpy(labels, -scores)) and worst["lift"] < 0
+    assert worst["AP"] == pytest.approx(np_average_precision(labels, -scores)) and worst["lift"] < 0
 
 
 def test_low_lift_pairs_sets_all_positive_pairs_apart():

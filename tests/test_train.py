@@ -1,6 +1,6 @@
 """Training on a fixed tiny data set: the loss falls, resume is exact, bad input fails clearly.
 
-All tests share one config, so the train step compiles once per process.
+All tests share `fakes.tiny_config()`, so the train step compiles once per process.
 """
 
 import dataclasses
@@ -8,24 +8,22 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from fakes import FakeTaskGrasp, tiny_config
+from fakes import TINY_STEPS, FakeTaskGrasp, tiny_config
 
 from jaxgrasp.models import build_model
 from train import data as train_data
 from train import loop, scoring
 from train.checkpoint import Checkpoints
-from train.data import graph_of
 from train.losses import masked_bce
 from train.state import init_state, lr_schedule
 
-STEPS = 200
+STEPS = TINY_STEPS
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    data = FakeTaskGrasp()
-    graph = graph_of(data)
-    cfg = tiny_config(STEPS)
+def run(tiny_run, tmp_path_factory):
+    """The tiny run's config and data trained uninterrupted to the end."""
+    data, graph, cfg = tiny_run.data, tiny_run.graph, tiny_run.config
     workdir = tmp_path_factory.mktemp("run")
     result = loop.train(cfg, workdir, data=data, graph=graph, progress=False)
     return data, graph, cfg, workdir, result
@@ -48,29 +46,26 @@ def test_ci_tiny_lowers_the_loss(run):
     assert len(lines) >= STEPS // 10 and '"samples_per_s"' in lines[0]
 
 
-def test_interrupted_and_resumed_run_matches_uninterrupted(run, tmp_path):
+def test_interrupted_and_resumed_run_matches_uninterrupted(run, tiny_run, tiny_workdir):
     data, graph, cfg, _, result = run
-    first = loop.train(cfg, tmp_path, data=data, graph=graph, progress=False, stop_after=STEPS // 2)
-    assert first["step"] == STEPS // 2
-    resumed = loop.train(cfg, tmp_path, data=data, graph=graph, progress=False)
+    assert tiny_run.result["step"] == 20  # interrupted at steps 10 and 20
+    resumed = loop.train(cfg, tiny_workdir, data=data, graph=graph, progress=False)
     assert resumed["step"] == STEPS
     for a, b in zip(jax.tree.leaves(result["state"]), jax.tree.leaves(resumed["state"])):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_nan_loss_stops_with_step_and_batch_and_keeps_last_good_checkpoint(run, tmp_path):
-    data, graph, cfg, _, _ = run
-    loop.train(cfg, tmp_path, data=data, graph=graph, progress=False, stop_after=10)
+def test_nan_loss_stops_with_step_and_batch_and_keeps_last_good_checkpoint(tiny_run, tiny_workdir):
     bad = FakeTaskGrasp()
     for obj in bad.objects:  # finite, but their squares overflow float32: the loss is not finite
         bad._clouds[obj][:, :3] *= 1e30
-    with pytest.raises(loop.NonFiniteLossError, match="step 10") as err:
-        loop.train(cfg, tmp_path, data=bad, graph=graph, progress=False)
-    assert err.value.step == 10 and err.value.pairs and all(len(p) == 2 for p in err.value.pairs)
-    ckpts = Checkpoints(tmp_path)
-    assert ckpts.latest_step() == 10
+    with pytest.raises(loop.NonFiniteLossError, match="step 20") as err:
+        loop.train(tiny_run.config, tiny_workdir, data=bad, graph=tiny_run.graph, progress=False)
+    assert err.value.step == 20 and err.value.pairs and all(len(p) == 2 for p in err.value.pairs)
+    ckpts = Checkpoints(tiny_workdir)
+    assert ckpts.latest_step() == 20
     ckpts.close()
-    assert "non_finite_loss" in (tmp_path / "metrics.jsonl").read_text()
+    assert "non_finite_loss" in (tiny_workdir / "metrics.jsonl").read_text()
 
 
 @pytest.mark.parametrize("layout", ["missing", "empty", "wrong"])

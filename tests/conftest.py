@@ -1,0 +1,66 @@
+"""Session fixtures: the expensive artefacts that several test files read, built once per run.
+
+Each is read-only. A test that trains on, locks, damages or rewrites one works on a copy in its
+own `tmp_path` (`tiny_workdir` is that copy for the tiny run).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pytest
+from fakes import FakeTaskGrasp, tiny_config
+from outcome_tables import make_outcome_folder
+
+
+class TinyRun(NamedTuple):
+    """The tiny training run: what it was trained on, and what it left."""
+
+    data: FakeTaskGrasp
+    graph: Any  # jaxgrasp.graph.KnowledgeGraph of `data`
+    config: Any  # train.config.ExperimentConfig: fakes.tiny_config()
+    workdir: Path  # config.json, graph.json, metrics.jsonl, checkpoints/10 and checkpoints/20
+    result: dict  # loop.train's return at step 20: {'state': TrainState, 'step': 20, ...}
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory) -> TinyRun:
+    """`fakes.tiny_config()` trained on `FakeTaskGrasp()` and stopped at step 20 as if interrupted,
+    with step 10's checkpoint kept beside step 20's (as a best checkpoint would be).
+
+    Read-only: train on, lock or damage `tiny_workdir` (a copy) instead.
+    """
+    from train import loop
+    from train.checkpoint import CHECKPOINTS
+    from train.data import graph_of
+
+    data = FakeTaskGrasp()
+    graph = graph_of(data)
+    config = tiny_config()
+    workdir = tmp_path_factory.mktemp("tiny_run")
+    loop.train(config, workdir, data=data, graph=graph, progress=False, stop_after=10)
+    step10 = tmp_path_factory.mktemp("tiny_run_step10") / "10"
+    shutil.copytree(workdir / CHECKPOINTS / "10", step10)
+    result = loop.train(config, workdir, data=data, graph=graph, progress=False, stop_after=20)
+    shutil.copytree(step10, workdir / CHECKPOINTS / "10")
+    return TinyRun(data, graph, config, workdir, result)
+
+
+@pytest.fixture
+def tiny_workdir(tiny_run, tmp_path) -> Path:
+    """A private copy of `tiny_run.workdir` (in `tmp_path / 'work'`), free to train on or damage."""
+    out = tmp_path / "work"
+    shutil.copytree(tiny_run.workdir, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def outcome_folder(tmp_path_factory) -> Path:
+    """A synthetic benchmark outcome folder (`outcome_tables.make_outcome_folder`: 8 episodes of
+    4 instances, 6 recorded views each), for sweeps and tuning.
+
+    Read-only: copy it (or the files a test rewrites) into `tmp_path` first.
+    """
+    return make_outcome_folder(tmp_path_factory.mktemp("outcomes") / "bench", episodes=8, views=6)
