@@ -1,9 +1,9 @@
-"""A synthetic benchmark outcome folder that follows issue 11's contract exactly (tests only).
+"""A synthetic benchmark outcome folder in the format `jaxgrasp benchmark build` writes
+(`planner.bench.outcomes`), for testing sweeps and tuning without building a benchmark.
 
-Until the benchmark that writes real outcome tables is merged, sweeps and tuning are tested on
-these: scenes like the planner tests' (an object blob with a task bump, a clutter cluster beside
-it, recorded views on a band) and per-view outcomes that are a known, noisy, decreasing function
-of the planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has a findable optimum.
+Scenes are like the planner tests' (an object blob with a task bump, a clutter cluster beside it,
+recorded views on a band); per-view outcomes are a known, noisy, decreasing function of the
+planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has a findable optimum.
 """
 
 from __future__ import annotations
@@ -18,7 +18,11 @@ from planner.bench import outcomes
 
 def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:pour", "cup:drink"),
                         seed=0, true_w1=0.5, true_w2=0.1, noise=0.05) -> Path:
-    """Writes `folder/outcomes.npz` and `folder/meta.json`; returns the folder."""
+    """Writes `folder/outcomes.npz` and `folder/meta.json`; returns the folder.
+
+    Episodes of `n` object points and `m` obstacles, `views` recorded views each; episode `e`
+    shows instance `e // 2` of pair `e % len(pairs)`.
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)

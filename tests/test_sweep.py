@@ -4,16 +4,10 @@ import json
 
 import numpy as np
 import pytest
-from outcome_tables import make_outcome_folder
 
 import planner
 from jaxgrasp import cli
 from planner.bench import sweep
-
-
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    return make_outcome_folder(tmp_path_factory.mktemp("outcomes") / "bench", episodes=6, views=6)
 
 
 def _plan_each(outcomes, fields, settings):
@@ -28,8 +22,8 @@ def _plan_each(outcomes, fields, settings):
     return np.stack(out)
 
 
-def test_sweep_equals_one_plan_per_setting(folder):
-    outcomes = sweep.read_outcomes(folder)
+def test_sweep_equals_one_plan_per_setting(outcome_folder):
+    outcomes = sweep.read_outcomes(outcome_folder)
     fields, settings = sweep.grid_settings([sweep.parse_grid("w1=0:2:3"),
                                             sweep.parse_grid("percentile=80:95:2"),
                                             sweep.parse_grid("w2=0:0.4:2")])
@@ -42,16 +36,16 @@ def test_sweep_equals_one_plan_per_setting(folder):
     np.testing.assert_allclose(per[3], outcomes.arrays["ap"][e, got[3]])
 
 
-def test_sweep_command_files_and_table(folder, tmp_path, capsys):
+def test_sweep_command_files_and_table(outcome_folder, tmp_path, capsys):
     out = tmp_path / "s"
-    rc = cli.main(["sweep", str(folder), "--grid", "w1=0:1:3", "--grid", "w2=0:0.5:2",
+    rc = cli.main(["sweep", str(outcome_folder), "--grid", "w1=0:1:3", "--grid", "w2=0:0.5:2",
                    "--objective", "top_correct", "--out", str(out), "--chunk", "3"])
     assert rc == 0
     data = np.load(out / "sweep.npz")
     assert list(data["fields"]) == ["w1", "w2"]
     np.testing.assert_allclose(data["settings"], [[0, 0], [0, .5], [.5, 0], [.5, .5], [1, 0],
                                                   [1, .5]])
-    outcomes = sweep.read_outcomes(folder)
+    outcomes = sweep.read_outcomes(outcome_folder)
     want = _plan_each(outcomes, ["w1", "w2"], data["settings"])
     np.testing.assert_array_equal(data["best_index"], want)
     table = outcomes.arrays["top_correct"].astype(float)
@@ -81,22 +75,23 @@ def test_bootstrap_interval_brackets_the_mean():
     (["--grid", "w1=0:1"], "START:STOP:COUNT"),
     (["--grid", "percentile=50:150:3"], "PlannerConfig.percentile"),
 ])
-def test_sweep_bad_grid_one_line_exit_1(folder, tmp_path, capsys, args, message):
-    rc = cli.main(["sweep", str(folder), "--out", str(tmp_path / "s")] + args)
+def test_sweep_bad_grid_one_line_exit_1(outcome_folder, tmp_path, capsys, args, message):
+    rc = cli.main(["sweep", str(outcome_folder), "--out", str(tmp_path / "s")] + args)
     err = capsys.readouterr().err
     assert rc == 1 and message in err and len(err.strip().splitlines()) == 1
 
 
-def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(folder, tmp_path, capsys):
+def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(outcome_folder, tmp_path,
+                                                                    capsys):
     other = tmp_path / "other"
     other.mkdir()
-    meta = json.loads((folder / "meta.json").read_text())
+    meta = json.loads((outcome_folder / "meta.json").read_text())
     (other / "meta.json").write_text(json.dumps(dict(meta, format_version=2)))
-    (other / "outcomes.npz").write_bytes((folder / "outcomes.npz").read_bytes())
+    (other / "outcomes.npz").write_bytes((outcome_folder / "outcomes.npz").read_bytes())
     assert cli.main(["sweep", str(other)]) == 1
     assert "format_version 2" in capsys.readouterr().err
     (other / "meta.json").write_text(json.dumps(meta))
-    arrays = dict(np.load(folder / "outcomes.npz"))
+    arrays = dict(np.load(outcome_folder / "outcomes.npz"))
     del arrays["obstacles"]
     np.savez(other / "outcomes.npz", **arrays)
     assert cli.main(["sweep", str(other)]) == 1

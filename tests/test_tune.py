@@ -12,18 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from outcome_tables import make_outcome_folder
 
 from jaxgrasp import cli
 from planner.bench import sweep, tune
 
 optuna = pytest.importorskip("optuna")
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    return make_outcome_folder(tmp_path_factory.mktemp("outcomes") / "bench", episodes=8, views=6)
 
 
 def test_split_by_instance_keeps_instances_together():
@@ -33,9 +27,10 @@ def test_split_by_instance_keeps_instances_together():
     assert not set(instance[tuning]) & set(instance[held]) and len(held) > 0
 
 
-def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(folder, tmp_path, capsys):
+def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(outcome_folder, tmp_path,
+                                                                  capsys):
     out = tmp_path / "t"
-    base = ["tune", str(folder), "--params", "w1,w2", "--batch", "3", "--out", str(out)]
+    base = ["tune", str(outcome_folder), "--params", "w1,w2", "--batch", "3", "--out", str(out)]
     assert cli.main(base + ["--trials", "4"]) == 0
     assert "4 complete trials (4 told now)" in capsys.readouterr().out
     assert cli.main(base + ["--trials", "7"]) == 0
@@ -45,12 +40,15 @@ def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(folder, tmp_pat
     study = optuna.load_study(study_name="planner", storage=f"sqlite:///{out / 'study.db'}")
     trials = tune.completed(study)
     assert len(trials) == 7
-    # Every told value is the tuning-split objective of its setting.
-    outcomes = sweep.read_outcomes(folder)
+    # Every told value is the tuning-split objective of its setting, planned on its own (one
+    # setting a call, as the held-out row is: no compile beyond the command's).
+    outcomes = sweep.read_outcomes(outcome_folder)
     tuning, _ = tune.split_by_instance(outcomes.instance, 0.3, 0)
-    settings = np.array([[t.params["w1"], t.params["w2"]] for t in trials])
-    best = sweep.best_indices(outcomes, ["w1", "w2"], settings, episodes=tuning)
-    want = sweep.score(outcomes, best, "ap", tuning).mean(axis=1)
+    want = []
+    for t in trials:
+        setting = np.array([[t.params["w1"], t.params["w2"]]])
+        best = sweep.best_indices(outcomes, ["w1", "w2"], setting, episodes=tuning)
+        want.append(sweep.score(outcomes, best, "ap", tuning).mean())
     np.testing.assert_allclose([t.value for t in trials], want, rtol=1e-6)
 
 
@@ -61,8 +59,8 @@ def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(folder, tmp_pat
     (["--params", "w2=-1:1"], "PlannerConfig.w2"),
     (["--trials", "0"], "--trials"),
 ])
-def test_tune_bad_input_one_line_exit_1(folder, tmp_path, capsys, args, message):
-    rc = cli.main(["tune", str(folder), "--out", str(tmp_path / "t")] + args)
+def test_tune_bad_input_one_line_exit_1(outcome_folder, tmp_path, capsys, args, message):
+    rc = cli.main(["tune", str(outcome_folder), "--out", str(tmp_path / "t")] + args)
     err = capsys.readouterr().err
     assert rc == 1 and message in err and len(err.strip().splitlines()) == 1
 
@@ -105,11 +103,12 @@ def postgres():
         shutil.rmtree(root, ignore_errors=True)
 
 
-def test_two_workers_share_one_postgres_study(folder, tmp_path, postgres):
+def test_two_workers_share_one_postgres_study(outcome_folder, tmp_path, postgres):
     env = dict(os.environ, JAX_PLATFORMS="cpu",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    cmd = [sys.executable, "-m", "jaxgrasp.cli", "tune", str(folder), "--storage", postgres,
-           "--study", "shared", "--trials", "10", "--batch", "2"]
+    # One trial a planner call: the held-out row's call, so each worker compiles once less.
+    cmd = [sys.executable, "-m", "jaxgrasp.cli", "tune", str(outcome_folder), "--storage",
+           postgres, "--study", "shared", "--trials", "10", "--batch", "1"]
     # Create the study first so that the two workers do not race to create it.
     tune.open_study(postgres, "shared")
     workers = [subprocess.Popen(cmd + ["--out", str(tmp_path / f"w{i}")], env=env,
