@@ -6,7 +6,7 @@ import pickle
 
 import numpy as np
 import pytest
-from test_data import _fixture, _save
+from taskgrasp_files import write_file, write_taskgrasp_folder
 
 from jaxgrasp import ops
 from jaxgrasp.data import load_taskgrasp, make_dataset
@@ -14,10 +14,8 @@ from jaxgrasp.data import load_taskgrasp, make_dataset
 
 @pytest.fixture
 def root(tmp_path):
-    return _fixture(str(tmp_path), trailing="\n")
-
-
-_load = load_taskgrasp
+    """The hand-written TaskGrasp folder (tests/taskgrasp_files.py), written in `tmp_path`."""
+    return write_taskgrasp_folder(str(tmp_path), trailing="\n")
 
 
 def _tg(root, *rel):
@@ -50,15 +48,15 @@ def test_pickled_payload_does_not_run(root, tmp_path, rel):
     assert not os.path.exists(marker)
 
 
-def test_pickles_with_numpy_and_networkx_views_still_load(root):
+def test_pickles_with_numpy_and_networkx_views_stillload_taskgrasp(root):
     import networkx as nx
 
     g = nx.DiGraph()
     g.add_edge("scrub_brush.n.01", "pick up", relation="UsedForTask")
     _ = g.nodes, g.adj, g.succ, g.pred, g.edges  # cached views that pickles carry
-    _save(os.path.join(root, "knowledge_graph", "kb2_task_wn_noi", "graph_data.pkl"),
-          [g, [("039_brush", "scrub_brush.n.01", np.array([1.0, 2.0]))]])
-    d = _load(root)
+    write_file(os.path.join(root, "knowledge_graph", "kb2_task_wn_noi", "graph_data.pkl"),
+               [g, [("039_brush", "scrub_brush.n.01", np.array([1.0, 2.0]))]])
+    d = load_taskgrasp(root)
     assert list(d.graph.edges) == [("scrub_brush.n.01", "pick up")]
     np.testing.assert_array_equal(d.seeds[0][2], [1.0, 2.0])
 
@@ -70,7 +68,7 @@ def test_non_finite_cloud_names_the_file(root, bad):
     pc[3, 1] = bad
     np.save(path, pc)
     with pytest.raises(ValueError, match=r"007_mug/fused_pc_clean.npy: cloud contains NaN or inf"):
-        _load(root).cloud("007_mug")
+        load_taskgrasp(root).cloud("007_mug")
 
 
 def test_non_finite_pose_names_the_file(root):
@@ -79,14 +77,14 @@ def test_non_finite_pose_names_the_file(root):
     pose[0, 3] = np.nan
     np.save(path, pose)
     with pytest.raises(ValueError, match=r"039_brush/grasps/1/grasp.npy: pose contains NaN"):
-        _load(root).grasp_pose("039_brush", 1)
+        load_taskgrasp(root).grasp_pose("039_brush", 1)
 
 
 def test_non_utf8_text_names_file_and_line(root):
     with open(_tg(root, "task1_results.txt"), "ab") as f:
         f.write(b"007_mug-pour-\xff\xfeTrue\n")
     with pytest.raises(ValueError, match=r"task1_results.txt:6: not UTF-8"):
-        _load(root)
+        load_taskgrasp(root)
 
 
 def test_truncated_npy_names_the_file(root):
@@ -96,14 +94,14 @@ def test_truncated_npy_names_the_file(root):
     with open(path, "wb") as f:
         f.write(data[: len(data) // 2])
     with pytest.raises(ValueError, match=r"007_mug/fused_pc_clean.npy: cannot read cloud"):
-        _load(root).cloud("007_mug")
+        load_taskgrasp(root).cloud("007_mug")
 
 
 def test_object_dtype_npy_names_the_file(root):
     path = _tg(root, "scans", "007_mug", "fused_grasps_clean.npy")
     np.save(path, np.array([object(), object()], dtype=object), allow_pickle=True)
     with pytest.raises(ValueError, match=r"007_mug/fused_grasps_clean.npy: cannot read poses"):
-        _load(root).grasp_pose("007_mug", 0)
+        load_taskgrasp(root).grasp_pose("007_mug", 0)
 
 
 def test_split_object_missing_from_misc_names_split_and_misc(root):
@@ -111,7 +109,7 @@ def test_split_object_missing_from_misc_names_split_and_misc(root):
     np.save(_tg(root, "scans", "050_pan", "fused_pc_clean.npy"), np.zeros((5, 6)))
     _append(_tg(root, "splits_final", "i", "0", "val_split.txt"), "050_pan-0-pour:1\n")
     with pytest.raises(ValueError, match=r"val_split.txt:2: object '050_pan' has no class in .*misc"):
-        _load(root).split("i", 0)
+        load_taskgrasp(root).split("i", 0)
 
 
 def _prepend(path, line: str) -> None:
@@ -141,19 +139,19 @@ def test_contradicting_task1_lines_are_refused(root):
     _append(_tg(root, "task1_results.txt"), "007_mug-pick up-True\n007_mug-drink-False\n")
     with pytest.raises(ValueError, match=r"task1_results.txt:7: \('007_mug', 'drink'\) labelled "
                                          r"'False', but 'True' on line 4"):
-        _load(root)
+        load_taskgrasp(root)
 
 
 def test_identical_duplicate_task1_lines_are_fine(root):
     _append(_tg(root, "task1_results.txt"), "007_mug-drink-True\n")
-    assert _load(root).task1[("007_mug", "drink")] == "True"
+    assert load_taskgrasp(root).task1[("007_mug", "drink")] == "True"
 
 
 def test_seven_column_cloud_is_refused(root):
     path = _tg(root, "scans", "007_mug", "fused_pc_clean.npy")
     np.save(path, np.zeros((10, 7)))
     with pytest.raises(ValueError, match=r"fused_pc_clean.npy: expected an \(N, 6\) cloud"):
-        _load(root).cloud("007_mug")
+        load_taskgrasp(root).cloud("007_mug")
 
 
 @pytest.mark.parametrize("fused", [False, True])
@@ -170,7 +168,7 @@ def test_non_orthonormal_grasp_rotation_is_refused(root, fused):
         np.save(path, pose)
         match = r"grasps/0/grasp.npy: grasp rotation is not orthonormal"
     with pytest.raises(ValueError, match=match):
-        _load(root).grasp_pose(obj, 0)
+        load_taskgrasp(root).grasp_pose(obj, 0)
 
 
 @pytest.mark.parametrize("arg, value", [("views", 0), ("grasps_per_object", 0),

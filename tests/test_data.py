@@ -3,17 +3,16 @@
 import argparse
 import itertools
 import os
-import pickle
 
 import networkx as nx
 import numpy as np
 import pytest
+from taskgrasp_files import NAME2WN, write_file, write_taskgrasp_folder
 
 from jaxgrasp.data import commands, load_taskgrasp, make_dataset, object_mesh, writer
 from jaxgrasp.world import camera, catalog
 
 TINY = camera.Intrinsics().scaled(0.25)
-NAME2WN = {"039_brush": "scrub_brush.n.01", "007_mug": "mug.n.04"}
 
 
 @pytest.fixture(scope="module")
@@ -106,63 +105,9 @@ def test_writer_is_deterministic(tmp_path):
             assert fa.read() == fb.read(), rel
 
 
-def _save(path, obj):
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    if path.endswith(".npy"):
-        np.save(path, obj)
-    elif path.endswith(".pkl"):
-        with open(path, "wb") as f:
-            pickle.dump(obj, f)
-    else:
-        with open(path, "w") as f:
-            f.write(obj)
-
-
-def _pose(x):
-    p = np.eye(4)
-    p[:3, 3] = x
-    return p
-
-
-def _fixture(root, trailing="039_brush-1-pick up:1\n"):
-    """Two objects: 039_brush (per-grasp files, centred) and 007_mug (only the fused array)."""
-    tg = os.path.join(root, "taskgrasp")
-    _save(os.path.join(root, "class_list.pkl"), ["scrub_brush.n.01", "mug.n.04"])
-    g = nx.DiGraph()
-    g.add_edge("scrub_brush.n.01", "tool.n.01", relation="IsA")
-    g.add_edge("scrub_brush.n.01", "pick up", relation="UsedForTask")
-    _save(os.path.join(root, "knowledge_graph", "kb2_task_wn_noi", "graph_data.pkl"),
-          [g, [("039_brush", "scrub_brush.n.01", "brush")]])
-    _save(os.path.join(tg, "misc.pkl"), [{}, {}, {}, NAME2WN])
-    _save(os.path.join(tg, "task1_results.txt"),
-          "039_brush-pick up-True\n039_brush-brush-Weak True\n039_brush-cut-False\n"
-          "007_mug-drink-True\n007_mug-cut-Weak False\n")
-    _save(os.path.join(tg, "task2_results.txt"),
-          "039_brush-0-pick up:1\n039_brush-1-pick up:0\n039_brush-0-brush:-1\n"
-          "039_brush-1-brush:-2\n007_mug-0-drink:1\n007_mug-1-drink:-1\n" + trailing)
-    rng = np.random.default_rng(0)
-    for obj, offset in (("039_brush", [1.0, 2.0, 0.5]), ("007_mug", [-0.3, 0.1, 0.2])):
-        xyz = rng.normal(size=(50, 3)) * 0.02 + offset
-        pc = np.concatenate([xyz, rng.integers(0, 256, (50, 3))], 1)
-        d = os.path.join(tg, "scans", obj)
-        _save(os.path.join(d, "fused_pc_clean.npy"), pc)
-        mean = pc[:, :3].mean(0)
-        fused = np.stack([_pose(mean + [0.01 * k, 0, 0]) for k in range(2)])
-        _save(os.path.join(d, "fused_grasps_clean.npy"), fused)
-        if obj == "039_brush":
-            for k in range(2):
-                _save(os.path.join(d, "grasps", str(k), "grasp.npy"), _pose([0.01 * k, 0, 0]))
-    split = os.path.join(tg, "splits_final", "i", "0")
-    _save(os.path.join(split, "train_split.txt"),
-          "039_brush-0-pick up:1\n039_brush-1-pick up:0\n039_brush-3-cut:-1\n")
-    _save(os.path.join(split, "val_split.txt"), "039_brush-0-brush:-1\n")
-    _save(os.path.join(split, "test_split.txt"), "007_mug-0-drink:1\n007_mug-4-cut:-1\n")
-    return root
-
-
 def test_hand_written_fixture(tmp_path):
     with pytest.warns(UserWarning, match="task2_results.txt:7"):
-        d = load_taskgrasp(_fixture(str(tmp_path)))
+        d = load_taskgrasp(write_taskgrasp_folder(str(tmp_path)))
     assert d.objects == ["007_mug", "039_brush"]
     assert d.tasks == ["pick up", "brush", "cut", "drink"]
     assert len(d.lines) == 6 and d.trailing_line.strip() == "039_brush-1-pick up:1"
@@ -191,43 +136,38 @@ def test_hand_written_fixture(tmp_path):
 
 
 def test_blank_trailing_line_is_dropped_silently(tmp_path):
-    d = load_taskgrasp(_fixture(str(tmp_path), trailing="\n"))
+    d = load_taskgrasp(write_taskgrasp_folder(str(tmp_path), trailing="\n"))
     assert len(d.lines) == 6
 
 
-def _write(path, text):
-    with open(path, "w") as f:
-        f.write(text)
-
-
 def test_bad_inputs_name_file_and_line(tmp_path):
-    root = _fixture(str(tmp_path), trailing="\n")
+    root = write_taskgrasp_folder(str(tmp_path), trailing="\n")
     tg = os.path.join(root, "taskgrasp")
     t2 = os.path.join(tg, "task2_results.txt")
     good = open(t2).read()
-    _write(t2, good.replace("039_brush-1-brush:-2", "039_brush-x-brush:-2"))
+    write_file(t2, good.replace("039_brush-1-brush:-2", "039_brush-x-brush:-2"))
     with pytest.raises(ValueError, match=r"task2_results.txt:4: malformed"):
         load_taskgrasp(root)
-    _write(t2, good.replace("007_mug-0-drink:1", "007_mug-0-drink:7"))
+    write_file(t2, good.replace("007_mug-0-drink:1", "007_mug-0-drink:7"))
     with pytest.raises(ValueError, match=r"task2_results.txt:5: malformed"):
         load_taskgrasp(root)
-    _write(t2, good)
+    write_file(t2, good)
     t1 = os.path.join(tg, "task1_results.txt")
     t1_good = open(t1).read()
-    _write(t1, t1_good.replace("Weak True", "Maybe"))
+    write_file(t1, t1_good.replace("Weak True", "Maybe"))
     with pytest.raises(ValueError, match=r"task1_results.txt:2: malformed"):
         load_taskgrasp(root)
-    _write(t1, t1_good)
+    write_file(t1, t1_good)
     os.remove(os.path.join(tg, "misc.pkl"))
     with pytest.raises(ValueError, match=r"misc.pkl: file not found"):
         load_taskgrasp(root)
-    _save(os.path.join(tg, "misc.pkl"), [{}, {}, {}, NAME2WN])
+    write_file(os.path.join(tg, "misc.pkl"), [{}, {}, {}, NAME2WN])
     d = load_taskgrasp(root)
     split = os.path.join(tg, "splits_final", "i", "0")
-    _write(os.path.join(split, "val_split.txt"), "")
+    write_file(os.path.join(split, "val_split.txt"), "")
     with pytest.raises(ValueError, match=r"val_split.txt: empty split"):
         d.split("i", 0)
-    _write(os.path.join(split, "val_split.txt"), "039_brush-0-brush:-1\n099_cup-0-drink:1\n")
+    write_file(os.path.join(split, "val_split.txt"), "039_brush-0-brush:-1\n099_cup-0-drink:1\n")
     with pytest.raises(ValueError, match=r"val_split.txt:2: object '099_cup' has no scan"):
         d.split("i", 0)
     with pytest.raises(ValueError, match=r"splits_final/i/1/train_split.txt: file not found"):
