@@ -3,6 +3,7 @@
 import jax
 import numpy as np
 import pytest
+from occlusion_scenes import adversarial_scene, hard_scene
 
 import planner
 from jaxgrasp import chunking
@@ -24,41 +25,17 @@ def _numpy_d(positions, targets, obstacles, obstacle_mask, radius):
     return np.where(kept, perp, np.inf).min(axis=-1, initial=np.inf)
 
 
-def _adversarial(seed, v=12, t=70, m=150, radius=0.03):
-    rng = np.random.default_rng(seed)
-    dirs = rng.normal(size=(v, 3))
-    dirs[:, 2] = np.abs(dirs[:, 2]) + 0.1
-    pos = 0.5 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-    x = rng.normal(scale=0.03, size=(t, 3))
-    x[1] = x[0]                                     # coincident targets
-    a, b = rng.integers(0, v, m), rng.integers(0, t, m)
-    s = rng.uniform(-0.3, 1.3, m)[:, None]          # also behind the camera and the target
-    o = pos[a] + s * (x[b] - pos[a]) + rng.normal(scale=0.02, size=(m, 3))
-    o[:10] = o[10:20]                               # coincident obstacles
-    # Exactly at r_cyl from view 0's ray to target 2, midway (kept only if perp < r: never).
-    u = (x[2] - pos[0]) / np.linalg.norm(x[2] - pos[0])
-    side = np.cross(u, [0.0, 0.0, 1.0])
-    side /= np.linalg.norm(side)
-    o[20] = pos[0] + 0.2 * u + radius * side
-    o[21] = pos[0] + 0.2 * u + 0.999 * radius * side
-    o[22] = pos[0]                                  # at the camera
-    o[23] = x[3]                                    # on a target
-    o[24] = pos[1] - 0.1 * (x[4] - pos[1])          # behind the camera on a line of sight
-    o[25] = pos[1] + 0.01 * (x[4] - pos[1])         # just in front of the camera
-    omask = rng.random(m) > 0.1
-    tmask = rng.random(t) > 0.15
-    f32 = lambda a: a.astype(np.float32)
-    return f32(pos), f32(x), tmask, f32(o), omask
-
-
-_brute = jax.jit(planner.brute_min_perp_distance, static_argnums=(5, 6))
+_brute = jax.jit(planner.brute_min_perp_distance, static_argnames=("view_chunk", "obstacle_chunk"))
+#: The brute-force query's chunks for the pruned query's references.
+CHUNKS = dict(view_chunk=4, obstacle_chunk=16)
 
 
 @pytest.mark.parametrize("seed,view_chunk,obstacle_chunk", [(0, 5, 32), (1, 12, 7)])
 def test_occlusion_query_matches_float64_on_adversarial_scenes(seed, view_chunk, obstacle_chunk):
     radius = 0.03
-    pos, x, tmask, o, omask = _adversarial(seed, radius=radius)
-    got = np.asarray(_brute(pos, x, o, omask, radius, view_chunk, obstacle_chunk))
+    pos, x, tmask, o, omask = adversarial_scene(seed, radius=radius)
+    got = np.asarray(_brute(pos, x, o, omask, radius, view_chunk=view_chunk,
+                            obstacle_chunk=obstacle_chunk))
     want = _numpy_d(pos.astype(np.float64), x.astype(np.float64), o.astype(np.float64), omask,
                     radius)
     # float32 vs float64 differ only at the planted tie t = ||x - p|| (obstacle 23 on target 3).
@@ -67,8 +44,8 @@ def test_occlusion_query_matches_float64_on_adversarial_scenes(seed, view_chunk,
     assert np.isfinite(got).mean() > 0.1  # the scene exercises the cylinders
     # The planted obstacles, one at a time in their own scene: exactly at r_cyl is a float32
     # tie (inf, or r rounded down), just inside counts, at the camera (t = 0) never does.
-    one = [float(_brute(pos[:1], x[2:3], o[20:23], np.eye(3, dtype=bool)[k], radius, 1, 1)[0, 0])
-           for k in range(3)]
+    one = [float(_brute(pos[:1], x[2:3], o[20:23], np.eye(3, dtype=bool)[k], radius,
+                        view_chunk=1, obstacle_chunk=1)[0, 0]) for k in range(3)]
     assert np.isinf(one[0]) or one[0] == pytest.approx(radius, rel=1e-6)
     assert one[1] == pytest.approx(0.999 * radius, rel=1e-4) and np.isinf(one[2])
 
@@ -91,38 +68,24 @@ def test_chunked_map_and_chunks_match_direct():
         chunking.to_chunks((np.arange(5),), 0)
 
 
-_fast = jax.jit(planner.min_perp_distance, static_argnums=(5, 6, 7, 8, 9))
+_fast = jax.jit(planner.min_perp_distance, static_argnames=("view_group", "target_group", "slab",
+                                                           "chunk", "first_level_views"))
+#: Groups small enough that the scenes of `hard_scene` hold several of each.
+GROUPS = dict(view_group=4, target_group=7, slab=8, chunk=16)
 
 
-def _hard_scene(seed, v=9, t=40, m=120, radius=0.03):
-    """`_adversarial` plus the cases a pruning bound gets wrong first: obstacles exactly on rays,
-    at t = 0 and t = ||x - p||, at perp = r, very close to the camera (huge angular footprint),
-    targets spread over a wide angle (one behind a camera), duplicates."""
-    pos, x, tmask, o, omask = _adversarial(seed, v, t, m, radius)
-    rng = np.random.default_rng(seed + 100)
-    x[-6:] = pos[0] + rng.normal(size=(6, 3)) * 0.4                 # all around camera 0
-    x[-7] = pos[0]                                                  # a target at a camera
-    for k, s in enumerate([0.0, 1.0, 0.5, 1e-4, 3e-3, 0.999]):      # on view 0's ray to x[5]
-        o[30 + k] = pos[0] + s * (x[5] - pos[0])
-    u = (x[6] - pos[2]) / np.linalg.norm(x[6] - pos[2])
-    side = np.cross(u, [0.0, 0.0, 1.0])
-    side /= np.linalg.norm(side)
-    o[40] = pos[2] + 0.3 * u + radius * side                        # perp = r exactly
-    o[41] = pos[2] + 2e-3 * u + 0.9 * radius * side                 # near the camera, off axis
-    o[42] = pos[2] + 1e-3 * rng.normal(size=3)                      # closer than r to a camera
-    o[43:46] = o[41]                                                # duplicates
-    omask[30:46] = True
-    return pos, x.astype(np.float32), o.astype(np.float32), omask
-
-
-# (view group, target group, slab, chunk, first_level_views): 0 forces the first level.
-@pytest.mark.parametrize("seed,groups", [(0, (4, 7, 8, 16, 0)), (1, (16, 16, 64, 128, 10**9)),
-                                         (2, (3, 5, 1, 1, 0)), (3, (4, 7, 8, 16, 10**9))])
+# first_level_views=0 forces the first level, 10**9 skips it.
+@pytest.mark.parametrize("seed,groups", [
+    (0, dict(GROUPS, first_level_views=0)),
+    (1, dict(view_group=16, target_group=16, slab=64, chunk=128, first_level_views=10**9)),
+    (2, dict(view_group=3, target_group=5, slab=1, chunk=1, first_level_views=0)),
+    (3, dict(GROUPS, first_level_views=10**9)),
+])
 def test_pruned_query_is_bitwise_the_brute_force(seed, groups):
     radius = 0.03
-    pos, x, o, omask = _hard_scene(seed, radius=radius)
-    want = np.asarray(_brute(pos, x, o, omask, radius, 4, 16))
-    got = np.asarray(_fast(pos, x, o, omask, radius, *groups))
+    pos, x, o, omask = hard_scene(seed, radius=radius)
+    want = np.asarray(_brute(pos, x, o, omask, radius, **CHUNKS))
+    got = np.asarray(_fast(pos, x, o, omask, radius, **groups))
     np.testing.assert_array_equal(got, want)
     assert 0.1 < np.isfinite(want).mean() < 1.0
     f64 = lambda a: a.astype(np.float64)
@@ -134,52 +97,56 @@ def test_pruned_query_is_bitwise_the_brute_force(seed, groups):
 
 @pytest.mark.parametrize("first_level_views", [0, 10**9])
 def test_pruned_query_edge_cases(first_level_views):
-    pos, x, o, omask = _hard_scene(3)
-    args = lambda o, m, r=0.03: (pos, x, o, m, r, 4, 7, 8, 16, first_level_views)
+    pos, x, o, omask = hard_scene(3)
+    groups = dict(GROUPS, first_level_views=first_level_views)
     for mask in (np.zeros_like(omask), omask):
-        np.testing.assert_array_equal(_fast(*args(o, mask)), _brute(pos, x, o, mask, 0.03, 4, 16))
+        np.testing.assert_array_equal(_fast(pos, x, o, mask, 0.03, **groups),
+                                      _brute(pos, x, o, mask, 0.03, **CHUNKS))
     empty = planner.min_perp_distance(pos, x, np.zeros((0, 3), np.float32), np.zeros(0, bool),
                                       0.03)
     assert empty.shape == (len(pos), len(x)) and np.isinf(empty).all()
     # Every obstacle survives (a huge radius): the loop over slabs of 8 must test all 120.
-    np.testing.assert_array_equal(_fast(*args(o, omask, 10.0)), _brute(pos, x, o, omask, 10.0, 4, 16))
+    np.testing.assert_array_equal(_fast(pos, x, o, omask, 10.0, **groups),
+                                  _brute(pos, x, o, omask, 10.0, **CHUNKS))
     # Masked obstacles may hold NaN; identical targets; one obstacle only.
     bad = o.copy()
     bad[~omask] = np.nan
-    np.testing.assert_array_equal(_fast(*args(bad, omask)), _brute(pos, x, bad, omask, 0.03, 4, 16))
+    np.testing.assert_array_equal(_fast(pos, x, bad, omask, 0.03, **groups),
+                                  _brute(pos, x, bad, omask, 0.03, **CHUNKS))
     for shift, r in ((0.0, 1e-4), (50.0, 0.03)):          # a tiny radius; far from the origin
         a = (pos + shift, x + shift, o + shift)
-        np.testing.assert_array_equal(_fast(*a, omask, r, 4, 7, 8, 16, first_level_views),
-                                      _brute(*a, omask, r, 4, 16))
+        np.testing.assert_array_equal(_fast(*a, omask, r, **groups), _brute(*a, omask, r, **CHUNKS))
     same = np.repeat(x[:1], len(x), 0)
-    np.testing.assert_array_equal(_fast(pos, same, o, omask, 0.03, 4, 7, 8, 16, first_level_views),
-                                  _brute(pos, same, o, omask, 0.03, 4, 16))
+    np.testing.assert_array_equal(_fast(pos, same, o, omask, 0.03, **groups),
+                                  _brute(pos, same, o, omask, 0.03, **CHUNKS))
 
 
 def test_pruned_query_traced_radius_and_vmap_over_scenes():
-    scenes = [_hard_scene(s) for s in (4, 5, 6)]
+    scenes = [hard_scene(s) for s in (4, 5, 6)]
     pos, x, o, omask = (np.stack(a) for a in zip(*scenes))
     traces = []
 
     def query(p, x, o, m, r):
         traces.append(1)
-        return planner.min_perp_distance(p, x, o, m, r, 4, 7, 8, 16, 0)
+        return planner.min_perp_distance(p, x, o, m, r, **GROUPS, first_level_views=0)
 
     jitted = jax.jit(jax.vmap(query))
     for radius in (0.03, 0.05):
         got = np.asarray(jitted(pos, x, o, omask, np.full(3, radius, np.float32)))
         for b in range(3):
-            np.testing.assert_array_equal(got[b], _brute(pos[b], x[b], o[b], omask[b], radius, 4, 16))
+            np.testing.assert_array_equal(got[b], _brute(pos[b], x[b], o[b], omask[b], radius,
+                                                         **CHUNKS))
     assert len(traces) == 1  # a new radius reuses the compiled query
     radii = np.array([0.01, 0.03, 0.2], np.float32)     # batched radius, as in a sweep
     got = np.asarray(jax.jit(jax.vmap(query, in_axes=(None,) * 4 + (0,)))(
         pos[0], x[0], o[0], omask[0], radii))
     for k, radius in enumerate(radii):
-        np.testing.assert_array_equal(got[k], _brute(pos[0], x[0], o[0], omask[0], radius, 4, 16))
+        np.testing.assert_array_equal(got[k], _brute(pos[0], x[0], o[0], omask[0], radius,
+                                                     **CHUNKS))
 
 
 def test_view_losses_unchanged_by_the_pruned_query():
-    pos, x, o, omask = _hard_scene(7)
+    pos, x, o, omask = hard_scene(7)
     z = np.random.default_rng(0).random(len(x)).astype(np.float32)
     args = (pos, x, z, np.ones(len(x), bool), o, omask, np.zeros(3, np.float32))
     base = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)
@@ -227,9 +194,9 @@ def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
 def test_compiler_options_leave_d_bitwise_unchanged():
     """`planner.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
     query compiled with it gives bitwise the d_i of XLA's defaults."""
-    pos, x, o, omask = _hard_scene(9)
-    query = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16, 0)
+    pos, x, o, omask = hard_scene(9)
+    query = lambda *a: planner.min_perp_distance(*a, **GROUPS, first_level_views=0)
     default = jax.jit(query)(pos, x, o, omask, 0.03)
     wide = jax.jit(query, compiler_options=planner.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
     np.testing.assert_array_equal(np.asarray(wide), np.asarray(default))
-    np.testing.assert_array_equal(np.asarray(wide), _brute(pos, x, o, omask, 0.03, 4, 16))
+    np.testing.assert_array_equal(np.asarray(wide), _brute(pos, x, o, omask, 0.03, **CHUNKS))

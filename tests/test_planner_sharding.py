@@ -51,17 +51,18 @@ SPLIT_VIEWS = textwrap.dedent(
     import planner
     from planner.occlusion import split_views
     sys.path.insert(0, "tests")
-    from test_planner_occlusion import _hard_scene
+    from occlusion_scenes import hard_scene
 
     assert len(jax.devices()) == 4, jax.devices()
-    pos, x, o, omask = _hard_scene(8, v=22)     # over 3 devices: blocks of 8, 8 and 6 + 2 copies
+    pos, x, o, omask = hard_scene(8, v=22)     # over 3 devices: blocks of 8, 8 and 6 + 2 copies
     assert len(pos) % 3
-    brute = lambda *a: planner.brute_min_perp_distance(*a, 4, 16)
-    pruned = lambda *a: planner.min_perp_distance(*a, 4, 7, 8)
-    two_level = lambda *a: planner.min_perp_distance(*a, 4, 7, 8, 16, 0)
+    groups = dict(view_group=4, target_group=7, slab=8)
+    brute = lambda *a: planner.brute_min_perp_distance(*a, view_chunk=4, obstacle_chunk=16)
+    pruned = lambda *a: planner.min_perp_distance(*a, **groups)
+    two_level = lambda *a: planner.min_perp_distance(*a, **groups, chunk=16, first_level_views=0)
     for query in (brute, pruned, two_level):
         want = np.asarray(jax.jit(query)(pos, x, o, omask, 0.03))
-        for devices in (1, 3, 4):
+        for devices in (3, 4):  # the last block filled (devices=1 is `query` itself)
             split = jax.jit(lambda *a: split_views(query, *a, devices=devices))
             np.testing.assert_array_equal(np.asarray(split(pos, x, o, omask, 0.03)), want)
     # Through the planner: plan_batch (vmapped scenes, chunks) with the views split over 2 devices.
