@@ -1,18 +1,43 @@
-"""Session fixtures: the expensive artefacts that several test files read, built once per run.
+"""Session fixtures: the expensive artefacts that several test files read, built once per run,
+and a compilation cache of the run.
 
-Each is read-only. A test that trains on, locks, damages or rewrites one works on a copy in its
-own `tmp_path` (`tiny_workdir` is that copy for the tiny run).
+Each fixture is read-only. A test that trains on, locks, damages or rewrites one works on a copy
+in its own `tmp_path` (`tiny_workdir` is that copy for the tiny run).
+
+XLA's persistent compilation cache lives in a temporary folder of the run (removed at its end,
+so every run starts empty, as from a fresh clone): a program compiled once is loaded, not
+compiled again, when a later test builds it through another jit wrapper (a new lambda, a model
+loaded again) or in a subprocess (the environment variable carries the folder there).
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import pytest
 from fakes import FakeTaskGrasp, tiny_config
 from outcome_tables import make_outcome_folder
+
+_CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
+_cache_dir = pytest.StashKey[str]()
+
+
+def pytest_configure(config):
+    """Points JAX (here and in subprocesses) at a new cache folder before anything compiles."""
+    import jax
+
+    path = config.stash[_cache_dir] = tempfile.mkdtemp(prefix="jaxgrasp-tests-xla-cache-")
+    os.environ[_CACHE_ENV] = path
+    jax.config.update("jax_compilation_cache_dir", path)
+
+
+def pytest_unconfigure(config):
+    shutil.rmtree(config.stash[_cache_dir], ignore_errors=True)
+    os.environ.pop(_CACHE_ENV, None)
 
 
 class TinyRun(NamedTuple):
