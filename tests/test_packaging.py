@@ -10,6 +10,8 @@ import sys
 import tomllib
 from importlib.metadata import packages_distributions
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HEAVY = ("trimesh", "sklearn", "matplotlib", "orbax", "scipy", "networkx", "embreex", "rtree",
          "tqdm")
@@ -40,27 +42,32 @@ def test_base_modules_import_no_heavy_packages():
     assert json.loads(out.stdout.splitlines()[-1]) == []
 
 
-def test_base_install_runs_ops_and_help():
-    out = _python(BLOCKER + (
+@pytest.fixture(scope="module")
+def base_install(tmp_path_factory) -> subprocess.CompletedProcess:
+    """One run on an emulated base install (BLOCKER): an op, `--help`, then `make-dataset`."""
+    out = tmp_path_factory.mktemp("base_install") / "x"
+    return _python(BLOCKER + (
         "import numpy as np\n"
         "from jaxgrasp import ops, cli\n"
         "print(ops.farthest_point_sampling(np.eye(3, dtype=np.float32), 2).tolist())\n"
         "try:\n"
         "    cli.main(['--help'])\n"
         "except SystemExit as e:\n"
-        "    print('exit', e.code)\n"))
-    assert out.returncode == 0, out.stderr
-    assert "[0, 1]" in out.stdout and "make-dataset" in out.stdout
-    assert out.stdout.splitlines()[-1] == "exit 0"
+        "    print('help exit', e.code)\n"
+        f"print('make-dataset exit', cli.main(['make-dataset', '--out', {str(out)!r}]))\n"))
 
 
-def test_world_command_on_a_base_install_names_the_extra(tmp_path):
-    out = _python(BLOCKER + (
-        "import sys\n"
-        "from jaxgrasp import cli\n"
-        f"sys.exit(cli.main(['make-dataset', '--out', {str(tmp_path / 'x')!r}]))\n"))
-    assert out.returncode == 1
-    assert "make-dataset needs the world extra, pip install 'jaxgrasp[world]'" in out.stderr
+def test_base_install_runs_ops_and_help(base_install):
+    assert base_install.returncode == 0, base_install.stderr
+    lines = base_install.stdout.splitlines()
+    assert lines[0] == "[0, 1]" and "help exit 0" in lines
+    assert "make-dataset" in "\n".join(lines[1:lines.index("help exit 0")])  # in the help text
+
+
+def test_world_command_on_a_base_install_names_the_extra(base_install):
+    assert "make-dataset exit 1" in base_install.stdout.splitlines()
+    assert ("make-dataset needs the world extra, pip install 'jaxgrasp[world]'"
+            in base_install.stderr)
 
 
 def _requirement_names(reqs):
