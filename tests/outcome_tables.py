@@ -1,9 +1,9 @@
-"""A synthetic benchmark outcome folder in the format `jaxgrasp benchmark build` writes
-(`planner.bench.outcomes`), for testing sweeps and tuning without building a benchmark.
+"""A synthetic benchmark outcome folder in the format of `planner.bench.outcomes` (tests only).
 
-Scenes are like the planner tests' (an object blob with a task bump, a clutter cluster beside it,
-recorded views on a band); per-view outcomes are a known, noisy, decreasing function of the
-planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has a findable optimum.
+Sweeps and tuning are tested on these rather than on a built benchmark, because here the optimum
+is known: scenes like the planner tests' (an object blob with a task bump, a clutter cluster beside
+it, recorded views on a band) and per-view outcomes that are a known, noisy, decreasing function
+of the planner's L_nbv at hidden weights (`true_w1`, `true_w2`), so a sweep has a findable optimum.
 """
 
 from __future__ import annotations

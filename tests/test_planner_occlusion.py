@@ -25,7 +25,8 @@ def _numpy_d(positions, targets, obstacles, obstacle_mask, radius):
     return np.where(kept, perp, np.inf).min(axis=-1, initial=np.inf)
 
 
-_brute = jax.jit(planner.brute_min_perp_distance, static_argnames=("view_chunk", "obstacle_chunk"))
+_brute = jax.jit(planner.occlusion.brute_min_perp_distance,
+                 static_argnames=("view_chunk", "obstacle_chunk"))
 #: The brute-force query's chunks for the pruned query's references.
 CHUNKS = dict(view_chunk=4, obstacle_chunk=16)
 
@@ -68,8 +69,8 @@ def test_chunked_map_and_chunks_match_direct():
         chunking.to_chunks((np.arange(5),), 0)
 
 
-_fast = jax.jit(planner.min_perp_distance, static_argnames=("view_group", "target_group", "slab",
-                                                           "chunk", "first_level_views"))
+_fast = jax.jit(planner.occlusion.min_perp_distance, static_argnames=(
+    "view_group", "target_group", "slab", "chunk", "first_level_views"))
 #: Groups small enough that the scenes of `hard_scene` hold several of each.
 GROUPS = dict(view_group=4, target_group=7, slab=8, chunk=16)
 
@@ -102,8 +103,8 @@ def test_pruned_query_edge_cases(first_level_views):
     for mask in (np.zeros_like(omask), omask):
         np.testing.assert_array_equal(_fast(pos, x, o, mask, 0.03, **groups),
                                       _brute(pos, x, o, mask, 0.03, **CHUNKS))
-    empty = planner.min_perp_distance(pos, x, np.zeros((0, 3), np.float32), np.zeros(0, bool),
-                                      0.03)
+    empty = planner.occlusion.min_perp_distance(pos, x, np.zeros((0, 3), np.float32),
+                                                np.zeros(0, bool), 0.03)
     assert empty.shape == (len(pos), len(x)) and np.isinf(empty).all()
     # Every obstacle survives (a huge radius): the loop over slabs of 8 must test all 120.
     np.testing.assert_array_equal(_fast(pos, x, o, omask, 10.0, **groups),
@@ -128,7 +129,7 @@ def test_pruned_query_traced_radius_and_vmap_over_scenes():
 
     def query(p, x, o, m, r):
         traces.append(1)
-        return planner.min_perp_distance(p, x, o, m, r, **GROUPS, first_level_views=0)
+        return planner.occlusion.min_perp_distance(p, x, o, m, r, **GROUPS, first_level_views=0)
 
     jitted = jax.jit(jax.vmap(query))
     for radius in (0.03, 0.05):
@@ -192,11 +193,11 @@ def test_first_level_bound_holds_every_obstacle_in_a_cylinder(seed):
 
 
 def test_compiler_options_leave_d_bitwise_unchanged():
-    """`planner.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
+    """`planner.config.COMPILER_OPTIONS` (512-bit vectors on XLA:CPU) is a valid option set, and the
     query compiled with it gives bitwise the d_i of XLA's defaults."""
     pos, x, o, omask = hard_scene(9)
-    query = lambda *a: planner.min_perp_distance(*a, **GROUPS, first_level_views=0)
+    query = lambda *a: planner.occlusion.min_perp_distance(*a, **GROUPS, first_level_views=0)
     default = jax.jit(query)(pos, x, o, omask, 0.03)
-    wide = jax.jit(query, compiler_options=planner.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
+    wide = jax.jit(query, compiler_options=planner.config.COMPILER_OPTIONS)(pos, x, o, omask, 0.03)
     np.testing.assert_array_equal(np.asarray(wide), np.asarray(default))
     np.testing.assert_array_equal(np.asarray(wide), _brute(pos, x, o, omask, 0.03, **CHUNKS))

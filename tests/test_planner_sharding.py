@@ -57,9 +57,11 @@ SPLIT_VIEWS = textwrap.dedent(
     pos, x, o, omask = hard_scene(8, v=22)     # over 3 devices: blocks of 8, 8 and 6 + 2 copies
     assert len(pos) % 3
     groups = dict(view_group=4, target_group=7, slab=8)
-    brute = lambda *a: planner.brute_min_perp_distance(*a, view_chunk=4, obstacle_chunk=16)
-    pruned = lambda *a: planner.min_perp_distance(*a, **groups)
-    two_level = lambda *a: planner.min_perp_distance(*a, **groups, chunk=16, first_level_views=0)
+    brute = lambda *a: planner.occlusion.brute_min_perp_distance(*a, view_chunk=4,
+                                                                 obstacle_chunk=16)
+    pruned = lambda *a: planner.occlusion.min_perp_distance(*a, **groups)
+    two_level = lambda *a: planner.occlusion.min_perp_distance(*a, **groups, chunk=16,
+                                                               first_level_views=0)
     for query in (brute, pruned, two_level):
         want = np.asarray(jax.jit(query)(pos, x, o, omask, 0.03))
         for devices in (3, 4):  # the last block filled (devices=1 is `query` itself)
