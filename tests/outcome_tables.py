@@ -18,7 +18,11 @@ from planner.bench import outcomes
 
 def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:pour", "cup:drink"),
                         seed=0, true_w1=0.5, true_w2=0.1, noise=0.05) -> Path:
-    """Writes `folder/outcomes.npz` and `folder/meta.json`; returns the folder."""
+    """Writes `folder/outcomes.npz` and `folder/meta.json`; returns the folder.
+
+    Episodes of `n` object points and `m` obstacles, `views` recorded views each; episode `e`
+    shows instance `e // 2` of pair `e % len(pairs)`.
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
