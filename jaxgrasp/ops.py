@@ -38,8 +38,8 @@ _FAR = jnp.inf
 
 def sq_distances_unchecked(a: jax.Array, b: jax.Array) -> jax.Array:
     """`sq_distances` without checks."""
-    # One coordinate at a time: XLA:CPU vectorises this about 5x better than a reduction over a
-    # trailing axis of size 3.
+    # One coordinate at a time: XLA:CPU vectorises this far better than a reduction over a
+    # trailing axis of size 3 (docs/ops.md).
     return sum(jnp.square(a[:, None, i] - b[None, :, i]) for i in range(3))
 
 
@@ -215,7 +215,7 @@ def knn_unchecked(query, points, k: int, mask):
     [Q, k])."""
     sq = jnp.where(mask[None, :], sq_distances_unchecked(query, points), _FAR)
     # The barrier keeps XLA:CPU on its fast top-k: any use of the indices fused after it makes XLA
-    # fall back to a full sort of every row (about 30x slower at 6144 x 1024, k = 16).
+    # fall back to a full sort of every row (docs/ops.md).
     neg_sq, idx = lax.optimization_barrier(lax.top_k(-sq, k))  # ties: lower index first
     sq = -neg_sq
     # Slots beyond the valid count keep sq = inf; point them at the nearest valid point rather
