@@ -225,9 +225,11 @@ def test_v1_contract_chunking_and_padding():
 
 
 @pytest.mark.parametrize("model_cls", [GCNGraspV2, GCNGraspV1])
-def test_paper_config_gives_finite_logits(model_cls):
+def test_paper_config_builds_and_its_shapes_flow(model_cls):
+    # Traced only (`jax.eval_shape`): the paper preset's 4096-point MSG model is too large to run
+    # in the suite; its arithmetic is that of the tiny presets tested above.
     config = paper_config()
     model = model_cls(config, num_nodes=K)
     batch = dummy_input(config.num_points, K, batch=1, grasps=2)
-    out = jax.jit(lambda key, b: model.apply(model.init(key, b), b))(jax.random.key(0), batch)
-    assert out.logits.shape == (1, 2) and np.isfinite(np.asarray(out.logits)).all()
+    out = jax.eval_shape(lambda key, b: model.apply(model.init(key, b), b), jax.random.key(0), batch)
+    assert out.logits.shape == (1, 2) and out.logits.dtype == np.float32
