@@ -90,5 +90,11 @@ def project(points: np.ndarray, intr: Intrinsics, pose: np.ndarray):
 def backproject(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray):
     """Depth image [H, W] (0 = no return) -> world points [N, 3] and flat pixel indices [N]."""
     flat = np.flatnonzero(depth.ravel() > 0)
+    return backproject_pixels(depth, flat, intr, pose), flat
+
+
+def backproject_pixels(depth: np.ndarray, flat: np.ndarray, intr: Intrinsics,
+                       pose: np.ndarray) -> np.ndarray:
+    """World points [N, 3] of the pixels `flat` [N] (flat indices) of a depth image [H, W]."""
     cam = pixel_directions(intr)[flat] * depth.ravel()[flat, None]
-    return cam @ pose[:3, :3].T + pose[:3, 3], flat
+    return cam @ pose[:3, :3].T + pose[:3, 3]

@@ -1,14 +1,26 @@
-"""View-planning episodes: a scene, a task, an initial view that hides the task region, and a fixed
-set of recorded views, each rendered once (the benchmark of SPEC section 9).
+"""View-planning episodes: a scene, a task, an initial view, and a fixed set of recorded views, each
+rendered once with sensor noise (the benchmark of SPEC section 9).
 
-    ep = make_episode('pan', 'pour', seed=3, num_views=48, intr=camera.Intrinsics().scaled(0.25))
+    ep = make_episode('pan', 'pour', seed=3, protocol='hidden', num_views=48)
     cloud = ep.fused([ep.initial, 17])                   # initial view + recorded view 17
     k = snap_to_recorded(ep.view_positions, eye)         # a free-form pose -> nearest recorded view
+
+Protocols (`PROTOCOLS`), one per benchmark folder:
+- 'paper': the target alone; the initial view is drawn at random among the recorded views that see
+  it (at least `min_target_pixels`), as the paper's "random initial views and seeds".
+- 'hidden': the target alone; the initial view is drawn at random among those that also see under
+  `MAX_VISIBLE` of the task region (self-occlusion).
+- 'clutter': 2 to 4 other objects stand between the target and one recorded view (drawn at
+  random); the scene qualifies when, by ray casting, they hide at least `MIN_OCCLUDED` of the task
+  region that the target alone would show from some view and at least `MIN_BLOCKED` of it from a
+  `MIN_BLOCKED_VIEWS` share of the recorded views; the initial view is drawn at random among the
+  first kind.
 
 The target is an instance the model never trained on: `jaxgrasp.data.writer` draws shape seeds
 below 2**31, episodes draw them at or above (`UNSEEN_SHAPE_SEEDS`). The recorded views are a
 straight top view plus elevation rings on a hemisphere around the target, so a request for "the
 top view" or for any free-form pose snaps to one of them, as in the paper's own evaluation.
+Every draw is a function of `(seed, attempt)`: the same arguments give the same episode.
 """
 
 from __future__ import annotations
@@ -20,8 +32,25 @@ import numpy as np
 from jaxgrasp.world import camera, catalog, grasps, shapes
 from jaxgrasp.world import scene as world_scene
 
-#: An initial view must see less than this share of the task region (SPEC section 9).
+PROTOCOLS = ("paper", "hidden", "clutter")
+#: 'hidden': an initial view must see less than this share of the task region (SPEC section 9).
 MAX_VISIBLE = 0.3
+#: 'clutter': other objects hide at least this share of the task region the target alone would
+#: show from the initial view...
+MIN_OCCLUDED = 0.5
+#: ...and at least MIN_BLOCKED of it from at least MIN_BLOCKED_VIEWS of the recorded views.
+MIN_BLOCKED = 0.2
+MIN_BLOCKED_VIEWS = 0.1
+#: 'clutter': occluders stand between the task region and a recorded view below this elevation
+#: (as its sine: 40 degrees), one of the better half of those at showing the region when the target
+#: stands alone, this far (m) clear of the objects already there.
+CLUTTER_AIM_SIN = 0.643
+CLUTTER_RING = (0.02, 0.08)
+#: 'clutter': the occluders' classes, those that stand tall enough to hide something from a camera
+#: above the table (a knife or a spoon lying flat hides nothing).
+CLUTTER_CLASSES = ("bottle", "kettle", "watering_can")
+#: 'clutter': occluders stand at least this much (m) taller than the task region's top.
+CLUTTER_HEADROOM = 0.05
 #: Shape seeds of episode targets start here; data sets draw theirs below (never trained on).
 UNSEEN_SHAPE_SEEDS = 1 << 31
 #: Elevations (degrees above the table plane) of the rings of recorded views, below the top view.
@@ -35,13 +64,16 @@ class Episode:
     Attributes:
       class_name, task: the target's class and the task whose region must be revealed.
       seed: the episode seed; attempt: the scene draw (from `(seed, attempt)`) that qualified.
+      protocol: one of PROTOCOLS. noise: the views' sensor noise (times VGN's; 0 none).
       shape_seed: the target instance's seed (>= UNSEEN_SHAPE_SEEDS).
       scene: the `Scene` (target first, then the occluders).
       region: [P, 3] ground-truth surface points of the task region.
       poses: [R, 4, 4] camera-to-world poses of the recorded views.
       views: R rendered `View`s, one per pose.
-      region_seen: [R, P] bool, which region points each recorded view sees.
-      initial: index of the initial view (sees < MAX_VISIBLE of the region).
+      region_seen: [R, P] bool, which region points each recorded view sees (occluders blocking).
+      occluded: [R] float32, the share of the region points that the target alone would show
+        from each view and that other objects hide (0 without occluders).
+      initial: index of the initial view.
       intrinsics: the camera of every view.
     """
 
@@ -49,12 +81,15 @@ class Episode:
     task: str
     seed: int
     attempt: int
+    protocol: str
+    noise: float
     shape_seed: int
     scene: world_scene.Scene
     region: np.ndarray
     poses: np.ndarray
     views: tuple
     region_seen: np.ndarray
+    occluded: np.ndarray
     initial: int
     intrinsics: camera.Intrinsics
 
@@ -66,6 +101,12 @@ class Episode:
     def fused(self, indices) -> world_scene.Cloud:
         """The fused cloud (table dropped) of the recorded views `indices`."""
         return world_scene.fuse([self.views[i] for i in indices])
+
+    def surface(self, indices) -> np.ndarray:
+        """[N, 3] float32 the target surface points where the pixel rays of the recorded views
+        `indices` met it (before sensor noise): what those views really observed."""
+        return np.concatenate([v.surface[v.object_index == 0] for v in
+                               (self.views[i] for i in indices)])
 
     def visible(self, indices) -> float:
         """Share of the task region seen by at least one of the recorded views `indices`."""
@@ -123,51 +164,92 @@ def check_pair(class_name: str, task: str) -> None:
                          "(no task region to reveal)")
 
 
-def make_episode(class_name: str, task: str, seed: int, *, num_views: int = 48,
-                 intr: camera.Intrinsics = camera.Intrinsics().scaled(0.25),
-                 occluders: int | None = None, min_target_pixels: int = 1000,
-                 max_attempts: int = 60, radius: float = 0.6) -> Episode:
-    """The episode of `(class_name, task, seed)`, deterministic.
+def check_protocol(protocol: str) -> None:
+    """ValueError naming `protocol` unless it is one of PROTOCOLS."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {list(PROTOCOLS)}, got {protocol!r}")
 
-    Scenes are drawn from `(seed, attempt)`: an unseen target instance and `occluders` other
-    objects (None: 0 to 4, drawn per scene). A draw qualifies when one of its recorded views sees under MAX_VISIBLE of the task
-    region and at least `min_target_pixels` target pixels (counted at 640x480: scaled to `intr`);
-    the most hidden such view is the initial one.
+
+def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "paper",
+                 num_views: int = 48, intr: camera.Intrinsics = camera.Intrinsics().scaled(0.4),
+                 noise: float = 1.0, min_target_pixels: int = 1000, max_attempts: int = 60,
+                 radius: float = 0.6) -> Episode:
+    """The episode of `(class_name, task, seed)` under `protocol` (see the module docstring).
+
+    A scene draw qualifies when some recorded view meets the protocol's rule and sees at least
+    `min_target_pixels` target pixels (counted at 640x480, scaled to `intr`); the initial view is
+    drawn at random among those. Every view is rendered with `noise` times VGN's depth noise.
 
     Raises:
-      ValueError: unknown or non-affording pair, num_views < 2, or no qualifying draw.
+      ValueError: unknown or non-affording pair, unknown protocol, num_views < 2, noise < 0, or
+        no qualifying draw in `max_attempts`.
     """
     check_pair(class_name, task)
+    check_protocol(protocol)
     if num_views < 2:
         raise ValueError(f"views: need at least 2 recorded views, got {num_views}")
+    if not noise >= 0:
+        raise ValueError(f"noise: expected >= 0 (0: no sensor noise), got {noise}")
     pixels = min_target_pixels * intr.width * intr.height / (640 * 480)
     for attempt in range(max_attempts):
         rng = np.random.default_rng([seed, attempt])
         shape_seed = UNSEEN_SHAPE_SEEDS + int(rng.integers(1 << 31))
-        target = shapes.make_object(class_name, shape_seed)
-        count = int(rng.integers(0, 5)) if occluders is None else occluders
-        sc = world_scene.make_scene(target, rng, num_occluders=count)
-        poses = recorded_poses(sc.centre, num_views, radius)
-        region = world_scene.task_region_points(sc, task)
-        seen = np.stack([world_scene.visible_mask(sc, p, region, intr) for p in poses])
-        hidden = np.flatnonzero(seen.mean(1) < MAX_VISIBLE)
-        if len(hidden) == 0:
+        alone = world_scene.make_scene(shapes.make_object(class_name, shape_seed), rng)
+        poses = recorded_poses(alone.centre, num_views, radius)
+        region = world_scene.task_region_points(alone, task)
+        seen_alone = _region_seen(alone, poses, region, intr)
+        sc, seen, occluded = alone, seen_alone, np.zeros(num_views, np.float32)
+        if protocol == "clutter":
+            low = np.flatnonzero(poses[:, 2, 3] - alone.centre[2] < radius * CLUTTER_AIM_SIN)
+            shown = seen_alone[low].mean(1)
+            aims = low[shown >= np.median(shown)]
+            aim = poses[int(rng.choice(aims)), :3, 3]
+            try:
+                sc = world_scene.add_occluders(alone, rng, int(rng.integers(2, 5)),
+                                               CLUTTER_CLASSES, CLUTTER_RING, toward=aim,
+                                               near=region.mean(0),
+                                               min_height=region[:, 2].max() + CLUTTER_HEADROOM)
+            except RuntimeError:
+                continue        # no room for that many between the target and the aimed view
+            seen = _region_seen(sc, poses, region, intr)
+            shown = seen_alone.sum(1)
+            occluded = np.where(shown > 0, (seen_alone & ~seen).sum(1) / np.maximum(shown, 1),
+                                0.0).astype(np.float32)
+        candidates = _initial_candidates(protocol, seen, occluded)
+        if len(candidates) == 0:
             continue
-        # Render the hidden candidates first: the rest only once the draw qualifies.
-        rendered = {int(i): world_scene.observe(sc, poses[i], intr) for i in hidden}
-        target_pixels = np.array([np.count_nonzero(rendered[i].object_index == 0)
-                                  for i in hidden])
-        hidden = hidden[target_pixels >= pixels]
-        if len(hidden) == 0:
+        views = tuple(world_scene.observe(sc, poses[i], intr, noise=noise,
+                                          noise_rng=np.random.default_rng([seed, attempt, i])
+                                          if noise > 0 else None)
+                      for i in range(num_views))
+        target_pixels = np.array([np.count_nonzero(views[i].image.object_index == 0)
+                                  for i in candidates])
+        candidates = candidates[target_pixels >= pixels]
+        if len(candidates) == 0:
             continue
-        initial = int(hidden[np.argmin(seen[hidden].mean(1))])
-        views = tuple(rendered[i] if i in rendered else world_scene.observe(sc, poses[i], intr)
-                      for i in range(len(poses)))
-        return Episode(class_name, task, seed, attempt, shape_seed, sc, region, poses, views,
-                       seen, initial, intr)
+        initial = int(rng.choice(candidates))
+        return Episode(class_name, task, seed, attempt, protocol, float(noise), shape_seed, sc,
+                       region, poses, views, seen, occluded, initial, intr)
     raise ValueError(f"{max_attempts} scene draws of {class_name} (seed {seed}) had no recorded "
-                     f"view seeing under {MAX_VISIBLE:.0%} of the {task!r} region and "
-                     f">= {min_target_pixels} target pixels")
+                     f"view that qualifies as the {protocol!r} protocol's initial view of the "
+                     f"{task!r} region with >= {min_target_pixels} target pixels")
+
+
+def _region_seen(scene: world_scene.Scene, poses, region, intr) -> np.ndarray:
+    """[R, P] bool: which region points [P, 3] each pose [R, 4, 4] sees."""
+    return np.stack([world_scene.visible_mask(scene, p, region, intr) for p in poses])
+
+
+def _initial_candidates(protocol: str, seen: np.ndarray, occluded: np.ndarray) -> np.ndarray:
+    """Recorded views that the protocol allows as the initial view (before the pixel count)."""
+    every = np.arange(len(seen))
+    if protocol == "paper":
+        return every
+    if protocol == "hidden":
+        return every[seen.mean(1) < MAX_VISIBLE]
+    if (occluded >= MIN_BLOCKED).mean() < MIN_BLOCKED_VIEWS:
+        return every[:0]
+    return every[occluded >= MIN_OCCLUDED]
 
 
 def labelled_cloud_grasps(episode: Episode, cloud: world_scene.Cloud, count: int,

@@ -33,6 +33,7 @@ __all__ = [
     "estimate_normals",
     "exit_points",
     "friction_cone_ok",
+    "mesh_candidates",
     "mesh_collisions",
     "poses_from_contacts",
     "probe_segments",
@@ -118,17 +119,22 @@ def _world_segments(poses, widths, clearance=FINGER_CLEARANCE):
 
 def mesh_collisions(obj: PartMesh, poses: np.ndarray, widths: np.ndarray,
                     table_z: float | None = 0.0, use_embree: bool | None = None) -> np.ndarray:
-    """[G] bool: the gripper's probe segments meet the object (or go below the table)."""
+    """[G] bool: the gripper's probe segments meet the object (or go below the table).
+
+    Poses below the table are rejected first, so only the others are ray cast."""
     segs = _world_segments(poses, widths)
+    bad = np.zeros(len(segs), bool)
+    if table_z is not None:
+        bad = (segs[..., 2] < table_z).any((1, 2))
+    rest = np.flatnonzero(~bad)
+    segs = segs[rest]
     g, s = segs.shape[:2]
     start, end = segs[:, :, 0].reshape(-1, 3), segs[:, :, 1].reshape(-1, 3)
     vec = end - start
     length = np.linalg.norm(vec, axis=-1)
     hit_t = render.first_hits(obj.mesh, start, vec / length[:, None], use_embree=use_embree)[0]
-    bad = (hit_t < length) | obj.contains(start)
-    bad = bad.reshape(g, s).any(1)
-    if table_z is not None:
-        bad |= (segs[..., 2] < table_z).any((1, 2))
+    meets = (hit_t < length) | obj.contains(start)
+    bad[rest] = meets.reshape(g, s).any(1)
     return bad
 
 
@@ -232,7 +238,7 @@ def sample_grasps(obj: PartMesh, count: int, rng: np.random.Generator, *, candid
     """
     found = []
     for r in range(rounds):
-        contacts, poses, pair, valid = _mesh_candidates(
+        contacts, poses, pair, valid = mesh_candidates(
             obj, candidates << r, rng, angles, friction, table_z, use_embree)
         found.append((contacts[pair[valid]], poses[valid]))
         if sum(len(p) for _, p in found) >= pool * count:
@@ -243,7 +249,14 @@ def sample_grasps(obj: PartMesh, count: int, rng: np.random.Generator, *, candid
     return _finish(obj, contacts, poses, every, np.ones(len(poses), bool), count, rng)
 
 
-def _mesh_candidates(obj, n, rng, angles, friction, table_z, use_embree):
+def mesh_candidates(obj: PartMesh, n: int, rng: np.random.Generator, angles: int,
+                    friction: float, table_z: float | None, use_embree: bool | None):
+    """Antipodal candidates of `n` surface contacts (see `sample_grasps`), collision-checked.
+
+    Returns:
+      contacts [C, 2, 3] (the pairs that pass the friction test), poses [C * angles, 4, 4], the
+      contact pair of each pose [C * angles] and whether it is collision-free [C * angles] bool.
+    """
     p1, n1, _, _ = obj.sample_surface(n, rng)
     # Closing direction: a random direction inside 70% of the friction cone around -n1.
     half = 0.7 * np.arctan(friction)

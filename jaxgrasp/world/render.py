@@ -93,6 +93,8 @@ class DepthImage:
       part: [H, W] int16 part index within that object, -1 off objects.
       pose: [4, 4] camera-to-world pose.
       intrinsics: the camera.
+      true_depth: [H, W] float32 the depth before sensor noise, or None when no noise was added
+        (then `depth` is the true one).
     """
 
     depth: np.ndarray
@@ -100,6 +102,7 @@ class DepthImage:
     part: np.ndarray
     pose: np.ndarray
     intrinsics: camera.Intrinsics
+    true_depth: np.ndarray | None = None
 
 
 def render_depth(mesh: trimesh.Trimesh | None, pose: np.ndarray,
@@ -107,7 +110,7 @@ def render_depth(mesh: trimesh.Trimesh | None, pose: np.ndarray,
                  face_object: np.ndarray | None = None, face_part: np.ndarray | None = None,
                  table_z: float | None = None, table_half_extent: float = 0.5,
                  use_embree: bool | None = None, noise_rng: np.random.Generator | None = None,
-                 max_depth: float = 3.0) -> DepthImage:
+                 noise: float = 1.0, max_depth: float = 3.0) -> DepthImage:
     """Ray-casts a depth image of `mesh` (and optionally the table) from camera `pose`.
 
     Args:
@@ -115,7 +118,8 @@ def render_depth(mesh: trimesh.Trimesh | None, pose: np.ndarray,
       face_object, face_part: per-face labels copied to the hit pixels (default 0 / -1).
       table_z: height of the table plane (a square of half side `table_half_extent` around the
         world origin); None for no table.
-      noise_rng: when given, VGN-style depth noise (`apply_depth_noise`) is added.
+      noise_rng: when given, VGN-style depth noise (`apply_depth_noise`) is added, `noise` times
+        its default strength (0: none), and the noise-free depth is kept as `true_depth`.
       max_depth: returns beyond this are dropped (depth 0).
     """
     pose = camera.check_pose(pose)
@@ -145,10 +149,13 @@ def render_depth(mesh: trimesh.Trimesh | None, pose: np.ndarray,
     depth = np.where(np.isfinite(t) & (t <= max_depth), t, 0.0).reshape(intr.height, intr.width)
     far = depth.ravel() == 0
     obj[far], part[far] = EMPTY, -1
-    if noise_rng is not None:
-        depth = apply_depth_noise(depth, noise_rng)
     shape = (intr.height, intr.width)
-    return DepthImage(depth.astype(np.float32), obj.reshape(shape), part.reshape(shape), pose, intr)
+    true_depth = None
+    if noise_rng is not None and noise > 0:
+        true_depth = depth.astype(np.float32)
+        depth = apply_depth_noise(depth, noise_rng, strength=noise)
+    return DepthImage(depth.astype(np.float32), obj.reshape(shape), part.reshape(shape), pose, intr,
+                      true_depth)
 
 
 def _rays_in_box(bounds, pose, intr) -> np.ndarray:
@@ -169,12 +176,19 @@ def _rays_in_box(bounds, pose, intr) -> np.ndarray:
 
 
 def apply_depth_noise(depth: np.ndarray, rng: np.random.Generator, gamma_shape: float = 1000.0,
-                      gp_sigma: float = 0.005, gp_rescale: int = 4) -> np.ndarray:
+                      gp_sigma: float = 0.005, gp_rescale: int = 4,
+                      strength: float = 1.0) -> np.ndarray:
     """VGN's 'dex' noise: a per-image multiplicative Gamma(k, 1/k) factor plus a smooth Gaussian
-    field (sigma `gp_sigma` m on a 1/`gp_rescale` grid, bilinearly upsampled) on valid pixels."""
+    field (sigma `gp_sigma` m on a 1/`gp_rescale` grid, bilinearly upsampled) on valid pixels.
+
+    `strength` scales both standard deviations (the factor's is 1/sqrt(k)): k becomes
+    gamma_shape / strength^2 and sigma gp_sigma * strength; 1 is VGN's model."""
+    if strength <= 0:
+        raise ValueError(f"strength: expected > 0 (leave the noise out for none), got {strength}")
     h, w = depth.shape
-    out = depth * rng.gamma(gamma_shape, 1.0 / gamma_shape)
-    small = rng.normal(0.0, gp_sigma, (max(1, h // gp_rescale), max(1, w // gp_rescale)))
+    shape = gamma_shape / strength ** 2
+    out = depth * rng.gamma(shape, 1.0 / shape)
+    small = rng.normal(0.0, gp_sigma * strength, (max(1, h // gp_rescale), max(1, w // gp_rescale)))
     field = ndimage.zoom(small, (h / small.shape[0], w / small.shape[1]), order=1)[:h, :w]
     valid = depth > 0
     out[valid] += field[valid]

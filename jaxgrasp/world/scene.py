@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from jaxgrasp import geometry
 from jaxgrasp.world import camera, catalog, render, shapes
@@ -33,6 +34,7 @@ __all__ = [
     "candidate_eyes",
     "candidate_poses",
     "fuse",
+    "add_occluders",
     "make_scene",
     "observe",
     "pick_hidden_view",
@@ -89,31 +91,83 @@ def place(obj: shapes.PartMesh, yaw: float, xy=(0.0, 0.0)) -> shapes.PartMesh:
 
 def make_scene(target: shapes.PartMesh, rng: np.random.Generator, num_occluders: int = 0,
                occluder_classes=None, ring=(0.05, 0.12), table_half_extent: float = 0.5) -> Scene:
-    """The target at the origin (random yaw) and `num_occluders` (0-4) random other objects.
-
-    Occluders stand on the table around the target, their footprint circles `ring[0]` to `ring[1]`
-    metres clear of the target's, and not overlapping one another.
-    """
+    """The target at the origin (random yaw) and `num_occluders` (0-4) random other objects
+    (`add_occluders`)."""
     if not 0 <= num_occluders <= 4:
         raise ValueError(f"num_occluders: expected 0-4, got {num_occluders}")
+    alone = Scene((place(target, rng.uniform(0, 2 * np.pi)),), 0.0, table_half_extent)
+    return add_occluders(alone, rng, num_occluders, occluder_classes, ring)
+
+
+def add_occluders(scene: Scene, rng: np.random.Generator, count: int, occluder_classes=None,
+                  ring=(0.05, 0.12), toward=None, near=None,
+                  spread: float = np.radians(30.0), min_height: float | None = None) -> Scene:
+    """`scene` with `count` (0-4) random other objects standing on the table around its target.
+
+    By default each stands at a random azimuth, its footprint circle `ring[0]` to `ring[1]` metres
+    clear of the target's. With `toward` (a point [3], e.g. a camera centre) and `near` (a point
+    [3] on the target, e.g. the task region's centre), each stands between the two instead: on a
+    ray from `near` within `spread` radians of `toward`'s azimuth, at the first distance where it
+    stands `ring[0]` clear of the objects already there (their vertices), plus up to `ring[1]` -
+    `ring[0]`, so that it blocks that part of the target from there. Occluders never overlap one
+    another. An occluder lower than `min_height` (m) is scaled up to it (by at most 2x), so that
+    it can hide a raised part.
+    """
+    if not 0 <= count <= 4:
+        raise ValueError(f"count: expected 0-4 occluders, got {count}")
+    if (toward is None) != (near is None):
+        raise ValueError("toward and near: give both (occluders between them) or neither")
     names = occluder_classes or [c.name for c in catalog.CLASSES]
-    objs = [place(target, rng.uniform(0, 2 * np.pi))]
-    circles = [(np.zeros(2), _footprint(objs[0]))]
-    tries = 0
-    while len(objs) < num_occluders + 1:
-        tries += 1
-        if tries > 200:
+    objs = list(scene.objects)
+    # The target stands at the world origin (`make_scene`).
+    target_r = _footprint(objs[0])
+    circles = []
+    for _ in range(count):
+        for _ in range(8):
+            occ = shapes.make_object(str(rng.choice(names)), int(rng.integers(1 << 31)))
+            height = occ.mesh.bounds[1, 2] - occ.mesh.bounds[0, 2]
+            if min_height and height < min_height:
+                occ = occ.transformed(np.diag([*[min(min_height / height, 2.0)] * 3, 1.0]))
+            occ = place(occ, rng.uniform(0, 2 * np.pi))
+            r = _footprint(occ)
+            if toward is None:
+                ang = rng.uniform(0, 2 * np.pi, 25)
+                spots = (target_r + r + rng.uniform(*ring, 25))[:, None] * _unit(ang)
+                free = [xy for xy in spots
+                        if all(np.linalg.norm(xy - c) > rc + r + 0.005 for c, rc in circles)]
+            else:
+                # Clear of the vertices of every object standing (itself a circle of radius r).
+                standing = np.concatenate([o.mesh.vertices[:, :2] for o in objs])
+                free = _spots_toward(rng, np.asarray(near)[:2], np.asarray(toward)[:2], r,
+                                     standing, ring, spread)
+            if len(free):
+                circles.append((free[0], r))
+                objs.append(place(occ, 0.0, free[0]))
+                break
+        else:
             raise RuntimeError("could not place the occluders without overlap")
-        occ = shapes.make_object(str(rng.choice(names)), int(rng.integers(1 << 31)))
-        occ = place(occ, rng.uniform(0, 2 * np.pi))
-        r = _footprint(occ)
-        ang = rng.uniform(0, 2 * np.pi)
-        dist = circles[0][1] + r + rng.uniform(*ring)
-        xy = dist * np.array([np.cos(ang), np.sin(ang)])
-        if all(np.linalg.norm(xy - c) > rc + r + 0.005 for c, rc in circles[1:]):
-            circles.append((xy, r))
-            objs.append(place(occ, 0.0, xy))
-    return Scene(tuple(objs), 0.0, table_half_extent)
+    return Scene(tuple(objs), scene.table_z, scene.table_half_extent)
+
+
+def _unit(angles) -> np.ndarray:
+    return np.stack([np.cos(angles), np.sin(angles)], -1)
+
+
+def _spots_toward(rng, near, toward, r: float, standing_xy, ring, spread: float,
+                  tries: int = 12) -> np.ndarray:
+    """[K <= tries, 2] positions of an occluder of footprint radius `r` between `near` and
+    `toward`, clear of the objects standing there (their vertices `standing_xy` [V, 2]; see
+    `add_occluders`)."""
+    aim = np.arctan2(toward[1] - near[1], toward[0] - near[0])
+    ang = aim + rng.uniform(-spread, spread, tries)
+    steps = np.arange(0.0, 0.5, 0.005)
+    line = near + steps[None, :, None] * _unit(ang)[:, None, :]                  # [T, S, 2]
+    gap = cKDTree(standing_xy).query(line.reshape(-1, 2))[0].reshape(line.shape[:2])
+    ok = gap > r + ring[0]
+    first = np.argmax(ok, axis=1)
+    found = ok[np.arange(tries), first]
+    dist = steps[first] + rng.uniform(0.0, max(ring[1] - ring[0], 0.0), tries)
+    return (near + dist[:, None] * _unit(ang))[found]
 
 
 def _footprint(obj: shapes.PartMesh) -> float:
@@ -150,6 +204,8 @@ class View:
       part: [N] int16 part index within its object (-1 on the table).
       viewpoint: [3] camera position.
       image: the DepthImage.
+      surface: [N, 3] float32 where each point's pixel ray really met the surface (the points
+        before sensor noise; `points` itself when the view has no noise).
     """
 
     points: np.ndarray
@@ -157,18 +213,28 @@ class View:
     part: np.ndarray
     viewpoint: np.ndarray
     image: render.DepthImage
+    surface: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.surface is None:
+            object.__setattr__(self, "surface", self.points)
 
 
 def observe(scene: Scene, pose: np.ndarray, intr: camera.Intrinsics = camera.Intrinsics(), *,
-            noise_rng: np.random.Generator | None = None, use_embree: bool | None = None) -> View:
-    """Renders `scene` from camera `pose` and back-projects to labelled points."""
+            noise_rng: np.random.Generator | None = None, noise: float = 1.0,
+            use_embree: bool | None = None) -> View:
+    """Renders `scene` from camera `pose` and back-projects to labelled points; with `noise_rng`
+    the depth carries `noise` times VGN's sensor noise (`render.apply_depth_noise`)."""
     mesh, face_object, face_part = scene.merged
     img = render.render_depth(mesh, pose, intr, face_object=face_object, face_part=face_part,
                               table_z=scene.table_z, table_half_extent=scene.table_half_extent,
-                              use_embree=use_embree, noise_rng=noise_rng)
+                              use_embree=use_embree, noise_rng=noise_rng, noise=noise)
     pts, flat = camera.backproject(img.depth, intr, pose)
+    surface = None
+    if img.true_depth is not None:
+        surface = camera.backproject_pixels(img.true_depth, flat, intr, pose).astype(np.float32)
     return View(pts.astype(np.float32), img.object_index.ravel()[flat], img.part.ravel()[flat],
-                np.asarray(pose[:3, 3], np.float32), img)
+                np.asarray(pose[:3, 3], np.float32), img, surface)
 
 
 @dataclasses.dataclass(frozen=True)
