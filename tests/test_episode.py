@@ -56,7 +56,7 @@ def test_bad_pairs_are_named(cls, task, message):
 
 def test_episode_hides_the_task_region_and_records_every_view():
     intr = camera.Intrinsics().scaled(0.2)
-    ep = world_episode.make_episode("cup", "drink", 1, num_views=6, intr=intr)
+    ep = world_episode.make_episode("cup", "drink", 1, protocol="hidden", num_views=6, intr=intr)
     assert ep.shape_seed >= world_episode.UNSEEN_SHAPE_SEEDS
     assert len(ep.views) == len(ep.poses) == 6 and ep.region_seen.shape == (6, len(ep.region))
     assert ep.visible([ep.initial]) < world_episode.MAX_VISIBLE
@@ -67,7 +67,8 @@ def test_episode_hides_the_task_region_and_records_every_view():
     union = ep.region_seen[ep.initial] | ep.region_seen[0]
     assert ep.visible([ep.initial, 0]) == pytest.approx(union.mean())
     # Deterministic per seed, and each view is rendered from its pose.
-    again = world_episode.make_episode("cup", "drink", 1, num_views=6, intr=intr)
+    again = world_episode.make_episode("cup", "drink", 1, protocol="hidden", num_views=6,
+                                       intr=intr)
     assert again.initial == ep.initial and again.shape_seed == ep.shape_seed
     np.testing.assert_array_equal(again.views[3].image.depth, ep.views[3].image.depth)
     np.testing.assert_allclose(ep.views[2].viewpoint, ep.poses[2][:3, 3], atol=1e-6)

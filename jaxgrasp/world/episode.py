@@ -237,7 +237,7 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
 
 def _region_seen(scene: world_scene.Scene, poses, region, intr) -> np.ndarray:
     """[R, P] bool: which region points [P, 3] each pose [R, 4, 4] sees."""
-    return np.stack([world_scene.visible_mask(scene, p, region, intr) for p in poses])
+    return world_scene.visible_masks(scene, poses, region, intr)
 
 
 def _initial_candidates(protocol: str, seen: np.ndarray, occluded: np.ndarray) -> np.ndarray:

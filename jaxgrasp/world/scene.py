@@ -42,6 +42,7 @@ __all__ = [
     "task_region_points",
     "visible_fraction",
     "visible_mask",
+    "visible_masks",
 ]
 
 
@@ -308,20 +309,30 @@ def visible_mask(scene: Scene, pose: np.ndarray, points: np.ndarray,
                  use_embree: bool | None = None) -> np.ndarray:
     """[P] bool: each surface point [P, 3] is seen from `pose`: inside the image, in front of the
     camera, and first along its camera ray (within `tol`), the table and occluders blocking."""
+    return visible_masks(scene, np.asarray(pose)[None], points, intr, tol, use_embree)[0]
+
+
+def visible_masks(scene: Scene, poses: np.ndarray, points: np.ndarray,
+                  intr: camera.Intrinsics = camera.Intrinsics(), tol: float = 0.003,
+                  use_embree: bool | None = None) -> np.ndarray:
+    """[V, P] bool: `visible_mask` of the points [P, 3] from each pose [V, 4, 4], in one ray cast."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
-    pose = camera.check_pose(pose)
-    uv, z = camera.project(points, intr, pose)
-    inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) & \
-             (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
-    eye = pose[:3, 3]
-    vec = points - eye
+    poses = np.stack([camera.check_pose(p) for p in np.asarray(poses)])
+    inside = []
+    for pose in poses:
+        uv, z = camera.project(points, intr, pose)
+        inside.append((z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) &
+                      (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5))
+    eye = poses[:, None, :3, 3]                                          # [V, 1, 3]
+    vec = points[None] - eye
     dist = np.linalg.norm(vec, axis=-1)
-    d = vec / dist[:, None]
-    t, _ = render.first_hits(scene.merged[0], np.broadcast_to(eye, points.shape), d, use_embree)
+    d = vec / dist[..., None]
+    t, _ = render.first_hits(scene.merged[0], np.broadcast_to(eye, vec.shape).reshape(-1, 3),
+                             d.reshape(-1, 3), use_embree)
     with np.errstate(divide="ignore", invalid="ignore"):
-        tt = (scene.table_z - eye[2]) / d[:, 2]
+        tt = (scene.table_z - eye[..., 2]) / d[..., 2]
     table_block = (tt > 0) & (tt < dist - tol)
-    return inside & (t >= dist - tol) & ~table_block
+    return np.stack(inside) & (t.reshape(dist.shape) >= dist - tol) & ~table_block
 
 
 def visible_fraction(scene: Scene, pose: np.ndarray, points: np.ndarray,
