@@ -5,7 +5,7 @@ Protocol: score every test line of the split whose (object, task) pair is a Stag
 synthetic negatives are training-only); group by instance, by class (`name2wn`) and by task;
 sklearn average precision per group, groups without a positive skipped; plain means.
 Settings: 'complete' feeds the object's full (fused) cloud; 'partial' one rendered view of it
-(`train.views.partial_cloud`), with the same grasps and labels.
+(`train.partial_views.partial_cloud`), with the same grasps and labels.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxgrasp.data.taskgrasp import SPLIT_MODE_NAMES
 from train import batches, metrics, scoring
-from train.views import partial_cloud
+from train.partial_views import partial_cloud
 
 SETTINGS = ("complete", "partial")
 
@@ -77,8 +77,7 @@ def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chun
     if key not in cache:
         cache[key] = test_arrays(data, graph, split, fold, setting, key[-1])
     arrays, index = cache[key]
-    score_fn = scoring.make_score_fn(model)
-    s = scoring.score_pairs(score_fn, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
+    s = scoring.score_pairs(model, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
     out = scoring.split_metrics(s.logits, arrays, index, data.object_class, data.name2wn)
     out["E_peak"] = scoring.peak_error(s, arrays, index)
     out.update(method=method_name(config), split=split, fold=fold, setting=setting, checkpoint=str(model_dir))
