@@ -57,7 +57,14 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
         initial_index=np.zeros(episodes, np.int64), episode_seed=np.arange(episodes),
         policy_choice=np.zeros((episodes, 1, 2), np.int64), policy_seconds=np.zeros((episodes, 1, 2), np.float32),
         ap_step3=np.full((episodes, 1), np.nan, np.float32), top_correct_step3=np.zeros((episodes, 1), bool),
-        visible_step3=np.full((episodes, 1), np.nan, np.float32))
+        visible_step3=np.full((episodes, 1), np.nan, np.float32),
+        num_candidates=np.full((episodes, views), 128, np.int32),
+        num_positive=np.rint(64 * ap).astype(np.int32),
+        num_candidates_initial=np.full(episodes, 128, np.int32),
+        num_positive_initial=np.full(episodes, 8, np.int32),
+        num_positive_step3=np.full((episodes, 1), -1, np.int32),
+        num_occluders=np.zeros(episodes, np.int32), occluded_initial=np.zeros(episodes, np.float32),
+        occluded=np.zeros((episodes, views), np.float32))
     meta = dict(pairs=list(pairs), policies=["synthetic"], settings=dict(views=views, synthetic=True),
                 model="synthetic", seeds=dict(seed=seed), instances=[int(e // 2) for e in range(episodes)])
     outcomes.save_outcomes(folder, arrays, meta)

@@ -13,7 +13,8 @@ from planner.bench import build, outcomes, results
 from planner.bench.scoring import average_precision, top_correct
 
 TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=0.25,
-            cloud_grasps=8, fixed_grasps=8, cloud_points=256, obstacle_points=256, grid_size=8)
+            candidates=8, pool_contacts=600, fixed_grasps=8, cloud_points=256,
+            obstacle_points=256, grid_size=8)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_build_returns_the_tables_it_wrote(benchmark):
 
 def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built):
     tables, meta = outcomes.load_outcomes(built)
-    assert meta["format_version"] == 1 and meta["pairs"] == ["cup:drink"]
+    assert meta["format_version"] == outcomes.FORMAT_VERSION and meta["pairs"] == ["cup:drink"]
     assert meta["policies"] == list(planner.bench.policies.POLICIES)
     e, r = 2, 3
     assert tables["ap"].shape == (e, r) and tables["top_correct"].dtype == bool
@@ -147,8 +148,8 @@ def test_an_outcome_file_missing_an_array_is_named(built, tmp_path):
     with pytest.raises(ValueError, match="'top_correct_fixed' axis 1 .R. has size 4, expected 3"):
         outcomes.load_outcomes(copy)
     meta = json.loads((built / "meta.json").read_text())
-    (copy / "meta.json").write_text(json.dumps({**meta, "format_version": 2}))
-    with pytest.raises(ValueError, match="format_version 2, expected 1"):
+    (copy / "meta.json").write_text(json.dumps({**meta, "format_version": 1}))
+    with pytest.raises(ValueError, match="format_version 1, expected 2 .an earlier benchmark"):
         outcomes.load_outcomes(copy)
     (copy / "meta.json").unlink()
     assert cli.main(["benchmark", "run", str(copy)]) == 1

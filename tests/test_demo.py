@@ -14,7 +14,7 @@ from planner.bench.demo import DemoOptions, format_report, run_demo
 def test_demo_with_oracle_reports_every_policy(tmp_path):
     out = tmp_path / "demo_figure"  # no suffix: the PNG goes to exactly this path
     opts = DemoOptions(class_name="cup", task="drink", seed=1, oracle_affordance=True,
-                       out=str(out), num_views=6, image_scale=0.25, cloud_grasps=8,
+                       out=str(out), num_views=6, image_scale=0.25, candidates=8,
                        cloud_points=256, obstacle_points=256)
     r = run_demo(opts)
     text = format_report(r)

@@ -14,7 +14,8 @@ import importlib
 
 _EXPORTS = {
     "Benchmark": "build", "BuildSettings": "build", "build_benchmark": "build",
-    "load_benchmark": "build", "BenchmarkResults": "results", "run_benchmark": "results",
+    "load_benchmark": "build", "merge_shards": "build", "BenchmarkResults": "results",
+    "run_benchmark": "results",
 }
 __all__ = list(_EXPORTS)
 

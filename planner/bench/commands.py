@@ -16,8 +16,8 @@ def register(subparsers) -> None:
     p.add_argument("--class", dest="class_name", default="pan", help="target object class")
     p.add_argument("--task", default="pour", help="task whose grasp region to reveal")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--occluders", type=int, default=None,
-                   help="other objects on the table (0-4; default: drawn per scene)")
+    p.add_argument("--protocol", default="hidden", choices=("paper", "hidden", "clutter"),
+                   help="the benchmark protocol of the episode (default hidden)")
     p.add_argument("--refine", action="store_true",
                    help="gradient refinement of the chosen view, snapped to the recorded views")
     p.add_argument("--oracle-affordance", action="store_true",
@@ -36,8 +36,14 @@ def register_benchmark(subparsers) -> None:
     sub = p.add_subparsers(dest="benchmark_command", metavar="ACTION", required=True)
     b = sub.add_parser("build", help="build (or resume) a benchmark folder")
     b.add_argument("--out", required=True, metavar="DIR", help="benchmark folder")
-    b.add_argument("--pairs", default="paper",
-                   help="class:task[,class:task...], or paper (default), small, all")
+    b.add_argument("--pairs", default="all",
+                   help="class:task[,class:task...], or paper, small, all (default: both sets)")
+    b.add_argument("--protocol", default="paper", choices=("paper", "hidden", "clutter"),
+                   help="paper: one object, a random initial view that sees it; hidden: one "
+                        "object, a random initial view seeing under 30%% of the task region; "
+                        "clutter: occluders hiding at least half of it from the initial view")
+    b.add_argument("--noise", type=float, default=1.0,
+                   help="depth sensor noise, times VGN's model (default 1; 0 turns it off)")
     b.add_argument("--episodes", type=int, default=None, help="episodes per pair (default 30)")
     b.add_argument("--views", type=int, default=None, help="recorded views (default 48)")
     b.add_argument("--checkpoint", default=None, metavar="DIR", help="model folder")
@@ -46,7 +52,18 @@ def register_benchmark(subparsers) -> None:
     b.add_argument("--quick", action="store_true", help="2 episodes per pair, 12 views")
     b.add_argument("--overwrite", action="store_true",
                    help="replace a benchmark of other settings in --out")
+    b.add_argument("--workers", type=int, default=1,
+                   help="processes building episodes (each loads the model once)")
+    b.add_argument("--shard", default=None, metavar="K/N",
+                   help="build only the K-th of N disjoint parts into --out (join the parts with "
+                        "`jaxgrasp benchmark merge`), e.g. one part per job of an array")
     b.set_defaults(func=_benchmark_build)
+    m = sub.add_parser("merge", help="join the shard folders of one build into one folder")
+    m.add_argument("out", metavar="OUT", help="the merged benchmark folder")
+    m.add_argument("parts", metavar="PART", nargs="+", help="shard folders (--shard 1/N ... N/N)")
+    m.add_argument("--overwrite", action="store_true",
+                   help="replace a benchmark of other settings in OUT")
+    m.set_defaults(func=_benchmark_merge)
     r = sub.add_parser("run", help="print the tables of a built benchmark folder")
     r.add_argument("dir", metavar="DIR")
     r.add_argument("--views-n", type=int, default=3, choices=(1, 2, 3),
@@ -64,7 +81,7 @@ def _plan(args: argparse.Namespace) -> int:
 
     check_out(args.out)
     opts = DemoOptions(class_name=args.class_name, task=args.task, seed=args.seed,
-                       occluders=args.occluders, refine=args.refine,
+                       protocol=args.protocol, refine=args.refine,
                        oracle_affordance=args.oracle_affordance, out=args.out,
                        checkpoint=args.checkpoint)
     try:
@@ -81,10 +98,31 @@ def _benchmark_build(args: argparse.Namespace) -> int:
 
     given = {k: v for k, v in (("episodes", args.episodes), ("views", args.views)) if v is not None}
     common = dict(pairs=parse_pairs(args.pairs), seed=args.seed, checkpoint=args.checkpoint,
-                  oracle=args.oracle, **given)
+                  oracle=args.oracle, protocol=args.protocol, noise=args.noise, **given)
     settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
-    benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite)
+    benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite,
+                                workers=args.workers, shard=parse_shard(args.shard))
     print(f"benchmark written to {benchmark.folder}")
+    return 0
+
+
+def parse_shard(text: str | None):
+    """'K/N' -> (K, N); ValueError naming --shard unless both are integers."""
+    if text is None:
+        return None
+    k, _, n = text.partition("/")
+    try:
+        return int(k), int(n)
+    except ValueError:
+        raise ValueError(f"--shard: expected K/N (the K-th of N parts, e.g. 2/4), got {text!r}") \
+            from None
+
+
+def _benchmark_merge(args: argparse.Namespace) -> int:
+    from planner.bench.build import merge_shards
+
+    benchmark = merge_shards(args.out, args.parts, overwrite=args.overwrite)
+    print(f"benchmark of {len(args.parts)} shards written to {benchmark.folder}")
     return 0
 
 

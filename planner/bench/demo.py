@@ -3,11 +3,12 @@
     result = run_demo(DemoOptions(class_name='pan', task='pour', oracle_affordance=True))
     print(format_report(result))
 
-It is one episode of the view-planning benchmark (`planner.bench.build`): an unseen target, an
-initial view that sees under 30 % of the task region, recorded views on the hemisphere. Grasps are
-sampled on the observed cloud and scored by the shipped GCNGrasp-v2 (or the oracle of
-`oracle_affordance`); each policy of `planner.bench.policies` picks the next recorded view, which is
-fused with the initial one and the grasps re-sampled and re-scored. With `refine`, Affordance-VP's
+It is one episode of the view-planning benchmark (`planner.bench.rows`), by default of its
+'hidden' protocol: an unseen target alone, an initial view that sees under 30 % of the task region,
+recorded views on the hemisphere, sensor noise. Grasp candidates anchored at observed contacts are
+scored by the shipped GCNGrasp-v2 (or the oracle of `oracle_affordance`); each policy of
+`planner.bench.policies` picks the next recorded view, which is fused with the initial one and its
+candidates scored. With `refine`, Affordance-VP's
 view is refined by gradient (`planner.refine`) and the free-form pose snapped to the nearest
 recorded view.
 """
@@ -24,10 +25,8 @@ import jax
 import numpy as np
 
 import planner
-from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
-from jaxgrasp.world.grasps import GraspSet
-from planner.bench import build, policies
+from planner.bench import build, policies, rows
 from planner.bench.figures import draw_demo, yes_no
 from planner.bench.scoring import ModelScorer, OracleScorer
 
@@ -42,27 +41,28 @@ class DemoOptions:
     Attributes:
       class_name, task: the target's catalog class and the task (its region must exist).
       seed: the episode seed (scene, grasps, subsets derive from it).
-      occluders: other objects on the table (0-4), or None to draw them per scene.
+      protocol: the benchmark protocol of the episode ('paper', 'hidden', 'clutter').
       oracle_affordance: affordance and grasp scores from the world's part labels, no model.
       refine: refine Affordance-VP's view by gradient and snap it to the recorded views.
       out: PNG path, or None for no figure. checkpoint: model folder (default: the shipped one).
       num_views: recorded views R. image_scale: of the 640x480 camera.
-      cloud_grasps, cloud_points, obstacle_points: as in `planner.bench.build.BuildSettings`.
+      candidates, cloud_points, obstacle_points, noise: as in `planner.bench.build.BuildSettings`.
     """
 
     class_name: str = "pan"
     task: str = "pour"
     seed: int = 0
-    occluders: int | None = None
+    protocol: str = "hidden"
     oracle_affordance: bool = False
     refine: bool = False
     out: str | None = "demo.png"
     checkpoint: str | None = None
     num_views: int = 48
     image_scale: float = 0.5
-    cloud_grasps: int = 32
+    candidates: int = 128
     cloud_points: int = 2048
     obstacle_points: int = 4096
+    noise: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +70,7 @@ class ViewOutcome:
     """A policy's next view and its outcome on the fused (initial + that view) cloud.
 
     Attributes:
-      index: the recorded view; ap, top_correct: of the grasps sampled and scored on the fused
-      cloud; visible: share of the task region either view sees; seconds: the decision time."""
+      index: the recorded view; ap, top_correct: of the candidates scored on the fused cloud; visible: share of the task region either view sees; seconds: the decision time."""
 
     index: int
     ap: float
@@ -171,25 +170,26 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
         scorer = OracleScorer()
     elif scorer is None:
         scorer = _timed(latency, "model load", ModelScorer, opts.checkpoint)
-    settings = build.BuildSettings(views=opts.num_views, image_scale=opts.image_scale,
-                                       cloud_grasps=opts.cloud_grasps, fixed_grasps=0,
-                                       cloud_points=opts.cloud_points,
-                                       obstacle_points=opts.obstacle_points)
-    ep = _timed(latency, "episode (render every recorded view)", world_episode.make_episode,
-                opts.class_name, opts.task, opts.seed, num_views=opts.num_views,
-                occluders=opts.occluders, intr=camera.Intrinsics().scaled(opts.image_scale))
+    settings = build.BuildSettings(pairs=(f"{opts.class_name}:{opts.task}",),
+                                   views=opts.num_views, protocol=opts.protocol,
+                                   noise=opts.noise, image_scale=opts.image_scale,
+                                   candidates=opts.candidates, fixed_grasps=0,
+                                   cloud_points=opts.cloud_points,
+                                   obstacle_points=opts.obstacle_points)
+    build.check_settings(settings)
+    ep = _timed(latency, "episode (render every recorded view)", rows.make_episode,
+                settings.pairs[0], opts.seed, settings)
     rng = np.random.default_rng([opts.seed, 1])
-    fixed = _no_grasps()
-    first = ep.fused([ep.initial]).target()
-    before = _timed(latency, "grasps + scores", build.score_clouds, ep, scorer, [first],
-                    fixed, settings, rng, opts.seed)[0]
-    origin = first.points.mean(0)
-    obs = build.observation(ep, [ep.initial], origin, before.affordance_at, settings, rng)
+    candidates = _timed(latency, "grasp pool", rows.episode_candidates, ep, settings, rng)
+    before = _timed(latency, "candidates + scores", rows.score_view_sets, ep, scorer,
+                    candidates, [[ep.initial]], settings, rng, opts.seed)[0]
+    origin = ep.fused([ep.initial]).target().points.mean(0)
+    obs = rows.observation(ep, [ep.initial], origin, before.affordance_at, settings, rng)
     config = policies.PolicyConfig()
     chosen, seconds = {}, {}
     for p, name in enumerate(DEMO_POLICIES):
-        chosen[name], seconds[name] = build.decide(policies.POLICIES[name],
-                                                   jax.random.PRNGKey(p), obs, config)
+        chosen[name], seconds[name] = rows.decide(policies.POLICIES[name],
+                                                  jax.random.PRNGKey(p), obs, config)
         latency[f"{name} decision"] = seconds[name]
     plan_args = (obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
                  obs.view_positions, config.planner)
@@ -204,10 +204,10 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
             chosen["affordance_vp"] = dataclasses.replace(
                 chosen["affordance_vp"], index=snapped, position=obs.view_positions[snapped])
     indices = sorted({c.index for c in chosen.values()})
-    clouds = [ep.fused([ep.initial, i]).target() for i in indices]
-    rows = dict(zip(indices, _timed(latency, "re-score the chosen views", build.score_clouds,
-                                    ep, scorer, clouds, fixed, settings, rng, opts.seed)))
-    outcomes = {name: ViewOutcome(c.index, rows[c.index].ap, rows[c.index].top_correct,
+    scored = dict(zip(indices, _timed(latency, "score the chosen views", rows.score_view_sets,
+                                      ep, scorer, candidates, [[ep.initial, i] for i in indices],
+                                      settings, rng, opts.seed)))
+    outcomes = {name: ViewOutcome(c.index, scored[c.index].ap, scored[c.index].top_correct,
                                   ep.visible([ep.initial, c.index]), seconds[name])
                 for name, c in chosen.items()}
     planned = outcomes["affordance_vp"]
@@ -230,12 +230,6 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     if opts.out:
         out = dataclasses.replace(out, figure=str(draw_demo(out, opts.out)))
     return out
-
-
-def _no_grasps() -> GraspSet:
-    """An empty fixed-grasp set: the demo uses the paper's protocol only."""
-    return GraspSet(np.zeros((0, 4, 4), np.float32), np.zeros((0, 2, 3), np.float32),
-                    np.zeros(0, np.float32), np.zeros((0, 2), np.int32), np.zeros(0, np.int32))
 
 
 def format_report(r: DemoResult) -> str:

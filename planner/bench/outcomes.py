@@ -10,7 +10,9 @@ or weight setting is scored by lookup:
     ap = tables['ap'][np.arange(len(best)), best]
 
 `DIR/meta.json` names the pairs (`pair [E]` indexes `meta['pairs']`), the policies (the columns P
-of the `policy_*` arrays), the settings, the model and the seeds, with `"format_version": 1`.
+of the `policy_*` arrays), the settings (the protocol among them), the model and the seeds, with
+`"format_version": 2` (version 1 folders, before the protocols and anchored candidates, must be
+rebuilt).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 OUTCOMES, META = "outcomes.npz", "meta.json"
 #: What `planner.bench.results.run_benchmark` writes beside them.
 RESULTS, FIGURE = "results.json", "benchmark.png"
@@ -41,6 +43,15 @@ ARRAYS = {
     "policy_choice": (("E", "P", 2), "i"), "policy_seconds": (("E", "P", 2), "f"),
     "ap_step3": (("E", "P"), "f"), "top_correct_step3": (("E", "P"), "b"),
     "visible_step3": (("E", "P"), "f"),
+    # Candidates of each scored cloud (anchored at observed contacts) and how many of them are
+    # task-correct: a cell without a positive has AP 0 by convention, and is reported apart.
+    "num_candidates": (("E", "R"), "i"), "num_positive": (("E", "R"), "i"),
+    "num_candidates_initial": (("E",), "i"), "num_positive_initial": (("E",), "i"),
+    "num_positive_step3": (("E", "P"), "i"),
+    # Other objects in the scene, and the share of the task region (of what the target alone
+    # would show) that they hide from the initial view and from each recorded view.
+    "num_occluders": (("E",), "i"), "occluded_initial": (("E",), "f"),
+    "occluded": (("E", "R"), "f"),
 }
 
 
@@ -99,7 +110,9 @@ def read_meta(directory) -> dict:
         raise ValueError(f"{path}: not valid JSON ({err})") from None
     if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
         got = meta.get("format_version") if isinstance(meta, dict) else None
-        raise ValueError(f"{path}: format_version {got!r}, expected {FORMAT_VERSION}")
+        hint = " (an earlier benchmark: rebuild it with `jaxgrasp benchmark build`)" \
+            if isinstance(got, int) and got < FORMAT_VERSION else ""
+        raise ValueError(f"{path}: format_version {got!r}, expected {FORMAT_VERSION}{hint}")
     for key in ("pairs", "policies"):
         if not isinstance(meta.get(key), list):
             raise ValueError(f"{path}: missing list {key!r}")

@@ -4,8 +4,9 @@
 
 Every policy is a pure function of its inputs that picks one of the episode's recorded views not
 taken yet (except those that take no view, which keep the initial one): the score of each view is
-in `ViewChoice.scores` (higher is better; -inf for views already taken) and ties go to the lowest
-index. A `Policy` entry of the registry says what the harness must know about a policy (its title,
+in `ViewChoice.scores` (higher is better; -inf for views already taken) and ties between the
+best views are broken at random with the policy's key (the recorded views are listed top view
+first, so a lowest-index rule would favour it). A `Policy` entry of the registry says what the harness must know about a policy (its title,
 whether it reads the tabulated view outcomes, whether it takes a view), so the harness never asks
 for a policy by name; the harness also times each decision.
 
@@ -90,11 +91,13 @@ class PolicyConfig:
     affordance_sigma: float = 0.03
 
 
-def _pick(obs: Observation, scores) -> ViewChoice:
-    """The best eligible view of `scores` [R] (unvisited; ties: lowest index)."""
+def _pick(key, obs: Observation, scores) -> ViewChoice:
+    """The best eligible view of `scores` [R] (unvisited; NaN never wins); ties between the best
+    are broken uniformly at random with `key`."""
     scores = np.where(obs.visited, -np.inf, np.asarray(scores, np.float32))
     scores = np.where(np.isnan(scores), -np.inf, scores)
-    index = int(np.argmax(scores))
+    best = np.flatnonzero(scores == scores.max())
+    index = int(best[jax.random.randint(key, (), 0, len(best))]) if len(best) > 1 else int(best[0])
     return ViewChoice(index, obs.view_positions[index], scores)
 
 
@@ -107,7 +110,8 @@ def initial_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
 
 def random_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """A uniformly random unvisited view (scores are i.i.d. uniform draws from `key`)."""
-    return _pick(obs, jax.random.uniform(key, (len(obs.view_positions),)))
+    draw, tie = jax.random.split(key)
+    return _pick(tie, obs, jax.random.uniform(draw, (len(obs.view_positions),)))
 
 
 def top_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
@@ -116,14 +120,14 @@ def top_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     centroid = obs.points[obs.mask].mean(0)
     radius = np.median(np.linalg.norm(obs.view_positions - obs.look_target, axis=1))
     above = centroid + np.array([0.0, 0.0, radius], np.float32)
-    return _pick(obs, -np.linalg.norm(obs.view_positions - above, axis=1))
+    return _pick(key, obs, -np.linalg.norm(obs.view_positions - above, axis=1))
 
 
 def affordance_vp(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Affordance-VP: `planner.plan` over the recorded views, score -L_nbv."""
     result = planner.plan(obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
                           obs.view_positions, config.planner)
-    return _pick(obs, -result.losses.total)
+    return _pick(key, obs, -result.losses.total)
 
 
 def _gains(obs: Observation, weights=None):
@@ -135,12 +139,12 @@ def _gains(obs: Observation, weights=None):
 
 def entropy_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Occupancy-entropy information gain (Isler et al. 2016), target box only."""
-    return _pick(obs, _gains(obs)[0])
+    return _pick(key, obs, _gains(obs)[0])
 
 
 def rear_side_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Rear-side voxel information gain (`voxels.rear_side_gain`)."""
-    return _pick(obs, _gains(obs)[2])
+    return _pick(key, obs, _gains(obs)[2])
 
 
 def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
@@ -148,14 +152,14 @@ def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     field says where the task is, the grid what is still unseen there)."""
     weights = voxels.affordance_weights(obs.grid, obs.points, obs.affordance, obs.mask,
                                         config.affordance_sigma)
-    return _pick(obs, _gains(obs, weights)[1])
+    return _pick(key, obs, _gains(obs, weights)[1])
 
 
 def oracle(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """The unvisited view with the best tabulated outcome (needs `obs.view_outcomes`)."""
     if obs.view_outcomes is None:
         raise ValueError("oracle: the observation has no view_outcomes")
-    return _pick(obs, obs.view_outcomes)
+    return _pick(key, obs, obs.view_outcomes)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,224 @@
+"""One episode's row of the outcome tables: the body of `jaxgrasp benchmark build`.
+
+Per episode (`jaxgrasp.world.episode`, under the build's protocol and sensor noise): a pool of
+collision-free antipodal grasps is sampled on the target's mesh once (`jaxgrasp.world.proposals`).
+The initial view and each recorded view r are fused (initial + r); each fused cloud's candidates
+are the pool's grasps anchored at a contact that those views really observed, as a grasp network
+proposes grasps at observed points (`BuildSettings.both_contacts` asks for both contacts, the
+benchmark's first rule). They are labelled from the mesh parts and scored by the model on the
+noisy fused cloud; a fixed spread subset of the pool is scored on every cloud too (the fixed-grasp
+protocol, which isolates scoring from what a view reveals). Then every policy
+(`planner.bench.policies`) chooses a first view from the initial observation (n = 2, looked up in
+the table) and a second one after fusing it (n = 3, rendered and scored here); the harness times
+each decision.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxgrasp.data.clouds import subsample_and_pad
+from jaxgrasp.world import camera, catalog, grasps, proposals
+from jaxgrasp.world import episode as world_episode
+from planner import voxels
+from planner.bench import policies
+from planner.bench.scoring import ScoringTask, average_precision, top_correct
+
+
+class CloudOutcome(NamedTuple):
+    """The outcome of the fused cloud of one set of recorded views.
+
+    Attributes:
+      ap, top_correct: of the cloud's candidates (anchored at observed contacts).
+      ap_fixed, top_correct_fixed: of the fixed grasps (the same on every cloud).
+      num_candidates, num_positive: the cloud's candidates, and those that are task-correct.
+      affordance_at: the scorer's field, world points [Q, 3] -> [Q].
+    """
+
+    ap: float
+    top_correct: bool
+    ap_fixed: float
+    top_correct_fixed: bool
+    num_candidates: int
+    num_positive: int
+    affordance_at: Callable[[np.ndarray], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidates:
+    """An episode's grasps: the pool on the target's mesh, its task labels and the fixed subset.
+
+    Attributes:
+      pool: `GraspSet` of P grasps (world frame). labels: [P] int32 (1, 0 unclear, -1).
+      fixed: [F] int indices into the pool, spread over the whole object.
+    """
+
+    pool: grasps.GraspSet
+    labels: np.ndarray
+    fixed: np.ndarray
+
+
+def episode_candidates(ep: world_episode.Episode, s, rng: np.random.Generator) -> Candidates:
+    """The `Candidates` of an episode (`s`: the `BuildSettings`)."""
+    pool = proposals.make_pool(ep.scene.target, rng, contacts=s.pool_contacts)
+    labels = grasps.task_labels(pool, ep.scene.target.part_names,
+                                catalog.allowed_parts(ep.class_name, ep.task))
+    count = min(s.fixed_grasps, len(pool))
+    fixed = grasps.spread(pool.poses[:, :3, 3], count, start=int(rng.integers(len(pool)))) \
+        if count else np.zeros(0, np.int64)
+    return Candidates(pool, labels, np.sort(fixed))
+
+
+def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng,
+                    seed: int) -> list[CloudOutcome]:
+    """The `CloudOutcome` of the fused target cloud of each set of recorded views: its anchored
+    candidates and the fixed grasps, labelled and scored by `scorer` (`ModelScorer` or
+    `OracleScorer`, one signature)."""
+    clouds, chosen, poses, contacts = [], [], [], []
+    pool, fixed = candidates.pool, candidates.fixed
+    for views in view_sets:
+        clouds.append(ep.fused(views).target().points)
+        index = proposals.anchored(pool, ep.surface(views), s.candidates, rng,
+                                   both_contacts=s.both_contacts)
+        chosen.append(index)
+        both = np.concatenate([index, fixed])
+        poses.append(pool.poses[both])
+        contacts.append(pool.contacts[both])
+    scored = scorer.score(clouds, poses, contacts, ScoringTask(ep.class_name, ep.task, ep.region),
+                          seed)
+    fixed_labels = candidates.labels[fixed]
+    rows = []
+    for index, (scores, field) in zip(chosen, scored):
+        labels = candidates.labels[index]
+        own, rest = scores[:len(index)], scores[len(index):]
+        rows.append(CloudOutcome(average_precision(labels, own), top_correct(labels, own),
+                                 average_precision(fixed_labels, rest),
+                                 top_correct(fixed_labels, rest), len(index),
+                                 int(np.sum(labels == 1)), field))
+    return rows
+
+
+def observation(ep, visited, origin, affordance_at, s, rng, view_outcomes=None):
+    """The `policies.Observation` after the recorded views `visited` (object frame at `origin`),
+    the affordance from `affordance_at` (world points [Q, 3] -> [Q])."""
+    cloud = ep.fused(visited)
+    target = cloud.target()
+    points, mask = subsample_and_pad(target.points - origin, s.cloud_points, rng)
+    affordance = np.where(mask, affordance_at(points + origin), 0.0).astype(np.float32)
+    obstacles, obstacle_mask = subsample_and_pad(cloud.points[cloud.object_index > 0] - origin,
+                                                 s.obstacle_points, rng)
+    lo = points[mask].min(0) - s.box_margin
+    hi = points[mask].max(0) + s.box_margin
+    grid = voxels.empty_grid((lo + hi) / 2, s.grid_size, s.grid_extent)
+    cam = voxels.camera_of(ep.intrinsics)
+    for i in visited:
+        pose = ep.poses[i].copy()
+        pose[:3, 3] -= origin
+        grid = voxels.integrate(grid, ep.views[i].image.depth, pose.astype(np.float32), cam)
+    seen = np.zeros(len(ep.poses), bool)
+    seen[list(visited)] = True
+    return policies.Observation(
+        points, affordance, mask, obstacles, obstacle_mask,
+        (ep.view_positions - origin).astype(np.float32),
+        (ep.scene.centre - origin).astype(np.float32), seen, ep.initial, grid,
+        lo.astype(np.float32), hi.astype(np.float32), cam, view_outcomes)
+
+
+class Decision(NamedTuple):
+    """A policy's choice and its wall time (s, until its arrays are ready; a first call includes
+    compilation)."""
+
+    choice: policies.ViewChoice
+    seconds: float
+
+
+def decide(policy: policies.Policy, key, obs: policies.Observation,
+           config: policies.PolicyConfig) -> Decision:
+    """Runs and times one decision of `policy` (the policies do not time themselves)."""
+    start = time.perf_counter()
+    choice = policy.choose(key, obs, config)
+    jax.block_until_ready((choice.index, choice.position, choice.scores))
+    return Decision(choice, time.perf_counter() - start)
+
+
+def make_episode(pair: str, seed: int, s) -> world_episode.Episode:
+    """The episode of `pair` ('class:task') and `seed` under the settings `s`."""
+    cls, task = pair.split(":")
+    return world_episode.make_episode(cls, task, seed, protocol=s.protocol, num_views=s.views,
+                                      intr=camera.Intrinsics().scaled(s.image_scale),
+                                      noise=s.noise)
+
+
+def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) -> dict:
+    """The outcome row of one episode: name -> array (as `outcomes.ARRAYS`, without the E axis;
+    `pair` is left to the caller, which knows the pair's column)."""
+    ep = make_episode(pair, seed, s)
+    rng = np.random.default_rng([seed, 1])
+    candidates = episode_candidates(ep, s, rng)
+    views = range(s.views)
+    rows = score_view_sets(ep, scorer, candidates,
+                           [[ep.initial]] + [[ep.initial, r] for r in views], s, rng, seed)
+    first, table = rows[0], rows[1:]
+    origin = ep.fused([ep.initial]).target().points.mean(0)
+    ap = np.array([r.ap for r in table], np.float32)
+    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=ap)
+    registry = list(policies.POLICIES.values())
+    choice = np.full((len(registry), 2), -1, np.int32)
+    seconds = np.full((len(registry), 2), np.nan, np.float32)
+    key = jax.random.PRNGKey(seed)
+    for p, policy in enumerate(registry):
+        d = decide(policy, jax.random.fold_in(key, p), obs, config)
+        choice[p, 0], seconds[p, 0] = d.choice.index, d.seconds
+    # Step 2: each policy chooses again after fusing its first view, but those that read the
+    # tabulated outcomes (the n = 3 table would need R^2 renders).
+    step3 = {}
+    for p, policy in enumerate(registry):
+        if policy.needs_view_outcomes:
+            continue
+        c1 = int(choice[p, 0])
+        visited = sorted({ep.initial, c1})
+        obs2 = observation(ep, visited, origin, table[c1].affordance_at, s,
+                           np.random.default_rng([seed, 2]))
+        d = decide(policy, jax.random.fold_in(key, 100 + p), obs2, config)
+        choice[p, 1], seconds[p, 1] = d.choice.index, d.seconds
+        step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
+    keys = list(step3)
+    scored3 = score_view_sets(ep, scorer, candidates, [list(v) for v in keys], s, rng, seed)
+    ap3 = np.full(len(registry), np.nan, np.float32)
+    top3 = np.zeros(len(registry), bool)
+    vis3 = np.full(len(registry), np.nan, np.float32)
+    positive3 = np.full(len(registry), -1, np.int32)
+    for v, row in zip(keys, scored3):
+        for p in step3[v]:
+            ap3[p], top3[p], vis3[p] = row.ap, row.top_correct, ep.visible(v)
+            positive3[p] = row.num_positive
+    return {
+        "ap": ap, "top_correct": np.array([r.top_correct for r in table]),
+        "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
+        "top_correct_fixed": np.array([r.top_correct_fixed for r in table]),
+        "ap_initial": np.float32(first.ap), "top_correct_initial": np.bool_(first.top_correct),
+        "ap_fixed_initial": np.float32(first.ap_fixed),
+        "top_correct_fixed_initial": np.bool_(first.top_correct_fixed),
+        "visible": np.array([ep.visible([ep.initial, r]) for r in views], np.float32),
+        "visible_initial": np.float32(ep.visible([ep.initial])),
+        "initial_index": np.int32(ep.initial), "episode_seed": np.int64(seed),
+        "view_positions": obs.view_positions,
+        "points": obs.points, "affordance": obs.affordance, "mask": obs.mask,
+        "obstacles": obs.obstacles, "obstacle_mask": obs.obstacle_mask,
+        "policy_choice": choice, "policy_seconds": seconds,
+        "ap_step3": ap3, "top_correct_step3": top3, "visible_step3": vis3,
+        "num_candidates": np.array([r.num_candidates for r in table], np.int32),
+        "num_positive": np.array([r.num_positive for r in table], np.int32),
+        "num_candidates_initial": np.int32(first.num_candidates),
+        "num_positive_initial": np.int32(first.num_positive),
+        "num_positive_step3": positive3,
+        "num_occluders": np.int32(len(ep.scene.objects) - 1),
+        "occluded_initial": np.float32(ep.occluded[ep.initial]),
+        "occluded": ep.occluded.astype(np.float32),
+    }
