@@ -117,7 +117,7 @@ def test_episodes_are_deterministic_and_noise_keeps_the_true_surface():
 
 @pytest.mark.parametrize("kw, message", [
     (dict(protocol="messy"), "protocol: expected one of"),
-    (dict(noise=-1.0), "noise: expected >= 0"),
+    (dict(noise=-1.0), "noise: expected a number >= 0"),
 ])
 def test_bad_episode_settings_are_named(kw, message):
     with pytest.raises(ValueError, match=message):

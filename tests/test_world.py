@@ -33,6 +33,24 @@ def test_catalog_table_is_consistent_and_task_dependent():
     assert catalog.object_id(13, "mug") == "013_mug"
 
 
+def test_world_imports_no_data_module():
+    """The world and the data format share TaskGrasp's labels through `jaxgrasp.labels`; the
+    data writer imports the world, so the world never imports `jaxgrasp.data` back."""
+    import ast
+    from pathlib import Path
+
+    world = Path(catalog.__file__).parent
+    for path in world.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [f"{node.module}.{a.name}" for a in node.names]
+                     if isinstance(node, ast.ImportFrom) else [])
+            assert not any(n.startswith("jaxgrasp.data") for n in names), (path.name, names)
+    from jaxgrasp import labels
+    from jaxgrasp.data import taskgrasp
+    assert catalog.TASK1_POSITIVE is labels.TASK1_POSITIVE is taskgrasp.TASK1_POSITIVE
+
+
 @pytest.mark.parametrize("name", [c.name for c in catalog.CLASSES])
 def test_shapes_are_watertight_labelled_and_seeded(name):
     obj = shapes.make_object(name, 7)
@@ -73,7 +91,7 @@ def test_union_is_the_outer_surface_of_the_solids_and_keeps_their_labels(name):
 
 def test_look_at_is_opencv():
     for eye in ([0.5, 0.2, 0.4], [0.0, 0.0, 0.6]):
-        pose = camera.look_at(eye, [0, 0, 0])
+        pose = camera.look_at_pose(eye, [0, 0, 0])
         r = pose[:3, :3]
         # float32 rotation (one JAX implementation, jaxgrasp.geometry, shared with the planner)
         np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)
@@ -86,7 +104,7 @@ def test_look_at_is_opencv():
 def test_depth_matches_ray_plane(use_embree):
     # A box's top face and the analytic table: both are planes.
     eye = np.array([0.3, -0.2, 0.5])
-    pose = camera.look_at(eye, [0, 0, 0])
+    pose = camera.look_at_pose(eye, [0, 0, 0])
     top = 0.05
     box = trimesh.creation.box([0.2, 0.2, 2 * top])
     img = render.render_depth(box, pose, SMALL, table_z=0.0, use_embree=use_embree)
@@ -109,7 +127,7 @@ def test_depth_matches_ray_sphere(use_embree):
     radius, centre = 0.1, np.array([0.0, 0.0, 0.1])
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=radius).apply_translation(centre)
     eye = np.array([0.0, -0.45, 0.35])
-    pose = camera.look_at(eye, centre)
+    pose = camera.look_at_pose(eye, centre)
     img = render.render_depth(sphere, pose, SMALL, use_embree=use_embree)
     d = camera.pixel_directions(SMALL) @ pose[:3, :3].T  # camera z = 1: t is the depth
     oc = eye - centre
@@ -179,7 +197,7 @@ def test_labels_follow_part_table(mug_grasps):
     assert not ((drink == 1) & (handover == 1)).any()
 
 
-def test_scene_views_fusion_and_hidden_view():
+def test_scene_views_fusion_and_visibility():
     obj = shapes.make_object("mug", 1)
     sc = scene.make_scene(obj, np.random.default_rng(0), num_occluders=2)
     assert len(sc.objects) == 3
@@ -198,12 +216,12 @@ def test_scene_views_fusion_and_hidden_view():
     agree = sc.target.nearest_part(tgt.points) == tgt.part
     assert agree.mean() > 0.95
     region = scene.task_region_points(sc, "drink", count=200)
-    i = scene.pick_hidden_view(sc, poses, region, intr=SMALL.scaled(4.0))
-    assert scene.visible_fraction(sc, poses[i], region, SMALL.scaled(4.0)) < 0.3
-    seen = scene.visible_mask(sc, poses[i], region, SMALL.scaled(4.0))
     big = SMALL.scaled(4.0)
-    one_by_one = [scene.visible_fraction(sc, poses[i], p[None], big) for p in region[:20]]
-    np.testing.assert_array_equal(seen[:20], np.array(one_by_one) > 0)
+    for pose in poses[::6]:
+        seen = scene.visible_mask(sc, pose, region, big)
+        assert scene.visible_fraction(sc, pose, region, big) == pytest.approx(seen.mean())
+        one_by_one = [scene.visible_fraction(sc, pose, p[None], big) for p in region[:20]]
+        np.testing.assert_array_equal(seen[:20], np.array(one_by_one) > 0)
 
 
 def test_cloud_grasps_get_mesh_labels():
@@ -235,7 +253,7 @@ def test_spread_is_fps_from_start(n, start):
 def test_band_directions_are_fps_over_the_band_and_shared_with_the_planner():
     import planner
 
-    lo, hi = np.radians(20.0), np.radians(70.0)
+    lo, hi = 20.0, 70.0
     got = np.asarray(geometry.band_directions(16, lo, hi, 600))
     # Independent: the golden-angle spiral by hand, the band by elevation, FPS in NumPy.
     i = np.arange(600) + 0.5
@@ -243,15 +261,15 @@ def test_band_directions_are_fps_over_the_band_and_shared_with_the_planner():
     phi = np.pi * (3 - np.sqrt(5)) * i
     sphere = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], 1)
     elevation = np.arcsin(sphere[:, 2])
-    band = sphere[(elevation >= lo) & (elevation <= hi)].astype(np.float32)
+    band = sphere[(elevation >= np.radians(lo)) & (elevation <= np.radians(hi))].astype(np.float32)
     np.testing.assert_allclose(got, band[np_fps(band, 16, np.ones(len(band), bool))], atol=1e-6)
-    eyes = scene.candidate_eyes(np.array([0.1, 0.2, 0.3]), 16, 0.5, (20.0, 70.0), dense=600)
+    eyes = scene.candidate_eyes(np.array([0.1, 0.2, 0.3]), 16, 0.5, (lo, hi), dense=600)
     np.testing.assert_allclose(eyes, [0.1, 0.2, 0.3] + 0.5 * got, atol=1e-6)
     views = np.asarray(planner.candidate_views(16, 0.5, lo, hi, density=600 // 16))
     dense = np.asarray(geometry.band_directions(16, lo, hi, 16 * (600 // 16)))
     np.testing.assert_allclose(views, 0.5 * dense, atol=1e-6)
     with pytest.raises(ValueError, match="holds only"):
-        geometry.band_directions(16, lo, lo + 1e-4, 600)
+        geometry.band_directions(16, lo, lo + 1e-3, 600)
 
 
 def test_planner_field_of_view_uses_the_intrinsics_principal_point():
@@ -259,14 +277,14 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
 
     intr = camera.Intrinsics(64, 48, 50.0, 55.0, 20.3, 30.7)   # principal point off centre
     eye, target = np.array([0.4, -0.3, 0.5]), np.zeros(3)
-    pose = camera.look_at(eye, target)
+    pose = camera.look_at_pose(eye, target)
     pts = np.random.default_rng(5).uniform(-0.6, 0.6, (4000, 3))
     uv, z = camera.project(pts, intr, pose)
     expected = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) \
         & (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
-    got = np.asarray(planner.in_field_of_view(pose[:3, :3].astype(np.float32),
-                                              eye.astype(np.float32), pts.astype(np.float32),
-                                              intrinsics=intr))
+    got = np.asarray(planner.candidates.in_field_of_view(
+        pose[:3, :3].astype(np.float32), eye.astype(np.float32), pts.astype(np.float32),
+        intrinsics=intr))
     assert 0.05 < expected.mean() < 0.95
     # Points within float32 rounding of the image border may go either way.
     near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]), 1) < 1e-3

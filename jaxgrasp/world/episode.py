@@ -29,6 +29,7 @@ import dataclasses
 
 import numpy as np
 
+from jaxgrasp import _checks
 from jaxgrasp.world import camera, catalog, grasps, shapes
 from jaxgrasp.world import scene as world_scene
 
@@ -54,7 +55,7 @@ CLUTTER_HEADROOM = 0.05
 #: Shape seeds of episode targets start here; data sets draw theirs below (never trained on).
 UNSEEN_SHAPE_SEEDS = 1 << 31
 #: Elevations (degrees above the table plane) of the rings of recorded views, below the top view.
-RING_ELEVATIONS = (15.0, 35.0, 55.0, 75.0)
+RING_ELEVATIONS_DEG = (15.0, 35.0, 55.0, 75.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -114,7 +115,7 @@ class Episode:
 
 
 def recorded_poses(centre, count: int, radius: float = 0.6,
-                   elevations=RING_ELEVATIONS) -> np.ndarray:
+                   elevations_deg=RING_ELEVATIONS_DEG) -> np.ndarray:
     """[count, 4, 4] look-at poses toward `centre`: view 0 straight above, then rings.
 
     The `count - 1` ring views are shared among the rings in proportion to each ring's
@@ -124,10 +125,9 @@ def recorded_poses(centre, count: int, radius: float = 0.6,
     Raises:
       ValueError: count < 2 (a planner needs at least two views to choose from).
     """
-    if count < 2:
-        raise ValueError(f"views: need at least 2 recorded views, got {count}")
-    elevations = np.radians(np.asarray(elevations[:count - 1], np.float64))
-    weights = np.cos(elevations)
+    _checks.check_range("views", count, 2, integer=True)
+    elevations_rad = np.radians(np.asarray(elevations_deg[:count - 1], np.float64))
+    weights = np.cos(elevations_rad)
     per_ring = np.maximum(1, np.floor(weights / weights.sum() * (count - 1))).astype(int)
     while per_ring.sum() < count - 1:
         per_ring[np.argmax(weights * (count - 1) / weights.sum() - per_ring)] += 1
@@ -136,12 +136,12 @@ def recorded_poses(centre, count: int, radius: float = 0.6,
     centre = np.asarray(centre, np.float64)
     eyes = [centre + [0.0, 0.0, radius]]
     golden = np.pi * (3.0 - np.sqrt(5.0))
-    for k, (elev, n) in enumerate(zip(elevations, per_ring)):
-        azimuth = k * golden + 2 * np.pi * np.arange(n) / n
-        ring = np.stack([np.cos(elev) * np.cos(azimuth), np.cos(elev) * np.sin(azimuth),
-                         np.full(n, np.sin(elev))], 1)
+    for k, (elev_rad, n) in enumerate(zip(elevations_rad, per_ring)):
+        azimuth_rad = k * golden + 2 * np.pi * np.arange(n) / n
+        ring = np.stack([np.cos(elev_rad) * np.cos(azimuth_rad),
+                         np.cos(elev_rad) * np.sin(azimuth_rad), np.full(n, np.sin(elev_rad))], 1)
         eyes.extend(centre + radius * ring)
-    return np.stack([camera.look_at(e, centre) for e in eyes])
+    return np.stack([camera.look_at_pose(e, centre) for e in eyes])
 
 
 def snap_to_recorded(view_positions, position) -> int:
@@ -186,10 +186,8 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
     """
     check_pair(class_name, task)
     check_protocol(protocol)
-    if num_views < 2:
-        raise ValueError(f"views: need at least 2 recorded views, got {num_views}")
-    if not noise >= 0:
-        raise ValueError(f"noise: expected >= 0 (0: no sensor noise), got {noise}")
+    _checks.check_range("views", num_views, 2, integer=True)
+    _checks.check_range("noise", noise, 0)
     pixels = min_target_pixels * intr.width * intr.height / (640 * 480)
     for attempt in range(max_attempts):
         rng = np.random.default_rng([seed, attempt])
