@@ -27,8 +27,10 @@ import jax.numpy as jnp
 from jaxgrasp.geometry import look_at_rotation
 
 P_HIT, P_MISS, P_MIN, P_MAX = 0.7, 0.4, 0.12, 0.97
-#: Unknown means UNKNOWN_LO <= p <= UNKNOWN_HI; occupied p > UNKNOWN_HI; free p < UNKNOWN_LO.
-UNKNOWN_LO, UNKNOWN_HI = 0.2, 0.8
+#: OctoMap's threshold (SPEC section 10): occupied p > 0.5, free p < 0.5; unknown means never
+#: updated (log-odds exactly 0, the prior), so that one depth view already makes its surface
+#: occupied and the space behind it unknown.
+OCCUPIED_P = 0.5
 
 
 def _logit(p: float) -> float:
@@ -192,20 +194,26 @@ def entropy_gain(rays: Rays, prob_flat, weight_flat) -> jax.Array:
     return jnp.sum(visibility(p) * entropy(p) * w)
 
 
-def rear_side_gain(rays: Rays, prob_flat, in_box_flat) -> jax.Array:
-    """Rear-side voxel IG of one view: the number of distinct voxels inside the target box that
-    are unknown and are the last sample before the ray's first occupied voxel (the rear side of a
-    surface seen before, met from behind). Rays without an occupied voxel count nothing."""
-    p = jnp.where(rays.valid, prob_flat[rays.index], 0.0)
-    occupied = rays.valid & (p > UNKNOWN_HI)
+def rear_side_gain(rays: Rays, log_odds_flat, in_box_flat) -> jax.Array:
+    """Rear-side voxel IG of one view (the variant of active_grasp, SPEC section 10): each ray
+    stops at its first occupied voxel; the view gains the distinct voxels inside the target box
+    that are unknown (never updated) and are the ray's last sample before that voxel, the rear side
+    of a surface seen before, met from behind. Rays without an occupied voxel count nothing.
+
+    Args:
+      rays: the view's `Rays`.
+      log_odds_flat: [S^3] the grid's log-odds (`OccupancyGrid.log_odds` flattened).
+      in_box_flat: [S^3] bool, voxel inside the target box.
+    """
+    log_odds = jnp.where(rays.valid, log_odds_flat[rays.index], -1.0)
+    occupied = rays.valid & (log_odds > _logit(OCCUPIED_P))
     first = jnp.argmax(occupied, axis=-1)
     has = occupied.any(-1) & (first > 0)
     before = jnp.maximum(first - 1, 0)
-    q = jnp.arange(p.shape[0])
-    index, pb = rays.index[q, before], p[q, before]
-    counted = has & rays.valid[q, before] & (pb >= UNKNOWN_LO) & (pb <= UNKNOWN_HI)
-    counted = counted & in_box_flat[index]
-    marks = jnp.zeros(prob_flat.shape, bool).at[index].max(counted)
+    q = jnp.arange(log_odds.shape[0])
+    index = rays.index[q, before]
+    counted = has & rays.valid[q, before] & (log_odds[q, before] == 0.0) & in_box_flat[index]
+    marks = jnp.zeros(log_odds_flat.shape, bool).at[index].max(counted)
     return jnp.sum(marks).astype(jnp.float32)
 
 
@@ -273,6 +281,7 @@ def view_gains(grid: OccupancyGrid, positions, target, box_lo, box_hi, cam: Dept
     def one(position):
         rays = view_rays(position, target, box_lo, box_hi, grid, cam)
         return (entropy_gain(rays, prob, box.astype(jnp.float32)),
-                entropy_gain(rays, prob, box * weight_flat), rear_side_gain(rays, prob, box))
+                entropy_gain(rays, prob, box * weight_flat),
+                rear_side_gain(rays, grid.log_odds.reshape(-1), box))
 
     return ViewGains(*jax.vmap(one)(positions))

@@ -12,7 +12,7 @@ import pytest
 import planner
 from jaxgrasp.world import camera
 from planner import voxels
-from planner.bench import build, policies
+from planner.bench import policies, rows
 
 TINY = camera.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
 
@@ -96,7 +96,9 @@ def _random_rays(rng, cells, q=6, k=9):
     return voxels.Rays(jnp.asarray(np.where(valid, index, 0), jnp.int32), jnp.asarray(valid))
 
 
-def _gains_numpy(index, valid, prob, weight, in_box):
+def _gains_numpy(index, valid, prob, weight, in_box, updated):
+    """SPEC section 10 by loops: entropy IG, and rear-side IG with occupied p > 0.5 and unknown
+    = never updated (`updated` [S^3] bool False)."""
     entropy, marks = 0.0, set()
     for row, ok in zip(index, valid):
         seen_free = 1.0
@@ -107,12 +109,12 @@ def _gains_numpy(index, valid, prob, weight, in_box):
                 h = 0.0 if p in (0.0, 1.0) else -(p * np.log(p) + (1 - p) * np.log(1 - p))
                 entropy += seen_free * h * weight[i]
             seen_free *= 1 - p
-            if v and p > voxels.UNKNOWN_HI and first is None:
+            if v and p > 0.5 and first is None:
                 first = k
         if first is not None and first > 0 and ok[first - 1]:
-            pb = prob[row[first - 1]]
-            if voxels.UNKNOWN_LO <= pb <= voxels.UNKNOWN_HI and in_box[row[first - 1]]:
-                marks.add(int(row[first - 1]))
+            cell = row[first - 1]
+            if not updated[cell] and in_box[cell]:
+                marks.add(int(cell))
     return entropy, len(marks)
 
 
@@ -120,14 +122,19 @@ def _gains_numpy(index, valid, prob, weight, in_box):
 def test_entropy_and_rear_side_gains_match_numpy(seed):
     rng = np.random.default_rng(seed)
     cells = 27
-    prob = rng.choice([0.1, 0.5, 0.5, 0.7, 0.9, 0.97], cells)
+    # Log-odds of voxels updated by hits and misses (one hit: p 0.7 is occupied), and some never
+    # updated (exactly 0, p 0.5: unknown).
+    steps = rng.choice([-2, -1, 0, 0, 0, 1, 2], cells)
+    log_odds = np.where(steps > 0, steps * _logit(0.7), -steps * _logit(0.4)).astype(np.float32)
+    updated = steps != 0
+    prob = 1 / (1 + np.exp(-log_odds.astype(np.float64)))
     in_box = rng.random(cells) < 0.7
     weight = in_box * rng.random(cells)
     rays = _random_rays(rng, cells)
     want_h, want_rear = _gains_numpy(np.asarray(rays.index), np.asarray(rays.valid), prob,
-                                     weight, in_box)
+                                     weight, in_box, updated)
     got_h = voxels.entropy_gain(rays, jnp.asarray(prob, jnp.float32), jnp.asarray(weight, jnp.float32))
-    got_rear = voxels.rear_side_gain(rays, jnp.asarray(prob, jnp.float32), jnp.asarray(in_box))
+    got_rear = voxels.rear_side_gain(rays, jnp.asarray(log_odds), jnp.asarray(in_box))
     assert float(got_h) == pytest.approx(want_h, rel=1e-4, abs=1e-6)
     assert float(got_rear) == want_rear
 
@@ -145,7 +152,7 @@ def test_rays_cross_the_grid_and_known_space_has_no_rear_side_gain():
         ijk = np.stack(np.unravel_index(row[ok], (6, 6, 6)), 1)
         assert len(set(map(tuple, ijk[:, :2]))) == 1
         assert list(ijk[:, 2]) == sorted(ijk[:, 2], reverse=True) and set(ijk[:, 2]) == set(range(6))
-    free = grid._replace(log_odds=jnp.full((6, 6, 6), _logit(0.12), jnp.float32))
+    free = grid._replace(log_odds=jnp.full((6, 6, 6), _logit(0.12), jnp.float32))  # all known
     scores = voxels.view_gains(free, jnp.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.2]]), jnp.zeros(3),
                                 lo, hi, cam, jnp.ones(216))
     assert np.all(np.asarray(scores[2]) == 0)  # nothing unknown behind a surface
@@ -173,7 +180,7 @@ def test_view_gains_is_the_per_view_gain():
         rays = voxels.view_rays(positions[r], jnp.zeros(3), lo, hi, grid, cam)
         assert float(h[r]) == pytest.approx(float(voxels.entropy_gain(rays, prob, box * 1.0)), rel=1e-5)
         assert float(hw[r]) == pytest.approx(float(voxels.entropy_gain(rays, prob, box * weights)), rel=1e-5)
-        assert float(rear[r]) == float(voxels.rear_side_gain(rays, prob, box))
+        assert float(rear[r]) == float(voxels.rear_side_gain(rays, grid.log_odds.reshape(-1), box))
 
 
 def test_affordance_weights_match_numpy():
@@ -210,7 +217,7 @@ def _observation(rng, views=6):
 def test_every_policy_shares_one_signature_and_skips_taken_views(name):
     obs = _observation(np.random.default_rng(0))
     policy = policies.POLICIES[name]
-    decision = build.decide(policy, jax.random.PRNGKey(0), obs, policies.PolicyConfig())
+    decision = rows.decide(policy, jax.random.PRNGKey(0), obs, policies.PolicyConfig())
     choice = decision.choice
     assert isinstance(choice, policies.ViewChoice) and decision.seconds >= 0
     assert choice.scores.shape == (6,)
@@ -223,9 +230,12 @@ def test_every_policy_shares_one_signature_and_skips_taken_views(name):
         return
     assert not obs.visited[choice.index] and choice.scores[1] == -np.inf
     best = np.flatnonzero(choice.scores == choice.scores.max())
-    assert choice.index == best[0]
+    assert choice.index in best
     if policy.needs_view_outcomes:
-        assert choice.index == 2  # 0.99 is taken; 0.5 twice: the lower index
+        # 0.99 is taken; 0.5 twice: a tie, broken by the key, each side for some key.
+        picks = {policy.choose(jax.random.PRNGKey(k), obs, policies.PolicyConfig()).index
+                 for k in range(24)}
+        assert picks == {2, 3}
         with pytest.raises(ValueError, match="no view_outcomes"):
             policy.choose(None, dataclasses.replace(obs, view_outcomes=None), policies.PolicyConfig())
     if name == "top":
@@ -251,3 +261,30 @@ def test_the_registry_says_which_policies_the_harness_treats_apart():
     assert gone.title == "a_policy_of_another_version" and gone.takes_a_view
     with pytest.raises(ValueError, match="not in this version's registry"):
         gone.choose(None, None, None)
+
+
+def test_after_one_depth_view_the_ig_gains_differ_and_the_rear_side_favours_the_far_side():
+    from jaxgrasp.world import camera, scene, shapes
+    from jaxgrasp.world import episode as world_episode
+
+    intr = camera.Intrinsics().scaled(0.2)
+    sc = scene.Scene((shapes.make_object("cup", 3),))
+    poses = world_episode.recorded_poses(sc.centre, 9)
+    first = 1                                            # a low ring view
+    view = scene.observe(sc, poses[first], intr)
+    lo = view.points[view.object_index == 0].min(0) - 0.03
+    hi = view.points[view.object_index == 0].max(0) + 0.03
+    grid = voxels.empty_grid((lo + hi) / 2, 24, 0.3)
+    cam = voxels.depth_camera(intr)
+    grid = voxels.integrate_depth(grid, view.image.depth, poses[first].astype(np.float32), cam)
+    positions = poses[:, :3, 3].astype(np.float32)
+    gains = voxels.view_gains(grid, positions, sc.centre.astype(np.float32), lo, hi, cam,
+                              jnp.ones(grid.log_odds.size))
+    rear, entropy = np.asarray(gains.rear_side), np.asarray(gains.entropy)
+    assert (rear > 0).sum() >= 3 and len(np.unique(rear)) >= 3
+    assert (entropy > 0).all() and len(np.unique(np.round(entropy, 3))) >= 3
+    # The view opposite the first one sees the most of its rear side; the first one sees none.
+    ring = [i for i in range(1, 9) if abs(poses[i, 2, 3] - poses[first, 2, 3]) < 1e-6]
+    azimuth = lambda i: np.arctan2(*(poses[i, 1::-1, 3] - sc.centre[1::-1]))
+    opposite = max(ring, key=lambda i: abs(np.angle(np.exp(1j * (azimuth(i) - azimuth(first))))))
+    assert rear[opposite] > rear[first] == 0
