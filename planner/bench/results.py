@@ -5,9 +5,13 @@
     print(results.format())
 
 Per pair and policy, means over episodes with bootstrap 95 % intervals (episodes resampled with
-replacement within the pair): mean AP after n = 1, 2, 3 views (the paper's Table III), the rate at
-which the top-scored grasp is task-correct after one planned view (Table IV), the same two under
-the fixed-grasp protocol, the share of the task region seen, and each policy's decision time.
+replacement within the pair): mean AP after n = 1, 2, 3 views (the paper's Table III), with AP 0
+for a cloud without a task-correct candidate, and the same over the clouds that have one; the share
+of a policy's clouds without any; the rate at which the top-scored grasp is task-correct after one
+planned view (Table IV); the same two under the fixed-grasp protocol; the share of the task region
+seen; and each policy's decision time. Per pair, the instrument itself: the share of all
+(episode, view) cells without a task-correct candidate, the candidates per cloud, what the initial
+view sees and what occluders hide of it. The paper's numbers stand beside its four pairs.
 """
 
 from __future__ import annotations
@@ -27,9 +31,24 @@ BOOTSTRAP = 2000
 #: metric -> the outcome table it looks up after one planned view (n = 2).
 _AFTER_ONE_VIEW = {"ap_n2": "ap", "top_correct_n2": "top_correct", "ap_fixed_n2": "ap_fixed",
                    "top_correct_fixed_n2": "top_correct_fixed", "visible_n2": "visible"}
-METRICS = ("ap_n1", "ap_n2", "ap_n3", "top_correct_n2", "ap_fixed_n2", "top_correct_fixed_n2",
-           "visible_n2")
+METRICS = ("ap_n1", "ap_n2", "ap_n3", "ap_pos_n1", "ap_pos_n2", "ap_pos_n3", "no_positive_n2",
+           "top_correct_n2", "ap_fixed_n2", "top_correct_fixed_n2", "visible_n2")
 MEAN_OF_PAIRS = "mean of pairs"
+#: The paper's Table III (SPEC section 8): mAP x 100 of its four pairs, initial view and one
+#: planned view.
+PAPER = {
+    "initial": {"pan:pour": 39.27, "watering_can:dispense": 46.70, "brush:brush": 19.56,
+                "cup:drink": 14.67},
+    "affordance_vp": {"pan:pour": 98.42, "watering_can:dispense": 70.28, "brush:brush": 76.10,
+                      "cup:drink": 50.16},
+    "GauSS-MI": {"pan:pour": 76.59, "watering_can:dispense": 65.29, "brush:brush": 50.49,
+                 "cup:drink": 33.35},
+    "Active-NGF": {"pan:pour": 82.95, "watering_can:dispense": 67.89, "brush:brush": 50.83,
+                   "cup:drink": 22.21},
+}
+#: Per pair, what the instrument itself shows (policy-free), in the order printed.
+INSTRUMENT = ("no_positive_cells", "candidates", "ap_initial", "visible_initial",
+              "occluded_initial", "occluders")
 
 
 class Interval(NamedTuple):
@@ -70,8 +89,10 @@ class BenchmarkResults:
       pairs: 'class:task' names; policies: policy names, in table order (meta.json's).
       settings, model: meta.json's record of the build.
       stats: metric (`METRICS`) -> policy -> pair -> `Interval` over that pair's episodes.
-      mean_of_pairs: metric -> policy -> the mean of the pair means.
+      mean_of_pairs: metric -> policy -> the mean of the pair means (NaN pairs left out).
       seconds: policy -> `DecisionTime` over every decision of the build.
+      instrument: pair -> `INSTRUMENT` name -> mean over the pair's episodes (cells, for
+        no_positive_cells and candidates).
     """
 
     pairs: tuple[str, ...]
@@ -81,6 +102,7 @@ class BenchmarkResults:
     stats: dict
     mean_of_pairs: dict
     seconds: dict
+    instrument: dict
 
     def format(self, views_n: int = 3) -> str:
         """The printed tables (`views_n` = the largest n of the AP tables, 1, 2 or 3)."""
@@ -98,7 +120,8 @@ class BenchmarkResults:
                 out[metric][name][MEAN_OF_PAIRS] = {"mean": self.mean_of_pairs[metric][name],
                                                     "n": len(self.pairs)}
         out["seconds"] = {name: t._asdict() for name, t in self.seconds.items()}
-        return {"pairs": list(self.pairs), "policies": list(self.policies), "results": out}
+        return {"pairs": list(self.pairs), "policies": list(self.policies), "results": out,
+                "instrument": self.instrument}
 
     @staticmethod
     def from_json(data: dict, meta: dict) -> BenchmarkResults:
@@ -111,7 +134,7 @@ class BenchmarkResults:
                          for m, by_policy in results.items() if m != "seconds"}
         seconds = {name: DecisionTime(**t) for name, t in results["seconds"].items()}
         return BenchmarkResults(tuple(data["pairs"]), tuple(data["policies"]), meta["settings"],
-                                meta["model"], stats, mean_of_pairs, seconds)
+                                meta["model"], stats, mean_of_pairs, seconds, data["instrument"])
 
 
 def per_policy(tables: dict, meta: dict) -> dict:
@@ -127,7 +150,32 @@ def per_policy(tables: dict, meta: dict) -> dict:
         metrics["ap_n1"][name] = tables["ap_initial"].astype(np.float64)
         metrics["ap_n3"][name] = (tables["ap_step3"][:, p] if moved
                                   else tables["ap_initial"]).astype(np.float64)
+        positive = {1: tables["num_positive_initial"],
+                    2: tables["num_positive"][e, first] if moved
+                    else tables["num_positive_initial"],
+                    3: tables["num_positive_step3"][:, p] if moved
+                    else tables["num_positive_initial"]}
+        for n, count in positive.items():
+            # -1: the policy did not run that step.
+            metrics[f"ap_pos_n{n}"][name] = np.where(count > 0, metrics[f"ap_n{n}"][name], np.nan)
+        metrics["no_positive_n2"][name] = (positive[2] == 0).astype(np.float64)
     return metrics
+
+
+def instrument(tables: dict, meta: dict) -> dict:
+    """pair -> `INSTRUMENT` name -> mean over the pair's episodes (or their view cells)."""
+    out = {}
+    for i, pair in enumerate(meta["pairs"]):
+        rows = tables["pair"] == i
+        out[pair] = {
+            "no_positive_cells": float(np.mean(tables["num_positive"][rows] == 0)),
+            "candidates": float(np.mean(tables["num_candidates"][rows])),
+            "ap_initial": float(np.mean(tables["ap_initial"][rows])),
+            "visible_initial": float(np.mean(tables["visible_initial"][rows])),
+            "occluded_initial": float(np.mean(tables["occluded_initial"][rows])),
+            "occluders": float(np.mean(tables["num_occluders"][rows])),
+        } if rows.any() else {k: float("nan") for k in INSTRUMENT}
+    return out
 
 
 def summarize(tables: dict, meta: dict, seed: int = 0) -> BenchmarkResults:
@@ -143,12 +191,13 @@ def summarize(tables: dict, meta: dict, seed: int = 0) -> BenchmarkResults:
             row = {pair: bootstrap_interval(values[tables["pair"] == i], rng)
                    for i, pair in enumerate(pairs)}
             stats[metric][name] = row
-            mean_of_pairs[metric][name] = float(np.mean([row[p].mean for p in pairs]))
+            means = [row[p].mean for p in pairs if row[p].n]
+            mean_of_pairs[metric][name] = float(np.mean(means)) if means else float("nan")
     seconds = tables["policy_seconds"].astype(np.float64)
     times = {name: DecisionTime(float(np.nanmedian(seconds[:, p])), float(np.nanmax(seconds[:, p])))
              for p, name in enumerate(meta["policies"])}
     return BenchmarkResults(pairs, tuple(meta["policies"]), meta["settings"], meta["model"],
-                            stats, mean_of_pairs, times)
+                            stats, mean_of_pairs, times, instrument(tables, meta))
 
 
 def _table(headers, rows) -> str:
@@ -170,8 +219,11 @@ def _mean_cell(mean: float, scale: float = 100.0) -> str:
 
 
 SECTIONS = (
-    ("ap_n{n}", "mean AP x 100 after n = {n} views (paper protocol: grasps sampled on the fused "
-                "cloud), bootstrap 95 % interval"),
+    ("ap_n{n}", "mean AP x 100 after n = {n} views (candidates anchored at observed contacts; "
+                "AP 0 where a cloud has no task-correct candidate), bootstrap 95 % interval"),
+    ("ap_pos_n{n}", "mean AP x 100 after n = {n} views over the clouds with a task-correct "
+                    "candidate"),
+    ("no_positive_n2", "clouds without a task-correct candidate after one planned view, %"),
     ("top_correct_n2", "top-scored grasp task-correct after one planned view, % (Table IV analog)"),
     ("ap_fixed_n2", "mean AP x 100 after one planned view, fixed grasps sampled on the mesh"),
     ("top_correct_fixed_n2", "top-scored fixed grasp task-correct after one planned view, %"),
@@ -179,18 +231,41 @@ SECTIONS = (
 )
 
 
+def _paper_rows(metric: str, pairs) -> list[list[str]]:
+    """The paper's rows (its four pairs; '-' elsewhere) for the AP tables of n = 1 and 2."""
+    names = {"ap_n1": ("initial",), "ap_n2": ("affordance_vp", "GauSS-MI", "Active-NGF")}
+    rows = []
+    for name in names.get(metric, ()):
+        values = [PAPER[name].get(p) for p in pairs]
+        if any(v is not None for v in values):
+            title = entry(name).title if name in ("initial", "affordance_vp") else name
+            rows.append([f"paper: {title}"] + ["-" if v is None else f"{v:.1f}" for v in values]
+                        + ["-"])
+    return rows
+
+
+def _instrument_table(r: BenchmarkResults) -> str:
+    headers = ["pair", "no positive, % of cells", "candidates per cloud", "initial AP x 100",
+               "initial view sees, %", "occluders hide, %", "occluders"]
+    scale = {"candidates": 1.0, "occluders": 1.0}
+    rows = [[p] + [f"{scale.get(k, 100.0) * r.instrument[p][k]:.1f}" for k in INSTRUMENT]
+            for p in r.pairs]
+    return "\nthe instrument per pair (policy-free)\n" + _table(headers, rows)
+
+
 def _format(r: BenchmarkResults, views_n: int) -> str:
     headers = ["policy", *r.pairs, MEAN_OF_PAIRS]
     blocks = [f"benchmark: {len(r.pairs)} pairs, settings {json.dumps(r.settings)}",
-              f"model: {json.dumps(r.model)}"]
+              f"model: {json.dumps(r.model)}", _instrument_table(r)]
     for key, title in SECTIONS:
         for n in (range(1, views_n + 1) if "{n}" in key else [None]):
             metric = key.format(n=n) if n else key
             # n = 1 is the initial view for every policy: the rows that take no view say it.
             shown = [name for name in r.stats[metric]
-                     if metric != "ap_n1" or not entry(name).takes_a_view]
+                     if not metric.endswith("n1") or not entry(name).takes_a_view]
             rows = [[entry(name).title] + [_cell(r.stats[metric][name][p]) for p in r.pairs]
                     + [_mean_cell(r.mean_of_pairs[metric][name])] for name in shown]
+            rows += _paper_rows(metric, r.pairs)
             blocks.append(f"\n{title.format(n=n)}\n{_table(headers, rows)}")
     rows = [[entry(name).title, f"{1e3 * t.median:.1f}", f"{1e3 * t.max:.0f}"]
             for name, t in r.seconds.items()]
