@@ -191,9 +191,42 @@ def test_resume_and_overwrite(built, tmp_path):
     (["--views", "1"], "--views: expected an integer >= 2, got 1"),
     (["--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
     (["--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
+    (["--pairs", "cup:drink,cup:drink"], "--pairs: cup:drink is listed twice"),
+    (["--noise", "-0.5"], "--noise: expected a number >= 0, got -0.5"),
+    (["--shard", "3/2"], "--shard K: expected an integer in [1, 2], got 3"),
+    (["--shard", "two"], "--shard: expected K/N"),
+    (["--workers", "0"], "--workers: expected an integer >= 1, got 0"),
 ])
 def test_bad_build_arguments_are_named_and_write_nothing(tmp_path, capsys, args, message):
     out = tmp_path / "x"
     assert cli.main(["benchmark", "build", "--out", str(out), "--oracle"] + args) == 1
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def _same_tables(a, b):
+    """Every array of two outcome folders equal, but the decision times (wall clock)."""
+    ta, ma = outcomes.load_outcomes(a)
+    tb, mb = outcomes.load_outcomes(b)
+    assert ma == mb
+    for name in outcomes.ARRAYS:
+        if name != "policy_seconds":
+            np.testing.assert_array_equal(ta[name], tb[name], err_msg=name)
+
+
+def test_workers_and_merged_shards_build_what_one_process_builds(benchmark, tmp_path):
+    s = planner.bench.BuildSettings(**TINY)
+    build.build_benchmark(tmp_path / "w", s, progress=False, workers=2)
+    _same_tables(benchmark.folder, tmp_path / "w")
+    parts = [tmp_path / f"part{k}" for k in (1, 2)]
+    for k, part in enumerate(parts, 1):
+        shard = build.build_benchmark(part, s, progress=False, shard=(k, 2))
+        assert len(shard.tables["pair"]) == 1 and shard.meta["shard"] == [k, 2]
+    with pytest.raises(ValueError, match=r"expected shards 1..2 of 2 once each"):
+        build.merge_shards(tmp_path / "bad", parts[:1])
+    merged = build.merge_shards(tmp_path / "m", parts[::-1])
+    _same_tables(benchmark.folder, merged.folder)
+    other = build.build_benchmark(tmp_path / "o", planner.bench.BuildSettings(**{**TINY, "seed": 3}),
+                                  progress=False, shard=(2, 2))
+    with pytest.raises(ValueError, match="other settings"):
+        build.merge_shards(tmp_path / "bad2", [parts[0], other.folder])
