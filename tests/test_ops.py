@@ -165,9 +165,16 @@ def test_knn_property_against_numpy(seed, n, k, dup):
     mask[:k] = True
     query = np.round(cloud(seed + 2, 5), 1)
     sq, idx = jax.jit(ops.knn_unchecked, static_argnums=2)(query, pts, k, mask)
-    ref_sq, ref_idx = np_knn(query, pts, k, mask)
-    np.testing.assert_array_equal(np.asarray(idx), ref_idx)
-    np.testing.assert_allclose(np.asarray(sq), ref_sq, rtol=1e-5, atol=1e-6)
+    sq, idx = np.asarray(sq), np.asarray(idx)
+    ref_sq, _ = np_knn(query.astype(np.float64), pts.astype(np.float64), k, mask)
+    # Exact ties (rounded coordinates, duplicates) may round apart by one float32 ulp, so the
+    # neighbours are checked by their distances: k distinct valid points, the k smallest
+    # distances, in order. Tie order is pinned on exact inputs by
+    # test_knn_matches_numpy_with_ties_and_masks.
+    assert mask[idx].all() and all(len(set(row)) == k for row in idx)
+    got = ((query[:, None].astype(np.float64) - pts[idx].astype(np.float64)) ** 2).sum(-1)
+    np.testing.assert_allclose(got, ref_sq, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(sq, ref_sq, rtol=1e-5, atol=1e-6)
 
 
 @settings(deadline=None, max_examples=15)
