@@ -243,7 +243,7 @@ def format_report(r: DemoResult) -> str:
         f"episode: {o.class_name} / {o.task!r}, seed {o.seed} (draw {ep.attempt}), "
         f"{len(ep.scene.objects) - 1} occluders; initial view {ep.initial} of "
         f"{len(ep.poses)} recorded views",
-        "grasps: sampled on the observed (fused) cloud each step, labelled from the mesh parts",
+        "candidates: pool grasps anchored at observed contacts, labelled from the mesh parts",
         f"scores: {source}",
         f"target cluster: {int(r.target_mask.sum())} of {len(r.points)} cloud points",
         f"Affordance-VP: view {r.policies['affordance_vp'].index}, L_nbv "
