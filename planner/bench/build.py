@@ -235,8 +235,9 @@ def _meta(s: BuildSettings, model: dict, jobs, shard) -> dict:
 _WORKER: dict = {}
 
 
-def _worker_start(s: BuildSettings) -> None:
-    _WORKER.update(settings=s, scorer=make_scorer(s), config=policies.PolicyConfig())
+def _worker_start(s: BuildSettings, scorer=None) -> None:
+    """Sets this process's settings and scorer (a new one unless given)."""
+    _WORKER.update(settings=s, scorer=scorer or make_scorer(s), config=policies.PolicyConfig())
 
 
 def _build_episode(out: Path, pair: str, k: int) -> None:
@@ -293,7 +294,7 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="benchmark build",
                disable=not progress)
     if workers == 1 or len(todo) <= 1:
-        _WORKER.update(settings=s, scorer=scorer, config=policies.PolicyConfig())
+        _worker_start(s, scorer)
         for job in todo:
             _build_job(job)
             bar.update()
