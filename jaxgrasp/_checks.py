@@ -45,25 +45,31 @@ def check_array(
     Raises:
       ValueError: naming `name`, the shape or dtype it got and what was expected.
     """
+    # Host data is checked and cast on the host: a device cast per new shape would compile (a
+    # benchmark build scores clouds of a new size every call).
+    host = not isinstance(x, jax.Array)
     try:
-        arr = x if isinstance(x, jax.Array) else jnp.asarray(x)
-    except TypeError as err:
+        arr = np.asarray(x) if host else x
+    except (TypeError, ValueError) as err:
         raise ValueError(f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}") from err
+    if host and arr.dtype == object:
+        raise ValueError(f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}")
+    xp = np if host else jnp
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise ValueError(f"{name}: expected shape {_shape_str(shape)}, got {list(arr.shape)}")
     dt = arr.dtype
     if kind == "float":
         if not jnp.issubdtype(dt, jnp.floating):
             raise ValueError(f"{name}: expected a floating dtype, got {dt}")
-        arr = arr.astype(jnp.float32)
+        arr = arr.astype(xp.float32)
     elif kind == "int":
         if not jnp.issubdtype(dt, jnp.integer):
             raise ValueError(f"{name}: expected an integer dtype, got {dt}")
-        arr = arr.astype(jnp.int32)
+        arr = arr.astype(xp.int32)
     elif kind == "bool":
         if dt != jnp.bool_:
             raise ValueError(f"{name}: expected dtype bool (True = real point), got {dt}")
-    return arr
+    return jax.device_put(arr) if host else arr
 
 
 def check_finite(name: str, x: jax.Array, mask: jax.Array | None = None) -> None:

@@ -50,7 +50,13 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
     ap = np.clip(quality + rng.normal(scale=noise, size=quality.shape), 0, 1)
     ap_fixed = np.clip(quality + rng.normal(scale=noise, size=quality.shape), 0, 1)
     arrays = dict(
-        ap=f32(ap), top_correct=ap > 0.7, ap_fixed=f32(ap_fixed), top_correct_fixed=ap_fixed > 0.7,
+        ap=f32(ap), top_correct=ap > 0.7,
+        # The ground-truth APs follow the same hidden optimum (the sweeps' default objective).
+        ap_gt=f32(ap), ap_gt_initial=f32(rng.uniform(0.1, 0.4, episodes)),
+        ap_gt_step3=np.full((episodes, 1), np.nan, np.float32),
+        ap_gt_both=f32(ap * 0.8), ap_gt_both_initial=f32(rng.uniform(0.0, 0.2, episodes)),
+        ap_gt_both_step3=np.full((episodes, 1), np.nan, np.float32),
+        num_truth=np.full(episodes, 64, np.int32), ap_fixed=f32(ap_fixed), top_correct_fixed=ap_fixed > 0.7,
         ap_initial=f32(rng.uniform(0.1, 0.4, episodes)),
         top_correct_initial=rng.random(episodes) > 0.7,
         ap_fixed_initial=f32(rng.uniform(0.1, 0.4, episodes)),

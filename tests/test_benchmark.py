@@ -53,10 +53,13 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
         tables["points"], tables["affordance"], tables["mask"], tables["obstacles"],
         tables["obstacle_mask"], tables["view_positions"], planner.PlannerConfig()).best_index)
     assert best.shape == (e,) and np.all((best >= 0) & (best < r))
-    # The policies' recorded choices: the oracle takes the best unvisited view.
+    # The policies' recorded choices: the oracle takes the best unvisited view by the headline
+    # AP (against the ground-truth grasps).
+    assert np.all((tables["ap_gt"] >= 0) & (tables["ap_gt"] <= 1))
+    assert np.all(tables["ap_gt_both"] <= tables["ap_gt"] + 1e-6)
     p = meta["policies"].index("oracle")
     for k in range(e):
-        ap = tables["ap"][k].copy()
+        ap = tables["ap_gt"][k].copy()
         ap[tables["initial_index"][k]] = -np.inf
         assert tables["policy_choice"][k, p, 0] == np.argmax(ap)
     assert np.all(tables["policy_choice"][:, meta["policies"].index("initial")] ==
@@ -74,8 +77,12 @@ def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
     summary = json.loads((built / "results.json").read_text())["results"]
     p = meta["policies"].index("oracle")
     choice = tables["policy_choice"][:, p, 0]
-    want = tables["ap"][np.arange(2), choice].mean()
-    assert summary["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
+    want = tables["ap_gt"][np.arange(2), choice].mean()
+    assert summary["ap_gt_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
+    # The oracle row of every table is that table's own best view but the initial one.
+    other = tables["ap"].copy()
+    other[np.arange(2), tables["initial_index"]] = -np.inf
+    assert summary["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(other.max(1).mean())
     assert f"{100 * want:.1f}" in text and "Affordance-VP" in text and "n = 3" in text
     assert text.endswith(f"figure: {built / 'benchmark.png'}\n")
     assert (built / "benchmark.png").stat().st_size > 10_000
@@ -149,7 +156,7 @@ def test_an_outcome_file_missing_an_array_is_named(built, tmp_path):
         outcomes.load_outcomes(copy)
     meta = json.loads((built / "meta.json").read_text())
     (copy / "meta.json").write_text(json.dumps({**meta, "format_version": 1}))
-    with pytest.raises(ValueError, match="format_version 1, expected 2 .an earlier benchmark"):
+    with pytest.raises(ValueError, match="format_version 1, expected 3 .an earlier benchmark"):
         outcomes.load_outcomes(copy)
     (copy / "meta.json").unlink()
     assert cli.main(["benchmark", "run", str(copy)]) == 1
@@ -178,6 +185,16 @@ def test_resume_and_overwrite(built, tmp_path):
     stamp = episode_file.stat().st_mtime_ns
     build.build_benchmark(out, s, progress=False)  # same settings: resumes, nothing recomputed
     assert episode_file.stat().st_mtime_ns == stamp
+    # An episode saved by an earlier format (an array missing) or truncated is built again.
+    with np.load(episode_file) as data:
+        row = {k: data[k] for k in data.files if k != "ap_gt"}
+    np.savez(episode_file, **row)
+    build.build_benchmark(out, s, progress=False)
+    with np.load(episode_file) as data:
+        assert "ap_gt" in data.files
+    episode_file.write_bytes(b"not an npz")
+    build.build_benchmark(out, s, progress=False)
+    assert "ap_gt" in np.load(episode_file).files
     t = build.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
     build.build_benchmark(out, t, overwrite=True, progress=False)
     assert outcomes.load_outcomes(out)[1]["settings"]["seed"] == 5

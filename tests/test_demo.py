@@ -29,9 +29,11 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
         r.episode.visible([r.episode.initial, vp.index]))
     for name, v in r.policies.items():
         assert v.index != r.episode.initial and 0 <= v.ap <= 1
+        assert 0 <= v.ap_gt_both <= v.ap_gt + 1e-9 <= 1 + 1e-9
         assert r.visible_before <= v.visible <= 1
-        assert re.search(rf"^{re.escape(demo.policies.POLICIES[name].title)}\s+{v.index}\s+{v.ap:.4f}",
-                         text, re.MULTILINE)
+        assert re.search(rf"^{re.escape(demo.policies.POLICIES[name].title)}\s+{v.index}\s+"
+                         rf"{v.ap_gt_both:.3f}\s+{v.ap_gt:.3f}\s+{v.ap:.3f}", text, re.MULTILINE)
+    assert r.before.index == r.episode.initial and r.before.ap == r.ap_before
     assert r.policies["top"].index == 0  # recorded view 0 is straight above
     assert "ORACLE" in text and out.is_file() and out.stat().st_size > 10_000
     assert r.figure == str(out) and f"figure: {out}" in text and list(tmp_path.iterdir()) == [out]

@@ -97,6 +97,21 @@ def test_protocols_choose_their_initial_view_by_their_rule(protocol):
     assert (ep.occluded >= world_episode.MIN_BLOCKED).mean() >= world_episode.MIN_BLOCKED_VIEWS
 
 
+def test_hidden_protocol_falls_back_to_the_least_seeing_views_only_when_none_is_under_the_rule():
+    rng = np.random.default_rng(0)
+    seen = rng.random((20, 50)) < 0.45          # every view sees about 45 % of the region
+    share = seen.mean(1)
+    assert share.min() >= world_episode.MAX_VISIBLE
+    got = world_episode._initial_candidates("hidden", seen, np.zeros(20))
+    want = np.flatnonzero(share <= np.quantile(share, world_episode.HIDDEN_FALLBACK))
+    np.testing.assert_array_equal(got, want)
+    rest = np.setdiff1d(np.arange(20), got)
+    assert len(got) >= 1 and share[got].max() < share[rest].min()   # the least-seeing ones
+    seen[[3, 11], :40] = False                  # two views now see under MAX_VISIBLE: only they
+    np.testing.assert_array_equal(world_episode._initial_candidates("hidden", seen, np.zeros(20)),
+                                  [3, 11])
+
+
 def test_episodes_are_deterministic_and_noise_keeps_the_true_surface():
     kw = dict(protocol="paper", num_views=4, intr=INTR, min_target_pixels=200)
     ep = world_episode.make_episode("cup", "drink", 2, **kw)

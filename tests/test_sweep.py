@@ -81,7 +81,7 @@ def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(outcome_folde
     (other / "meta.json").write_text(json.dumps(dict(meta, format_version=1)))
     (other / "outcomes.npz").write_bytes((outcome_folder / "outcomes.npz").read_bytes())
     assert cli.main(["sweep", str(other)]) == 1
-    assert "format_version 1, expected 2 (an earlier benchmark" in capsys.readouterr().err
+    assert "format_version 1, expected 3 (an earlier benchmark" in capsys.readouterr().err
     (other / "meta.json").write_text(json.dumps(meta))
     arrays = dict(np.load(outcome_folder / "outcomes.npz"))
     del arrays["obstacles"]

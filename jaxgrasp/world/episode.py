@@ -9,7 +9,10 @@ Protocols (`PROTOCOLS`), one per benchmark folder:
 - 'paper': the target alone; the initial view is drawn at random among the recorded views that see
   it (at least `min_target_pixels`), as the paper's "random initial views and seeds".
 - 'hidden': the target alone; the initial view is drawn at random among those that also see under
-  `MAX_VISIBLE` of the task region (self-occlusion).
+  `MAX_VISIBLE` of the task region (self-occlusion). A thin or convex task part shows about half of
+  itself from anywhere (a pan's handle: 39-53 % from each of the 48 views, in 8 draws of 8), so
+  where no view of a draw sees under `MAX_VISIBLE` the initial view is drawn among the
+  `HIDDEN_FALLBACK` share of the views that see least of it; the share it sees is recorded.
 - 'clutter': 2 to 4 other objects stand between the target and one recorded view (drawn at
   random); the scene qualifies when, by ray casting, they hide at least `MIN_OCCLUDED` of the task
   region that the target alone would show from some view and at least `MIN_BLOCKED` of it from a
@@ -36,6 +39,9 @@ from jaxgrasp.world import scene as world_scene
 PROTOCOLS = ("paper", "hidden", "clutter")
 #: 'hidden': an initial view must see less than this share of the task region (SPEC section 9).
 MAX_VISIBLE = 0.3
+#: 'hidden': where no view sees under MAX_VISIBLE, the share of the views (those seeing least of
+#: the task region) that the initial view is drawn from.
+HIDDEN_FALLBACK = 0.2
 #: 'clutter': other objects hide at least this share of the task region the target alone would
 #: show from the initial view...
 MIN_OCCLUDED = 0.5
@@ -244,7 +250,10 @@ def _initial_candidates(protocol: str, seen: np.ndarray, occluded: np.ndarray) -
     if protocol == "paper":
         return every
     if protocol == "hidden":
-        return every[seen.mean(1) < MAX_VISIBLE]
+        share = seen.mean(1)
+        if (share < MAX_VISIBLE).any():
+            return every[share < MAX_VISIBLE]
+        return every[share <= np.quantile(share, HIDDEN_FALLBACK)]
     if (occluded >= MIN_BLOCKED).mean() < MIN_BLOCKED_VIEWS:
         return every[:0]
     return every[occluded >= MIN_OCCLUDED]

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from jaxgrasp.world import grasps
 from jaxgrasp.world.shapes import PartMesh
 
-__all__ = ["ANCHOR_TOLERANCE", "anchored", "make_pool"]
+__all__ = ["ANCHOR_TOLERANCE", "anchored", "make_pool", "observed_contacts"]
 
 #: Observed points lie on the surface up to depth noise and the fusion voxel (3 mm).
 ANCHOR_TOLERANCE = 0.004
@@ -80,3 +80,15 @@ def anchored(pool: grasps.GraspSet, points: np.ndarray, count: int, rng: np.rand
     anchors = pool.contacts[index, nearer]
     picked = grasps.spread(anchors, count, start=int(rng.integers(len(index))))
     return np.sort(index[picked])
+
+
+def observed_contacts(contacts: np.ndarray, points: np.ndarray, *,
+                      tolerance: float = ANCHOR_TOLERANCE) -> np.ndarray:
+    """[K, 2] bool: which of the grasps' contacts `contacts` [K, 2, 3] lie within `tolerance` of an
+    observed point of `points` [N, 3] (all False when `points` is empty)."""
+    contacts = np.asarray(contacts, np.float64).reshape(-1, 2, 3)
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(points) == 0 or len(contacts) == 0:
+        return np.zeros((len(contacts), 2), bool)
+    distance = cKDTree(points).query(contacts.reshape(-1, 3), distance_upper_bound=tolerance)[0]
+    return np.isfinite(distance).reshape(-1, 2)

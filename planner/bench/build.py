@@ -50,7 +50,9 @@ class BuildSettings:
       image_scale: of the 640x480 camera.
       candidates: grasps anchored at observed contacts per scored cloud (at most);
         both_contacts: anchor at both contacts instead of one; pool_contacts: mesh contacts the
-        episode's grasp pool is sampled from; fixed_grasps: the fixed grasps scored on every cloud.
+        episode's grasp pool is sampled from; fixed_grasps: the fixed grasps scored on every cloud;
+        truth_grasps: the episode's ground-truth task grasps (T, spread over the task region);
+        match_radius: how near (m, between grasp centres) a task-correct candidate reaches one.
       cloud_points, obstacle_points: N and M of the planner inputs.
       grid_size, grid_extent, box_margin: the occupancy grid and the target box padding (m).
     """
@@ -68,6 +70,8 @@ class BuildSettings:
     both_contacts: bool = False
     pool_contacts: int = 6000
     fixed_grasps: int = 32
+    truth_grasps: int = 64
+    match_radius: float = 0.02
     cloud_points: int = 2048
     obstacle_points: int = 4096
     grid_size: int = 40
@@ -107,6 +111,8 @@ def check_settings(s: BuildSettings) -> None:
     for name in ("candidates", "pool_contacts", "cloud_points", "obstacle_points", "grid_size"):
         check_range(f"BuildSettings.{name}", getattr(s, name), 1, integer=True)
     check_range("BuildSettings.fixed_grasps", s.fixed_grasps, 0, integer=True)
+    check_range("BuildSettings.truth_grasps", s.truth_grasps, 1, integer=True)
+    check_range("BuildSettings.match_radius", s.match_radius, 0, low_open=True)
     for name in ("image_scale", "grid_extent"):
         check_range(f"BuildSettings.{name}", getattr(s, name), 0, low_open=True)
     check_range("BuildSettings.box_margin", s.box_margin, 0)
@@ -223,6 +229,18 @@ def _episode_path(out: Path, pair: str, k: int) -> Path:
     return out / "episodes" / f"{pair.replace(':', '-')}-{k:03d}.npz"
 
 
+def _episode_done(path: Path) -> bool:
+    """The episode file exists and holds every table's array (one saved by an earlier version of
+    the format lacks some, and is built again rather than failing the assembly)."""
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path) as data:
+            return set(outcomes.ARRAYS) <= set(data.files)
+    except (OSError, ValueError):         # truncated or not an npz: build it again
+        return False
+
+
 def _meta(s: BuildSettings, model: dict, jobs, shard) -> dict:
     seeds = {p: [episode_seed(s.seed, p, k) for q, k in jobs if q == p] for p in s.pairs}
     meta = {"kind": KIND, "format_version": outcomes.FORMAT_VERSION, "pairs": list(s.pairs),
@@ -243,7 +261,7 @@ def _worker_start(s: BuildSettings, scorer=None) -> None:
 def _build_episode(out: Path, pair: str, k: int) -> None:
     """Builds and saves one episode row with this process's scorer (skipped when saved)."""
     path = _episode_path(out, pair, k)
-    if path.is_file():
+    if _episode_done(path):
         return
     s = _WORKER["settings"]
     row = rows.build_row(pair, episode_seed(s.seed, pair, k), s, _WORKER["scorer"],
@@ -290,7 +308,7 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
     meta = _meta(s, model, jobs, shard)
     prepare_folder(out, s, model, overwrite, shard)
     outcomes.write_meta(out, meta)
-    todo = [(out, pair, k) for pair, k in jobs if not _episode_path(out, pair, k).is_file()]
+    todo = [(out, pair, k) for pair, k in jobs if not _episode_done(_episode_path(out, pair, k))]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="benchmark build",
                disable=not progress)
     if workers == 1 or len(todo) <= 1:

@@ -70,10 +70,15 @@ class ViewOutcome:
     """A policy's next view and its outcome on the fused (initial + that view) cloud.
 
     Attributes:
-      index: the recorded view; ap, top_correct: of the candidates scored on the fused cloud; visible: share of the task region either view sees; seconds: the decision time."""
+      index: the recorded view; ap, top_correct: of the candidates scored on the fused cloud;
+      ap_gt, ap_gt_both: their AP against the episode's ground-truth task grasps (one observed
+      contact enough / both contacts observed, `planner.bench.scoring.ground_truth_ap`);
+      visible: share of the task region either view sees; seconds: the decision time."""
 
     index: int
     ap: float
+    ap_gt: float
+    ap_gt_both: float
     top_correct: bool
     visible: float
     seconds: float
@@ -86,7 +91,8 @@ class DemoResult:
     Attributes:
       options, score_source ('model' or 'oracle'), episode (the `Episode`).
       origin_world: [3] the object frame's origin (mean of the initial target points).
-      ap_before, top_correct_before, visible_before: of the initial view alone.
+      ap_before, top_correct_before, visible_before: of the initial view alone;
+      before: its `ViewOutcome` (index the initial view, no decision time).
       policies: name -> `ViewOutcome`, in `DEMO_POLICIES` order (Affordance-VP first).
       ap_after, top_correct_after, visible_after, planned_pose_world: Affordance-VP's.
       initial_pose_world: [4, 4].
@@ -106,6 +112,7 @@ class DemoResult:
     top_correct_before: bool
     visible_before: float
     policies: dict
+    before: ViewOutcome
     ap_after: float
     top_correct_after: bool
     visible_after: float
@@ -207,16 +214,20 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     scored = dict(zip(indices, _timed(latency, "score the chosen views", rows.score_view_sets,
                                       ep, scorer, candidates, [[ep.initial, i] for i in indices],
                                       settings, rng, opts.seed)))
-    outcomes = {name: ViewOutcome(c.index, scored[c.index].ap, scored[c.index].top_correct,
+    outcomes = {name: ViewOutcome(c.index, scored[c.index].ap, scored[c.index].ap_gt,
+                                  scored[c.index].ap_gt_both, scored[c.index].top_correct,
                                   ep.visible([ep.initial, c.index]), seconds[name])
                 for name, c in chosen.items()}
+    first = ViewOutcome(ep.initial, before.ap, before.ap_gt, before.ap_gt_both,
+                        before.top_correct, ep.visible([ep.initial]), float("nan"))
     planned = outcomes["affordance_vp"]
     fused = ep.fused([ep.initial, planned.index]).target()
     new = np.all(fused.viewpoints == ep.views[planned.index].viewpoint, axis=1)
     out = DemoResult(
         options=opts, score_source="oracle" if opts.oracle_affordance else "model", episode=ep,
         origin_world=origin, ap_before=before.ap, top_correct_before=before.top_correct,
-        visible_before=ep.visible([ep.initial]), policies=outcomes, ap_after=planned.ap,
+        visible_before=ep.visible([ep.initial]), policies=outcomes, before=first,
+        ap_after=planned.ap,
         top_correct_after=planned.top_correct, visible_after=planned.visible,
         initial_pose_world=ep.poses[ep.initial], planned_pose_world=ep.poses[planned.index],
         points=obs.points[obs.mask], affordance=obs.affordance[obs.mask],
@@ -254,13 +265,16 @@ def format_report(r: DemoResult) -> str:
         lines.append(f"refine: L_nbv -> {r.refined['total']:.4f}, snapped to recorded view "
                      f"{r.refined['snapped']}" + ("" if r.refined["improved"]
                                                   else " (no improvement; kept the candidate)"))
-    lines += ["", f"{'next view':32s}{'view':>6s}{'AP':>10s}{'top grasp':>11s}{'visible':>9s}"
-                  f"{'decision s':>12s}",
-              f"{'none (initial view only)':32s}{ep.initial:6d}{r.ap_before:10.4f}"
-              f"{yes_no(r.top_correct_before):>11s}{r.visible_before:9.1%}{'':>12s}"]
-    lines += [f"{policies.POLICIES[name].title:32s}{v.index:6d}{v.ap:10.4f}"
-              f"{yes_no(v.top_correct):>11s}"
-              f"{v.visible:9.1%}{v.seconds:12.3f}" for name, v in r.policies.items()]
+    lines += ["", "AP: of the candidates alone; AP seen / AP 1-contact: against the episode's "
+                  "ground-truth task grasps, a candidate counting when both / one of its contacts "
+                  "were observed",
+              f"{'next view':32s}{'view':>6s}{'AP seen':>9s}{'AP 1-contact':>13s}{'AP':>8s}"
+              f"{'top grasp':>11s}{'visible':>9s}{'decision s':>12s}"]
+    rows = [("none (initial view only)", r.before)]
+    rows += [(policies.POLICIES[name].title, v) for name, v in r.policies.items()]
+    lines += [f"{title:32s}{v.index:6d}{v.ap_gt_both:9.3f}{v.ap_gt:13.3f}{v.ap:8.3f}"
+              f"{yes_no(v.top_correct):>11s}{v.visible:9.1%}"
+              + ("" if np.isnan(v.seconds) else f"{v.seconds:12.3f}") for title, v in rows]
     lines += ["", "latency (s): " + ", ".join(f"{k} {v:.3f}" for k, v in r.latency.items())]
     if r.figure:
         lines.append(f"figure: {r.figure}")

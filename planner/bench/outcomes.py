@@ -11,8 +11,8 @@ or weight setting is scored by lookup:
 
 `DIR/meta.json` names the pairs (`pair [E]` indexes `meta['pairs']`), the policies (the columns P
 of the `policy_*` arrays), the settings (the protocol among them), the model and the seeds, with
-`"format_version": 2` (version 1 folders, before the protocols and anchored candidates, must be
-rebuilt).
+`"format_version": 3` (earlier folders must be rebuilt: version 1 predates the protocols and the
+anchored candidates, version 2 the ground-truth AP).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 OUTCOMES, META = "outcomes.npz", "meta.json"
 #: What `planner.bench.results.run_benchmark` writes beside them.
 RESULTS, FIGURE = "results.json", "benchmark.png"
@@ -30,6 +30,13 @@ RESULTS, FIGURE = "results.json", "benchmark.png"
 #: name -> (shape in the symbols E, R, N, M, P and literal ints, dtype kind: f float, b bool, i int).
 ARRAYS = {
     "ap": (("E", "R"), "f"), "top_correct": (("E", "R"), "b"),
+    # AP of the same ranked candidates against the episode's T ground-truth task grasps (hidden
+    # ones included; `planner.bench.scoring.ground_truth_ap`): the headline metric.
+    "ap_gt": (("E", "R"), "f"), "ap_gt_initial": (("E",), "f"), "ap_gt_step3": (("E", "P"), "f"),
+    # The same with a candidate task-correct only when both its contacts were observed.
+    "ap_gt_both": (("E", "R"), "f"), "ap_gt_both_initial": (("E",), "f"),
+    "ap_gt_both_step3": (("E", "P"), "f"),
+    "num_truth": (("E",), "i"),
     "ap_fixed": (("E", "R"), "f"), "top_correct_fixed": (("E", "R"), "b"),
     "ap_initial": (("E",), "f"), "top_correct_initial": (("E",), "b"),
     "ap_fixed_initial": (("E",), "f"), "top_correct_fixed_initial": (("E",), "b"),

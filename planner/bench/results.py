@@ -29,9 +29,11 @@ from planner.bench.policies import entry
 
 BOOTSTRAP = 2000
 #: metric -> the outcome table it looks up after one planned view (n = 2).
-_AFTER_ONE_VIEW = {"ap_n2": "ap", "top_correct_n2": "top_correct", "ap_fixed_n2": "ap_fixed",
+_AFTER_ONE_VIEW = {"ap_gt_n2": "ap_gt", "ap_gt_both_n2": "ap_gt_both",
+                   "ap_n2": "ap", "top_correct_n2": "top_correct", "ap_fixed_n2": "ap_fixed",
                    "top_correct_fixed_n2": "top_correct_fixed", "visible_n2": "visible"}
-METRICS = ("ap_n1", "ap_n2", "ap_n3", "ap_pos_n1", "ap_pos_n2", "ap_pos_n3", "no_positive_n2",
+METRICS = ("ap_gt_n1", "ap_gt_n2", "ap_gt_n3", "ap_gt_both_n1", "ap_gt_both_n2", "ap_gt_both_n3",
+           "ap_n1", "ap_n2", "ap_n3", "ap_pos_n1", "ap_pos_n2", "ap_pos_n3", "no_positive_n2",
            "top_correct_n2", "ap_fixed_n2", "top_correct_fixed_n2", "visible_n2")
 MEAN_OF_PAIRS = "mean of pairs"
 #: The paper's Table III (SPEC section 8): mAP x 100 of its four pairs, initial view and one
@@ -47,7 +49,8 @@ PAPER = {
                    "cup:drink": 22.21},
 }
 #: Per pair, what the instrument itself shows (policy-free), in the order printed.
-INSTRUMENT = ("no_positive_cells", "candidates", "ap_initial", "visible_initial",
+INSTRUMENT = ("no_positive_cells", "candidates", "ap_gt_initial", "ap_gt_spread", "ap_initial",
+              "visible_initial",
               "occluded_initial", "occluders")
 
 
@@ -143,13 +146,18 @@ def per_policy(tables: dict, meta: dict) -> dict:
     metrics: dict = {m: {} for m in METRICS}
     for p, name in enumerate(meta["policies"]):
         first = tables["policy_choice"][:, p, 0]
-        moved = entry(name).takes_a_view
+        policy = entry(name)
+        moved = policy.takes_a_view
         for metric, array in _AFTER_ONE_VIEW.items():
+            if policy.needs_view_outcomes:      # the oracle: each table's own best view
+                metrics[metric][name] = _best_other_view(tables[array], tables["initial_index"])
+                continue
             metrics[metric][name] = (tables[array][e, first] if moved
                                      else tables[f"{array}_initial"]).astype(np.float64)
-        metrics["ap_n1"][name] = tables["ap_initial"].astype(np.float64)
-        metrics["ap_n3"][name] = (tables["ap_step3"][:, p] if moved
-                                  else tables["ap_initial"]).astype(np.float64)
+        for ap in ("ap", "ap_gt", "ap_gt_both"):
+            metrics[f"{ap}_n1"][name] = tables[f"{ap}_initial"].astype(np.float64)
+            metrics[f"{ap}_n3"][name] = (tables[f"{ap}_step3"][:, p] if moved
+                                         else tables[f"{ap}_initial"]).astype(np.float64)
         positive = {1: tables["num_positive_initial"],
                     2: tables["num_positive"][e, first] if moved
                     else tables["num_positive_initial"],
@@ -162,6 +170,13 @@ def per_policy(tables: dict, meta: dict) -> dict:
     return metrics
 
 
+def _best_other_view(table, initial) -> np.ndarray:
+    """[E] the best value of `table` [E, R] over each episode's views but its initial one."""
+    values = np.asarray(table, np.float64).copy()
+    values[np.arange(len(values)), initial] = -np.inf
+    return values.max(1)
+
+
 def instrument(tables: dict, meta: dict) -> dict:
     """pair -> `INSTRUMENT` name -> mean over the pair's episodes (or their view cells)."""
     out = {}
@@ -170,6 +185,8 @@ def instrument(tables: dict, meta: dict) -> dict:
         out[pair] = {
             "no_positive_cells": float(np.mean(tables["num_positive"][rows] == 0)),
             "candidates": float(np.mean(tables["num_candidates"][rows])),
+            "ap_gt_initial": float(np.mean(tables["ap_gt_initial"][rows])),
+            "ap_gt_spread": float(np.mean(tables["ap_gt"][rows].std(1))),
             "ap_initial": float(np.mean(tables["ap_initial"][rows])),
             "visible_initial": float(np.mean(tables["visible_initial"][rows])),
             "occluded_initial": float(np.mean(tables["occluded_initial"][rows])),
@@ -219,8 +236,13 @@ def _mean_cell(mean: float, scale: float = 100.0) -> str:
 
 
 SECTIONS = (
-    ("ap_n{n}", "mean AP x 100 after n = {n} views (candidates anchored at observed contacts; "
-                "AP 0 where a cloud has no task-correct candidate), bootstrap 95 % interval"),
+    ("ap_gt_n{n}", "mean AP x 100 against the ground-truth task grasps after n = {n} views "
+                   "(the headline: precision of the ranked candidates over the share of the "
+                   "episode's task grasps they reach), bootstrap 95 % interval"),
+    ("ap_gt_both_n{n}", "the same, a candidate task-correct only when both its contacts were "
+                        "observed"),
+    ("ap_n{n}", "mean AP x 100 of the candidates alone after n = {n} views (anchored at observed "
+                "contacts; AP 0 where a cloud has no task-correct candidate)"),
     ("ap_pos_n{n}", "mean AP x 100 after n = {n} views over the clouds with a task-correct "
                     "candidate"),
     ("no_positive_n2", "clouds without a task-correct candidate after one planned view, %"),
@@ -233,7 +255,8 @@ SECTIONS = (
 
 def _paper_rows(metric: str, pairs) -> list[list[str]]:
     """The paper's rows (its four pairs; '-' elsewhere) for the AP tables of n = 1 and 2."""
-    names = {"ap_n1": ("initial",), "ap_n2": ("affordance_vp", "GauSS-MI", "Active-NGF")}
+    names = {"ap_gt_n1": ("initial",), "ap_gt_n2": ("affordance_vp", "GauSS-MI", "Active-NGF"),
+             "ap_n1": ("initial",), "ap_n2": ("affordance_vp", "GauSS-MI", "Active-NGF")}
     rows = []
     for name in names.get(metric, ()):
         values = [PAPER[name].get(p) for p in pairs]
@@ -245,7 +268,8 @@ def _paper_rows(metric: str, pairs) -> list[list[str]]:
 
 
 def _instrument_table(r: BenchmarkResults) -> str:
-    headers = ["pair", "no positive, % of cells", "candidates per cloud", "initial AP x 100",
+    headers = ["pair", "no positive, % of cells", "candidates per cloud",
+               "initial AP vs ground truth", "its s.d. over views", "initial candidate AP",
                "initial view sees, %", "occluders hide, %", "occluders"]
     scale = {"candidates": 1.0, "occluders": 1.0}
     rows = [[p] + [f"{scale.get(k, 100.0) * r.instrument[p][k]:.1f}" for k in INSTRUMENT]

@@ -6,7 +6,8 @@ The initial view and each recorded view r are fused (initial + r); each fused cl
 are the pool's grasps anchored at a contact that those views really observed, as a grasp network
 proposes grasps at observed points (`BuildSettings.both_contacts` asks for both contacts, the
 benchmark's first rule). They are labelled from the mesh parts and scored by the model on the
-noisy fused cloud; a fixed spread subset of the pool is scored on every cloud too (the fixed-grasp
+noisy fused cloud, and each cloud's AP is taken twice: over its own candidates and against the
+episode's ground-truth task grasps (`scoring.ground_truth_ap`, the headline); a fixed spread subset of the pool is scored on every cloud too (the fixed-grasp
 protocol, which isolates scoring from what a view reveals). Then every policy
 (`planner.bench.policies`) chooses a first view from the initial observation (n = 2, looked up in
 the table) and a second one after fusing it (n = 3, rendered and scored here); the harness times
@@ -28,7 +29,7 @@ from jaxgrasp.world import camera, catalog, grasps, proposals
 from jaxgrasp.world import episode as world_episode
 from planner import voxels
 from planner.bench import policies
-from planner.bench.scoring import ScoringTask, average_precision, top_correct
+from planner.bench.scoring import ScoringTask, average_precision, ground_truth_ap, top_correct
 
 
 class CloudOutcome(NamedTuple):
@@ -36,6 +37,9 @@ class CloudOutcome(NamedTuple):
 
     Attributes:
       ap, top_correct: of the cloud's candidates (anchored at observed contacts).
+      ap_gt: the same ranked candidates against the episode's ground-truth task grasps.
+      ap_gt_both: as ap_gt, with a candidate task-correct only when both its contacts were
+        observed (a grasp whose second finger lands on unseen surface counts as a failure).
       ap_fixed, top_correct_fixed: of the fixed grasps (the same on every cloud).
       num_candidates, num_positive: the cloud's candidates, and those that are task-correct.
       affordance_at: the scorer's field, world points [Q, 3] -> [Q].
@@ -43,6 +47,8 @@ class CloudOutcome(NamedTuple):
 
     ap: float
     top_correct: bool
+    ap_gt: float
+    ap_gt_both: float
     ap_fixed: float
     top_correct_fixed: bool
     num_candidates: int
@@ -52,15 +58,21 @@ class CloudOutcome(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class Candidates:
-    """An episode's grasps: the pool on the target's mesh, its task labels and the fixed subset.
+    """An episode's grasps: the pool on the target's mesh, its task labels, the ground-truth task
+    grasps and the fixed subset.
 
     Attributes:
       pool: `GraspSet` of P grasps (world frame). labels: [P] int32 (1, 0 unclear, -1).
+      centres: [P, 3] the pool's grasp centres.
+      truth: [T] int indices into the pool: task-correct grasps spread over the whole task region,
+        hidden parts included (the ground truths of `scoring.ground_truth_ap`).
       fixed: [F] int indices into the pool, spread over the whole object.
     """
 
     pool: grasps.GraspSet
     labels: np.ndarray
+    centres: np.ndarray
+    truth: np.ndarray
     fixed: np.ndarray
 
 
@@ -69,10 +81,17 @@ def episode_candidates(ep: world_episode.Episode, s, rng: np.random.Generator) -
     pool = proposals.make_pool(ep.scene.target, rng, contacts=s.pool_contacts)
     labels = grasps.task_labels(pool, ep.scene.target.part_names,
                                 catalog.allowed_parts(ep.class_name, ep.task))
+    # A pose's origin is the grasp centre (`jaxgrasp.gripper.grasp_centres`), read on the host.
+    centres = pool.poses[:, :3, 3].astype(np.float64)
+    correct = np.flatnonzero(labels == 1)
+    count = min(s.truth_grasps, len(correct))
+    truth = correct[grasps.spread(centres[correct], count,
+                                  start=int(rng.integers(len(correct))))] \
+        if count else np.zeros(0, np.int64)
     count = min(s.fixed_grasps, len(pool))
     fixed = grasps.spread(pool.poses[:, :3, 3], count, start=int(rng.integers(len(pool)))) \
         if count else np.zeros(0, np.int64)
-    return Candidates(pool, labels, np.sort(fixed))
+    return Candidates(pool, labels, centres, np.sort(truth), np.sort(fixed))
 
 
 def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng,
@@ -80,13 +99,15 @@ def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng,
     """The `CloudOutcome` of the fused target cloud of each set of recorded views: its anchored
     candidates and the fixed grasps, labelled and scored by `scorer` (`ModelScorer` or
     `OracleScorer`, one signature)."""
-    clouds, chosen, poses, contacts = [], [], [], []
+    clouds, chosen, poses, contacts, both_seen = [], [], [], [], []
     pool, fixed = candidates.pool, candidates.fixed
     for views in view_sets:
         clouds.append(ep.fused(views).target().points)
-        index = proposals.anchored(pool, ep.surface(views), s.candidates, rng,
+        surface = ep.surface(views)
+        index = proposals.anchored(pool, surface, s.candidates, rng,
                                    both_contacts=s.both_contacts)
         chosen.append(index)
+        both_seen.append(proposals.observed_contacts(pool.contacts[index], surface).all(1))
         both = np.concatenate([index, fixed])
         poses.append(pool.poses[both])
         contacts.append(pool.contacts[both])
@@ -94,10 +115,16 @@ def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng,
                           seed)
     fixed_labels = candidates.labels[fixed]
     rows = []
-    for index, (scores, field) in zip(chosen, scored):
+    truth = candidates.centres[candidates.truth]
+    for index, seen, (scores, field) in zip(chosen, both_seen, scored):
         labels = candidates.labels[index]
         own, rest = scores[:len(index)], scores[len(index):]
-        rows.append(CloudOutcome(average_precision(labels, own), top_correct(labels, own),
+        centres = candidates.centres[index]
+        ap_gt = ground_truth_ap(labels, own, centres, truth, s.match_radius)
+        ap_gt_both = ground_truth_ap(np.where(seen, labels, -1), own, centres, truth,
+                                     s.match_radius)
+        rows.append(CloudOutcome(average_precision(labels, own), top_correct(labels, own), ap_gt,
+                                 ap_gt_both,
                                  average_precision(fixed_labels, rest),
                                  top_correct(fixed_labels, rest), len(index),
                                  int(np.sum(labels == 1)), field))
@@ -167,7 +194,8 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
     first, table = rows[0], rows[1:]
     origin = ep.fused([ep.initial]).target().points.mean(0)
     ap = np.array([r.ap for r in table], np.float32)
-    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=ap)
+    ap_gt = np.array([r.ap_gt for r in table], np.float32)
+    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=ap_gt)
     registry = list(policies.POLICIES.values())
     choice = np.full((len(registry), 2), -1, np.int32)
     seconds = np.full((len(registry), 2), np.nan, np.float32)
@@ -191,15 +219,21 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
     keys = list(step3)
     scored3 = score_view_sets(ep, scorer, candidates, [list(v) for v in keys], s, rng, seed)
     ap3 = np.full(len(registry), np.nan, np.float32)
+    gt3 = np.full(len(registry), np.nan, np.float32)
+    both3 = np.full(len(registry), np.nan, np.float32)
     top3 = np.zeros(len(registry), bool)
     vis3 = np.full(len(registry), np.nan, np.float32)
     positive3 = np.full(len(registry), -1, np.int32)
     for v, row in zip(keys, scored3):
         for p in step3[v]:
-            ap3[p], top3[p], vis3[p] = row.ap, row.top_correct, ep.visible(v)
+            ap3[p], top3[p], vis3[p], gt3[p] = row.ap, row.top_correct, ep.visible(v), row.ap_gt
+            both3[p] = row.ap_gt_both
             positive3[p] = row.num_positive
     return {
-        "ap": ap, "top_correct": np.array([r.top_correct for r in table]),
+        "ap": ap, "ap_gt": ap_gt, "ap_gt_initial": np.float32(first.ap_gt), "ap_gt_step3": gt3,
+        "ap_gt_both": np.array([r.ap_gt_both for r in table], np.float32),
+        "ap_gt_both_initial": np.float32(first.ap_gt_both), "ap_gt_both_step3": both3,
+        "num_truth": np.int32(len(candidates.truth)), "top_correct": np.array([r.top_correct for r in table]),
         "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
         "top_correct_fixed": np.array([r.top_correct_fixed for r in table]),
         "ap_initial": np.float32(first.ap), "top_correct_initial": np.bool_(first.top_correct),

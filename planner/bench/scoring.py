@@ -4,6 +4,16 @@ oracle from the world's part labels, behind one signature, plus the metrics of o
     scorer = ModelScorer(None)                       # the shipped model; or OracleScorer()
     scored = scorer.score(clouds, poses, contacts, ScoringTask(class_name, task, region), seed=0)
     scored[0].scores, scored[0].affordance_at        # [G], callable: world points [Q, 3] -> [Q]
+
+Two APs of one scored cloud. `average_precision` ranks the cloud's own candidates (sklearn's AP:
+how well the scores order what the view offers). `ground_truth_ap` scores the same ranked
+candidates against the episode's ground-truth task grasps, hidden ones included, as a detector is
+scored against its ground truths (the paper computes "the AP of predictions against ground
+truths"): precision is the share of task-correct candidates among those above a score threshold,
+recall the share of ground-truth grasps that such a task-correct candidate reaches (grasp centres
+within `radius`). A view that shows a fifth of the task part caps it near 0.2, however well the
+model ranks, so it grades what a view reveals, where the candidate-only AP is nearly binary (1 as
+soon as one task-correct candidate exists and the model ranks it first).
 """
 
 from __future__ import annotations
@@ -14,7 +24,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
-from sklearn.metrics import average_precision_score
 
 import planner
 from jaxgrasp import gripper
@@ -53,12 +62,62 @@ class ScoredCloud(NamedTuple):
 
 
 def average_precision(labels, scores) -> float:
-    """AP of `scores` [G] with label 1 positive (0 and -1 negative). 0 when no grasp is positive
-    (the view revealed no task-correct grasp) or there are no grasps."""
-    positive = np.asarray(labels) == 1
+    """AP of `scores` [G] with label 1 positive (0 and -1 negative), as sklearn's
+    `average_precision_score` computes it (tied scores enter together). 0 when no grasp is
+    positive (the view revealed no task-correct grasp) or there are no grasps."""
+    positive = np.asarray(labels).reshape(-1) == 1
+    scores = np.asarray(scores, np.float64).reshape(-1)
     if not positive.any():
         return 0.0
-    return float(average_precision_score(positive, scores))
+    own = scores[positive]
+    return _stepped_ap(scores, own, own, len(own))
+
+
+def _stepped_ap(scores, positive_scores, reached, total: int) -> float:
+    """sum over the distinct `scores` t, highest first, of precision(t) * (recall(t) -
+    recall(previous t)): precision the share of `positive_scores` among `scores` >= t, recall the
+    share of `total` whose `reached` score is >= t."""
+    thresholds = np.unique(scores)[::-1]
+
+    def at_least(values):
+        return len(values) - np.searchsorted(np.sort(values), thresholds, side="left")
+
+    recall = at_least(reached) / total
+    return float(np.sum(at_least(positive_scores) / at_least(scores)
+                        * np.diff(recall, prepend=0.0)))
+
+
+def ground_truth_ap(labels, scores, centres, truth_centres, radius: float) -> float:
+    """AP of scored candidates against ground-truth grasps: the area under precision over recall,
+    stepped at the distinct scores from the highest down.
+
+    At a threshold t, precision(t) is the share of label-1 candidates among those scoring >= t and
+    recall(t) the share of the T ground-truth grasps whose centre lies within `radius` of the
+    centre of a label-1 candidate scoring >= t. AP = sum over thresholds of
+    precision(t) * (recall(t) - recall(t_previous)), so candidates of tied score enter together,
+    as in sklearn's `average_precision_score`, which this equals when the ground truths are the
+    label-1 candidates themselves (and radius 0).
+
+    Args:
+      labels: [G] (1 task-correct; 0, -1 not). scores: [G]. centres: [G, 3] candidate centres.
+      truth_centres: [T, 3] ground-truth grasp centres. radius: metres, >= 0.
+    Returns:
+      AP in [0, 1]; 0 without candidates or ground truths.
+    """
+    labels = np.asarray(labels).reshape(-1)
+    scores = np.asarray(scores, np.float64).reshape(-1)
+    truth = np.asarray(truth_centres, np.float64).reshape(-1, 3)
+    if len(labels) == 0 or len(truth) == 0:
+        return 0.0
+    positive = labels == 1
+    if not positive.any():
+        return 0.0
+    # Each ground truth is reached at the highest score of a task-correct candidate near it.
+    near = cKDTree(np.asarray(centres, np.float64).reshape(-1, 3)[positive]).query_ball_point(
+        truth, radius)
+    own = scores[positive]
+    reached = np.array([own[n].max() if n else -np.inf for n in near])
+    return _stepped_ap(scores, own, reached, len(truth))
 
 
 def top_correct(labels, scores) -> bool:

@@ -39,7 +39,7 @@ from planner.config import (
 )
 from planner.losses import combine
 
-OBJECTIVES = ("ap", "top_correct", "ap_fixed", "top_correct_fixed")
+OBJECTIVES = ("ap_gt", "ap_gt_both", "ap", "top_correct", "ap_fixed", "top_correct_fixed")
 SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS
 _INPUTS = ("points", "affordance", "mask", "obstacles", "obstacle_mask", "view_positions")
 

@@ -1,0 +1,84 @@
+"""Where a benchmark build's time goes, per episode, in one process (warm: compiles excluded).
+
+Builds one warm-up episode, then `--episodes` episodes of the pair under cProfile, and prints the
+time per episode of each stage of `planner.bench.rows.build_row`: rendering the episode's views,
+the grasp pool and its labels, scoring (the model's share apart), the observations and occupancy
+grids, and the policies' decisions, with the number of XLA compilations that happened after the
+warm-up (each one a shape seen for the first time). Run it on a quiet machine.
+
+Run: python -m benchmarks.bench_build_profile [--pair pan:pour] [--episodes 3]
+     [--protocol hidden] [--views 48]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import logging
+import pstats
+import time
+
+from benchmarks.common import machine_line
+from planner.bench import build, policies, rows
+
+#: stage -> (file fragment, function name) whose cumulative time is the stage's.
+STAGES = {
+    "episode (scene, 48 renders, visibility)": ("world/episode.py", "make_episode"),
+    "grasp pool and labels": ("bench/rows.py", "episode_candidates"),
+    "scoring, all of it": ("bench/rows.py", "score_view_sets"),
+    "  of which the model": ("models/scoring.py", "score_grasps"),
+    "  of which anchoring candidates": ("world/proposals.py", "anchored"),
+    "  of which fusing clouds": ("world/episode.py", "fused"),
+    "observations and occupancy grids": ("bench/rows.py", "observation"),
+    "policy decisions": ("bench/rows.py", "decide"),
+}
+
+
+class _CompileCounter(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def emit(self, record):
+        if record.getMessage().startswith("Compiling"):
+            self.count += 1
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pair", default="pan:pour")
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--protocol", default="hidden")
+    parser.add_argument("--views", type=int, default=48)
+    args = parser.parse_args()
+    print(machine_line())
+    s = build.BuildSettings(protocol=args.protocol, views=args.views, seed=101)
+    scorer = build.make_scorer(s)
+    config = policies.PolicyConfig()
+    rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, 99), s, scorer, config)
+
+    import jax
+
+    counter = _CompileCounter()
+    logging.getLogger("jax").addHandler(counter)
+    jax.config.update("jax_log_compiles", True)
+    profile = cProfile.Profile()
+    wall = time.perf_counter()
+    profile.enable()
+    for k in range(args.episodes):
+        rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, k), s, scorer, config)
+    profile.disable()
+    wall = (time.perf_counter() - wall) / args.episodes
+    jax.config.update("jax_log_compiles", False)
+    stats = pstats.Stats(profile).stats
+    print(f"{args.pair}, protocol {args.protocol}, {args.views} views, {args.episodes} episodes "
+          f"(warm, one process): {wall:.2f} s per episode (under cProfile), "
+          f"{counter.count / args.episodes:.1f} compilations per episode")
+    for stage, (where, name) in STAGES.items():
+        seconds = sum(v[3] for (path, _, func), v in stats.items()
+                      if func == name and path.endswith(where))
+        print(f"  {stage:<42} {seconds / args.episodes:6.2f} s  {100 * seconds / args.episodes / wall:5.1f} %")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""The README's view-planning tables from built benchmark folders (their results.json).
+
+For each folder (one protocol each): mean AP x 100 over the paper's four pairs and over the
+small-part pairs after n = 1, 2, 3 views, for every policy, in both ground-truth APs; then the
+headline metric per paper pair after one planned view with its bootstrap interval and the paper's
+number beside. Markdown on stdout.
+
+Run: python -m benchmarks.benchmark_summary results/benchmark_paper results/benchmark_hidden ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from planner.bench.build import PAPER_PAIRS, SMALL_PART_PAIRS
+from planner.bench.policies import entry
+from planner.bench.results import PAPER
+
+METRICS = (("ap_gt_both", "seen-grasp AP"), ("ap_gt", "one-contact AP"))
+
+
+def _mean(results: dict, metric: str, name: str, pairs) -> float:
+    row = results[metric][name]
+    values = [row[p]["mean"] for p in pairs if p in row and row[p]["n"]]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def _fmt(value: float) -> str:
+    return "-" if np.isnan(value) else f"{100 * value:.1f}"
+
+
+def summary_table(folder: Path) -> str:
+    data = json.loads((folder / "results.json").read_text())
+    results, policies = data["results"], data["policies"]
+    protocol = json.loads((folder / "meta.json").read_text())["settings"]["protocol"]
+    head = ["policy"]
+    for _, title in METRICS:
+        head += [f"{title} n={n}, paper pairs" for n in (1, 2, 3)]
+        head += [f"{title} n=2, small pairs"]
+    lines = [f"**{protocol}** ({folder})", "", "| " + " | ".join(head) + " |",
+             "|" + "---|" * len(head)]
+    for name in policies:
+        cells = [entry(name).title]
+        for metric, _ in METRICS:
+            cells += [_fmt(_mean(results, f"{metric}_n{n}", name, PAPER_PAIRS)) for n in (1, 2, 3)]
+            cells += [_fmt(_mean(results, f"{metric}_n2", name, SMALL_PART_PAIRS))]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def per_pair_table(folder: Path, metric: str = "ap_gt_both_n2") -> str:
+    data = json.loads((folder / "results.json").read_text())
+    results = data["results"][metric]
+    pairs = [p for p in data["pairs"]]
+    lines = ["| policy | " + " | ".join(pairs) + " |", "|" + "---|" * (len(pairs) + 1)]
+    for name in data["policies"]:
+        row = results[name]
+        cells = [f"{100 * row[p]['mean']:.1f} [{100 * row[p]['lo']:.0f}, {100 * row[p]['hi']:.0f}]"
+                 if row[p]["n"] else "-" for p in pairs]
+        lines.append(f"| {entry(name).title} | " + " | ".join(cells) + " |")
+    for name, title in (("initial", "paper: initial view (n = 1)"),
+                        ("affordance_vp", "paper: Affordance-VP"), ("GauSS-MI", "paper: GauSS-MI"),
+                        ("Active-NGF", "paper: Active-NGF")):
+        lines.append(f"| {title} | " + " | ".join(
+            f"{PAPER[name][p]:.1f}" if p in PAPER[name] else "-" for p in pairs) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--per-pair", default="ap_gt_both_n2")
+    args = parser.parse_args()
+    for folder in args.folders:
+        print(summary_table(folder), "\n")
+        print(per_pair_table(folder, args.per_pair), "\n")
+
+
+if __name__ == "__main__":
+    main()
