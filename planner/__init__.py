@@ -1,5 +1,6 @@
-"""Affordance-VP, the paper's affordance-guided next-best-view planner (SPEC section 7), and the
-voxel information-gain planners it is compared with (SPEC section 10).
+"""Affordance-VP, the paper's affordance-guided next-best-view planner (SPEC section 7), Task-NBV
+(ours: the rear side of the seen task part, `planner.task_nbv`), and the voxel information-gain
+planners they are compared with (SPEC section 10).
 
 `__all__` is the user API. Every other name is used through its module: the cylinder queries
 (`planner.occlusion`), the target-region steps (`planner.target`), the settings machinery
@@ -17,6 +18,7 @@ from planner.losses import ViewLosses, view_losses
 from planner.pipeline import PlanResult, plan, plan_batch
 from planner.refine import RefineResult, refine
 from planner.target import dbscan, upsample_affordance
+from planner.task_nbv import TaskGains, TaskNBVConfig, task_gains, task_nbv_scores
 from planner.voxels import (
     DepthCamera,
     OccupancyGrid,
@@ -29,8 +31,8 @@ from planner.voxels import (
 )
 
 __all__ = [
-    "DepthCamera", "OccupancyGrid", "PlanResult", "PlannerConfig", "RefineResult", "ViewGains",
-    "ViewLosses", "affordance_weights", "candidate_views", "dbscan", "depth_camera", "empty_grid",
-    "integrate_depth", "plan", "plan_batch", "refine", "upsample_affordance", "view_gains",
-    "view_losses",
+    "DepthCamera", "OccupancyGrid", "PlanResult", "PlannerConfig", "RefineResult", "TaskGains",
+    "TaskNBVConfig", "ViewGains", "ViewLosses", "affordance_weights", "candidate_views", "dbscan",
+    "depth_camera", "empty_grid", "integrate_depth", "plan", "plan_batch", "refine",
+    "task_gains", "task_nbv_scores", "upsample_affordance", "view_gains", "view_losses",
 ]

@@ -37,6 +37,9 @@ ARRAYS = {
     "ap_gt_both": (("E", "R"), "f"), "ap_gt_both_initial": (("E",), "f"),
     "ap_gt_both_step3": (("E", "P"), "f"),
     "num_truth": (("E",), "i"),
+    # Task-NBV's terms (`planner.task_nbv.TaskGains`: rear, unknown) of each view after the
+    # initial one, for sweeps of its weights by lookup.
+    "task_gains": (("E", 2, "R"), "f"),
     "ap_fixed": (("E", "R"), "f"), "top_correct_fixed": (("E", "R"), "b"),
     "ap_initial": (("E",), "f"), "top_correct_initial": (("E",), "b"),
     "ap_fixed_initial": (("E",), "f"), "top_correct_fixed_initial": (("E",), "b"),

@@ -13,8 +13,9 @@ for a policy by name; the harness also times each decision.
 Policies: 'initial' (no new view), 'random', 'top' (the recorded view nearest straight above the
 cloud), 'affordance_vp' (`planner.plan`, score -L_nbv), 'entropy_ig' (occupancy-entropy gain,
 Isler et al. 2016), 'rear_side_ig' (rear-side voxel gain, as in active_grasp), 'affordance_ig'
-(ours: the entropy gain weighted by the affordance field) and 'oracle' (the best recorded view by
-its tabulated outcome; an upper bound, not a planner).
+(ours: the entropy gain weighted by the affordance field), 'task_nbv' (ours: the rear side of the
+seen task part, `planner.task_nbv`) and 'oracle' (the best recorded view by its tabulated outcome;
+an upper bound, not a planner).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 import planner
 from planner import voxels
 from planner.config import PlannerConfig
+from planner.task_nbv import TaskNBVConfig, task_gains, task_nbv_scores
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,10 +87,12 @@ class PolicyConfig:
     Attributes:
       planner: `PlannerConfig` of Affordance-VP.
       affordance_sigma: length scale (m) of the affordance field at voxel centres.
+      task_nbv: `TaskNBVConfig` of Task-NBV.
     """
 
     planner: PlannerConfig = PlannerConfig(target_capacity=256)
     affordance_sigma: float = 0.03
+    task_nbv: TaskNBVConfig = TaskNBVConfig()
 
 
 def _pick(key, obs: Observation, scores) -> ViewChoice:
@@ -155,6 +159,18 @@ def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     return _pick(key, obs, _gains(obs, weights)[1])
 
 
+def observation_task_gains(obs: Observation, config: PolicyConfig):
+    """`planner.task_nbv.TaskGains` [R] of the observation's recorded views."""
+    return task_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo, obs.box_hi,
+                      obs.camera, obs.points, obs.affordance, obs.mask, config.task_nbv)
+
+
+def task_nbv(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
+    """Ours: the view that shows the most of the seen task part's rear side (and, weighted, of
+    the unknown space near it): `planner.task_nbv`."""
+    return _pick(key, obs, task_nbv_scores(observation_task_gains(obs, config), config.task_nbv))
+
+
 def oracle(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """The unvisited view with the best tabulated outcome (needs `obs.view_outcomes`)."""
     if obs.view_outcomes is None:
@@ -191,6 +207,7 @@ POLICIES = {
     "rear_side_ig": Policy(rear_side_ig, "rear-side voxel IG"),
     "affordance_vp": Policy(affordance_vp, "Affordance-VP"),
     "affordance_ig": Policy(affordance_ig, "affordance-weighted IG (ours)"),
+    "task_nbv": Policy(task_nbv, "Task-NBV (ours)"),
     "oracle": Policy(oracle, "oracle best view", needs_view_outcomes=True),
 }
 

@@ -203,6 +203,8 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
     for p, policy in enumerate(registry):
         d = decide(policy, jax.random.fold_in(key, p), obs, config)
         choice[p, 0], seconds[p, 0] = d.choice.index, d.seconds
+    # Task-NBV's terms of every view, so that its weights are swept by lookup.
+    gains = policies.observation_task_gains(obs, config)
     # Step 2: each policy chooses again after fusing its first view, but those that read the
     # tabulated outcomes (the n = 3 table would need R^2 renders).
     step3 = {}
@@ -233,7 +235,9 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
         "ap": ap, "ap_gt": ap_gt, "ap_gt_initial": np.float32(first.ap_gt), "ap_gt_step3": gt3,
         "ap_gt_both": np.array([r.ap_gt_both for r in table], np.float32),
         "ap_gt_both_initial": np.float32(first.ap_gt_both), "ap_gt_both_step3": both3,
-        "num_truth": np.int32(len(candidates.truth)), "top_correct": np.array([r.top_correct for r in table]),
+        "num_truth": np.int32(len(candidates.truth)),
+        "task_gains": np.stack([np.asarray(gains.rear), np.asarray(gains.unknown)]).astype(
+            np.float32), "top_correct": np.array([r.top_correct for r in table]),
         "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
         "top_correct_fixed": np.array([r.top_correct_fixed for r in table]),
         "ap_initial": np.float32(first.ap), "top_correct_initial": np.bool_(first.top_correct),

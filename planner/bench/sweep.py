@@ -6,6 +6,11 @@ episode e, the planner's inputs from the initial view and the outcome of every r
 `best_index[k, e] = plan(inputs_e, views_e, setting_k).best_index` and
 `per_episode[k, e] = table[e, best_index[k, e]]`.
 
+Task-NBV's weights (`TASK_FIELDS`: task_w_rear, task_w_unknown) are swept on the terms that the
+build stored per view (`task_gains [E, 2, R]`): a setting costs a weighted sum and an argmax over
+the views but the initial one (ties at random, seeded), in one jitted call vmapped over settings.
+A sweep varies either planner's fields, not both.
+
 Settings are split into loss settings (the fields that change the target region or the occlusion
 query) and weights (w1, w2): the view losses are computed once per episode and loss setting, and
 every weight setting costs only a weighted sum and an argmin. Episodes run `chunk` at a time in
@@ -38,9 +43,13 @@ from planner.config import (
     sweep_axes,
 )
 from planner.losses import combine
+from planner.task_nbv import TaskNBVConfig
+from planner.task_nbv import weighted_scores
 
 OBJECTIVES = ("ap_gt", "ap_gt_both", "ap", "top_correct", "ap_fixed", "top_correct_fixed")
-SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS
+#: Task-NBV's weights as sweep fields -> the `TaskNBVConfig` field each sets.
+TASK_FIELDS = {"task_w_rear": "w_rear", "task_w_unknown": "w_unknown"}
+SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(TASK_FIELDS)
 _INPUTS = ("points", "affordance", "mask", "obstacles", "obstacle_mask", "view_positions")
 
 
@@ -92,8 +101,17 @@ def parse_grid(spec: str) -> tuple[str, np.ndarray]:
         raise ValueError(f"--grid {spec!r}: empty or NaN range (count >= 1, finite ends; a "
                          "count of 1 needs start == stop)")
     values = np.linspace(start, stop, count)
-    PlannerConfig(**{field: values})  # range checks, naming the field
+    check_values(field, values)
     return field, values
+
+
+def check_values(field: str, values) -> None:
+    """Range checks of a sweep field's values, naming the field."""
+    if field in TASK_FIELDS:
+        for v in np.atleast_1d(values):
+            TaskNBVConfig(**{TASK_FIELDS[field]: float(v)})
+    else:
+        PlannerConfig(**{field: values})
 
 
 def check_fields(fields) -> None:
@@ -153,10 +171,17 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
                  chunk: int = 8, episodes=None, progress: bool = False) -> np.ndarray:
     """best_index [K, E] of every setting on every episode (or the listed episode indices).
 
-    Exact: a chunk whose high-affordance set H overflows `config.target_capacity` is rerun with
-    twice the capacity (or none).
+    Affordance-VP's fields run the planner; Task-NBV's (`TASK_FIELDS`) look its stored terms up
+    (`task_best_indices`). Exact: a chunk whose high-affordance set H overflows
+    `config.target_capacity` is rerun with twice the capacity (or none).
     """
     check_fields(fields)
+    task = [f in TASK_FIELDS for f in fields]
+    if any(task):
+        if not all(task):
+            raise ValueError(f"fields {list(fields)}: a sweep varies Task-NBV's weights "
+                             f"({', '.join(TASK_FIELDS)}) or Affordance-VP's fields, not both")
+        return task_best_indices(outcomes, fields, settings, episodes)
     a = outcomes.arrays
     index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
     loss_fields, loss_values, weights, loss_index = _split_settings(list(fields), settings)
@@ -189,6 +214,34 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
             cfg = cfg.replace(target_capacity=doubled if doubled < len(a["points"][0]) else None)
         out[:, start:start + len(rows)] = np.asarray(best)[:len(rows)].T
     return out
+
+
+def task_best_indices(outcomes: Outcomes, fields, settings, episodes=None,
+                      seed: int = 0) -> np.ndarray:
+    """best_index [K, E] of Task-NBV weight settings [K, F] (fields of `TASK_FIELDS`, the others
+    at their defaults) by lookup of the stored `task_gains`: the argmax of the scores
+    (`planner.task_nbv.task_nbv_scores`) over the views but the initial one, ties broken at
+    random by a draw of `seed`."""
+    a = outcomes.arrays
+    if "task_gains" not in a:
+        raise ValueError("outcomes.npz: no 'task_gains' array (built before Task-NBV: rebuild it "
+                         "with `jaxgrasp benchmark build`)")
+    index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
+    settings = np.asarray(settings, np.float64).reshape(len(settings), len(fields))
+    for i, f in enumerate(fields):
+        check_values(f, settings[:, i])
+    default = TaskNBVConfig()
+    w = {name: (settings[:, list(fields).index(f)] if f in fields
+                else np.full(len(settings), getattr(default, name)))
+         for f, name in TASK_FIELDS.items()}
+    gains = jnp.asarray(a["task_gains"][index], jnp.float32)             # [E, 2, R]
+    scores = np.asarray(jax.vmap(weighted_scores, in_axes=(None, None, 0, 0))(
+        gains[:, 0], gains[:, 1], jnp.asarray(w["w_rear"], jnp.float32),
+        jnp.asarray(w["w_unknown"], jnp.float32)), np.float64)           # [K, E, R]
+    scores[:, np.arange(len(index)), a["initial_index"][index]] = -np.inf
+    tie = np.random.default_rng(seed).random(scores.shape[1:])
+    best = scores == scores.max(-1, keepdims=True)
+    return np.argmax(np.where(best, tie[None], -1.0), axis=-1).astype(np.int32)
 
 
 def check_episodes(outcomes: Outcomes, index) -> None:

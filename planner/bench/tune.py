@@ -23,7 +23,8 @@ from planner.bench import sweep
 # Search ranges of the sweepable fields (the sweep's default grid for w1 and w2).
 DEFAULT_RANGES = {"w1": (0.0, 1.0), "w2": (0.0, 0.5), "percentile": (80.0, 95.0),
                   "dbscan_eps": (0.01, 0.06), "dbscan_min_samples": (2.0, 10.0),
-                  "cylinder_radius": (0.01, 0.06), "occlusion_scale": (100.0, 3000.0)}
+                  "cylinder_radius": (0.01, 0.06), "occlusion_scale": (100.0, 3000.0),
+                  "task_w_rear": (0.0, 2.0), "task_w_unknown": (0.0, 2.0)}
 
 
 def parse_params(spec: str) -> dict[str, tuple[float, float]]:
@@ -41,7 +42,7 @@ def parse_params(spec: str) -> dict[str, tuple[float, float]]:
             low, high = DEFAULT_RANGES[name]
         if not low < high:
             raise ValueError(f"--params {item!r}: empty or NaN range [{low}, {high}]")
-        sweep.PlannerConfig(**{name: np.array([low, high])})  # range checks, naming the field
+        sweep.check_values(name, np.array([low, high]))  # range checks, naming the field
         ranges[name] = (low, high)
     if not ranges:
         raise ValueError("--params: no fields given")
