@@ -12,12 +12,16 @@ the field at every voxel. The paper's 0.04 s (Affordance-VP) against 0.48 s (Gau
 field) per decision; ours are voxel grids in JAX, so the ratio here says what a fixed-size grid
 costs, not what those reconstructions cost.
 
-Run: python -m benchmarks.bench_policies [--repeats 5]
+With `--views 48,1024` every policy also decides among 1024 candidate views (a denser hemisphere
+of the same rings and radius, on the same grid and cloud), one column per count.
+
+Run: python -m benchmarks.bench_policies [--repeats 5] [--views 48,1024]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -27,14 +31,16 @@ from benchmarks.common import machine_line, print_table
 from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
 from planner import voxels
-from planner.bench import build as benchmark, policies
+from planner.bench import build as benchmark, policies, rows as bench_rows
 from planner.bench.scoring import OracleScorer, ScoringTask
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--views", default="48,1024", help="candidate view counts, comma-separated")
     args = parser.parse_args()
+    counts = [int(v) for v in args.views.split(",")]
     print(machine_line())
     s = benchmark.BuildSettings()
     ep = world_episode.make_episode("cup", "drink", 1, num_views=s.views,
@@ -43,16 +49,25 @@ def main() -> None:
     field = OracleScorer().score([first.points], [np.zeros((0, 4, 4))], [np.zeros((0, 2, 3))],
                                  ScoringTask(ep.class_name, ep.task, ep.region), 0)[0].affordance_at
     origin = first.points.mean(0)
-    obs = benchmark.observation(ep, [ep.initial], origin, field, s, np.random.default_rng(0),
+    obs = bench_rows.observation(ep, [ep.initial], origin, field, s, np.random.default_rng(0),
                                 view_outcomes=np.zeros(s.views, np.float32))
     config = policies.PolicyConfig()
+    variants = {}
+    for r in counts:
+        positions = world_episode.recorded_poses(ep.scene.centre, r)[:, :3, 3] - origin
+        variants[r] = dataclasses.replace(
+            obs, view_positions=positions.astype(np.float32), visited=np.zeros(r, bool),
+            view_outcomes=np.zeros(r, np.float32), initial=0) if r != s.views else obs
     rows = []
     for p, policy in enumerate(policies.POLICIES.values()):
         key = jax.random.PRNGKey(p)
-        compile_s = benchmark.decide(policy, key, obs, config).seconds
-        times = sorted(benchmark.decide(policy, key, obs, config).seconds
-                       for _ in range(args.repeats))
-        rows.append([policy.title, f"{1e3 * times[len(times) // 2]:.2f}", f"{1e3 * compile_s:.0f}"])
+        row = [policy.title]
+        for r in counts:
+            compile_s = bench_rows.decide(policy, key, variants[r], config).seconds
+            times = sorted(bench_rows.decide(policy, key, variants[r], config).seconds
+                           for _ in range(args.repeats))
+            row += [f"{1e3 * times[len(times) // 2]:.2f}", f"{1e3 * compile_s:.0f}"]
+        rows.append(row)
     pose = ep.poses[ep.initial].copy()
     pose[:3, 3] -= origin
     depth, pose = ep.views[ep.initial].image.depth, pose.astype(np.float32)
@@ -66,13 +81,14 @@ def main() -> None:
         jax.block_until_ready(voxels.integrate_depth(obs.grid, depth, pose, cam))
         times.append(time.perf_counter() - start)
     rows.append(["(grid update from one depth image)", f"{1e3 * sorted(times)[len(times) // 2]:.2f}",
-                 f"{1e3 * compile_s:.0f}"])
+                 f"{1e3 * compile_s:.0f}"] + ["-", "-"] * (len(counts) - 1))
     affordance_vp = float(rows[list(policies.POLICIES).index("affordance_vp")][1])
-    print(f"\nR = {s.views} views, N = {s.cloud_points}, M = {s.obstacle_points}, grid "
-          f"{s.grid_size}^3, {args.repeats} repeats; ratio = median / Affordance-VP's median")
+    print(f"\nN = {s.cloud_points}, M = {s.obstacle_points}, grid {s.grid_size}^3, "
+          f"{args.repeats} repeats; ratio = median at R = {counts[0]} / Affordance-VP's")
     for row in rows:
         row.append(f"{float(row[1]) / affordance_vp:.2f}")
-    print_table(["policy", "median ms", "first call ms (compile)", "ratio"], rows)
+    heads = [h for r in counts for h in (f"median ms, R={r}", f"first call ms, R={r}")]
+    print_table(["policy", *heads, "ratio"], rows)
 
 
 if __name__ == "__main__":

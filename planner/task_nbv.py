@@ -89,16 +89,23 @@ class TaskGains(NamedTuple):
     unknown: jax.Array
 
 
-def _view_terms(rays: voxels.Rays, log_odds_flat, weight_flat, target_flat=None):
-    """(rear, unknown) of one view's rays (see the module docstring); `target_flat` [S^3] bool
-    marks the voxels that hold an observed target point (None: any occupied voxel counts)."""
+def _view_terms(rays: voxels.Rays, log_odds_flat, weight_flat, target_flat=None,
+                rear_weight=None):
+    """(rear, unknown) of one view's rays (see the module docstring).
+
+    Args:
+      rays: the view's `voxels.Rays` [Q, K].
+      log_odds_flat: [S^3] the grid's log-odds.
+      weight_flat: [S^3] A at the voxel centres (inside the box, 0 outside), or None: then the
+        unknown term is 0 and `rear_weight` gives A at the voxels the rear term marks.
+      target_flat: [S^3] bool, the voxels that hold an observed target point (None: any occupied
+        voxel counts as the surface a ray stops at).
+      rear_weight: flat voxel indices [Q] -> A there [Q] (used when `weight_flat` is None).
+    """
     valid = rays.valid
     log_odds = jnp.where(valid, log_odds_flat[rays.index], -1.0)
-    weight = jnp.where(valid, weight_flat[rays.index], 0.0)
     unknown = valid & (log_odds == 0.0)
     occupied = valid & (log_odds > 0.0)
-    p = jnp.where(valid, jax.nn.sigmoid(log_odds), 0.0)
-    seen_unknown = jnp.sum(voxels.visibility(p) * unknown * weight)
     first = jnp.argmax(occupied, axis=-1)
     q = jnp.arange(log_odds.shape[0])
     before = jnp.maximum(first - 1, 0)
@@ -106,8 +113,16 @@ def _view_terms(rays: voxels.Rays, log_odds_flat, weight_flat, target_flat=None)
     if target_flat is not None:
         counted &= target_flat[rays.index[q, first]]
     index = rays.index[q, before]
+    if weight_flat is None:
+        seen_unknown = jnp.float32(0.0)
+        marked = rear_weight(index)
+    else:
+        weight = jnp.where(valid, weight_flat[rays.index], 0.0)
+        p = jnp.where(valid, jax.nn.sigmoid(log_odds), 0.0)
+        seen_unknown = jnp.sum(voxels.visibility(p) * unknown * weight)
+        marked = weight[q, before]
     marks = jnp.zeros(log_odds_flat.shape, jnp.float32).at[index].max(
-        jnp.where(counted, weight[q, before], 0.0))
+        jnp.where(counted, marked, 0.0))
     return jnp.sum(marks), seen_unknown
 
 
@@ -120,24 +135,51 @@ def target_voxels(grid: voxels.OccupancyGrid, points, mask) -> jax.Array:
     return jnp.zeros(s ** 3, bool).at[jnp.where(inside, flat, 0)].max(inside)
 
 
-@functools.partial(jax.jit, static_argnames=("rays", "target_surface_only"))
-def _gains(grid, positions, target, box_lo, box_hi, cam, weight_flat, points, mask, rays,
-           target_surface_only) -> TaskGains:
+def _support(points, affordance, mask, support: int):
+    """The field's kernels: the `support` valid points of highest z, z scaled to max 1 (as
+    `voxels.affordance_weights`): ([K, 3], [K])."""
+    z = jnp.where(mask, affordance, 0.0)
+    z = z / jnp.maximum(z.max(), 1e-12)
+    z, top = jax.lax.top_k(z, min(support, z.shape[0]))
+    return points[top], z
+
+
+def _field_at(query, centres, z, sigma):
+    """A at query points [Q, 3]: max_j z_j exp(-|x - c_j|^2 / (2 sigma^2))."""
+    d2 = jnp.sum(jnp.square(query[:, None] - centres[None]), -1)
+    return jnp.max(z * jnp.exp(-d2 / (2 * sigma ** 2)), -1)
+
+
+@functools.partial(jax.jit, static_argnames=("rays", "target_surface_only", "support",
+                                             "unknown_term"))
+def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mask, sigma, rays,
+           target_surface_only, support, unknown_term) -> TaskGains:
     box = voxels.in_box(grid, box_lo, box_hi)
     log_odds = grid.log_odds.reshape(-1)
-    weight = weight_flat * box
     surface = target_voxels(grid, points, mask) if target_surface_only else None
+    if unknown_term:      # A at every voxel centre: the unknown term needs it along every ray
+        weight = voxels.affordance_weights(grid, points, affordance, mask, sigma,
+                                           support=support) * box
+        rear_weight = None
+    else:                 # A only where the rear term marks a voxel: one per ray
+        weight = None
+        kernels, z = _support(points, affordance, mask, support)
+        centres = voxels.voxel_centres(grid).reshape(-1, 3)
+
+        def rear_weight(index):
+            return _field_at(centres[index], kernels, z, sigma) * box[index]
 
     def one(position):
         return _view_terms(voxels.view_rays(position, target, box_lo, box_hi, grid, cam, rays),
-                           log_odds, weight, surface)
+                           log_odds, weight, surface, rear_weight)
 
     return TaskGains(*jax.vmap(one)(positions))
 
 
 def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
                cam: voxels.DepthCamera, points, affordance, mask,
-               config: TaskNBVConfig = TaskNBVConfig()) -> TaskGains:
+               config: TaskNBVConfig = TaskNBVConfig(), unknown_term: bool | None = None
+               ) -> TaskGains:
     """Task-NBV's terms of every candidate camera position [R, 3] (one jitted, vmapped call).
 
     Args:
@@ -146,14 +188,18 @@ def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
       cam: the candidate cameras' `DepthCamera`.
       points [N, 3], affordance [N], mask [N] bool: the observed target cloud and its field (as
         `planner.plan` takes them), in the grid's frame.
-      config: `TaskNBVConfig` (its sigma and support are read here).
+      config: `TaskNBVConfig` (its sigma, support, rays and target rule are read here).
+      unknown_term: compute the unknown term (it needs A at every voxel, the costly part: about
+        8x the rest at 48 views); None: only when `config.w_unknown` > 0. Without it the term is
+        0 and A is evaluated only at the voxels the rear term marks (the same values).
     """
-    weight = voxels.affordance_weights(grid, points, affordance, mask, jnp.float32(config.sigma),
-                                       support=config.support)
-    return _gains(grid, jnp.asarray(positions, jnp.float32), jnp.asarray(target, jnp.float32),
-                  jnp.asarray(box_lo, jnp.float32), jnp.asarray(box_hi, jnp.float32), cam, weight,
-                  jnp.asarray(points, jnp.float32), jnp.asarray(mask, bool),
-                  tuple(int(n) for n in config.rays), bool(config.target_surface_only))
+    if unknown_term is None:
+        unknown_term = config.w_unknown > 0
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return _gains(grid, f32(positions), f32(target), f32(box_lo), f32(box_hi), cam, f32(points),
+                  f32(affordance), jnp.asarray(mask, bool), jnp.float32(config.sigma),
+                  tuple(int(n) for n in config.rays), bool(config.target_surface_only),
+                  int(config.support), bool(unknown_term))
 
 
 def _scaled(term):

@@ -74,7 +74,8 @@ def test_empty_grid_has_no_rear_and_scores_of_zero_terms_are_zero():
     positions = np.array([[0.5, 0, 0.2], [0, 0.5, 0.2], [0, 0, 0.6]], np.float32)
     points = np.zeros((4, 3), np.float32)
     gains = planner.task_gains(grid, positions, np.zeros(3), -0.1 * np.ones(3), 0.1 * np.ones(3),
-                               cam, points, np.ones(4, np.float32), np.ones(4, bool))
+                               cam, points, np.ones(4, np.float32), np.ones(4, bool),
+                               unknown_term=True)
     assert np.all(np.asarray(gains.rear) == 0) and np.all(np.asarray(gains.unknown) > 0)
     scores = np.asarray(planner.task_nbv_scores(gains, planner.TaskNBVConfig(w_unknown=0.0)))
     np.testing.assert_array_equal(scores, 0.0)
@@ -117,6 +118,14 @@ def test_after_one_depth_view_the_far_side_of_the_task_part_wins():
                                         np.ones(len(pts), bool),
                                         planner.TaskNBVConfig(rays=(32, 24))).rear)
     assert np.all(own <= rear + 1e-4) and own[first] == 0 and np.argmax(own) == np.argmax(rear)
+    # The rear term is the same whether A is evaluated at every voxel (with the unknown term) or
+    # only at the voxels it marks (without).
+    config = planner.TaskNBVConfig(rays=(32, 24))
+    args = (grid, positions, sc.centre.astype(np.float32), lo, hi, cam, pts, half,
+            np.ones(len(pts), bool), config)
+    full, lean = planner.task_gains(*args, unknown_term=True), planner.task_gains(*args)
+    np.testing.assert_allclose(np.asarray(lean.rear), np.asarray(full.rear), rtol=1e-5, atol=1e-6)
+    assert np.all(np.asarray(lean.unknown) == 0) and np.asarray(full.unknown).max() > 0
 
 
 def test_weights_are_traced_and_scores_scale_each_term_to_one():

@@ -31,7 +31,8 @@ from planner.bench.figures import draw_demo, yes_no
 from planner.bench.scoring import ModelScorer, OracleScorer
 
 #: The policies the demo compares (the oracle needs every view's outcome, so it is left out).
-DEMO_POLICIES = ("affordance_vp", "affordance_ig", "entropy_ig", "rear_side_ig", "top", "random")
+DEMO_POLICIES = ("affordance_vp", "task_nbv", "affordance_ig", "entropy_ig", "rear_side_ig",
+                 "top", "random")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,7 +74,8 @@ class ViewOutcome:
       index: the recorded view; ap, top_correct: of the candidates scored on the fused cloud;
       ap_gt, ap_gt_both: their AP against the episode's ground-truth task grasps (one observed
       contact enough / both contacts observed, `planner.bench.scoring.ground_truth_ap`);
-      visible: share of the task region either view sees; seconds: the decision time."""
+      visible: share of the task region either view sees; seconds: the decision time (warm: the
+      policy's second call; its first, with compilation, is in `DemoResult.latency`)."""
 
     index: int
     ap: float
@@ -195,8 +197,11 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     config = policies.PolicyConfig()
     chosen, seconds = {}, {}
     for p, name in enumerate(DEMO_POLICIES):
+        # The first call compiles; the decision time is the warm second call's (same answer).
+        first = rows.decide(policies.POLICIES[name], jax.random.PRNGKey(p), obs, config)
         chosen[name], seconds[name] = rows.decide(policies.POLICIES[name],
                                                   jax.random.PRNGKey(p), obs, config)
+        latency[f"{name} first call (compile)"] = first.seconds
         latency[f"{name} decision"] = seconds[name]
     plan_args = (obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
                  obs.view_positions, config.planner)
@@ -269,12 +274,12 @@ def format_report(r: DemoResult) -> str:
                   "ground-truth task grasps, a candidate counting when both / one of its contacts "
                   "were observed",
               f"{'next view':32s}{'view':>6s}{'AP seen':>9s}{'AP 1-contact':>13s}{'AP':>8s}"
-              f"{'top grasp':>11s}{'visible':>9s}{'decision s':>12s}"]
+              f"{'top grasp':>11s}{'visible':>9s}{'decision ms (warm)':>20s}"]
     rows = [("none (initial view only)", r.before)]
     rows += [(policies.POLICIES[name].title, v) for name, v in r.policies.items()]
     lines += [f"{title:32s}{v.index:6d}{v.ap_gt_both:9.3f}{v.ap_gt:13.3f}{v.ap:8.3f}"
               f"{yes_no(v.top_correct):>11s}{v.visible:9.1%}"
-              + ("" if np.isnan(v.seconds) else f"{v.seconds:12.3f}") for title, v in rows]
+              + ("" if np.isnan(v.seconds) else f"{1e3 * v.seconds:20.1f}") for title, v in rows]
     lines += ["", "latency (s): " + ", ".join(f"{k} {v:.3f}" for k, v in r.latency.items())]
     if r.figure:
         lines.append(f"figure: {r.figure}")

@@ -159,10 +159,12 @@ def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     return _pick(key, obs, _gains(obs, weights)[1])
 
 
-def observation_task_gains(obs: Observation, config: PolicyConfig):
-    """`planner.task_nbv.TaskGains` [R] of the observation's recorded views."""
+def observation_task_gains(obs: Observation, config: PolicyConfig, unknown_term=None):
+    """`planner.task_nbv.TaskGains` [R] of the observation's recorded views (`unknown_term` as
+    `planner.task_gains` takes it)."""
     return task_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo, obs.box_hi,
-                      obs.camera, obs.points, obs.affordance, obs.mask, config.task_nbv)
+                      obs.camera, obs.points, obs.affordance, obs.mask, config.task_nbv,
+                      unknown_term)
 
 
 def task_nbv(key, obs: Observation, config: PolicyConfig) -> ViewChoice:

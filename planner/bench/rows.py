@@ -27,6 +27,7 @@ import numpy as np
 from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.world import camera, catalog, grasps, proposals
 from jaxgrasp.world import episode as world_episode
+from jaxgrasp.world import scene as world_scene
 from planner import voxels
 from planner.bench import policies
 from planner.bench.scoring import ScoringTask, average_precision, ground_truth_ap, top_correct
@@ -99,11 +100,18 @@ def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng,
     """The `CloudOutcome` of the fused target cloud of each set of recorded views: its anchored
     candidates and the fixed grasps, labelled and scored by `scorer` (`ModelScorer` or
     `OracleScorer`, one signature)."""
+    return score_views(ep, scorer, candidates, [[ep.views[i] for i in views]
+                                                for views in view_sets], s, rng, seed)
+
+
+def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng,
+                seed: int) -> list[CloudOutcome]:
+    """As `score_view_sets`, of lists of rendered `View`s (recorded or not: a refined pose's)."""
     clouds, chosen, poses, contacts, both_seen = [], [], [], [], []
     pool, fixed = candidates.pool, candidates.fixed
-    for views in view_sets:
-        clouds.append(ep.fused(views).target().points)
-        surface = ep.surface(views)
+    for views in view_lists:
+        clouds.append(world_scene.fuse(views).target().points)
+        surface = np.concatenate([v.surface[v.object_index == 0] for v in views])
         index = proposals.anchored(pool, surface, s.candidates, rng,
                                    both_contacts=s.both_contacts)
         chosen.append(index)
@@ -204,7 +212,7 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
         d = decide(policy, jax.random.fold_in(key, p), obs, config)
         choice[p, 0], seconds[p, 0] = d.choice.index, d.seconds
     # Task-NBV's terms of every view, so that its weights are swept by lookup.
-    gains = policies.observation_task_gains(obs, config)
+    gains = policies.observation_task_gains(obs, config, unknown_term=True)
     # Step 2: each policy chooses again after fusing its first view, but those that read the
     # tabulated outcomes (the n = 3 table would need R^2 renders).
     step3 = {}
