@@ -48,7 +48,7 @@ def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(outcome_folder,
     for t in trials:
         setting = np.array([[t.params["w1"], t.params["w2"]]])
         best = sweep.best_indices(outcomes, ["w1", "w2"], setting, episodes=tuning)
-        want.append(sweep.score(outcomes, best, "ap", tuning).mean())
+        want.append(sweep.score(outcomes, best, "ap_gt_both", tuning).mean())  # the default
     np.testing.assert_allclose([t.value for t in trials], want, rtol=1e-6)
 
 

@@ -88,10 +88,10 @@ def draw_benchmark(results, path) -> Path:
     from planner.bench.policies import entry
 
     pairs = list(results.pairs) + ["mean of pairs"]
-    names = list(results.stats["ap_gt_n2"])
+    names = list(results.stats["ap_gt_both_n2"])
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.5))
     width = 0.8 / len(names)
-    for ax, metric, label in ((axes[0], "ap_gt_n2", "mean AP vs ground truth after one planned view"),
+    for ax, metric, label in ((axes[0], "ap_gt_both_n2", "seen-grasp AP after one planned view"),
                               (axes[1], "top_correct_n2", "top grasp task-correct rate")):
         for j, name in enumerate(names):
             stats = [results.stats[metric][name][p] for p in results.pairs]

@@ -5,7 +5,9 @@
     print(results.format())
 
 Per pair and policy, means over episodes with bootstrap 95 % intervals (episodes resampled with
-replacement within the pair): mean AP after n = 1, 2, 3 views (the paper's Table III), with AP 0
+replacement within the pair): the seen-grasp AP (the headline) and the one-contact AP against the
+episode's ground-truth grasps (`planner.bench.scoring.ground_truth_ap`, docs/benchmark.md) and
+the candidate AP after n = 1, 2, 3 views (the paper's Table III), with AP 0
 for a cloud without a task-correct candidate, and the same over the clouds that have one; the share
 of a policy's clouds without any; the rate at which the top-scored grasp is task-correct after one
 planned view (Table IV); the same two under the fixed-grasp protocol; the share of the task region
@@ -32,7 +34,7 @@ BOOTSTRAP = 2000
 _AFTER_ONE_VIEW = {"ap_gt_n2": "ap_gt", "ap_gt_both_n2": "ap_gt_both",
                    "ap_n2": "ap", "top_correct_n2": "top_correct", "ap_fixed_n2": "ap_fixed",
                    "top_correct_fixed_n2": "top_correct_fixed", "visible_n2": "visible"}
-METRICS = ("ap_gt_n1", "ap_gt_n2", "ap_gt_n3", "ap_gt_both_n1", "ap_gt_both_n2", "ap_gt_both_n3",
+METRICS = ("ap_gt_both_n1", "ap_gt_both_n2", "ap_gt_both_n3", "ap_gt_n1", "ap_gt_n2", "ap_gt_n3",
            "ap_n1", "ap_n2", "ap_n3", "ap_pos_n1", "ap_pos_n2", "ap_pos_n3", "no_positive_n2",
            "top_correct_n2", "ap_fixed_n2", "top_correct_fixed_n2", "visible_n2")
 MEAN_OF_PAIRS = "mean of pairs"
@@ -236,11 +238,12 @@ def _mean_cell(mean: float, scale: float = 100.0) -> str:
 
 
 SECTIONS = (
-    ("ap_gt_n{n}", "mean AP x 100 against the ground-truth task grasps after n = {n} views "
-                   "(the headline: precision of the ranked candidates over the share of the "
-                   "episode's task grasps they reach), bootstrap 95 % interval"),
-    ("ap_gt_both_n{n}", "the same, a candidate task-correct only when both its contacts were "
-                        "observed"),
+    ("ap_gt_both_n{n}", "seen-grasp AP x 100 after n = {n} views (the headline: the ranked "
+                        "candidates against the episode's ground-truth task grasps, a candidate "
+                        "task-correct only when both its contacts were observed), bootstrap 95 % "
+                        "interval"),
+    ("ap_gt_n{n}", "one-contact AP x 100 after n = {n} views (the same, one observed contact "
+                   "enough: the mesh supplies the second finger)"),
     ("ap_n{n}", "mean AP x 100 of the candidates alone after n = {n} views (anchored at observed "
                 "contacts; AP 0 where a cloud has no task-correct candidate)"),
     ("ap_pos_n{n}", "mean AP x 100 after n = {n} views over the clouds with a task-correct "
@@ -255,7 +258,9 @@ SECTIONS = (
 
 def _paper_rows(metric: str, pairs) -> list[list[str]]:
     """The paper's rows (its four pairs; '-' elsewhere) for the AP tables of n = 1 and 2."""
-    names = {"ap_gt_n1": ("initial",), "ap_gt_n2": ("affordance_vp", "GauSS-MI", "Active-NGF"),
+    names = {"ap_gt_both_n1": ("initial",),
+             "ap_gt_both_n2": ("affordance_vp", "GauSS-MI", "Active-NGF"),
+             "ap_gt_n1": ("initial",), "ap_gt_n2": ("affordance_vp", "GauSS-MI", "Active-NGF"),
              "ap_n1": ("initial",), "ap_n2": ("affordance_vp", "GauSS-MI", "Active-NGF")}
     rows = []
     for name in names.get(metric, ()):
@@ -269,7 +274,7 @@ def _paper_rows(metric: str, pairs) -> list[list[str]]:
 
 def _instrument_table(r: BenchmarkResults) -> str:
     headers = ["pair", "no positive, % of cells", "candidates per cloud",
-               "initial AP vs ground truth", "its s.d. over views", "initial candidate AP",
+               "initial one-contact AP", "its s.d. over views", "initial candidate AP",
                "initial view sees, %", "occluders hide, %", "occluders"]
     scale = {"candidates": 1.0, "occluders": 1.0}
     rows = [[p] + [f"{scale.get(k, 100.0) * r.instrument[p][k]:.1f}" for k in INSTRUMENT]

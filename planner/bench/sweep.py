@@ -46,7 +46,7 @@ from planner.losses import combine
 from planner.task_nbv import TaskNBVConfig
 from planner.task_nbv import weighted_scores
 
-OBJECTIVES = ("ap_gt", "ap_gt_both", "ap", "top_correct", "ap_fixed", "top_correct_fixed")
+OBJECTIVES = ("ap_gt_both", "ap_gt", "ap", "top_correct", "ap_fixed", "top_correct_fixed")
 #: Task-NBV's weights as sweep fields -> the `TaskNBVConfig` field each sets.
 TASK_FIELDS = {"task_w_rear": "w_rear", "task_w_unknown": "w_unknown"}
 SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(TASK_FIELDS)

@@ -20,7 +20,7 @@ def register(subparsers) -> None:
     p.add_argument("--grid", action="append", metavar="FIELD=START:STOP:COUNT",
                    help=f"a swept field, both ends included; repeat for a product grid "
                         f"(default: {' '.join(DEFAULT_GRID)})")
-    p.add_argument("--objective", default="ap_gt", choices=sweep.OBJECTIVES)
+    p.add_argument("--objective", default="ap_gt_both", choices=sweep.OBJECTIVES)
     p.add_argument("--out", type=Path, help="output folder (default DIR/sweep)")
     p.add_argument("--chunk", type=int, default=8, help="episodes per jitted call")
     p.add_argument("--top", type=int, default=5, help="settings to print")
@@ -33,7 +33,7 @@ def register(subparsers) -> None:
     t.add_argument("--params", default="w1,w2", help="FIELD[=LOW:HIGH],... to tune")
     t.add_argument("--storage", help="SQLAlchemy URL (default sqlite:///OUT/study.db)")
     t.add_argument("--study", default="planner", help="study name in the storage")
-    t.add_argument("--objective", default="ap_gt", choices=sweep.OBJECTIVES)
+    t.add_argument("--objective", default="ap_gt_both", choices=sweep.OBJECTIVES)
     t.add_argument("--out", type=Path, help="output folder (default DIR/tune)")
     t.add_argument("--seed", type=int, default=0, help="sampler and split seed")
     t.add_argument("--held-out", type=float, default=0.3, help="fraction of instances held out")
