@@ -92,7 +92,7 @@ def draw_benchmark(results, path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.5))
     width = 0.8 / len(names)
     for ax, metric, label in ((axes[0], "ap_gt_both_n2", "seen-grasp AP after one planned view"),
-                              (axes[1], "top_correct_n2", "top grasp task-correct rate")):
+                              (axes[1], "ap_gt_both_n3", "seen-grasp AP after two planned views")):
         for j, name in enumerate(names):
             stats = [results.stats[metric][name][p] for p in results.pairs]
             # The mean of pairs has no interval: its bar has no error bar.
@@ -101,9 +101,9 @@ def draw_benchmark(results, path) -> Path:
                             [s.hi - s.mean for s in stats] + [0.0]])
             ax.bar(np.arange(len(pairs)) + (j - len(names) / 2 + 0.5) * width, mean, width,
                    yerr=np.nan_to_num(err), capsize=2, label=entry(name).title)
-        ax.set(xticks=np.arange(len(pairs)), ylabel=label, ylim=(0, 1.05), title=label)
+        ax.set(xticks=np.arange(len(pairs)), ylabel=label, ylim=(0, 1.25), title=label)
         ax.set_xticklabels(pairs, rotation=20, fontsize=8)
-    axes[0].legend(fontsize=7, loc="lower left")
+    axes[0].legend(fontsize=7, loc="upper left", ncol=3)
     fig.suptitle(f"view-planning benchmark ({results.settings['episodes']} episodes per pair, "
                  f"{results.settings['views']} recorded views; 95 % bootstrap intervals)")
     fig.tight_layout()
