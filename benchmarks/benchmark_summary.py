@@ -1,9 +1,9 @@
 """The README's view-planning tables from built benchmark folders (their results.json).
 
-For each folder (one protocol each): mean AP x 100 over the paper's four pairs and over the
-small-part pairs after n = 1, 2, 3 views, for every policy, in both ground-truth APs; then the
-headline metric per paper pair after one planned view with its bootstrap interval and the paper's
-number beside. Markdown on stdout.
+For each folder (one protocol each): mean AP x 100 over pairs after n = 1, 2, 3 views for every
+policy (the seen-grasp AP over all pairs, the paper's four and the small-part ones; the
+one-contact and the candidate AP); then the headline metric per pair after one planned view with
+its bootstrap interval and the paper's number beside. Markdown on stdout.
 
 Run: python -m benchmarks.benchmark_summary results/benchmark_paper results/benchmark_hidden ...
 """
@@ -20,9 +20,6 @@ from planner.bench.build import PAPER_PAIRS, SMALL_PART_PAIRS
 from planner.bench.policies import entry
 from planner.bench.results import PAPER
 
-METRICS = (("ap_gt_both", "seen-grasp AP"), ("ap_gt", "one-contact AP"))
-
-
 def _mean(results: dict, metric: str, name: str, pairs) -> float:
     row = results[metric][name]
     values = [row[p]["mean"] for p in pairs if p in row and row[p]["n"]]
@@ -35,19 +32,19 @@ def _fmt(value: float) -> str:
 
 def summary_table(folder: Path) -> str:
     data = json.loads((folder / "results.json").read_text())
-    results, policies = data["results"], data["policies"]
+    results, policies, pairs = data["results"], data["policies"], data["pairs"]
     protocol = json.loads((folder / "meta.json").read_text())["settings"]["protocol"]
-    head = ["policy"]
-    for _, title in METRICS:
-        head += [f"{title} n={n}, paper pairs" for n in (1, 2, 3)]
-        head += [f"{title} n=2, small pairs"]
-    lines = [f"**{protocol}** ({folder})", "", "| " + " | ".join(head) + " |",
-             "|" + "---|" * len(head)]
+    columns = [("ap_gt_both", n, pairs) for n in (1, 2, 3)]
+    columns += [("ap_gt_both", 2, PAPER_PAIRS), ("ap_gt_both", 2, SMALL_PART_PAIRS)]
+    columns += [("ap_gt", n, pairs) for n in (2, 3)] + [("ap", 2, pairs)]
+    names = {"ap_gt_both": "seen-grasp", "ap_gt": "one-contact", "ap": "candidate"}
+    sets = {tuple(pairs): "all pairs", PAPER_PAIRS: "paper pairs", SMALL_PART_PAIRS: "small pairs"}
+    head = ["policy"] + [f"{names[m]} n={n}, {sets[tuple(p)]}" for m, n, p in columns]
+    lines = [f"`{protocol}` ({folder}; mean AP x 100 over pairs)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name in policies:
-        cells = [entry(name).title]
-        for metric, _ in METRICS:
-            cells += [_fmt(_mean(results, f"{metric}_n{n}", name, PAPER_PAIRS)) for n in (1, 2, 3)]
-            cells += [_fmt(_mean(results, f"{metric}_n2", name, SMALL_PART_PAIRS))]
+        cells = [entry(name).title] + [_fmt(_mean(results, f"{m}_n{n}", name, p))
+                                       for m, n, p in columns]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

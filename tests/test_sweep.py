@@ -11,14 +11,18 @@ from planner.bench import sweep
 
 
 def _plan_each(outcomes, fields, settings):
-    """best_index [K, E] with one plain plan_batch call per setting (no re-weighting shortcut)."""
+    """best_index [K, E] with one plain plan_batch call per setting (no re-weighting shortcut):
+    the argmin of its L_nbv over the views but the episode's initial one."""
     a = outcomes.arrays
     inputs = [a[k] for k in ("points", "affordance", "mask", "obstacles", "obstacle_mask",
                              "view_positions")]
+    e = np.arange(len(a["pair"]))
     out = []
     for row in settings:
         cfg = planner.PlannerConfig(**{f: float(v) for f, v in zip(fields, row)})
-        out.append(np.asarray(planner.plan_batch(*inputs, cfg).best_index))
+        total = np.array(planner.plan_batch(*inputs, cfg).losses.total, np.float64)
+        total[e, a["initial_index"]] = np.inf
+        out.append(np.argmin(np.where(np.isnan(total), np.inf, total), axis=1))
     return np.stack(out)
 
 

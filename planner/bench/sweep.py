@@ -3,7 +3,8 @@
 The outcome folder (`DIR/outcomes.npz`, `DIR/meta.json`, `planner.bench.outcomes`) holds, per
 episode e, the planner's inputs from the initial view and the outcome of every recorded view r
 (`ap[e, r]`, `top_correct[e, r]`, ...). A setting k is scored by
-`best_index[k, e] = plan(inputs_e, views_e, setting_k).best_index` and
+`best_index[k, e] = plan(inputs_e, views_e, setting_k).best_index` (over the views but the
+initial one, as the policies choose) and
 `per_episode[k, e] = table[e, best_index[k, e]]`.
 
 Task-NBV's weights (`TASK_FIELDS`: task_w_rear, task_w_unknown) are swept on the terms that the
@@ -147,24 +148,26 @@ def _split_settings(fields, settings):
 
 @functools.partial(jax.jit, static_argnames=("loss_fields",),
                    compiler_options=COMPILER_OPTIONS)
-def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, config,
+def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, initial, config,
                  loss_values, weights, loss_index, loss_fields):
-    """best_index [B, K], overflow [B] (H exceeded the target capacity) for B episodes."""
+    """best_index [B, K], overflow [B] (H exceeded the target capacity) for B episodes; the
+    initial view [B] is never chosen (as the policies choose among the views not taken)."""
     configs = config.replace(**{f: loss_values[:, i] for i, f in enumerate(loss_fields)})
     plan = pipeline.plan_unchecked
     if loss_fields:
         plan = jax.vmap(plan, in_axes=(None,) * 6 + (sweep_axes(configs, *loss_fields),))
 
-    def episode(p, a, m, o, om, v):
+    def episode(p, a, m, o, om, v, first):
         res = plan(p, a, m, o, om, v, configs)
         losses = jax.tree.map(lambda x: x if loss_fields else x[None], res.losses)
         overflow = jnp.any(res.target_overflow)
         total = combine(losses.orient[loss_index], losses.occ[loss_index],
                         losses.elev[loss_index], weights[:, :1], weights[:, 1:])   # [K, R]
-        best = jnp.argmin(jnp.where(jnp.isnan(total), jnp.inf, total), axis=1)
+        taken = jnp.arange(total.shape[1]) == first
+        best = jnp.argmin(jnp.where(jnp.isnan(total) | taken, jnp.inf, total), axis=1)
         return best.astype(jnp.int32), overflow
 
-    return jax.vmap(episode)(points, affordance, mask, obstacles, obstacle_mask, views)
+    return jax.vmap(episode)(points, affordance, mask, obstacles, obstacle_mask, views, initial)
 
 
 def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = PlannerConfig(),
@@ -205,6 +208,8 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
         rows = index[start:start + chunk]
         padded = np.concatenate([rows, np.full(chunk - len(rows), rows[0])])
         inputs = [jax.device_put(np.asarray(a[name][padded]), by_episode) for name in _INPUTS]
+        inputs.append(jax.device_put(np.asarray(a["initial_index"][padded], np.int32),
+                                     by_episode))
         cfg = config
         while True:
             best, overflow = _sweep_chunk(*inputs, cfg, *shared, loss_fields=loss_fields)
