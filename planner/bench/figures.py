@@ -61,9 +61,12 @@ def draw_demo(result, path) -> Path:
     o = r.options
     fig.suptitle(
         f"{o.class_name} / {o.task} (seed {o.seed}, {r.score_source} scores)   "
-        f"AP {r.ap_before:.3f} -> {r.ap_after:.3f}   "
-        f"top grasp correct {yes_no(r.top_correct_before)} -> {yes_no(r.top_correct_after)}   "
-        f"task region visible {r.visible_before:.0%} -> {r.visible_after:.0%}", fontsize=12)
+        f"Affordance-VP's view (star): seen-grasp AP {r.before.ap_gt_both:.3f} -> "
+        f"{r.policies['affordance_vp'].ap_gt_both:.3f}, "
+        f"task region visible {r.visible_before:.0%} -> {r.visible_after:.0%}"
+        + (f"   (Task-NBV's view: {r.policies['task_nbv'].ap_gt_both:.3f}, "
+           f"{r.policies['task_nbv'].visible:.0%})" if "task_nbv" in r.policies else ""),
+        fontsize=11)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
