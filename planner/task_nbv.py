@@ -39,6 +39,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxgrasp import _checks
 from jaxgrasp._checks import check_range
 from planner import voxels
 
@@ -192,7 +193,19 @@ def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
       unknown_term: compute the unknown term (it needs A at every voxel, the costly part: about
         8x the rest at 48 views); None: only when `config.w_unknown` > 0. Without it the term is
         0 and A is evaluated only at the voxels the rear term marks (the same values).
+
+    Raises:
+      ValueError: naming `points`, `affordance`, `mask` or `positions` when a shape is wrong, a
+        valid entry is NaN or inf, or every point is masked (value checks on eager calls).
     """
+    points = _checks.check_points("points", points)
+    n = points.shape[0]
+    affordance = _checks.check_array("affordance", affordance, (n,))
+    mask = _checks.check_mask("mask", mask, n, points_name="points")
+    _checks.check_finite("points", points, mask)
+    _checks.check_finite("affordance", affordance, mask)
+    positions = _checks.check_points("positions", positions)
+    _checks.check_finite("positions", positions)
     if unknown_term is None:
         unknown_term = config.w_unknown > 0
     f32 = lambda x: jnp.asarray(x, jnp.float32)

@@ -170,3 +170,24 @@ def test_sweeps_of_task_nbv_weights_are_lookups_of_the_stored_terms(tmp_path):
         sweep.best_indices(outcomes, ["w1", "task_w_rear"], np.array([[0.5, 1.0]]))
     with pytest.raises(ValueError, match="TaskNBVConfig.w_unknown: expected a number >= 0"):
         sweep.parse_grid("task_w_unknown=-1:1:3")
+
+
+def test_bad_inputs_are_named():
+    grid = voxels.empty_grid(np.zeros(3), size=4, extent=0.3)
+    from jaxgrasp.world import camera
+
+    cam = voxels.depth_camera(camera.Intrinsics().scaled(0.1))
+    pos = np.array([[0.5, 0, 0.2]], np.float32)
+    pts = np.zeros((4, 3), np.float32)
+    ok = (np.ones(4, np.float32), np.ones(4, bool))
+    args = lambda **kw: {**dict(grid=grid, positions=pos, target=np.zeros(3),
+                                box_lo=-np.ones(3) * 0.1, box_hi=np.ones(3) * 0.1, cam=cam,
+                                points=pts, affordance=ok[0], mask=ok[1]), **kw}
+    with pytest.raises(ValueError, match="affordance: expected shape"):
+        planner.task_gains(**args(affordance=np.ones(3, np.float32)))
+    with pytest.raises(ValueError, match="points: contains NaN"):
+        planner.task_gains(**args(points=np.full((4, 3), np.nan, np.float32)))
+    with pytest.raises(ValueError, match="mask: all entries are masked"):
+        planner.task_gains(**args(mask=np.zeros(4, bool)))
+    with pytest.raises(ValueError, match="positions: expected shape"):
+        planner.task_gains(**args(positions=np.zeros((2, 2), np.float32)))
