@@ -136,21 +136,6 @@ def target_voxels(grid: voxels.OccupancyGrid, points, mask) -> jax.Array:
     return jnp.zeros(s ** 3, bool).at[jnp.where(inside, flat, 0)].max(inside)
 
 
-def _support(points, affordance, mask, support: int):
-    """The field's kernels: the `support` valid points of highest z, z scaled to max 1 (as
-    `voxels.affordance_weights`): ([K, 3], [K])."""
-    z = jnp.where(mask, affordance, 0.0)
-    z = z / jnp.maximum(z.max(), 1e-12)
-    z, top = jax.lax.top_k(z, min(support, z.shape[0]))
-    return points[top], z
-
-
-def _field_at(query, centres, z, sigma):
-    """A at query points [Q, 3]: max_j z_j exp(-|x - c_j|^2 / (2 sigma^2))."""
-    d2 = jnp.sum(jnp.square(query[:, None] - centres[None]), -1)
-    return jnp.max(z * jnp.exp(-d2 / (2 * sigma ** 2)), -1)
-
-
 @functools.partial(jax.jit, static_argnames=("rays", "target_surface_only", "support",
                                              "unknown_term"))
 def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mask, sigma, rays,
@@ -164,11 +149,11 @@ def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mas
         rear_weight = None
     else:                 # A only where the rear term marks a voxel: one per ray
         weight = None
-        kernels, z = _support(points, affordance, mask, support)
+        kernels, z = voxels.field_support(points, affordance, mask, support)
         centres = voxels.voxel_centres(grid).reshape(-1, 3)
 
         def rear_weight(index):
-            return _field_at(centres[index], kernels, z, sigma) * box[index]
+            return voxels.field_at(centres[index], kernels, z, sigma) * box[index]
 
     def one(position):
         return _view_terms(voxels.view_rays(position, target, box_lo, box_hi, grid, cam, rays),
@@ -190,9 +175,9 @@ def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
       points [N, 3], affordance [N], mask [N] bool: the observed target cloud and its field (as
         `planner.plan` takes them), in the grid's frame.
       config: `TaskNBVConfig` (its sigma, support, rays and target rule are read here).
-      unknown_term: compute the unknown term (it needs A at every voxel, the costly part: about
-        8x the rest at 48 views); None: only when `config.w_unknown` > 0. Without it the term is
-        0 and A is evaluated only at the voxels the rear term marks (the same values).
+      unknown_term: compute the unknown term (it needs A at every voxel, the costly part: over
+        10x the ray march at 48 views); None: only when `config.w_unknown` > 0. Without it the
+        term is 0 and A is evaluated only at the voxels the rear term marks (the same values).
 
     Raises:
       ValueError: naming `points`, `affordance`, `mask` or `positions` when a shape is wrong, a

@@ -229,21 +229,29 @@ def affordance_weights(grid: OccupancyGrid, points, affordance, mask, sigma, chu
     """[S^3] affordance field at the voxel centres: max_j z_j exp(-|x - x_j|^2 / (2 sigma^2)) over
     the `support` valid points [N, 3] of highest z [N], z scaled to a maximum of 1 (all 0 when
     none is positive). Voxels go `chunk` at a time, so memory is O(chunk * support)."""
-    z = jnp.where(mask, affordance, 0.0)
-    z = z / jnp.maximum(z.max(), 1e-12)
-    # The max over kernels is set by the high-affordance points: keep the `support` highest.
-    z, top = jax.lax.top_k(z, min(support, z.shape[0]))
-    points = points[top]
+    kernels, z = field_support(points, affordance, mask, support)
     centres = voxel_centres(grid).reshape(-1, 3)
     count = centres.shape[0]
     pad = -count % chunk
     centres = jnp.concatenate([centres, jnp.zeros((pad, 3), centres.dtype)])
+    return jax.lax.map(lambda c: field_at(c, kernels, z, sigma),
+                       centres.reshape(-1, chunk, 3)).reshape(-1)[:count]
 
-    def block(c):
-        d2 = jnp.sum(jnp.square(c[:, None] - points[None]), -1)
-        return jnp.max(z * jnp.exp(-d2 / (2 * sigma ** 2)), -1)
 
-    return jax.lax.map(block, centres.reshape(-1, chunk, 3)).reshape(-1)[:count]
+def field_support(points, affordance, mask, support: int):
+    """The kernels of the affordance field: the `support` valid points [K, 3] of highest z and
+    their z [K], scaled to a maximum of 1 (the max over kernels is set by the high-affordance
+    points, so the others are dropped)."""
+    z = jnp.where(mask, affordance, 0.0)
+    z = z / jnp.maximum(z.max(), 1e-12)
+    z, top = jax.lax.top_k(z, min(support, z.shape[0]))
+    return points[top], z
+
+
+def field_at(query, kernels, z, sigma) -> jax.Array:
+    """[Q] the field at query points [Q, 3]: max_j z_j exp(-|x - k_j|^2 / (2 sigma^2))."""
+    d2 = jnp.sum(jnp.square(query[:, None] - kernels[None]), -1)
+    return jnp.max(z * jnp.exp(-d2 / (2 * sigma ** 2)), -1)
 
 
 class ViewGains(NamedTuple):
