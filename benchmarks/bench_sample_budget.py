@@ -106,7 +106,8 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--config", default="configs/small.py")
+    p.add_argument("--config", default="configs/small.py",
+                   help="config file (Python, run as it is loaded: a trusted one only)")
     p.add_argument("--data", default="data/world")
     p.add_argument("--split", default="i")
     p.add_argument("--fold", type=int, default=0)

@@ -42,7 +42,8 @@ def samples_per_s(config, data, graph, steps: int) -> tuple[float, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--config", default="configs/small.py")
+    p.add_argument("--config", default="configs/small.py",
+                   help="config file (Python, run as it is loaded: a trusted one only)")
     p.add_argument("--data", default="data/world")
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--v1-grasps", type=int, default=8)

@@ -24,7 +24,8 @@ from train.data import load_data
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--config", default="configs/small.py")
+    p.add_argument("--config", default="configs/small.py",
+                   help="config file (Python, run as it is loaded: a trusted one only)")
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--splits", default="i,o,t")
     p.add_argument("--folds", default="0,1,2,3")

@@ -167,8 +167,8 @@ def check_range(name: str, value, low=None, high=None, *, low_open: bool = False
         raise ValueError(f"{name}: expected {expected}, got a bool array")
     try:
         values = np.asarray(value, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {expected}, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond float64
+        raise ValueError(f"{name}: expected {expected}, got {value!r:.80}") from None
     bad = np.isnan(values)
     if not allow_inf:
         bad |= np.isinf(values)

@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxgrasp import _checks
 from jaxgrasp.geometry import safe_normalize
@@ -112,7 +113,8 @@ def view_losses(positions, target_points, target_weights, target_mask, obstacles
       `ViewLosses`, each [V] float32.
 
     Raises:
-      ValueError: bad shapes or dtypes, V = 0, or (eager) non-finite inputs.
+      ValueError: bad shapes or dtypes, V = 0, or (eager) non-finite inputs or a negative
+        valid target weight.
     """
     positions = _checks.check_points("positions", positions)
     if positions.shape[0] == 0:
@@ -128,6 +130,10 @@ def view_losses(positions, target_points, target_weights, target_mask, obstacles
     _checks.check_finite("positions", positions)
     _checks.check_finite("target_points", target_points, target_mask)
     _checks.check_finite("target_weights", target_weights, target_mask)
+    if _checks.is_concrete(target_weights) and _checks.is_concrete(target_mask):
+        # Padding (masked-out entries) may hold anything.
+        _checks.check_range("target_weights", np.asarray(target_weights)[np.asarray(target_mask)],
+                            0.0)
     _checks.check_finite("obstacles", obstacles, obstacle_mask)
     _checks.check_finite("centroid", centroid)
     return _view_losses_jit(positions, target_points, target_weights, target_mask, obstacles,

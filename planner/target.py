@@ -26,8 +26,21 @@ def upsample_affordance(points, aff_points, affordance, aff_mask=None) -> jax.Ar
 
     Returns:
       [N] float32 affordance z on `points`.
+
+    Raises:
+      ValueError: bad shapes or dtypes, an all-masked `aff_mask`, or (eager) NaN/inf in a valid
+        entry, naming this function's argument.
     """
-    return ops.three_nn_interpolate(points, aff_points, affordance, aff_mask)
+    points = _checks.check_points("points", points)
+    aff_points = _checks.check_points("aff_points", aff_points)
+    n = aff_points.shape[0]
+    affordance = _checks.check_array("affordance", affordance, (n,))
+    aff_mask = _checks.check_mask("aff_mask", aff_mask, n, points_name="aff_points")
+    _checks.check_finite("points", points)
+    _checks.check_finite("aff_points", aff_points, aff_mask)
+    _checks.check_finite("affordance", affordance, aff_mask)
+    out = ops.three_nn_interpolate_unchecked(points, aff_points, affordance[:, None], aff_mask)
+    return out[:, 0]
 
 
 def masked_percentile(values: jax.Array, mask: jax.Array, q) -> jax.Array:
@@ -36,11 +49,12 @@ def masked_percentile(values: jax.Array, mask: jax.Array, q) -> jax.Array:
     Args:
       values: [N] float.
       mask: [N] bool.
-      q: scalar in [0, 100].
+      q: scalar in [0, 100] (checked when concrete).
 
     Returns:
       scalar float32.
     """
+    _checks.check_range("q", q, 0.0, 100.0)
     count = jnp.sum(mask)
     ordered = jnp.sort(jnp.where(mask, values, jnp.inf))
     pos = jnp.asarray(q, jnp.float32) / 100.0 * (count - 1).astype(jnp.float32)
@@ -101,12 +115,19 @@ def dbscan(points, mask, eps, min_samples) -> jax.Array:
     Args:
       points: [N, 3] float.
       mask: [N] bool, True = real point.
-      eps: scalar float, may be traced.
-      min_samples: scalar int, may be traced.
+      eps: scalar float > 0, may be traced.
+      min_samples: scalar int >= 1, may be traced.
 
     Returns:
       int32 [N] cluster labels, -1 for noise and masked points.
+
+    Raises:
+      ValueError: bad shapes or dtypes; concrete eps not a finite number > 0 or min_samples < 1;
+        (eager) NaN/inf in a valid point.
     """
+    # The same ranges as PlannerConfig.dbscan_eps / dbscan_min_samples.
+    _checks.check_range("eps", eps, 0.0, low_open=True)
+    _checks.check_range("min_samples", min_samples, 1)
     points = _checks.check_points("points", points)
     mask = _checks.check_mask("mask", mask, points.shape[0], min_valid=0)
     _checks.check_finite("points", points, mask)

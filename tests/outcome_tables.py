@@ -75,7 +75,16 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
         num_positive_initial=np.full(episodes, 8, np.int32),
         num_positive_step3=np.full((episodes, 1), -1, np.int32),
         num_occluders=np.zeros(episodes, np.int32), occluded_initial=np.zeros(episodes, np.float32),
-        occluded=np.zeros((episodes, views), np.float32))
+        occluded=np.zeros((episodes, views), np.float32),
+        # What the HTML report draws: a few region points, no chosen grasps.
+        region_points=f32(points[:, :4]), region_mask=np.ones((episodes, 4), bool),
+        region_seen_initial=np.zeros((episodes, 4), bool),
+        chosen_grasp_poses=np.zeros((episodes, 1, 2, 3, 4), np.float32),
+        chosen_grasp_widths=np.zeros((episodes, 1, 2), np.float32),
+        chosen_grasp_scores=np.zeros((episodes, 1, 2), np.float32),
+        chosen_grasp_labels=np.zeros((episodes, 1, 2), np.int32),
+        chosen_grasp_seen=np.zeros((episodes, 1, 2), bool),
+        chosen_grasp_mask=np.zeros((episodes, 1, 2), bool))
     meta = dict(pairs=list(pairs), policies=["synthetic"], settings=dict(views=views, synthetic=True),
                 model="synthetic", seeds=dict(seed=seed), instances=[int(e // 2) for e in range(episodes)])
     outcomes.save_outcomes(folder, arrays, meta)

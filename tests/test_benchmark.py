@@ -156,7 +156,8 @@ def test_an_outcome_file_missing_an_array_is_named(built, tmp_path):
         outcomes.load_outcomes(copy)
     meta = json.loads((built / "meta.json").read_text())
     (copy / "meta.json").write_text(json.dumps({**meta, "format_version": 1}))
-    with pytest.raises(ValueError, match="format_version 1, expected 3 .an earlier benchmark"):
+    with pytest.raises(ValueError, match=f"format_version 1, expected {outcomes.FORMAT_VERSION} "
+                                         ".an earlier benchmark"):
         outcomes.load_outcomes(copy)
     (copy / "meta.json").unlink()
     assert cli.main(["benchmark", "run", str(copy)]) == 1
@@ -189,11 +190,13 @@ def test_resume_and_overwrite(built, tmp_path):
     with np.load(episode_file) as data:
         row = {k: data[k] for k in data.files if k != "ap_gt"}
     np.savez(episode_file, **row)
-    build.build_benchmark(out, s, progress=False)
+    with pytest.warns(UserWarning, match="missing array 'ap_gt'"):
+        build.build_benchmark(out, s, progress=False)
     with np.load(episode_file) as data:
         assert "ap_gt" in data.files
     episode_file.write_bytes(b"not an npz")
-    build.build_benchmark(out, s, progress=False)
+    with pytest.warns(UserWarning, match="not an npz file .no zip archive"):
+        build.build_benchmark(out, s, progress=False)
     assert "ap_gt" in np.load(episode_file).files
     t = build.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
     build.build_benchmark(out, t, overwrite=True, progress=False)

@@ -1,6 +1,8 @@
 """Checkpoints: best + latest kept, config mismatch named, abstract restore, export / load_model,
 and the shipped model scoring a rendered scene."""
 
+import shutil
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 
 from jaxgrasp.models import DEFAULT_MODEL_DIR, CheckpointMismatchError, load_model
 from train import loop
-from train.checkpoint import Checkpoints, export_model, load_run
+from train.checkpoint import CHECKPOINTS, Checkpoints, CorruptCheckpointError, export_model, load_run
 from train.config import apply_overrides
 
 
@@ -84,3 +86,21 @@ def test_shipped_model_loads_and_scores_a_scene():
     out = jax.jit(lambda v, b: model.apply(v, b, train=False))(variables, batch)
     assert out.logits.shape == (1, 6) and bool(jnp.all(jnp.isfinite(out.logits)))
     assert out.affordance is not None and float(out.affordance.sum()) == pytest.approx(1.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("damage", ["deleted ocdbt.process_0", "truncated data"])
+def test_a_damaged_step_is_a_corrupt_checkpoint_not_a_tensorstore_dump(tmp_path, damage):
+    ckpts = Checkpoints(tmp_path)
+    state = {"step": jnp.asarray(0), "w": jnp.asarray(np.random.default_rng(0).normal(size=2000))}
+    ckpts.save(1, state)  # random: arrays that compress to under 1 KB would be inlined in the manifest
+    ckpts.close()
+    step = tmp_path / CHECKPOINTS / "1" / "default"
+    if damage == "deleted ocdbt.process_0":
+        shutil.rmtree(step / "ocdbt.process_0")
+    else:
+        for p in (step / "ocdbt.process_0" / "d").iterdir():
+            p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    ckpts = Checkpoints(tmp_path)
+    with pytest.raises(CorruptCheckpointError, match=f"{tmp_path}/{CHECKPOINTS}/1 is unreadable"):
+        ckpts.restore(state)
+    ckpts.close()

@@ -35,3 +35,13 @@ def test_export_into_a_folder_of_other_files_is_refused_before_training(tmp_path
     assert rc == 1
     assert f"--export {target}" in capsys.readouterr().err
     assert (target / "a.jpg").read_bytes() == b"x" and not (tmp_path / "run").exists()
+
+
+def test_train_help_says_a_config_file_is_code(capsys):
+    try:
+        cli.main(["train", "--help"])
+    except SystemExit as stop:
+        assert stop.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "The file is Python and runs as it is loaded: use only config files from a trusted " \
+           "source" in text

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp import cli
-from planner.bench import demo
+from planner.bench import demo, report, rows
 from planner.bench.demo import DemoOptions, format_report, run_demo
 
 
@@ -38,6 +38,19 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
     assert "ORACLE" in text and out.is_file() and out.stat().st_size > 10_000
     assert r.figure == str(out) and f"figure: {out}" in text and list(tmp_path.iterdir()) == [out]
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The HTML report's episode: every policy's chosen view, its AP and its best candidates.
+    entry, record = report.demo_episode(r)
+    assert record["names"] == list(r.policies) and record["initial"] == r.episode.initial
+    for p, (name, v) in enumerate(r.policies.items()):
+        assert record["choice"][p] == [v.index, -1]
+        assert entry["ap"][p] == [pytest.approx(v.ap_gt_both, abs=5e-4), None]
+        assert record["terms"]["ap_gt_both"][v.index] == pytest.approx(v.ap_gt_both, abs=5e-5)
+        assert 0 < len(record["grasps"][str(v.index)]["score"]) <= rows.CHOSEN_GRASPS
+    assert record["terms"]["total"] == pytest.approx(r.losses["total"].tolist(), abs=5e-4)
+    unscored = set(range(len(r.episode.poses))) - {v.index for v in r.policies.values()}
+    assert all(record["terms"]["ap"][i] is None for i in unscored)
+    html = report.write_report(tmp_path / "demo.html", [(entry, record)], "demo")
+    assert html.read_text().count('type="application/json"') == 2
 
 
 def test_cli_without_a_model_says_so_and_returns_2(tmp_path, capsys):
@@ -59,6 +72,9 @@ def test_out_is_checked_before_the_run(tmp_path, capsys, monkeypatch):
     assert cli.main(["plan", "--demo", "--oracle-affordance", "--out", str(folder)]) == 1
     assert "is a folder" in capsys.readouterr().err
     assert list(folder.iterdir()) == [] and not (tmp_path / "figures.png").exists()
+    assert cli.main(["plan", "--demo", "--oracle-affordance", "--out", str(tmp_path / "d.png"),
+                     "--html", str(folder)]) == 1
+    assert f"--html: {folder} is a folder" in capsys.readouterr().err
     blocker = tmp_path / "file.txt"
     blocker.write_text("x")
     assert cli.main(["plan", "--demo", "--oracle-affordance", "--out",

@@ -7,6 +7,7 @@ import pytest
 
 import planner
 from jaxgrasp import cli
+from planner.bench import outcomes as outcome_format
 from planner.bench import sweep
 
 
@@ -70,6 +71,11 @@ def test_sweep_command_files_and_table(outcome_folder, tmp_path, capsys):
     (["--grid", "w1=-1:1:3"], "PlannerConfig.w1"),
     (["--grid", "w1=0:1"], "START:STOP:COUNT"),
     (["--grid", "percentile=50:150:3"], "PlannerConfig.percentile"),
+    (["--grid", "w1=0:1:1000000000000"], "more than the 1000000 settings"),
+    (["--grid", "w1=0:1:1001", "--grid", "w2=0:0.5:1000"], "1001 x 1000 = 1001000 settings"),
+    (["--top", "-1"], "--top: expected an integer >= 1"),
+    (["--top", "0"], "--top"),
+    (["--chunk", "0"], "--chunk"),
 ])
 def test_sweep_bad_grid_one_line_exit_1(outcome_folder, tmp_path, capsys, args, message):
     rc = cli.main(["sweep", str(outcome_folder), "--out", str(tmp_path / "s")] + args)
@@ -85,7 +91,8 @@ def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(outcome_folde
     (other / "meta.json").write_text(json.dumps(dict(meta, format_version=1)))
     (other / "outcomes.npz").write_bytes((outcome_folder / "outcomes.npz").read_bytes())
     assert cli.main(["sweep", str(other)]) == 1
-    assert "format_version 1, expected 3 (an earlier benchmark" in capsys.readouterr().err
+    want = f"format_version 1, expected {outcome_format.FORMAT_VERSION} (an earlier benchmark"
+    assert want in capsys.readouterr().err
     (other / "meta.json").write_text(json.dumps(meta))
     arrays = dict(np.load(outcome_folder / "outcomes.npz"))
     del arrays["obstacles"]
@@ -94,3 +101,33 @@ def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(outcome_folde
     assert "missing array 'obstacles'" in capsys.readouterr().err
     assert cli.main(["sweep", str(tmp_path / "absent")]) == 1
     assert "not found" in capsys.readouterr().err
+
+
+def test_sweep_results_do_not_depend_on_the_chunk(outcome_folder):
+    outcomes = sweep.read_outcomes(outcome_folder)
+    fields, settings = sweep.grid_settings([sweep.parse_grid("w1=0:1:3"),
+                                            sweep.parse_grid("w2=0:0.5:2")])
+    # A chunk far beyond the table's 8 episodes used to be padded to its size (GiB of memory).
+    one = sweep.best_indices(outcomes, fields, settings, chunk=1)
+    np.testing.assert_array_equal(sweep.best_indices(outcomes, fields, settings, chunk=10**6), one)
+
+
+def test_chunk_size_caps_at_the_episodes_and_the_call_memory():
+    assert sweep.chunk_size(10**6, 2, 1, 1000) == 2
+    assert sweep.chunk_size(10**6, 2, 4, 1000) == 4                    # a multiple of the devices
+    assert sweep.chunk_size(64, 10**4, 1, sweep.CALL_BYTES // 5) == 5
+    assert sweep.chunk_size(64, 10**4, 2, 2 * sweep.CALL_BYTES) == 2   # one episode a device
+    assert sweep.chunk_size(8, 10**4, 1, 1000) == 8
+    # The 2-episode table that ran out of memory at --chunk 200000: a few MiB an episode.
+    assert sweep.episode_bytes(64, 32, 6, None, 1, 2) < 2**20
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_sweep_and_tune_refuse_an_out_file_before_writing(outcome_folder, tmp_path, capsys,
+                                                          command):
+    (tmp_path / "file").write_text("mine")
+    for out in (tmp_path / "file", tmp_path / "file" / "sub"):
+        assert cli.main([command, str(outcome_folder), "--out", str(out)]) == 1
+        err = capsys.readouterr().err
+        assert f"--out {out}: {tmp_path / 'file'} exists and is not a folder" in err, err
+    assert (tmp_path / "file").read_text() == "mine" and len(list(tmp_path.iterdir())) == 1

@@ -1,11 +1,15 @@
 """Config loading and `--set` overrides."""
 
 import dataclasses
+import sys
+from pathlib import Path
 
 import pytest
 
 from train.augment import AugmentConfig
 from train.config import DataConfig, ExperimentConfig, TrainConfig, apply_overrides, load_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def test_overrides_nested_and_typed():
@@ -59,3 +63,38 @@ def test_sections_refuse_wrong_types_and_ranges_naming_the_field(section, change
     with pytest.raises(ValueError) as err:
         section(**changes)
     assert str(err.value) == message
+
+
+def test_a_config_folder_does_not_shadow_installed_modules(tmp_path, monkeypatch):
+    """A file beside the config named like an installed module is not what `import` finds; the
+    config's own modules (`common.py`, here `helpers.py`) still import, and sys.path is restored."""
+    monkeypatch.delitem(sys.modules, "colorsys", raising=False)  # so that its import looks again
+    for name in ("colorsys", "json"):
+        (tmp_path / f"{name}.py").write_text("raise RuntimeError('shadowed')\n")
+    (tmp_path / "helpers.py").write_text("STEPS = 3\n")
+    (tmp_path / "exp.py").write_text(
+        "import colorsys, json\nfrom helpers import STEPS\nfrom train.config import load_config\n"
+        f"def get_config():\n    return load_config({str(CONFIGS / 'ci_tiny.py')!r})\n")
+    path_before = list(sys.path)
+    assert load_config(tmp_path / "exp.py") == load_config(CONFIGS / "ci_tiny.py")
+    assert sys.path == path_before
+
+
+@pytest.mark.parametrize("item, message", [
+    ("model.num_points=1000000000000", "model.num_points: expected an integer in [1, 524288], got 1000000000000"),
+    ("model.head_mlp=[-4]", "model.head_mlp[0]: expected an integer in [1, 16384], got -4"),
+    ("model.gcn_layers=[16, -1]", "model.gcn_layers[1]: expected an integer in [1, 16384], got -1"),
+    ("train.lr=1" + "0" * 400, "config key 'train.lr': expected a float, got an integer too large for one"),
+])
+def test_overrides_out_of_range_name_the_field(item, message):
+    with pytest.raises(ValueError) as err:
+        apply_overrides(load_config(CONFIGS / "ci_tiny.py"), [item])
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize("section", ["train", "data", "augment", "model"])
+def test_a_section_that_is_not_an_object_is_named(section):
+    d = load_config(CONFIGS / "ci_tiny.py").to_dict()
+    d[section] = [1, 2]
+    with pytest.raises(ValueError, match=f"^{section}: expected an object"):
+        ExperimentConfig.from_dict(d)

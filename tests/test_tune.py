@@ -1,4 +1,5 @@
-"""`jaxgrasp tune`: study resumption on SQLite, two workers on a real PostgreSQL, splits, bad input."""
+"""`jaxgrasp tune`: study resumption on SQLite, refused resumption with another setup, two workers
+started together on a fresh SQLite and a real PostgreSQL, splits, bad input."""
 
 import glob
 import os
@@ -8,6 +9,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -57,12 +59,44 @@ def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(outcome_folder,
     (["--params", "w1,colour"], "unknown"),
     (["--params", "w1=1:0"], "empty or NaN"),
     (["--params", "w2=-1:1"], "PlannerConfig.w2"),
+    (["--params", "w1=0:inf"], "--params 'w1=0:inf': expected a finite number, got inf"),
     (["--trials", "0"], "--trials"),
+    (["--batch", "0"], "--batch"),
+    (["--chunk", "-2"], "--chunk"),
+    (["--held-out", "1"], "--held-out"),
+    (["--seed", "-1"], "--seed: expected an integer in [0, 4294967295], got -1"),
 ])
 def test_tune_bad_input_one_line_exit_1(outcome_folder, tmp_path, capsys, args, message):
     rc = cli.main(["tune", str(outcome_folder), "--out", str(tmp_path / "t")] + args)
     err = capsys.readouterr().err
     assert rc == 1 and message in err and len(err.strip().splitlines()) == 1
+    if "--storage" not in args:
+        assert not (tmp_path / "t").exists()   # checked before anything is written
+
+
+def test_tune_refuses_to_resume_a_study_with_another_setup(outcome_folder, tmp_path, capsys):
+    # Task-NBV's weights: looked up, no planner compile.
+    base = ["tune", str(outcome_folder), "--out", str(tmp_path / "t"), "--batch", "2"]
+    assert cli.main(base + ["--params", "task_w_unknown", "--trials", "2"]) == 0
+    capsys.readouterr()
+    for args, differs in [
+        (["--params", "task_w_unknown", "--objective", "ap"],
+         "--objective ap (the study's: ap_gt_both)"),
+        (["--params", "task_w_unknown,task_w_rear"],
+         "--params task_w_unknown=0:2,task_w_rear=0:2 (the study's: task_w_unknown=0:2)"),
+        (["--params", "task_w_unknown=0:0.5"],
+         "--params task_w_unknown=0:0.5 (the study's: task_w_unknown=0:2)"),
+        (["--params", "task_w_unknown", "--seed", "3", "--held-out", "0.5"],
+         "--held-out 0.5 (the study's: 0.3); --seed 3 (the study's: 0)"),
+    ]:
+        assert cli.main(base + args + ["--trials", "4"]) == 1
+        err = capsys.readouterr().err
+        assert f"holds trials of another setup: {differs}; resume it" in err, err
+        assert "use another --study name or --out" in err and len(err.strip().splitlines()) == 1
+    study = optuna.load_study(study_name="planner", storage=f"sqlite:///{tmp_path / 't/study.db'}")
+    assert len(study.get_trials()) == 2   # refused before any trial ran
+    assert cli.main(base + ["--params", "task_w_unknown", "--trials", "3"]) == 0
+    assert "3 complete trials (1 told now)" in capsys.readouterr().out
 
 
 def _postgres_bin():
@@ -103,23 +137,52 @@ def postgres():
         shutil.rmtree(root, ignore_errors=True)
 
 
-def test_two_workers_share_one_postgres_study(outcome_folder, tmp_path, postgres):
+# A worker that waits, just before it opens the storage, until the test lets all start at once.
+_WORKER = """
+import os, sys, time
+from pathlib import Path
+from jaxgrasp import cli
+from planner.bench import tune
+
+go, opened = Path(sys.argv[1]), tune.open_study
+
+def open_together(*args, **kwargs):
+    (go.parent / f"ready-{os.getpid()}").touch()
+    while not go.exists():
+        time.sleep(0.001)
+    return opened(*args, **kwargs)
+
+tune.open_study = open_together
+sys.exit(cli.main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_two_workers_started_together_on_a_fresh_storage(outcome_folder, tmp_path, request,
+                                                         backend):
+    storage = (f"sqlite:///{tmp_path / 'study.db'}" if backend == "sqlite"
+               else request.getfixturevalue("postgres"))
     env = dict(os.environ, JAX_PLATFORMS="cpu",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    # One trial a planner call: the held-out row's call, so each worker compiles once less.
-    cmd = [sys.executable, "-m", "jaxgrasp.cli", "tune", str(outcome_folder), "--storage",
-           postgres, "--study", "shared", "--trials", "10", "--batch", "1"]
-    # Create the study first so that the two workers do not race to create it.
-    tune.open_study(postgres, "shared")
+    go = tmp_path / "go"
+    # Task-NBV's weights are looked up: no planner compile in the workers.
+    cmd = [sys.executable, "-c", _WORKER, str(go), "tune", str(outcome_folder), "--storage",
+           storage, "--study", "shared", "--params", "task_w_unknown", "--trials", "6",
+           "--batch", "1"]
     workers = [subprocess.Popen(cmd + ["--out", str(tmp_path / f"w{i}")], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                for i in range(2)]
+    deadline = time.monotonic() + 300
+    while len(list(tmp_path.glob("ready-*"))) < 2 and time.monotonic() < deadline:
+        assert all(w.poll() is None for w in workers), workers[0].communicate()[1][-2000:]
+        time.sleep(0.01)
+    go.touch()
     outs = [w.communicate(timeout=600) for w in workers]
     for w, (out, err) in zip(workers, outs):
         assert w.returncode == 0, err[-2000:]
     told = [int(re.search(r"\((\d+) told now\)", out).group(1)) for out, _ in outs]
-    study = optuna.load_study(study_name="shared", storage=postgres)
+    study = optuna.load_study(study_name="shared", storage=storage)
     trials = tune.completed(study)
-    assert len(trials) >= 10 and sum(told) == len(trials)
+    assert len(trials) >= 6 and sum(told) == len(trials) == len(study.get_trials())
     numbers = [t.number for t in study.get_trials()]
     assert len(set(numbers)) == len(numbers)

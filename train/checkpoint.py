@@ -18,6 +18,7 @@ first (`check_resume`) and writes config.json only after the restore worked.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import os
@@ -32,11 +33,13 @@ from jaxgrasp.models.loading import (
     CHECKPOINTS,
     VARIABLES,
     CheckpointMismatchError,
+    CorruptCheckpointError,
     abstract,
     best_step,
     chosen_step,
     graph_to_dict,
     load_model,
+    read_json,
 )
 from train.config import ExperimentConfig
 
@@ -56,10 +59,6 @@ logging.getLogger("absl").addFilter(_NoMetricNotice())
 
 class ConfigChangedError(ValueError):
     """A resume with a config other than the recorded one (exact resume would not hold)."""
-
-
-class CorruptCheckpointError(ValueError):
-    """A checkpoint step that cannot be read at all (truncated or damaged files)."""
 
 
 class WorkdirLockedError(ValueError):
@@ -88,10 +87,11 @@ def read_config(directory: str | Path) -> ExperimentConfig:
     path = Path(directory) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
+    config = read_json(path)
     try:
-        return ExperimentConfig.from_dict(json.loads(path.read_text()))
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ValueError(f"{path}: not a readable config: {err}") from err
+        return ExperimentConfig.from_dict(config)
+    except ValueError as err:
+        raise ValueError(f"{path}: not a readable config: {err}") from None
 
 
 def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -122,7 +122,7 @@ def check_resume(workdir: str | Path, config: ExperimentConfig, graph, allow_con
         raise CheckpointMismatchError(
             f"{workdir}: the checkpoint was written by a different model config:\n  " + "\n  ".join(diff))
     graph_path = workdir / "graph.json"
-    if graph_path.is_file() and json.loads(graph_path.read_text()) != json.loads(json.dumps(graph_to_dict(graph))):
+    if graph_path.is_file() and read_json(graph_path) != json.loads(json.dumps(graph_to_dict(graph))):
         raise CheckpointMismatchError(f"{graph_path}: the checkpoint was written with another knowledge graph")
     rest = [d for k in ("train", "data", "augment") for d in _config_diff({k: saved[k]}, {k: ours[k]})]
     if rest and not allow_config_change:
@@ -140,39 +140,74 @@ def has_checkpoints(workdir: str | Path) -> bool:
 
 
 class WorkdirLock:
-    """`workdir/lock` holding the owner's pid, for a `with` block; a dead owner's lock is taken over."""
+    """`workdir/lock` for a `with` block: an exclusive `flock` on the file, held while the block
+    runs, and the owner's pid written inside (for the message of a run refused).
+
+    The kernel releases the flock when its owner dies, so a dead owner's lock file is simply locked
+    again (with a warning naming the dead pid), and of processes taking it over at the same moment
+    exactly one gets it. A pid of a live process in a file nobody flocks (a run of a version
+    before the flock) still refuses the workdir.
+    """
 
     def __init__(self, workdir: str | Path):
         self.path = Path(workdir) / LOCK
+        self._fd: int | None = None
 
     def __enter__(self) -> WorkdirLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = self._locked_fd()
+        owner = _pid_in(os.read(fd, 64))
+        if owner is not None and owner != os.getpid() and _alive(owner):
+            os.close(fd)
+            raise self._in_use(owner)
+        if owner is not None and owner != os.getpid():
+            warnings.warn(f"{self.path}: taking over the stale lock of process {owner} (not running)",
+                          stacklevel=2)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def _locked_fd(self) -> int:
+        """A descriptor of the lock file, flocked; the file it locks is still the one at `path`
+        (a releasing owner unlinks the file it held, so a flock on it would lock nothing)."""
         while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)  # never a planted link
             try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                owner = self._owner()
-                if owner is not None and _alive(owner):
-                    raise WorkdirLockedError(
-                        f"{self.path.parent} is in use by process {owner} (its lock file {self.path}); "
-                        "wait for it, or use another --workdir") from None
-                warnings.warn(f"{self.path}: taking over the stale lock of process {owner} (not running)",
-                              stacklevel=2)
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(f"{os.getpid()}\n")
-            return self
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = _pid_in(os.pread(fd, 64, 0))
+                os.close(fd)
+                raise self._in_use(owner) from None
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                return fd
+            os.close(fd)
+
+    def _in_use(self, owner: int | None) -> WorkdirLockedError:
+        # a dead pid: the new owner has the flock but has not written its own pid yet
+        who = f"process {owner}" if owner is not None and _alive(owner) else "another process"
+        return WorkdirLockedError(f"{self.path.parent} is in use by {who} (its lock file "
+                                  f"{self.path}); wait for it, or use another --workdir")
 
     def __exit__(self, *exc) -> None:
-        if self._owner() == os.getpid():
-            self.path.unlink(missing_ok=True)
+        if self._fd is not None:
+            self.path.unlink(missing_ok=True)  # while still flocked: nobody else holds this file
+            os.close(self._fd)
+            self._fd = None
 
-    def _owner(self) -> int | None:
-        try:
-            return int(self.path.read_text().strip())
-        except (OSError, ValueError):
-            return None
+
+def _pid_in(text: bytes) -> int | None:
+    """The pid a lock file holds (None for an empty or garbled one: `kill(0)` would ask about a
+    process group, not a process)."""
+    try:
+        pid = int(text.decode().strip())
+    except (UnicodeDecodeError, ValueError):
+        return None
+    return pid if pid > 0 else None
 
 
 def _alive(pid: int) -> bool:
@@ -230,11 +265,11 @@ class Checkpoints:
             return None
         try:
             return self.manager.restore(step, args=ocp.args.StandardRestore(abstract(target_state)))
-        except (ValueError, KeyError, TypeError) as err:
+        except Exception as err:  # noqa: BLE001 - TensorStore raises bare Exceptions for bad files
             where = f"{self.workdir}/{CHECKPOINTS}/{step}"
             try:
                 self.manager.restore(step, args=ocp.args.StandardRestore())
-            except (ValueError, KeyError, TypeError, OSError):
+            except Exception:  # noqa: BLE001 - as above
                 raise CorruptCheckpointError(f"{where} is unreadable (truncated or damaged): "
                                              f"{str(err)[:300]}") from err
             raise CheckpointMismatchError(

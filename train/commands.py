@@ -10,7 +10,9 @@ from pathlib import Path
 def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="train GCNGrasp-v2 / v1 (SPEC 4-5)")
     p.add_argument("--config", required=True, metavar="FILE[:ARG]",
-                   help="configs/<name>.py with get_config(arg=None); ':ARG' picks a variant, e.g. configs/small.py:v1")
+                   help="configs/<name>.py with get_config(arg=None); ':ARG' picks a variant, e.g. "
+                        "configs/small.py:v1. The file is Python and runs as it is loaded: use only "
+                        "config files from a trusted source")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.steps=100 (repeatable)")
     p.add_argument("--workdir", default=None,

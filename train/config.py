@@ -2,7 +2,8 @@
 
 An experiment is `ExperimentConfig(model, train, data, augment)`. Configs are Python files with a
 `get_config(arg=None) -> ExperimentConfig`, as in big_vision: `configs/small.py:v1` passes 'v1'
-as `arg` (a variant of the file's config). `--set train.steps=100 --set model.num_points=512`
+as `arg` (a variant of the file's config). A config file is code, run as it is loaded: use only
+config files from a trusted source. `--set train.steps=100 --set model.num_points=512`
 overrides nested fields (values parsed as Python literals, checked against the field's type); an
 unknown key is an error that names it. Every section checks its ranges when it is built (also after
 an override) with the one range rule, `jaxgrasp._checks.check_range`, naming the field.
@@ -140,16 +141,28 @@ class ExperimentConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ExperimentConfig:
-        """Inverse of `to_dict`; reads configs written before `model.arch` (`train.model`) too."""
+        """Inverse of `to_dict`; reads configs written before `model.arch` (`train.model`) too.
+
+        Raises:
+          ValueError: an unknown section or key, a section that is not an object, or a value of
+            the wrong type or out of range, naming it.
+        """
         known = {"model", "train", "data", "augment"}
+        if not isinstance(d, dict):
+            raise ValueError(f"config: expected an object with sections {sorted(known)}, "
+                             f"got {d!r:.100}")
         if unknown := set(d) - known:
             raise ValueError(f"unknown config section(s) {sorted(unknown)}; expected {sorted(known)}")
-        train = {k: v for k, v in d.get("train", {}).items() if k != "model"}
+        sections = {name: d.get(name, {}) for name in ("train", "data", "augment")}
+        for name, section in sections.items():
+            if not isinstance(section, dict):
+                raise ValueError(f"{name}: expected an object, got {section!r:.100}")
+        train = {k: v for k, v in sections["train"].items() if k != "model"}
         return cls(
             model=ModelConfig.from_dict(model_section(d)),
             train=_from_dict(TrainConfig, train, "train"),
-            data=_from_dict(DataConfig, d.get("data", {}), "data"),
-            augment=_from_dict(AugmentConfig, d.get("augment", {}), "augment"),
+            data=_from_dict(DataConfig, sections["data"], "data"),
+            augment=_from_dict(AugmentConfig, sections["augment"], "augment"),
         )
 
     def to_json(self) -> str:
@@ -167,7 +180,9 @@ def _from_dict(cls, d: dict, prefix: str):
 def load_config(spec: str | Path) -> ExperimentConfig:
     """`get_config(arg)` of a config file: 'configs/small.py' (arg None) or 'configs/small.py:v1'.
 
-    The file's folder is importable while it runs (so configs share `common.py`).
+    The file is Python and runs with the rights of the caller: load only config files from a
+    trusted source. Its folder is importable while it runs (so configs share `common.py`), after
+    the installed modules, so that a file there named like one (`json.py`) does not replace it.
 
     Raises:
       FileNotFoundError: no such file; ValueError: the file does not run (naming the file and line),
@@ -204,14 +219,17 @@ def _call_get_config(module: types.ModuleType, path: Path, arg: str | None):
 
 
 def _run_config_file(path: Path) -> types.ModuleType:
+    """Runs the config file as a module, its folder last on sys.path while it runs (after the
+    installed modules, so that a `json.py` beside it does not replace the standard one)."""
     folder = str(path.resolve().parent)
     spec = importlib.util.spec_from_file_location(f"_jaxgrasp_config_{path.stem}", path.resolve())
     module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, folder)
+    sys.path.append(folder)
     try:
         spec.loader.exec_module(module)
     finally:
-        sys.path.remove(folder)
+        # the last copy is ours; an earlier one (the folder was on the path already) stays
+        del sys.path[len(sys.path) - 1 - sys.path[::-1].index(folder)]
     return module
 
 
@@ -267,7 +285,11 @@ def _coerce(key: str, value, hint):
             raise ValueError(f"config key {key!r}: expected a tuple, got {value!r}")
         return tuple(value)
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:
+            raise ValueError(f"config key {key!r}: expected a float, got an integer too large "
+                             "for one") from None
     if isinstance(hint, type) and not isinstance(value, hint) or (hint is int and isinstance(value, bool)):
         raise ValueError(f"config key {key!r}: expected {hint.__name__}, got {value!r}")
     return value

@@ -51,13 +51,18 @@ class SAConfig:
         return sum(m[-1] for m in self.mlps)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> SAConfig:
-        """Inverse of `dataclasses.asdict` (JSON lists become tuples; values are checked as read)."""
+    def from_dict(cls, d: dict[str, Any], name: str = "sa") -> SAConfig:
+        """Inverse of `dataclasses.asdict` (JSON lists become tuples; values are checked as read).
+
+        Raises:
+          ValueError: `d` is not a dict of exactly these fields, naming it as `name`.
+        """
+        _check_keys(name, d, cls)
         return cls(
             npoint=d["npoint"],
             radii=_tuple(d["radii"]),
             nsamples=_tuple(d["nsamples"]),
-            mlps=tuple(_tuple(m) for m in d["mlps"]),
+            mlps=_tuples(d["mlps"]),
         )
 
 
@@ -195,21 +200,29 @@ class ModelConfig:
 
         Values are taken as read, not cast: a float where an integer belongs (`"num_points": 2e9`)
         is refused by the range checks, naming the field.
+
+        Raises:
+          ValueError: a missing or unknown key, a value of the wrong type or out of range, naming
+            the field (`model.sa[1].mlps`).
         """
+        _check_keys("model", d, cls)
+        for key in ("sa", "fp_mlps"):
+            if not isinstance(d[key], list):
+                raise ValueError(f"model.{key}: expected a list, got {d[key]!r}")
         return cls(
             num_points=d["num_points"],
-            sa=tuple(SAConfig.from_dict(s) for s in d["sa"]),
+            sa=tuple(SAConfig.from_dict(s, f"model.sa[{i}]") for i, s in enumerate(d["sa"])),
             embed_mlp=_tuple(d["embed_mlp"]),
             embedding_dim=d["embedding_dim"],
             gcn_layers=_tuple(d["gcn_layers"]),
             gcn_dropout=d["gcn_dropout"],
             dense_points=d["dense_points"],
-            fp_mlps=tuple(_tuple(m) for m in d["fp_mlps"]),
+            fp_mlps=_tuples(d["fp_mlps"]),
             contact_k=d["contact_k"],
             contact_mlp=_tuple(d["contact_mlp"]),
             head_mlp=_tuple(d["head_mlp"]),
             head_dropout=d["head_dropout"],
-            affordance_sa=SAConfig.from_dict(d["affordance_sa"]),
+            affordance_sa=SAConfig.from_dict(d["affordance_sa"], "model.affordance_sa"),
             affordance_mlp=_tuple(d["affordance_mlp"]),
             score_chunk=d["score_chunk"],
             v1_chunk=d["v1_chunk"],
@@ -223,6 +236,23 @@ class ModelConfig:
 def _tuple(value):
     """A JSON list as a tuple; anything else as it is (for the checks to name)."""
     return tuple(value) if isinstance(value, list) else value
+
+
+def _tuples(value):
+    """A JSON list of lists as a tuple of tuples; anything else as it is (for the checks)."""
+    return tuple(_tuple(v) for v in value) if isinstance(value, list) else value
+
+
+def _check_keys(name: str, d, cls) -> None:
+    """`d` is a dict holding every field of `cls` without a default, and no other key."""
+    fields = dataclasses.fields(cls)
+    required = [f.name for f in fields if f.default is dataclasses.MISSING]
+    if not isinstance(d, dict):
+        raise ValueError(f"{name}: expected an object with keys {required}, got {d!r:.100}")
+    if missing := [k for k in required if k not in d]:
+        raise ValueError(f"{name}: missing key(s) {missing}")
+    if unknown := sorted(set(d) - {f.name for f in fields}):
+        raise ValueError(f"{name}: unknown key(s) {unknown}; expected {[f.name for f in fields]}")
 
 
 def json_ready(value):

@@ -18,6 +18,7 @@ from typing import Any
 
 import jax
 
+from jaxgrasp._checks import check_finite
 from jaxgrasp.graph import KnowledgeGraph
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.types import dummy_input
@@ -31,6 +32,31 @@ VARIABLES = "variables"
 
 class CheckpointMismatchError(ValueError):
     """The weights on disk do not fit the configured model (or the training state)."""
+
+
+class CorruptCheckpointError(ValueError):
+    """Weights on disk that do not read (truncated, missing or damaged files) or are not finite."""
+
+
+def read_json(path: Path) -> dict:
+    """The JSON object in the file `path` (a config.json, graph.json, export.json...).
+
+    Raises:
+      ValueError: naming `path`, when it is not UTF-8 text, not JSON, nested too deeply for the
+        parser, or holds something other than an object.
+    """
+    try:
+        value = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON: {err.msg} at line {err.lineno} "
+                         f"column {err.colno}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: JSON nested too deeply to read") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: expected a JSON object {{...}}, got {type(value).__name__}")
+    return value
 
 
 def build_model(config: ModelConfig, num_nodes: int):
@@ -59,8 +85,11 @@ def model_section(config: dict) -> dict:
     """
     if "model" not in config:
         raise ValueError("config.json has no 'model' section")
+    if not isinstance(config["model"], dict):
+        raise ValueError(f"model: expected an object, got {config['model']!r:.100}")
     model = dict(config["model"])
-    legacy = config.get("train", {}).get("model")
+    train = config.get("train")
+    legacy = train.get("model") if isinstance(train, dict) else None
     if "arch" not in model and legacy is not None:
         model["arch"] = legacy
     return model
@@ -71,10 +100,11 @@ def read_model_config(directory: str | Path) -> ModelConfig:
     path = Path(directory) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
+    config = read_json(path)
     try:
-        return ModelConfig.from_dict(model_section(json.loads(path.read_text())))
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"{path}: not a readable model config: {err}") from err
+        return ModelConfig.from_dict(model_section(config))
+    except ValueError as err:
+        raise ValueError(f"{path}: not a readable model config: {err}") from None
 
 
 def graph_to_dict(graph: KnowledgeGraph) -> dict:
@@ -83,14 +113,35 @@ def graph_to_dict(graph: KnowledgeGraph) -> dict:
 
 
 def graph_from_dict(d: dict) -> KnowledgeGraph:
+    """Inverse of `graph_to_dict`.
+
+    Raises:
+      ValueError: a key missing, or not a list of the expected entries, naming it.
+    """
+    for key, kind in (("names", str), ("types", str), ("edges", list)):
+        if key not in d:
+            raise ValueError(f"missing key {key!r} (expected 'names', 'types' and 'edges')")
+        if not isinstance(d[key], list) or not all(isinstance(v, kind) for v in d[key]):
+            raise ValueError(f"{key}: expected a list of {kind.__name__}s, got {d[key]!r:.100}")
+    if not all(len(e) == 2 and all(isinstance(i, int) for i in e) for e in d["edges"]):
+        raise ValueError("edges: expected [i, j] pairs of node indices")
     return KnowledgeGraph(tuple(d["names"]), tuple(d["types"]), d["edges"])
 
 
 def read_graph(directory: str | Path) -> KnowledgeGraph:
+    """The knowledge graph of a model folder or workdir (its graph.json).
+
+    Raises:
+      FileNotFoundError: no graph.json; ValueError: one that does not hold a graph, naming it.
+    """
     path = Path(directory) / "graph.json"
     if not path.is_file():
         raise FileNotFoundError(f"{directory}: no graph.json")
-    return graph_from_dict(json.loads(path.read_text()))
+    graph = read_json(path)
+    try:
+        return graph_from_dict(graph)
+    except ValueError as err:
+        raise ValueError(f"{path}: not a readable knowledge graph: {err}") from None
 
 
 def abstract(tree):
@@ -117,7 +168,13 @@ def chosen_step(manager) -> int | None:
 
 
 def check_variables(variables: dict, template: dict, where: str) -> dict:
-    """`variables` restored without a target, checked against the model's (tree and shapes)."""
+    """`variables` as restored, checked against the model's `template` (arrays or
+    ShapeDtypeStructs): the same tree and shapes, and finite values.
+
+    Raises:
+      CheckpointMismatchError: other parameters or shapes (another config), naming the first;
+      CorruptCheckpointError: a NaN or inf, naming the array.
+    """
     got = {k: variables.get(k, {}) for k in ("params", "batch_stats")}
     if jax.tree.structure(got) != jax.tree.structure(template):
         raise CheckpointMismatchError(f"{where} does not match config.json: other parameters")
@@ -126,7 +183,51 @@ def check_variables(variables: dict, template: dict, where: str) -> dict:
             raise CheckpointMismatchError(
                 f"{where} does not match config.json: {jax.tree_util.keystr(path)} has shape "
                 f"{b.shape}, the config gives {a.shape}")
+        try:
+            check_finite(f"{where}: {jax.tree_util.keystr(path)}", b)
+        except ValueError as err:
+            raise CorruptCheckpointError(f"{err} (damaged files, or the weights of a run that "
+                                         "diverged)") from None
     return got
+
+
+def _reexport_hint(directory: Path) -> str:
+    """How to write a model folder again: from the workdir its export.json names, if readable."""
+    try:
+        source = read_json(directory / "export.json").get("source")
+    except (OSError, ValueError):
+        source = None
+    workdir = source if isinstance(source, str) else "<its training workdir>"
+    return (f"re-export it from its training workdir: jaxgrasp train --config <the config it was "
+            f"trained with> --workdir {workdir} --export {directory} (a finished run only exports)")
+
+
+def _folder_variables(directory: Path, template: dict) -> dict:
+    """The `variables/` of a model folder, restored against `template` and checked."""
+    import orbax.checkpoint as ocp
+
+    path, where = (directory / VARIABLES).resolve(), f"{directory}/{VARIABLES}"
+    with ocp.StandardCheckpointer() as ckptr:
+        try:
+            restored = ckptr.restore(path, abstract(template))
+        except Exception as err:  # noqa: BLE001 - TensorStore raises bare Exceptions for bad files
+            raise _restore_failure(ckptr, path, template, where, _reexport_hint(directory)) from err
+    return check_variables(dict(restored), template, where)
+
+
+def _restore_failure(ckptr, path: Path, template: dict, where: str, hint: str) -> ValueError:
+    """Why a restore against the model's shapes failed: files that read without a target but hold
+    other shapes are another model's; files that do not read at all are damaged."""
+    try:
+        found = ckptr.restore(path)
+    except Exception:  # noqa: BLE001 - as above
+        return CorruptCheckpointError(f"{where} is damaged (truncated, missing or unreadable "
+                                      f"files); {hint}")
+    try:
+        check_variables(dict(found), template, where)
+    except ValueError as err:
+        return err
+    return CorruptCheckpointError(f"{where} does not restore into the model of config.json; {hint}")
 
 
 def _workdir_variables(directory: Path, template: dict) -> dict:
@@ -137,8 +238,14 @@ def _workdir_variables(directory: Path, template: dict) -> dict:
         step = chosen_step(manager)
         if step is None:
             raise FileNotFoundError(f"{directory}: neither {VARIABLES}/ nor a checkpoint")
-        restored = manager.restore(step, args=ocp.args.StandardRestore())
-    return check_variables(dict(restored), template, f"{directory}/{CHECKPOINTS}/{step}")
+        where = f"{directory}/{CHECKPOINTS}/{step}"
+        try:
+            restored = manager.restore(step, args=ocp.args.StandardRestore())
+        except Exception as err:  # noqa: BLE001 - TensorStore raises bare Exceptions for bad files
+            raise CorruptCheckpointError(
+                f"{where} is damaged (truncated, missing or unreadable files); move it aside to "
+                "load the workdir's other kept step") from err
+    return check_variables(dict(restored), template, where)
 
 
 def load_model(directory: str | Path | None = None) -> tuple[Any, dict, ModelConfig, KnowledgeGraph]:
@@ -154,21 +261,16 @@ def load_model(directory: str | Path | None = None) -> tuple[Any, dict, ModelCon
       `graph.index(name)`.
 
     Raises:
-      FileNotFoundError: the folder is not a model folder; CheckpointMismatchError: its weights do
-      not fit its config.
+      FileNotFoundError: the folder is not a model folder; ValueError: a JSON file of it that does
+      not read (naming it); CheckpointMismatchError: its weights do not fit its config;
+      CorruptCheckpointError: its weights do not read (damaged files) or are not finite.
     """
     directory = Path(directory) if directory is not None else DEFAULT_MODEL_DIR
     config = read_model_config(directory)
     graph = read_graph(directory)
     model = build_model(config, graph.num_nodes)
-    template = init_variables(model, jax.random.PRNGKey(0))
+    # shapes only: nothing is computed (or compiled) to know what the weights must look like
+    template = jax.eval_shape(lambda key: init_variables(model, key), jax.random.PRNGKey(0))
     if not (directory / VARIABLES).is_dir():
         return model, _workdir_variables(directory, template), config, graph
-    import orbax.checkpoint as ocp
-
-    try:
-        with ocp.StandardCheckpointer() as ckptr:
-            variables = ckptr.restore((directory / VARIABLES).resolve(), abstract(template))
-    except (ValueError, KeyError, TypeError) as err:
-        raise CheckpointMismatchError(f"{directory}/{VARIABLES} does not match config.json: {err}") from err
-    return model, dict(variables), config, graph
+    return model, _folder_variables(directory, template), config, graph

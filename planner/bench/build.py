@@ -14,16 +14,19 @@ the same tables (but the decision times).
 from __future__ import annotations
 
 import dataclasses
-import json
 import multiprocessing
 import os
+import re
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from jaxgrasp._checks import check_range
+from jaxgrasp.files import check_writable, write_atomic
+from jaxgrasp.models.loading import read_json
 from jaxgrasp.world import catalog
 from jaxgrasp.world import episode as world_episode
 from planner.bench import outcomes, policies, rows
@@ -33,7 +36,6 @@ PAPER_PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
 SMALL_PART_PAIRS = ("mug:pour", "kettle:pour", "knife:cut", "hammer:hammer")
 PAIR_SETS = {"paper": PAPER_PAIRS, "small": SMALL_PART_PAIRS,
              "all": PAPER_PAIRS + SMALL_PART_PAIRS}
-KIND = "jaxgrasp view-planning benchmark"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,40 +136,63 @@ def _settings_json(s: BuildSettings) -> dict:
     return {**dataclasses.asdict(s), "pairs": list(s.pairs)}
 
 
+#: What a build and `jaxgrasp benchmark run [--html]` write in its folder (besides episodes/):
+#: all that `--overwrite` removes.
+OWN_FILES = (outcomes.OUTCOMES, outcomes.META, outcomes.RESULTS, outcomes.FIGURE, "report.html")
+
+
 def prepare_folder(out: Path, s: BuildSettings, model: dict, overwrite: bool,
                    shard=None) -> None:
     """Creates `out`, resumes a build of the same settings, model and shard, refuses another
-    benchmark unless `overwrite` (then only this benchmark's own files are removed)."""
+    benchmark unless `overwrite` (then only the files a build writes are removed: `OWN_FILES`
+    and its episode files; anything else of the user's stays), and refuses a non-empty folder
+    that holds no benchmark even with `overwrite`."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a folder")
     meta_path = out / outcomes.META
     if out.is_dir() and any(out.iterdir()):
-        same = False
-        if meta_path.is_file():
-            try:
-                old = json.loads(meta_path.read_text())
-                same = (old.get("settings") == _settings_json(s) and old.get("model") == model
-                        and old.get("shard") == (list(shard) if shard else None))
-            except json.JSONDecodeError:
-                same = False
-        elif not overwrite:
-            raise ValueError(f"--out: {out} is not empty and holds no benchmark (no meta.json); "
-                             "choose an empty or new folder")
+        problem = _not_a_benchmark(meta_path)
+        if problem:
+            raise ValueError(f"--out: {out} is not empty and holds no benchmark ({problem}); "
+                             "choose an empty or new folder (--overwrite only replaces a "
+                             "benchmark)")
+        old = outcomes.parse_meta(meta_path)
+        same = (old.get("settings") == _settings_json(s) and old.get("model") == model
+                and old.get("shard") == (list(shard) if shard else None))
         if not same and not overwrite:
             raise ValueError(f"--out: {out} holds another benchmark (its meta.json settings or "
                              "model differ); pass --overwrite to replace it, or choose another "
                              "folder")
-        if overwrite and not same:
-            shutil.rmtree(out / "episodes", ignore_errors=True)
-            for name in (outcomes.OUTCOMES, outcomes.META, outcomes.RESULTS, outcomes.FIGURE):
-                (out / name).unlink(missing_ok=True)
+        if not same:
+            _remove_build_files(out)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
+    check_writable(out, "--out")
+
+
+def _not_a_benchmark(meta_path: Path) -> str | None:
+    """Why the folder of `meta_path` holds no benchmark, or None when it does."""
+    if not meta_path.is_file():
+        return "no meta.json"
     try:
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise ValueError(f"--out: cannot write to {out} ({err.strerror})") from None
+        meta = outcomes.parse_meta(meta_path)
+    except ValueError as err:
+        return str(err)
+    return None if outcomes.is_benchmark_meta(meta) else \
+        f"{meta_path} has no \"kind\": \"{outcomes.KIND}\""
+
+
+def _remove_build_files(out: Path) -> None:
+    """Removes what a build wrote in `out`: `OWN_FILES`, the episode files (by their names),
+    and episodes/ itself when that leaves it empty."""
+    for name in OWN_FILES:
+        (out / name).unlink(missing_ok=True)
+    episodes = out / "episodes"
+    if episodes.is_dir():
+        for path in episodes.iterdir():
+            if EPISODE_NAME.fullmatch(path.name) and not path.is_dir():
+                path.unlink()
+        if not any(episodes.iterdir()):
+            episodes.rmdir()
 
 
 def make_scorer(s: BuildSettings):
@@ -183,7 +208,7 @@ def _model_meta(s: BuildSettings, scorer) -> dict:
     export = scorer.path / "export.json"
     # The folder as given (not resolved), so a build resumes from another checkout of the repo.
     return {"path": s.checkpoint or "jaxgrasp/assets/models/small (shipped)",
-            "export": json.loads(export.read_text()) if export.is_file() else None}
+            "export": read_json(export) if export.is_file() else None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,25 +250,45 @@ def check_shard(shard) -> None:
     check_range("--shard K", k, 1, n, integer=True)
 
 
+#: An episode file's name, class-task-k.npz, or a temp file of one that a killed build left
+#: (today's `write_atomic` names, and the fixed .tmp.npz of format 3's builds).
+EPISODE_NAME = re.compile(r"[a-z_]+-[a-z_ ]+-\d{3,}\.npz|\.[a-z_]+-[a-z_ ]+-\d{3,}\.npz\.\w+\.tmp"
+                          r"|[a-z_]+-[a-z_ ]+-\d{3,}\.tmp\.npz")
+
+
 def _episode_path(out: Path, pair: str, k: int) -> Path:
     return out / "episodes" / f"{pair.replace(':', '-')}-{k:03d}.npz"
 
 
-def _episode_done(path: Path) -> bool:
-    """The episode file exists and holds every table's array (one saved by an earlier version of
-    the format lacks some, and is built again rather than failing the assembly)."""
+def episode_problem(path: Path, meta: dict) -> str | None:
+    """Why the episode file `path` cannot be used as a row of the tables of `meta` (damaged, not
+    an npz, an array missing, as an earlier version of the format wrote it, or of another shape
+    or out of range), or None when it can; a missing file is 'missing'."""
     if not path.is_file():
-        return False
+        return "missing"
     try:
-        with np.load(path) as data:
-            return set(outcomes.ARRAYS) <= set(data.files)
-    except (OSError, ValueError):         # truncated or not an npz: build it again
-        return False
+        row = outcomes.read_npz(path, "")
+        outcomes.check_tables({k: np.asarray(v)[None] for k, v in row.items()}, meta, str(path))
+    except ValueError as err:
+        return str(err).removesuffix("; ")
+    views = meta["settings"]["views"]
+    if row["ap"].shape != (views,):
+        return f"{path}: holds {row['ap'].shape[0]} views, expected {views}"
+    return None
+
+
+def _episode_done(path: Path, meta: dict) -> bool:
+    """Whether the episode file `path` holds a usable row; one that does not is built again,
+    saying why (a killed build's or an earlier format's file)."""
+    problem = episode_problem(path, meta)
+    if problem and problem != "missing":
+        warnings.warn(f"building episode {path.name} again: {problem}", stacklevel=2)
+    return problem is None
 
 
 def _meta(s: BuildSettings, model: dict, jobs, shard) -> dict:
     seeds = {p: [episode_seed(s.seed, p, k) for q, k in jobs if q == p] for p in s.pairs}
-    meta = {"kind": KIND, "format_version": outcomes.FORMAT_VERSION, "pairs": list(s.pairs),
+    meta = {"kind": outcomes.KIND, "format_version": outcomes.FORMAT_VERSION, "pairs": list(s.pairs),
             "policies": list(policies.POLICIES), "settings": _settings_json(s), "model": model,
             "seeds": {"seed": s.seed, "episodes": seeds}}
     return meta if shard is None else {**meta, "shard": list(shard)}
@@ -259,17 +304,12 @@ def _worker_start(s: BuildSettings, scorer=None) -> None:
 
 
 def _build_episode(out: Path, pair: str, k: int) -> None:
-    """Builds and saves one episode row with this process's scorer (skipped when saved)."""
-    path = _episode_path(out, pair, k)
-    if _episode_done(path):
-        return
+    """Builds and saves one episode row with this process's scorer."""
     s = _WORKER["settings"]
     row = rows.build_row(pair, episode_seed(s.seed, pair, k), s, _WORKER["scorer"],
                          _WORKER["config"])
     row["pair"] = np.int32(s.pairs.index(pair))
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **row)
-    tmp.replace(path)
+    write_atomic(_episode_path(out, pair, k), lambda f: np.savez(f, **row))
 
 
 def _build_job(job) -> None:
@@ -279,8 +319,12 @@ def _build_job(job) -> None:
 def _assemble(out: Path, jobs, meta: dict) -> None:
     loaded = []
     for pair, k in jobs:
-        with np.load(_episode_path(out, pair, k)) as data:
-            loaded.append({name: data[name] for name in data.files})
+        path = _episode_path(out, pair, k)
+        problem = episode_problem(path, meta)
+        if problem:
+            raise ValueError(f"{path}: {problem}; rerun `jaxgrasp benchmark build` with the same "
+                             "settings to build it again")
+        loaded.append(outcomes.read_npz(path, ""))
     tables = {name: np.stack([r[name] for r in loaded]) for name in outcomes.ARRAYS}
     outcomes.save_outcomes(out, tables, meta)
 
@@ -308,7 +352,8 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
     meta = _meta(s, model, jobs, shard)
     prepare_folder(out, s, model, overwrite, shard)
     outcomes.write_meta(out, meta)
-    todo = [(out, pair, k) for pair, k in jobs if not _episode_done(_episode_path(out, pair, k))]
+    todo = [(out, pair, k) for pair, k in jobs
+            if not _episode_done(_episode_path(out, pair, k), meta)]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="benchmark build",
                disable=not progress)
     if workers == 1 or len(todo) <= 1:
@@ -351,6 +396,7 @@ def merge_shards(out, parts, overwrite: bool = False) -> Benchmark:
         raise ValueError(f"merge: expected shards 1..{n} of {n} once each, got "
                          f"{[tuple(m['shard']) for m in metas]}")
     s = settings_of(first)
+    check_settings(s)
     jobs = episode_jobs(s)
     out = Path(out)
     prepare_folder(out, s, first["model"], overwrite)
@@ -359,7 +405,8 @@ def merge_shards(out, parts, overwrite: bool = False) -> Benchmark:
             source = _episode_path(part, pair, k)
             if not source.is_file():
                 raise ValueError(f"merge: {part} lacks {source.name} (its build has not finished)")
-            shutil.copyfile(source, _episode_path(out, pair, k))
+            data = source.read_bytes()
+            write_atomic(_episode_path(out, pair, k), lambda f, data=data: f.write(data))
     meta = _meta(s, first["model"], jobs, None)
     outcomes.write_meta(out, meta)
     _assemble(out, jobs, meta)
@@ -367,7 +414,7 @@ def merge_shards(out, parts, overwrite: bool = False) -> Benchmark:
 
 
 def settings_of(meta: dict) -> BuildSettings:
-    """The `BuildSettings` recorded in a meta.json."""
+    """The `BuildSettings` recorded in a meta.json (unchecked: see `check_settings`)."""
     fields = {f.name for f in dataclasses.fields(BuildSettings)}
     values = {k: v for k, v in meta["settings"].items() if k in fields}
     return BuildSettings(**{**values, "pairs": tuple(values["pairs"])})

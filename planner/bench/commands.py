@@ -23,6 +23,8 @@ def register(subparsers) -> None:
     p.add_argument("--oracle-affordance", action="store_true",
                    help="affordance and grasp scores from the world's part labels (no model)")
     p.add_argument("--out", default="demo.png", help="figure path (PNG; not an existing folder)")
+    p.add_argument("--html", default=None, metavar="OUT.html",
+                   help="also write an interactive 3D report of the episode (one offline file)")
     p.add_argument("--checkpoint", default=None, metavar="DIR",
                    help="model folder (default: jaxgrasp/assets/models/small)")
     p.set_defaults(func=_plan)
@@ -68,6 +70,9 @@ def register_benchmark(subparsers) -> None:
     r.add_argument("dir", metavar="DIR")
     r.add_argument("--views-n", type=int, default=3, choices=(1, 2, 3),
                    help="largest n of the AP tables")
+    r.add_argument("--html", nargs="?", const="", default=None, metavar="OUT.html",
+                   help="also write an interactive 3D report of every episode, one offline file "
+                        "(default DIR/report.html)")
     r.set_defaults(func=_benchmark_run)
 
 
@@ -77,9 +82,11 @@ def _plan(args: argparse.Namespace) -> int:
               "with planner.plan(...) in Python", file=sys.stderr)
         return 2
     from planner.bench.scoring import ModelNotFoundError
-    from planner.bench.demo import DemoOptions, check_out, format_report, run_demo
+    from jaxgrasp.files import check_out_file
+    from planner.bench.demo import DemoOptions, format_report, run_demo
 
-    check_out(args.out)
+    check_out_file(args.out, "--out", "demo.png")
+    check_out_file(args.html, "--html", "report.html")
     opts = DemoOptions(class_name=args.class_name, task=args.task, seed=args.seed,
                        protocol=args.protocol, refine=args.refine,
                        oracle_affordance=args.oracle_affordance, out=args.out,
@@ -90,6 +97,14 @@ def _plan(args: argparse.Namespace) -> int:
         print(f"jaxgrasp plan: {err}", file=sys.stderr)
         return 2
     print(format_report(result))
+    if args.html:
+        from planner.bench.report import demo_episode, write_report
+
+        o = result.options
+        path = write_report(args.html, [demo_episode(result)],
+                            f"demo: {o.class_name}:{o.task}, seed {o.seed}",
+                            f"protocol {o.protocol}; scores: {result.score_source}")
+        print(f"report: {path}")
     return 0
 
 
@@ -129,9 +144,15 @@ def _benchmark_merge(args: argparse.Namespace) -> int:
 def _benchmark_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from jaxgrasp.files import check_out_file
     from planner.bench.outcomes import FIGURE
+    from planner.bench.report import REPORT_FILE, write_benchmark_report
     from planner.bench.results import run_benchmark
 
+    html = None if args.html is None else Path(args.html or Path(args.dir) / REPORT_FILE)
+    check_out_file(html, "--html", REPORT_FILE)
     print(run_benchmark(args.dir).format(args.views_n))
     print(f"figure: {Path(args.dir) / FIGURE}")
+    if html is not None:
+        print(f"report: {write_benchmark_report(args.dir, html)}")
     return 0

@@ -16,8 +16,6 @@ recorded view.
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +23,7 @@ import jax
 import numpy as np
 
 import planner
+from jaxgrasp.files import check_out_file
 from jaxgrasp.world import episode as world_episode
 from planner.bench import build, policies, rows
 from planner.bench.figures import draw_demo, yes_no
@@ -104,6 +103,9 @@ class DemoResult:
         'total' -> [R]; best_index: the planner's argmin.
       refined: None, or dict position [3], total, improved, snapped (recorded view index).
       latency: stage -> seconds; figure: the PNG written, or None.
+      row: the episode as a benchmark outcome row (`planner.bench.outcomes.ARRAYS` names without
+        the E axis, P = the policies above; the per-view APs NaN but at the chosen views), for
+        the HTML report (`planner.bench.report.demo_episode`).
     """
 
     options: DemoOptions
@@ -132,31 +134,7 @@ class DemoResult:
     refined: dict | None
     latency: dict
     figure: str | None
-
-
-def check_out(out) -> None:
-    """ValueError before any work when the figure path `out` cannot be written: an existing
-    folder, or a path under a file or an unwritable folder."""
-    if out is None:
-        return
-    path = Path(out)
-    if path.is_dir():
-        raise ValueError(f"--out: {path} is a folder; give the PNG file to write, e.g. "
-                         f"{path / 'demo.png'}")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f"--out: cannot write {path}: {parent} is a file, not a folder")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise ValueError(f"--out: cannot write {path}: the file is read-only")
-    try:
-        # A probe file that deletes itself: permissions alone do not tell (root, /proc, ...).
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as err:
-        raise ValueError(f"--out: cannot write {path}: {parent} is not writable "
-                         f"({err.strerror})") from None
+    row: dict
 
 
 def _timed(latency: dict, name: str, fn, *args, **kw):
@@ -166,6 +144,32 @@ def _timed(latency: dict, name: str, fn, *args, **kw):
     return out
 
 
+def report_row(ep, obs, candidates: rows.Candidates, scored: dict, chosen: dict, origin,
+               config: policies.PolicyConfig) -> dict:
+    """`DemoResult.row`: `scored` maps the chosen views to their `rows.CloudOutcome`, `chosen`
+    the policies to their `ViewChoice`."""
+    per_view = {k: np.full(len(ep.poses), np.nan, np.float32) for k in ("ap", "ap_gt",
+                                                                      "ap_gt_both")}
+    for index, outcome in scored.items():
+        for k in per_view:
+            per_view[k][index] = getattr(outcome, k)
+    gains = policies.observation_task_gains(obs, config, unknown_term=True)
+    grasps = [rows.chosen_grasps(scored[c.index], candidates, origin) for c in chosen.values()]
+    return {
+        **per_view, "occluded": ep.occluded.astype(np.float32),
+        "visible": np.array([ep.visible([ep.initial, i]) for i in range(len(ep.poses))],
+                            np.float32),
+        "task_gains": np.stack([np.asarray(gains.rear), np.asarray(gains.unknown)]),
+        "points": obs.points, "affordance": obs.affordance, "mask": obs.mask,
+        "obstacles": obs.obstacles, "obstacle_mask": obs.obstacle_mask,
+        "view_positions": obs.view_positions, "initial_index": np.int32(ep.initial),
+        "episode_seed": np.int64(ep.seed),
+        "policy_choice": np.array([[c.index, -1] for c in chosen.values()], np.int32),
+        **rows.region_arrays(ep, origin, ep.seed),
+        **{name: np.stack([g[name] for g in grasps]) for name in grasps[0]},
+    }
+
+
 def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     """Runs the demo (see the module docstring); deterministic per `opts.seed`.
 
@@ -173,7 +177,7 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
       ValueError: `opts.out` cannot be written (checked first), a bad pair, or no episode draw
         with a hidden initial view. ModelNotFoundError: no model and not `oracle_affordance`.
     """
-    check_out(opts.out)
+    check_out_file(opts.out, "--out", "demo.png")
     latency: dict[str, float] = {}
     if opts.oracle_affordance:
         scorer = OracleScorer()
@@ -242,7 +246,8 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
         candidates=obs.view_positions,
         losses={k: np.asarray(getattr(result.losses, k)) for k in ("orient", "occ", "elev",
                                                                   "total")},
-        best_index=int(result.best_index), refined=refined, latency=latency, figure=None)
+        best_index=int(result.best_index), refined=refined, latency=latency, figure=None,
+        row=report_row(ep, obs, candidates, scored, chosen, origin, config))
     if opts.out:
         out = dataclasses.replace(out, figure=str(draw_demo(out, opts.out)))
     return out

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgrasp.files import write_atomic
+
 
 def draw_demo(result, path) -> Path:
     """Writes the figure of a `planner.bench.demo.DemoResult` to `path` (PNG, Agg backend)."""
@@ -111,6 +113,6 @@ def draw_benchmark(results, path) -> Path:
                  f"{results.settings['views']} recorded views; 95 % bootstrap intervals)")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=100)
+    write_atomic(path, lambda f: fig.savefig(f, dpi=100, format="png"))
     plt.close(fig)
     return path

@@ -11,23 +11,31 @@ or weight setting is scored by lookup:
 
 `DIR/meta.json` names the pairs (`pair [E]` indexes `meta['pairs']`), the policies (the columns P
 of the `policy_*` arrays), the settings (the protocol among them), the model and the seeds, with
-`"format_version": 3` (earlier folders must be rebuilt: version 1 predates the protocols and the
-anchored candidates, version 2 the ground-truth AP).
+`"format_version": 4` (earlier folders must be rebuilt: version 1 predates the protocols and the
+anchored candidates, version 2 the ground-truth AP, version 3 the arrays of the HTML report:
+the task region and the grasps of the policies' chosen views).
 """
 
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 3
+from jaxgrasp.files import write_atomic, write_text_atomic
+
+FORMAT_VERSION = 4
 OUTCOMES, META = "outcomes.npz", "meta.json"
+#: meta.json's "kind" of a folder that `jaxgrasp benchmark build` wrote.
+KIND = "jaxgrasp view-planning benchmark"
 #: What `planner.bench.results.run_benchmark` writes beside them.
 RESULTS, FIGURE = "results.json", "benchmark.png"
 
-#: name -> (shape in the symbols E, R, N, M, P and literal ints, dtype kind: f float, b bool, i int).
+#: name -> (shape in the symbols E, R, N, M, P, Q, K and literal ints, dtype kind: f float, b bool,
+#: i int).
 ARRAYS = {
     "ap": (("E", "R"), "f"), "top_correct": (("E", "R"), "b"),
     # AP of the same ranked candidates against the episode's T ground-truth task grasps (hidden
@@ -62,11 +70,39 @@ ARRAYS = {
     # would show) that they hide from the initial view and from each recorded view.
     "num_occluders": (("E",), "i"), "occluded_initial": (("E",), "f"),
     "occluded": (("E", "R"), "f"),
+    # For the HTML report (`planner.bench.report`), in the object frame of `points`: Q
+    # (`rows.REGION_POINTS`) ground-truth task region points (a random subset where there are
+    # more), valid where `region_mask`, and which of them the initial view sees.
+    "region_points": (("E", "Q", 3), "f"), "region_mask": (("E", "Q"), "b"),
+    "region_seen_initial": (("E", "Q"), "b"),
+    # The K (`rows.CHOSEN_GRASPS`) highest-scored candidates of the cloud of each policy's first
+    # view (initial + policy_choice[e, p, 0]), best first, valid where `chosen_grasp_mask`:
+    # gripper-to-object poses without their last row (columns: approach, closing axis, normal,
+    # centre), opening widths (m), scores, task labels (1 correct, 0 unclear, -1 not) and
+    # whether both contacts were observed (a correct grasp counts in ap_gt_both only then).
+    "chosen_grasp_poses": (("E", "P", "K", 3, 4), "f"),
+    "chosen_grasp_widths": (("E", "P", "K"), "f"),
+    "chosen_grasp_scores": (("E", "P", "K"), "f"), "chosen_grasp_labels": (("E", "P", "K"), "i"),
+    "chosen_grasp_seen": (("E", "P", "K"), "b"), "chosen_grasp_mask": (("E", "P", "K"), "b"),
 }
 
 
+#: name -> (low, high, NaN allowed): the values an array may hold (`check_values`); counts and
+#: indices are checked in `check_values` itself, against each other and against R.
+SHARES = {name: (0.0, 1.0, False) for name in (
+    "ap", "ap_gt", "ap_gt_initial", "ap_gt_both", "ap_gt_both_initial", "ap_fixed", "ap_initial",
+    "ap_fixed_initial", "visible", "visible_initial", "occluded_initial", "occluded",
+    "affordance")}
+# NaN where a policy did not take its second view.
+SHARES.update({name: (0.0, 1.0, True) for name in (
+    "ap_step3", "ap_gt_step3", "ap_gt_both_step3", "visible_step3")})
+SHARES.update({"task_gains": (0.0, np.inf, False), "policy_seconds": (0.0, np.inf, True)})
+FINITE = ("view_positions", "points", "obstacles")
+
+
 def check_tables(tables: dict, meta: dict, where: str = "outcomes") -> None:
-    """ValueError naming the first missing array, or one of the wrong shape or dtype."""
+    """ValueError naming the first missing array, one of the wrong shape or dtype, or one whose
+    values are out of range (`check_values`)."""
     sizes: dict = {"P": len(meta.get("policies", ()))}
     for name, (shape, kind) in ARRAYS.items():
         if name not in tables:
@@ -84,64 +120,159 @@ def check_tables(tables: dict, meta: dict, where: str = "outcomes") -> None:
             if size != want:
                 raise ValueError(f"{where}: array {name!r} axis {axis} ({symbol}) has size "
                                  f"{size}, expected {want} as in the other arrays")
-    pairs = len(meta.get("pairs", ()))
-    bad = np.asarray(tables["pair"])
-    if bad.size and (bad.min() < 0 or bad.max() >= pairs):
-        raise ValueError(f"{where}: array 'pair' indexes {pairs} pairs of meta.json, got values "
-                         f"{bad.min()}..{bad.max()}")
+    if sizes.get("E", 0) == 0:
+        raise ValueError(f"{where}: holds no episode (E = 0); rebuild it with `jaxgrasp "
+                         "benchmark build`")
+    check_values(tables, meta, where)
+
+
+def _range_error(where, name, what, values: np.ndarray) -> ValueError:
+    finite = values[np.isfinite(values)]
+    span = f"{finite.min()}..{finite.max()}" if finite.size else "none finite"
+    odd = [w for w, m in (("NaN", np.isnan(values)), ("inf", np.isinf(values))) if m.any()]
+    return ValueError(f"{where}: array {name!r} must hold {what}, got values {span}"
+                      + "".join(f" and {w}" for w in odd))
+
+
+def _check_index(where, name, values, low, high) -> None:
+    values = np.asarray(values)
+    if values.size and (values.min() < low or values.max() >= high):
+        raise ValueError(f"{where}: array {name!r} holds indices {values.min()}..{values.max()}, "
+                         f"expected {low}..{high - 1}")
+
+
+def check_values(tables: dict, meta: dict, where: str = "outcomes") -> None:
+    """ValueError naming the first array whose values a build cannot have written: a share or AP
+    outside [0, 1], NaN or inf where a value is due, a view index outside 0..R-1 (-1 only where a
+    policy took no second view), a negative count or more positives than candidates."""
+    for name, (low, high, nan_ok) in SHARES.items():
+        v = np.asarray(tables[name], np.float64)
+        bad = np.isnan(v) if not nan_ok else np.zeros(v.shape, bool)
+        bad |= np.isinf(v) | (v < low) | (v > high)
+        if bad.any():
+            span = f"in [{low}, {high}]" if np.isfinite(high) else f">= {low} (finite)"
+            raise _range_error(where, name, f"values {span}{', or NaN' if nan_ok else ''}", v)
+    for name in FINITE:
+        if not np.isfinite(tables[name]).all():
+            raise ValueError(f"{where}: array {name!r} holds NaN or inf")
+    views = np.asarray(tables["ap"]).shape[1]
+    choice = np.asarray(tables["policy_choice"])
+    _check_index(where, "initial_index", tables["initial_index"], 0, views)
+    _check_index(where, "policy_choice (first view)", choice[..., 0], 0, views)
+    _check_index(where, "policy_choice (second view)", choice[..., 1], -1, views)
+    _check_index(where, "pair", tables["pair"], 0, len(meta.get("pairs", ())))
+    for name, low in (("num_truth", 1), ("num_candidates", 0), ("num_candidates_initial", 0),
+                      ("num_positive", 0), ("num_positive_initial", 0), ("num_occluders", 0),
+                      ("num_positive_step3", -1), ("episode_seed", 0)):
+        if np.asarray(tables[name]).size and np.min(tables[name]) < low:
+            raise ValueError(f"{where}: array {name!r} must hold counts >= {low}, got "
+                             f"{np.min(tables[name])}")
+    for positive, total in (("num_positive", "num_candidates"),
+                            ("num_positive_initial", "num_candidates_initial")):
+        if np.any(np.asarray(tables[positive]) > np.asarray(tables[total])):
+            raise ValueError(f"{where}: array {positive!r} exceeds {total!r} (more task-correct "
+                             "candidates than candidates)")
 
 
 def save_outcomes(directory, tables: dict, meta: dict) -> None:
-    """Writes `outcomes.npz` (checked first) and `meta.json`, each beside then renamed into place."""
+    """Writes `outcomes.npz` (checked first) and `meta.json`, each replaced atomically
+    (`jaxgrasp.files.write_atomic`)."""
     directory = Path(directory)
     check_tables(tables, meta)
     meta = {**meta, "format_version": FORMAT_VERSION}
-    tmp = directory / (OUTCOMES + ".tmp.npz")
-    np.savez_compressed(tmp, **{k: np.asarray(tables[k]) for k in ARRAYS})
-    tmp.replace(directory / OUTCOMES)
+    write_atomic(directory / OUTCOMES, lambda f: np.savez_compressed(
+        f, **{k: np.asarray(tables[k]) for k in ARRAYS}))
     write_meta(directory, meta)
 
 
 def write_meta(directory, meta: dict) -> None:
-    tmp = Path(directory) / (META + ".tmp")
-    tmp.write_text(json.dumps(meta, indent=1))
-    tmp.replace(Path(directory) / META)
+    write_text_atomic(Path(directory) / META, json.dumps(meta, indent=1))
+
+
+def parse_meta(path: Path) -> dict:
+    """The JSON object in `path`; ValueError naming the file when it is not UTF-8, not JSON,
+    nested too deep to parse, or not an object."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: JSON nested too deep to read") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: expected a JSON object, got a {type(meta).__name__}")
+    return meta
+
+
+def is_benchmark_meta(meta: dict) -> bool:
+    """Whether a parsed meta.json says it was written by `jaxgrasp benchmark build`."""
+    return meta.get("kind") == KIND
 
 
 def read_meta(directory) -> dict:
-    """`meta.json` of a benchmark folder, its format version checked."""
+    """`meta.json` of a benchmark folder, checked: its kind and format version, `pairs` a list of
+    'class:task' strings, `policies` a list of names, `settings` an object.
+
+    Raises:
+      FileNotFoundError: no meta.json. ValueError: naming the file and what is wrong.
+    """
     path = Path(directory) / META
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not found (is {directory} a benchmark folder built by "
                                 "`jaxgrasp benchmark build`?)")
-    try:
-        meta = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
-    if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
-        got = meta.get("format_version") if isinstance(meta, dict) else None
+    meta = parse_meta(path)
+    if meta.get("format_version") != FORMAT_VERSION:
+        got = meta.get("format_version")
         hint = " (an earlier benchmark: rebuild it with `jaxgrasp benchmark build`)" \
             if isinstance(got, int) and got < FORMAT_VERSION else ""
         raise ValueError(f"{path}: format_version {got!r}, expected {FORMAT_VERSION}{hint}")
-    for key in ("pairs", "policies"):
-        if not isinstance(meta.get(key), list):
-            raise ValueError(f"{path}: missing list {key!r}")
+    for key, check, what in (
+            ("pairs", lambda v: isinstance(v, str) and v.count(":") == 1, "'class:task' strings"),
+            ("policies", lambda v: isinstance(v, str), "policy names")):
+        values = meta.get(key)
+        if not isinstance(values, list) or not all(map(check, values)):
+            raise ValueError(f"{path}: {key!r} must be a list of {what}, got {values!r:.80}")
+    if not isinstance(meta.get("settings"), dict):
+        raise ValueError(f"{path}: missing object 'settings' (the build's settings)")
     return meta
 
 
 def load_outcomes(directory) -> tuple[dict, dict]:
-    """(tables: name -> array, meta) of a benchmark folder, every array checked (`ARRAYS`).
+    """(tables: name -> array, meta) of a benchmark folder, every array checked (`ARRAYS`,
+    `check_values`).
 
     Raises:
-      FileNotFoundError: no meta.json or outcomes.npz; ValueError: a wrong format version, or an
-        array missing or of the wrong shape or dtype (the message names it).
+      FileNotFoundError: no meta.json or outcomes.npz; ValueError: a wrong format version, a
+        file that is no readable npz, or an array missing, of the wrong shape or dtype, or out of
+        range (the message names the file and the array).
     """
     meta = read_meta(directory)
     path = Path(directory) / OUTCOMES
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not found (the build has not finished: rerun "
                                 "`jaxgrasp benchmark build` with the same settings to resume)")
-    with np.load(path, allow_pickle=False) as data:
-        tables = {k: data[k] for k in data.files}
+    tables = read_npz(path, "rerun `jaxgrasp benchmark build` with the same settings: it "
+                            "assembles the tables again from episodes/")
     check_tables(tables, meta, str(path))
     return tables, meta
+
+
+def read_npz(path: Path, remedy: str) -> dict:
+    """name -> array of every array in the npz file `path` (no pickles); ValueError naming the
+    file, what is wrong with it and `remedy` when it is truncated, not an npz, or holds objects."""
+    if not zipfile.is_zipfile(path):  # np.load would take it for a pickle, and refuse that
+        raise ValueError(f"{path}: damaged or not an npz file (no zip archive); {remedy}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except ValueError as err:
+        if "Object arrays" in str(err):
+            raise ValueError(f"{path}: holds object arrays (refused: they would run code when "
+                             "loaded)") from None
+        raise ValueError(f"{path}: damaged or not an npz file ({err}); {remedy}") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as err:
+        raise ValueError(f"{path}: damaged or not an npz file ({type(err).__name__}: {err}); "
+                         f"{remedy}") from None

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxgrasp.files import write_text_atomic
 from planner.bench import outcomes
 from planner.bench.policies import entry
 
@@ -315,7 +316,7 @@ def run_benchmark(folder: str | os.PathLike, figure: bool = True,
     folder = Path(folder)
     tables, meta = outcomes.load_outcomes(folder)
     results = summarize(tables, meta, seed)
-    (folder / outcomes.RESULTS).write_text(json.dumps(results.to_json(), indent=1))
+    write_text_atomic(folder / outcomes.RESULTS, json.dumps(results.to_json(), indent=1))
     if figure:
         from planner.bench.figures import draw_benchmark
 

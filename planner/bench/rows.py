@@ -12,6 +12,12 @@ protocol, which isolates scoring from what a view reveals). Then every policy
 (`planner.bench.policies`) chooses a first view from the initial observation (n = 2, looked up in
 the table) and a second one after fusing it (n = 3, rendered and scored here); the harness times
 each decision.
+
+For the HTML report (`planner.bench.report`) the row also keeps what no table holds: the task
+region (`REGION_POINTS` of its ground-truth points, and which of them the initial view saw) and
+the `CHOSEN_GRASPS` highest-scored candidates of the cloud that each policy's first view gives.
+Both come from what the row computes anyway (no extra render or model call) and draw from their
+own random streams, so the other arrays are as they were before.
 """
 
 from __future__ import annotations
@@ -32,6 +38,11 @@ from planner import voxels
 from planner.bench import policies
 from planner.bench.scoring import ScoringTask, average_precision, ground_truth_ap, top_correct
 
+#: Q, the ground-truth task region points kept per episode (`task_region_points` gives <= 500).
+REGION_POINTS = 512
+#: K, the candidates kept of each policy's first chosen view (its highest-scored).
+CHOSEN_GRASPS = 32
+
 
 class CloudOutcome(NamedTuple):
     """The outcome of the fused cloud of one set of recorded views.
@@ -44,6 +55,8 @@ class CloudOutcome(NamedTuple):
       ap_fixed, top_correct_fixed: of the fixed grasps (the same on every cloud).
       num_candidates, num_positive: the cloud's candidates, and those that are task-correct.
       affordance_at: the scorer's field, world points [Q, 3] -> [Q].
+      candidates: [G] int indices into the episode's pool of the cloud's candidates;
+        scores: [G] their scores; both_seen: [G] bool, both their contacts observed.
     """
 
     ap: float
@@ -55,6 +68,9 @@ class CloudOutcome(NamedTuple):
     num_candidates: int
     num_positive: int
     affordance_at: Callable[[np.ndarray], np.ndarray]
+    candidates: np.ndarray
+    scores: np.ndarray
+    both_seen: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +151,7 @@ def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng,
                                  ap_gt_both,
                                  average_precision(fixed_labels, rest),
                                  top_correct(fixed_labels, rest), len(index),
-                                 int(np.sum(labels == 1)), field))
+                                 int(np.sum(labels == 1)), field, index, own, seen))
     return rows
 
 
@@ -182,6 +198,37 @@ def decide(policy: policies.Policy, key, obs: policies.Observation,
     return Decision(choice, time.perf_counter() - start)
 
 
+def region_arrays(ep: world_episode.Episode, origin, seed: int) -> dict:
+    """The episode's task region for display: `region_points` [Q, 3] float32 (object frame at
+    `origin`), `region_mask` [Q] and `region_seen_initial` [Q] bool (the initial view sees it);
+    a random subset where the region has more than Q = `REGION_POINTS` points."""
+    seen = ep.region_seen[ep.initial].astype(np.float32)[:, None]
+    both, mask = subsample_and_pad(np.concatenate([ep.region - origin, seen], 1), REGION_POINTS,
+                                   np.random.default_rng([seed, 3]))
+    return {"region_points": both[:, :3], "region_mask": mask,
+            "region_seen_initial": (both[:, 3] > 0.5) & mask}
+
+
+def chosen_grasps(outcome: CloudOutcome, candidates: Candidates, origin) -> dict:
+    """The K = `CHOSEN_GRASPS` highest-scored candidates of one scored cloud, padded: name ->
+    array as the `chosen_grasp_*` arrays of `outcomes.ARRAYS` without the E and P axes (poses
+    [K, 3, 4] in the object frame at `origin`)."""
+    top = np.argsort(-np.asarray(outcome.scores), kind="stable")[:CHOSEN_GRASPS]
+    index = outcome.candidates[top]
+    k = len(top)
+    poses = np.zeros((CHOSEN_GRASPS, 3, 4), np.float32)
+    poses[:k] = candidates.pool.poses[index, :3]
+    poses[:k, :, 3] -= origin
+    pad = lambda values, dtype, fill=0: np.concatenate(
+        [np.asarray(values, dtype), np.full(CHOSEN_GRASPS - k, fill, dtype)])
+    return {"chosen_grasp_poses": poses,
+            "chosen_grasp_widths": pad(candidates.pool.widths[index], np.float32),
+            "chosen_grasp_scores": pad(np.asarray(outcome.scores)[top], np.float32),
+            "chosen_grasp_labels": pad(candidates.labels[index], np.int32, -1),
+            "chosen_grasp_seen": pad(outcome.both_seen[top], bool),
+            "chosen_grasp_mask": np.arange(CHOSEN_GRASPS) < k}
+
+
 def make_episode(pair: str, seed: int, s) -> world_episode.Episode:
     """The episode of `pair` ('class:task') and `seed` under the settings `s`."""
     cls, task = pair.split(":")
@@ -226,6 +273,7 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
         d = decide(policy, jax.random.fold_in(key, 100 + p), obs2, config)
         choice[p, 1], seconds[p, 1] = d.choice.index, d.seconds
         step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
+    grasps_of = [chosen_grasps(table[int(c)], candidates, origin) for c in choice[:, 0]]
     keys = list(step3)
     scored3 = score_view_sets(ep, scorer, candidates, [list(v) for v in keys], s, rng, seed)
     ap3 = np.full(len(registry), np.nan, np.float32)
@@ -267,4 +315,6 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
         "num_occluders": np.int32(len(ep.scene.objects) - 1),
         "occluded_initial": np.float32(ep.occluded[ep.initial]),
         "occluded": ep.occluded.astype(np.float32),
+        **region_arrays(ep, origin, seed),
+        **{name: np.stack([g[name] for g in grasps_of]) for name in grasps_of[0]},
     }

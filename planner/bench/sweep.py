@@ -16,7 +16,8 @@ Settings are split into loss settings (the fields that change the target region 
 query) and weights (w1, w2): the view losses are computed once per episode and loss setting, and
 every weight setting costs only a weighted sum and an argmin. Episodes run `chunk` at a time in
 one jitted call, sharded over the local devices (`jax.sharding`; under `jax.distributed` the same
-code sees every process's devices).
+code sees every process's devices). The chunk is capped at the table's episodes and so that one
+call's estimated memory (`episode_bytes`) stays under `CALL_BYTES`; a chunk changes no result.
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ OBJECTIVES = ("ap_gt_both", "ap_gt", "ap", "top_correct", "ap_fixed", "top_corre
 TASK_FIELDS = {"task_w_rear": "w_rear", "task_w_unknown": "w_unknown"}
 SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(TASK_FIELDS)
 _INPUTS = ("points", "affordance", "mask", "obstacles", "obstacle_mask", "view_positions")
+#: Settings a grid may hold, over all its fields (`grid_settings`): its arrays and each episode's
+#: [K, R] losses grow with it.
+MAX_GRID_SETTINGS = 1_000_000
+#: Estimated memory (bytes) one jitted sweep call may take (`chunk_size`).
+CALL_BYTES = 1 << 30
 
 
 class Outcomes(NamedTuple):
@@ -101,6 +107,9 @@ def parse_grid(spec: str) -> tuple[str, np.ndarray]:
     if math.isnan(start) or math.isnan(stop) or count < 1 or (count == 1 and start != stop):
         raise ValueError(f"--grid {spec!r}: empty or NaN range (count >= 1, finite ends; a "
                          "count of 1 needs start == stop)")
+    if count > MAX_GRID_SETTINGS:
+        raise ValueError(f"--grid {spec!r}: {count} values, more than the {MAX_GRID_SETTINGS} "
+                         "settings a grid may hold")
     values = np.linspace(start, stop, count)
     check_values(field, values)
     return field, values
@@ -130,6 +139,10 @@ def grid_settings(grids: list[tuple[str, np.ndarray]]) -> tuple[list[str], np.nd
     fields = [f for f, _ in grids]
     if len(set(fields)) != len(fields):
         raise ValueError(f"--grid: a field appears twice in {fields}")
+    size = math.prod(len(v) for _, v in grids)
+    if size > MAX_GRID_SETTINGS:
+        raise ValueError(f"--grid: {' x '.join(str(len(v)) for _, v in grids)} = {size} settings, "
+                         f"more than the {MAX_GRID_SETTINGS} a grid may hold")
     settings = np.array(list(itertools.product(*(v for _, v in grids))), np.float64)
     return fields, settings.reshape(-1, len(fields))
 
@@ -170,13 +183,35 @@ def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, init
     return jax.vmap(episode)(points, affordance, mask, obstacles, obstacle_mask, views, initial)
 
 
+def episode_bytes(n: int, m: int, r: int, capacity: int | None, loss_settings: int,
+                  settings: int) -> int:
+    """Estimated peak memory (bytes) of one episode of `_sweep_chunk`: per loss setting, the
+    planner's [T, T] DBSCAN matrices (T = capacity or n), its [R, N] per-view terms and a fixed
+    overhead; per setting, its [R] losses. An upper bound of XLA:CPU's buffers (measured with
+    `memory_analysis()` at n 64..2048, m 32..512, r 6..64) with ~1.5x to 4x of slack; a rerun
+    at a larger target capacity (an overflow) takes more."""
+    t = capacity or n
+    per_loss = 8 * t * t + 16 * r * n + 64 * (n + m) + 32768
+    return loss_settings * per_loss + settings * 12 * r
+
+
+def chunk_size(chunk: int, episodes: int, devices: int, bytes_per_episode: int) -> int:
+    """Episodes per call: `chunk`, at most `episodes` (padding beyond them is wasted work) and
+    `CALL_BYTES // bytes_per_episode`, as a multiple of `devices`: at least one episode a device,
+    even where that one exceeds `CALL_BYTES` (settings are not split over calls)."""
+    cap = min(chunk, episodes, max(CALL_BYTES // max(bytes_per_episode, 1), 1))
+    return -(-cap // devices) * devices
+
+
 def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = PlannerConfig(),
                  chunk: int = 8, episodes=None, progress: bool = False) -> np.ndarray:
     """best_index [K, E] of every setting on every episode (or the listed episode indices).
 
     Affordance-VP's fields run the planner; Task-NBV's (`TASK_FIELDS`) look its stored terms up
     (`task_best_indices`). Exact: a chunk whose high-affordance set H overflows
-    `config.target_capacity` is rerun with twice the capacity (or none).
+    `config.target_capacity` is rerun with twice the capacity (or none). `chunk` is capped
+    (`chunk_size`) at the table's episodes, not the listed ones, so that calls on parts of one
+    table share a compile.
     """
     check_fields(fields)
     task = [f in TASK_FIELDS for f in fields]
@@ -193,7 +228,10 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
     devices = jax.local_devices()
     mesh = Mesh(np.array(devices), ("episodes",))
     config = config.replace(view_devices=1)   # the episodes are already spread over the devices
-    chunk = -(-chunk // len(devices)) * len(devices)
+    n, m, r = a["points"].shape[1], a["obstacles"].shape[1], a["view_positions"].shape[1]
+    chunk = chunk_size(chunk, len(a["ap"]), len(devices),
+                       episode_bytes(n, m, r, config.target_capacity, len(loss_values),
+                                     len(settings)))
     by_episode = NamedSharding(mesh, PartitionSpec("episodes"))
     replicated = NamedSharding(mesh, PartitionSpec())
     f32 = lambda x: jnp.asarray(x, jnp.float32)

@@ -7,23 +7,27 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgrasp._checks import check_range
 from planner.bench import sweep, tune
 from planner.bench.results import bootstrap_interval
 
 PAPER = {"w1": 0.6, "w2": 0.2}
 DEFAULT_GRID = ["w1=0:1:21", "w2=0:0.5:11"]
+CHUNK_HELP = (f"episodes per jitted call, >= 1; capped at the table's episodes and at an estimated "
+              f"{sweep.CALL_BYTES >> 20} MiB a call")
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("sweep", help="grid sweep of planner settings on outcome tables")
     p.add_argument("dir", type=Path, help="benchmark outcome folder (outcomes.npz, meta.json)")
     p.add_argument("--grid", action="append", metavar="FIELD=START:STOP:COUNT",
-                   help=f"a swept field, both ends included; repeat for a product grid "
+                   help=f"a swept field, both ends included; repeat for a product grid of at "
+                        f"most {sweep.MAX_GRID_SETTINGS} settings "
                         f"(default: {' '.join(DEFAULT_GRID)})")
     p.add_argument("--objective", default="ap_gt_both", choices=sweep.OBJECTIVES)
     p.add_argument("--out", type=Path, help="output folder (default DIR/sweep)")
-    p.add_argument("--chunk", type=int, default=8, help="episodes per jitted call")
-    p.add_argument("--top", type=int, default=5, help="settings to print")
+    p.add_argument("--chunk", type=int, default=8, help=CHUNK_HELP)
+    p.add_argument("--top", type=int, default=5, help="settings to print (>= 1)")
     p.set_defaults(func=run_sweep)
 
     t = subparsers.add_parser("tune", help="Bayesian tuning (Optuna TPE) on outcome tables")
@@ -35,28 +39,37 @@ def register(subparsers) -> None:
     t.add_argument("--study", default="planner", help="study name in the storage")
     t.add_argument("--objective", default="ap_gt_both", choices=sweep.OBJECTIVES)
     t.add_argument("--out", type=Path, help="output folder (default DIR/tune)")
-    t.add_argument("--seed", type=int, default=0, help="sampler and split seed")
+    t.add_argument("--seed", type=int, default=0, help="sampler and split seed, 0..2**32-1")
     t.add_argument("--held-out", type=float, default=0.3, help="fraction of instances held out")
-    t.add_argument("--chunk", type=int, default=8, help="episodes per jitted call")
+    t.add_argument("--chunk", type=int, default=8, help=CHUNK_HELP)
     t.set_defaults(func=run_tune)
 
 
-def _positive(name, value):
-    if value < 1:
-        raise ValueError(f"{name}: expected an int >= 1, got {value}")
+def _check_counts(args: argparse.Namespace, *names: str) -> None:
+    """The int arguments `names` ('--trials', ...) are >= 1."""
+    for name in names:
+        check_range(name, getattr(args, name.strip("-").replace("-", "_")), 1, integer=True)
+
+
+def _out_folder(out: Path) -> Path:
+    """`out`, checked (not created) to be a folder or creatable as one, naming --out."""
+    existing = next(path for path in (out, *out.parents) if path.exists())
+    if not existing.is_dir():
+        raise ValueError(f"--out {out}: {existing} exists and is not a folder")
+    return out
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    _positive("--chunk", args.chunk)
-    outcomes = sweep.read_outcomes(args.dir)
+    _check_counts(args, "--chunk", "--top")
     fields, settings = sweep.grid_settings([sweep.parse_grid(g) for g in args.grid or DEFAULT_GRID])
-    out = args.out or args.dir / "sweep"
-    out.mkdir(parents=True, exist_ok=True)
+    outcomes = sweep.read_outcomes(args.dir)
+    out = _out_folder(args.out or args.dir / "sweep")
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         fields, settings, outcomes.arrays["points"].shape[1]))
     best = sweep.best_indices(outcomes, fields, settings, config, args.chunk, progress=True)
     per_episode = sweep.score(outcomes, best, args.objective)
     objective = per_episode.mean(axis=1)
+    out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "sweep.npz", fields=np.array(fields), settings=settings, best_index=best,
              per_episode=per_episode, objective=objective)
     print(f"{len(settings)} settings x {per_episode.shape[1]} episodes, objective "
@@ -68,16 +81,16 @@ def run_sweep(args: argparse.Namespace) -> int:
 
 
 def run_tune(args: argparse.Namespace) -> int:
-    for name in ("--trials", "--batch", "--chunk"):
-        _positive(name, getattr(args, name.strip("-").replace("-", "_")))
-    if not 0 < args.held_out < 1:
-        raise ValueError(f"--held-out: expected a fraction in (0, 1), got {args.held_out}")
+    _check_counts(args, "--trials", "--batch", "--chunk")
+    check_range("--held-out", args.held_out, 0, 1, low_open=True, high_open=True)
+    check_range("--seed", args.seed, 0, 2**32 - 1, integer=True)  # the sampler's range
     ranges = tune.parse_params(args.params)
     outcomes = sweep.read_outcomes(args.dir)
-    out = args.out or args.dir / "tune"
+    out = _out_folder(args.out or args.dir / "tune")
     out.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
-    study = tune.open_study(storage, args.study, args.seed)
+    study = tune.open_study(storage, args.study, args.seed,
+                            tune.study_setup(ranges, args.objective, args.held_out, args.seed))
     tuning, held = tune.split_by_instance(outcomes.instance, args.held_out, args.seed)
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         list(ranges), np.array([[lo for lo, _ in ranges.values()]]),

@@ -10,14 +10,23 @@ storage (SQLite by default, any SQLAlchemy URL, e.g. PostgreSQL shared by severa
 the next, so a killed run loses at most the batch in flight and rerunning the command continues
 the study. Episodes are split by object instance into a tuning part (the objective) and a held-out
 part (reported).
+
+A study records what its values mean (`study_setup`: the objective, the tuned fields and their
+ranges, the split) as user attributes when it is created, and `open_study` refuses to resume it
+with another setup: its trials would mix two objectives or lie outside the ranges. Workers started
+together on a fresh storage race to create its schema; all but one fail once, so opening retries
+(`OPEN_ATTEMPTS`, with a short random backoff).
 """
 
 from __future__ import annotations
 
 import logging
+import random
+import time
 
 import numpy as np
 
+from jaxgrasp._checks import check_range
 from planner.bench import sweep
 
 # Search ranges of the sweepable fields (the sweep's default grid for w1 and w2).
@@ -25,6 +34,8 @@ DEFAULT_RANGES = {"w1": (0.0, 1.0), "w2": (0.0, 0.5), "percentile": (80.0, 95.0)
                   "dbscan_eps": (0.01, 0.06), "dbscan_min_samples": (2.0, 10.0),
                   "cylinder_radius": (0.01, 0.06), "occlusion_scale": (100.0, 3000.0),
                   "task_w_rear": (0.0, 2.0), "task_w_unknown": (0.0, 2.0)}
+#: Tries at creating or loading a study before giving up (backoff 0.05 s, doubling, jittered).
+OPEN_ATTEMPTS = 5
 
 
 def parse_params(spec: str) -> dict[str, tuple[float, float]]:
@@ -40,6 +51,8 @@ def parse_params(spec: str) -> dict[str, tuple[float, float]]:
                 raise ValueError(f"--params {item!r}: expected FIELD=LOW:HIGH") from None
         else:
             low, high = DEFAULT_RANGES[name]
+        # Finite: Optuna samples within high - low (inf overflows).
+        check_range(f"--params {item!r}", np.array([low, high]))
         if not low < high:
             raise ValueError(f"--params {item!r}: empty or NaN range [{low}, {high}]")
         sweep.check_values(name, np.array([low, high]))  # range checks, naming the field
@@ -62,19 +75,79 @@ def split_by_instance(instance, held_out: float = 0.3, seed: int = 0):
     return np.flatnonzero(~is_held), np.flatnonzero(is_held)
 
 
-def open_study(storage: str, name: str, seed: int = 0):
-    """Creates or loads the study (maximise); one clear ValueError when the storage fails."""
+def study_setup(ranges: dict, objective: str, held_out: float, seed: int) -> dict:
+    """What a study's values mean, as JSON user attributes: {'objective', 'ranges' {field:
+    [low, high]}, 'held_out', 'split_seed'}."""
+    return {"objective": objective,
+            "ranges": {f: [float(lo), float(hi)] for f, (lo, hi) in ranges.items()},
+            "held_out": float(held_out), "split_seed": int(seed)}
+
+
+def _setup_differences(stored: dict, setup: dict) -> list[str]:
+    """The command-line arguments (with the study's values) in which `setup` differs."""
+    spell = lambda r: ",".join(f"{f}={lo:.12g}:{hi:.12g}" for f, (lo, hi) in r.items())
+    arguments = {"objective": ("--objective", str), "ranges": ("--params", spell),
+                 "held_out": ("--held-out", repr), "split_seed": ("--seed", repr)}
+    return [f"{arg} {show(setup[key])} (the study's: "
+            f"{show(stored[key]) if key in stored else 'not recorded'})"
+            for key, (arg, show) in arguments.items() if stored.get(key) != setup[key]]
+
+
+def check_setup(study, setup: dict, where: str) -> None:
+    """Records `setup` on a study without trials, else raises ValueError naming each argument
+    whose value differs from the study's.
+
+    Only the missing attributes are recorded, so that a worker that opens the study while
+    another records the same setup finds it whole.
+    """
+    if not study.get_trials(deepcopy=False):
+        stored = study.user_attrs
+        for key, value in setup.items():
+            if key not in stored:
+                study.set_user_attr(key, value)
+    differ = _setup_differences(study.user_attrs, setup)
+    if differ:
+        raise ValueError(f"{where} holds trials of another setup: {'; '.join(differ)}; resume it "
+                         "with the study's, or use another --study name or --out")
+
+
+def open_study(storage: str, name: str, seed: int = 0, setup: dict | None = None):
+    """Creates or loads the study (maximise) and checks its `setup` (`check_setup`, when given);
+    one clear ValueError when the storage fails.
+
+    A failure of the schema's or the study's creation (a duplicate table, row or type, a locked
+    database: another worker creating them at the same time) is retried `OPEN_ATTEMPTS` times.
+    """
     import optuna
+    import sqlalchemy.exc
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     logging.getLogger("sqlalchemy").setLevel(logging.ERROR)
     sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=8)
-    try:
-        return optuna.create_study(storage=storage, study_name=name, direction="maximize",
-                                   sampler=sampler, load_if_exists=True)
-    except Exception as err:  # SQLAlchemy/driver errors have no common base we can import
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ValueError(f"--storage {storage}: cannot open the study ({first})") from None
+    racing = (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.OperationalError,
+              sqlalchemy.exc.ProgrammingError, optuna.exceptions.StorageInternalError)
+    jitter = random.Random()  # unseeded: workers started together must not back off in step
+    for attempt in range(OPEN_ATTEMPTS):
+        try:
+            study = optuna.create_study(storage=storage, study_name=name, direction="maximize",
+                                        sampler=sampler, load_if_exists=True)
+            break
+        except racing as err:
+            if attempt == OPEN_ATTEMPTS - 1:
+                raise ValueError(f"--storage {storage}: cannot open the study after "
+                                 f"{OPEN_ATTEMPTS} tries ({_first_line(err)})") from None
+            time.sleep(0.05 * 2 ** attempt * (1 + jitter.random()))
+        except Exception as err:  # driver errors (a bad URL, a missing driver) have no common base
+            raise ValueError(f"--storage {storage}: cannot open the study "
+                             f"({_first_line(err)})") from None
+    if setup is not None:
+        check_setup(study, setup, f"study {name!r} at {storage}")
+    return study
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
 
 
 def completed(study) -> list:
