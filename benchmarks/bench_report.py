@@ -2,6 +2,7 @@
 episodes, open in < 3 s in Chromium on 2 cores).
 
     python -m benchmarks.bench_report results/benchmark_paper [--pairs 4] [--opens 5]
+    python -m benchmarks.bench_report results/benchmark_hidden --screenshot docs/report.png
 
 Writes the report of the folder's first `--pairs` pairs (all their episodes) to a temp file,
 prints its size, the time to write it, then opens it `--opens` times in headless Chromium
@@ -31,8 +32,9 @@ def subset(tables: dict, meta: dict, pairs: int) -> tuple[dict, dict]:
                                                                 "pairs": meta["pairs"][:pairs]}
 
 
-def open_times(path: Path, opens: int) -> list[tuple[float, float]]:
-    """(first drawn ms, ready ms) of `opens` fresh page loads of `path` in headless Chromium."""
+def open_times(path: Path, opens: int, screenshot: Path | None = None) -> list[tuple[float, float]]:
+    """(first drawn ms, ready ms) of `opens` fresh page loads of `path` in headless Chromium;
+    the first one's page saved to `screenshot` (PNG) when given."""
     from playwright.sync_api import sync_playwright
 
     times = []
@@ -48,6 +50,8 @@ def open_times(path: Path, opens: int) -> list[tuple[float, float]]:
                           page.evaluate("window.reportReady")))
             print(f"  first scene drawn {times[-1][0]:6.0f} ms, ready {times[-1][1]:6.0f} ms "
                   f"(load average {os.getloadavg()[0]:.1f})")
+            if screenshot is not None and len(times) == 1:
+                page.screenshot(path=str(screenshot))
             context.close()
         browser.close()
     return times
@@ -58,6 +62,7 @@ def main() -> None:
     p.add_argument("folder", type=Path)
     p.add_argument("--pairs", type=int, default=4)
     p.add_argument("--opens", type=int, default=5)
+    p.add_argument("--screenshot", type=Path, default=None, help="PNG of the first open")
     args = p.parse_args()
     tables, meta = subset(*report.load_report_tables(args.folder), args.pairs)
     start = time.perf_counter()
@@ -69,7 +74,7 @@ def main() -> None:
         print(f"{args.folder}: {len(tables['pair'])} episodes of {len(meta['pairs'])} pairs, "
               f"{tables['view_positions'].shape[1]} views; report {size / 2**20:.2f} MiB "
               f"(target < 20 MB), written in {written:.1f} s")
-        times = open_times(path, args.opens)
+        times = open_times(path, args.opens, args.screenshot)
     first = statistics.median(t[0] for t in times)
     ready = statistics.median(t[1] for t in times)
     print(f"median over {len(times)} opens: first scene drawn {first / 1000:.2f} s, ready "

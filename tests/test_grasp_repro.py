@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import trimesh
 
-from jaxgrasp.world import grasps, shapes
+from jaxgrasp.world import shapes
 
 # An icosphere with a hole and a plate beyond it: from inside, a ray out through the hole meets the
 # plate, so the two ways along one ray disagree on inside or outside and another direction must
@@ -49,10 +49,10 @@ def test_sample_grasps_on_an_open_mesh_is_the_same_in_two_processes():
     assert hashes[0] == hashes[1]
 
 
-def test_inside_test_matches_trimesh_on_a_closed_mesh():
+def test_part_mesh_contains_matches_trimesh_on_a_closed_mesh():
     mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.03)
     obj = shapes.PartMesh(mesh, np.zeros(len(mesh.faces), np.int32), ("body",), "sphere")
     points = np.random.default_rng(0).uniform(-0.04, 0.04, (500, 3))
-    inside = grasps._inside(obj, points)
+    inside = obj.contains(points)
     np.testing.assert_array_equal(inside, mesh.contains(points))
     assert 0 < inside.sum() < len(points)

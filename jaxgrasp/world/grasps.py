@@ -19,7 +19,6 @@ import dataclasses
 
 import jax
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from jaxgrasp import gripper, ops
@@ -113,39 +112,6 @@ def probe_segments(widths: np.ndarray, clearance: float = FINGER_CLEARANCE) -> n
     return np.stack(segs, 1)
 
 
-#: Ray directions of the inside test, tried in turn: trimesh's own first direction, then fixed
-#: others. trimesh's `contains` retries with an unseeded random direction, which on an open mesh (a
-#: ray out through the opening that meets another part) made seeded grasps differ between processes.
-_INSIDE_DIRECTIONS = trimesh.util.unitize(np.array([
-    [0.4395064455, 0.617598629942, 0.652231566745],
-    [-0.5773502692, 0.2672612419, 0.7715167498],
-    [0.2357022604, -0.9428090416, 0.2357022604],
-]))
-
-
-def _inside(obj: PartMesh, points: np.ndarray, use_embree: bool | None = None) -> np.ndarray:
-    """[P, 3] -> [P] bool: inside the solid by the parity of hits along a ray, both ways.
-
-    trimesh's `contains` rule, made deterministic: where the two ways disagree and both hit, the
-    next of `_INSIDE_DIRECTIONS` decides; a point that no direction settles counts as outside.
-    """
-    points = np.asarray(points, np.float64).reshape(-1, 3)
-    inside = np.zeros(len(points), bool)
-    todo = np.flatnonzero(trimesh.bounds.contains(obj.mesh.bounds, points))
-    for d in _INSIDE_DIRECTIONS:
-        if not len(todo):
-            break
-        origins = np.concatenate([points[todo], points[todo]])
-        dirs = np.concatenate([np.tile(d, (len(todo), 1)), np.tile(-d, (len(todo), 1))])
-        hits = np.bincount(render.all_hits(obj.mesh, origins, dirs, use_embree)[0],
-                           minlength=2 * len(todo)).reshape(2, -1)
-        odd = hits % 2 == 1
-        agree = odd[0] == odd[1]
-        inside[todo[agree]] = odd[0, agree]
-        todo = todo[~agree & (hits > 0).all(0)]
-    return inside
-
-
 def _world_segments(poses, widths, clearance=FINGER_CLEARANCE):
     segs = probe_segments(widths, clearance)
     return np.einsum("gij,gsej->gsei", poses[:, :3, :3], segs) + poses[:, None, None, :3, 3]
@@ -167,7 +133,7 @@ def mesh_collisions(obj: PartMesh, poses: np.ndarray, widths: np.ndarray,
     vec = end - start
     length = np.linalg.norm(vec, axis=-1)
     hit_t = render.first_hits(obj.mesh, start, vec / length[:, None], use_embree=use_embree)[0]
-    meets = (hit_t < length) | _inside(obj, start, use_embree)
+    meets = (hit_t < length) | obj.contains(start, use_embree)
     bad[rest] = meets.reshape(g, s).any(1)
     return bad
 
@@ -328,7 +294,7 @@ def exit_points(obj: PartMesh, origins, directions, max_t: float, use_embree=Non
     t = np.sum((loc - origins[index_ray]) * directions[index_ray], -1)
     keep = t <= max_t
     index_ray, index_tri, loc, t = index_ray[keep], index_tri[keep], loc[keep], t[keep]
-    outside = ~_inside(obj, loc + 2e-4 * directions[index_ray], use_embree)
+    outside = ~obj.contains(loc + 2e-4 * directions[index_ray], use_embree)
     sel = np.flatnonzero(outside)
     out = []
     for sign in (1.0, -1.0):

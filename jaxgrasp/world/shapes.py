@@ -16,7 +16,7 @@ import manifold3d
 import numpy as np
 import trimesh
 
-from jaxgrasp.world import catalog
+from jaxgrasp.world import catalog, render
 
 __all__ = [
     "BUILDERS",
@@ -27,6 +27,15 @@ __all__ = [
     "solids",
     "union",
 ]
+
+
+#: Ray directions of `PartMesh.contains`, tried in turn: trimesh's own first direction, then
+#: fixed others.
+INSIDE_DIRECTIONS = trimesh.util.unitize(np.array([
+    [0.4395064455, 0.617598629942, 0.652231566745],
+    [-0.5773502692, 0.2672612419, 0.7715167498],
+    [0.2357022604, -0.9428090416, 0.2357022604],
+]))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -45,9 +54,30 @@ class PartMesh:
     part_names: tuple
     class_name: str
 
-    def contains(self, points: np.ndarray) -> np.ndarray:
-        """[P, 3] -> [P] bool: inside the solid."""
-        return self.mesh.contains(np.asarray(points, np.float64).reshape(-1, 3))
+    def contains(self, points: np.ndarray, use_embree: bool | None = None) -> np.ndarray:
+        """[P, 3] -> [P] bool: inside the solid, by the parity of hits along a ray, both ways.
+
+        trimesh's `contains` rule, made deterministic: where the two ways disagree and both hit
+        (an open mesh, a ray out through the opening that meets another part), trimesh retries
+        along a direction from an unseeded generator, so seeded grasps differed between
+        processes; here the next of `INSIDE_DIRECTIONS` decides, and a point that no direction
+        settles counts as outside.
+        """
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        inside = np.zeros(len(points), bool)
+        todo = np.flatnonzero(trimesh.bounds.contains(self.mesh.bounds, points))
+        for d in INSIDE_DIRECTIONS:
+            if not len(todo):
+                break
+            origins = np.concatenate([points[todo], points[todo]])
+            dirs = np.concatenate([np.tile(d, (len(todo), 1)), np.tile(-d, (len(todo), 1))])
+            hits = np.bincount(render.all_hits(self.mesh, origins, dirs, use_embree)[0],
+                               minlength=2 * len(todo)).reshape(2, -1)
+            odd = hits % 2 == 1
+            agree = odd[0] == odd[1]
+            inside[todo[agree]] = odd[0, agree]
+            todo = todo[~agree & (hits > 0).all(0)]
+        return inside
 
     def transformed(self, transform: np.ndarray) -> PartMesh:
         """The same object moved by a rigid 4x4 transform."""
