@@ -1,6 +1,7 @@
 """`jaxgrasp plan --demo` end to end at a reduced size (oracle affordance, small camera), and its
 output checks, made before any work."""
 
+import dataclasses
 import re
 
 import numpy as np
@@ -15,7 +16,7 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
     out = tmp_path / "demo_figure"  # no suffix: the PNG goes to exactly this path
     opts = DemoOptions(class_name="cup", task="drink", seed=1, oracle_affordance=True,
                        out=str(out), num_views=6, image_scale=0.25, candidates=8,
-                       cloud_points=256, obstacle_points=256)
+                       cloud_points=256, obstacle_points=256, report=True)
     r = run_demo(opts)
     text = format_report(r)
     assert r.visible_before < 0.3
@@ -51,6 +52,9 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
     assert all(record["terms"]["ap"][i] is None for i in unscored)
     html = report.write_report(tmp_path / "demo.html", [(entry, record)], "demo")
     assert html.read_text().count('type="application/json"') == 2
+    # A demo run without `report` keeps no row (and no extra Task-NBV compile): said so.
+    with pytest.raises(ValueError, match=r"DemoOptions\(report=True\)"):
+        report.demo_episode(dataclasses.replace(r, row=None))
 
 
 def test_cli_without_a_model_says_so_and_returns_2(tmp_path, capsys):

@@ -90,7 +90,7 @@ def _plan(args: argparse.Namespace) -> int:
     opts = DemoOptions(class_name=args.class_name, task=args.task, seed=args.seed,
                        protocol=args.protocol, refine=args.refine,
                        oracle_affordance=args.oracle_affordance, out=args.out,
-                       checkpoint=args.checkpoint)
+                       checkpoint=args.checkpoint, report=args.html is not None)
     try:
         result = run_demo(opts)
     except ModelNotFoundError as err:

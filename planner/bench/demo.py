@@ -47,6 +47,8 @@ class DemoOptions:
       out: PNG path, or None for no figure. checkpoint: model folder (default: the shipped one).
       num_views: recorded views R. image_scale: of the 640x480 camera.
       candidates, cloud_points, obstacle_points, noise: as in `planner.bench.build.BuildSettings`.
+      report: keep the episode as an outcome row for the HTML report (`DemoResult.row`; one more
+        Task-NBV call, with its compilation).
     """
 
     class_name: str = "pan"
@@ -63,6 +65,7 @@ class DemoOptions:
     cloud_points: int = 2048
     obstacle_points: int = 4096
     noise: float = 1.0
+    report: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +106,7 @@ class DemoResult:
         'total' -> [R]; best_index: the planner's argmin.
       refined: None, or dict position [3], total, improved, snapped (recorded view index).
       latency: stage -> seconds; figure: the PNG written, or None.
-      row: the episode as a benchmark outcome row (`planner.bench.outcomes.ARRAYS` names without
+      row: None unless `options.report`; then the episode as a benchmark outcome row (`planner.bench.outcomes.ARRAYS` names without
         the E axis, P = the policies above; the per-view APs NaN but at the chosen views), for
         the HTML report (`planner.bench.report.demo_episode`).
     """
@@ -134,7 +137,7 @@ class DemoResult:
     refined: dict | None
     latency: dict
     figure: str | None
-    row: dict
+    row: dict | None
 
 
 def _timed(latency: dict, name: str, fn, *args, **kw):
@@ -247,7 +250,8 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
         losses={k: np.asarray(getattr(result.losses, k)) for k in ("orient", "occ", "elev",
                                                                   "total")},
         best_index=int(result.best_index), refined=refined, latency=latency, figure=None,
-        row=report_row(ep, obs, candidates, scored, chosen, origin, config))
+        row=report_row(ep, obs, candidates, scored, chosen, origin, config) if opts.report
+        else None)
     if opts.out:
         out = dataclasses.replace(out, figure=str(draw_demo(out, opts.out)))
     return out

@@ -185,8 +185,12 @@ def benchmark_episodes(tables: dict, meta: dict, source: str = "") -> list[dict]
 
 
 def demo_episode(result) -> tuple[dict, dict]:
-    """(index entry, scene record) of a `planner.bench.demo.DemoResult`."""
+    """(index entry, scene record) of a `planner.bench.demo.DemoResult` run with
+    `DemoOptions(report=True)` (ValueError otherwise)."""
     row, o = result.row, result.options
+    if row is None:
+        raise ValueError("demo_episode: the demo kept no outcome row; run it with "
+                         "DemoOptions(report=True)")
     target, losses = _plan(*(row[k][None] for k in ("points", "affordance", "mask", "obstacles",
                                                     "obstacle_mask", "view_positions")))
     choice = row["policy_choice"][:, 0]
