@@ -87,3 +87,14 @@ def test_schedule_v1_decays_every_2e4_samples_with_floor():
     assert float(sched(199)) == pytest.approx(1e-3)
     assert float(sched(200)) == pytest.approx(7e-4)
     assert float(sched(200 * 40)) == pytest.approx(1e-5)
+
+
+def test_truncate_metrics_keeps_the_records_up_to_the_step_and_drops_damaged_lines(tmp_path):
+    from train.loop import truncate_metrics
+
+    path = tmp_path / "metrics.jsonl"
+    good = ['{"step": 1, "loss": 0.5}', '{"step": 2, "loss": 0.4}']
+    damaged = ['[1, 2]', '{"step": "two"}', "[" * 100_000, '{"step": 2, "lo']
+    path.write_text("\n".join(good + ['{"step": 3, "loss": 0.3}'] + damaged) + "\n")
+    truncate_metrics(path, 2)
+    assert path.read_text().splitlines() == good

@@ -29,6 +29,7 @@ from pathlib import Path
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocm
 
+from jaxgrasp.files import write_text_atomic
 from jaxgrasp.models.loading import (
     CHECKPOINTS,
     VARIABLES,
@@ -68,18 +69,12 @@ class WorkdirLockedError(ValueError):
 # ---------------------------------------------------------------- config.json / graph.json
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def write_metadata(directory: str | Path, config: ExperimentConfig, graph) -> None:
     """Writes config.json and graph.json into `directory` (each replaced atomically)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    _write_atomic(directory / "config.json", config.to_json())
-    _write_atomic(directory / "graph.json", json.dumps(graph_to_dict(graph), indent=1))
+    write_text_atomic(directory / "config.json", config.to_json())
+    write_text_atomic(directory / "graph.json", json.dumps(graph_to_dict(graph), indent=1))
 
 
 def read_config(directory: str | Path) -> ExperimentConfig:

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from jaxgrasp.files import write_text_atomic
 from jaxgrasp.models import build_model
 from train import batches, scoring
 from train.checkpoint import Checkpoints, WorkdirLock, check_resume, write_metadata
@@ -102,13 +103,13 @@ def truncate_metrics(path: Path, step: int) -> None:
     for line in path.read_text().splitlines():
         try:
             rec = json.loads(line)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             continue
-        if rec.get("step", 0) <= step:
+        # a line that is no record (hand-edited, damaged) is dropped like one cut short
+        if isinstance(rec, dict) and isinstance(rec.get("step", 0), (int, float)) \
+                and rec.get("step", 0) <= step:
             kept.append(line + "\n")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(kept))
-    tmp.replace(path)
+    write_text_atomic(path, "".join(kept))
 
 
 def _jsonable(d: dict) -> dict:
