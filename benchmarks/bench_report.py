@@ -68,7 +68,8 @@ def main() -> None:
     start = time.perf_counter()
     episodes = report.benchmark_episodes(tables, meta, args.folder.name)
     with tempfile.TemporaryDirectory() as tmp:
-        path = report.write_report(Path(tmp) / "report.html", episodes, "bench_report")
+        path = report.write_report(Path(tmp) / "report.html", episodes,
+                                   f"benchmark {args.folder.name}", f"{len(episodes)} episodes")
         written = time.perf_counter() - start
         size = path.stat().st_size
         print(f"{args.folder}: {len(tables['pair'])} episodes of {len(meta['pairs'])} pairs, "
