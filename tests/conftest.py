@@ -12,6 +12,7 @@ loaded again) or in a subprocess (the environment variable carries the folder th
 
 from __future__ import annotations
 
+import gc
 import os
 import shutil
 import tempfile
@@ -33,6 +34,18 @@ def pytest_configure(config):
     path = config.stash[_cache_dir] = tempfile.mkdtemp(prefix="jaxgrasp-tests-xla-cache-")
     os.environ[_CACHE_ENV] = path
     jax.config.update("jax_compilation_cache_dir", path)
+
+
+@pytest.fixture
+def failed_restores():
+    """For a test that makes orbax fail a restore (damaged files): orbax leaves that restore's
+    read coroutines to the garbage collector, whose report of them (an unraisable exception, and
+    once in a while CPython's "AST constructor recursion depth mismatch" in whatever compiles at
+    that moment) would land in a later test. Collected here, at the end of the test, where the
+    test's own filter applies (`@pytest.mark.filterwarnings("ignore::pytest.
+    PytestUnraisableExceptionWarning")` beside `@pytest.mark.usefixtures("failed_restores")`)."""
+    yield
+    gc.collect()
 
 
 def pytest_unconfigure(config):

@@ -124,6 +124,8 @@ def _truncate(paths):
             f.truncate(max(p.stat().st_size // 2, 1))
 
 
+@pytest.mark.usefixtures("failed_restores")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 @pytest.mark.parametrize("damage", ["data", "metadata"])
 def test_a_corrupt_latest_checkpoint_falls_back_to_the_newest_intact_one(run, workdir, damage):
     step20 = workdir / CHECKPOINTS / "20" / "default"

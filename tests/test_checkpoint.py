@@ -88,6 +88,8 @@ def test_shipped_model_loads_and_scores_a_scene():
     assert out.affordance is not None and float(out.affordance.sum()) == pytest.approx(1.0, abs=1e-4)
 
 
+@pytest.mark.usefixtures("failed_restores")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 @pytest.mark.parametrize("damage", ["deleted ocdbt.process_0", "truncated data"])
 def test_a_damaged_step_is_a_corrupt_checkpoint_not_a_tensorstore_dump(tmp_path, damage):
     ckpts = Checkpoints(tmp_path)

@@ -19,6 +19,12 @@ from jaxgrasp.models import CheckpointMismatchError, ModelConfig, build_model, i
 from train.checkpoint import CorruptCheckpointError, export_model, read_config
 
 
+# Damaged weights make orbax fail restores: what those leave is collected and silenced
+# (tests/conftest.py: `failed_restores`).
+pytestmark = [pytest.mark.usefixtures("failed_restores"),
+              pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")]
+
+
 @pytest.fixture(scope="module")
 def exported(tiny_run, tmp_path_factory):
     """The tiny run exported once (read-only)."""
