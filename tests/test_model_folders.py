@@ -50,7 +50,9 @@ def _zero(path):
 
 
 def _truncate(path):
-    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    # To its first bytes: cut to half, an export's data files can still hold every byte that a
+    # restore reads (seen once in CI: the half-cut folder loaded bit-identical weights).
+    path.write_bytes(path.read_bytes()[:8])
 
 
 DAMAGES = {
