@@ -167,6 +167,8 @@ def _set(name, index, value):
     (_set("num_truth", 0, 0), r"'num_truth' must hold counts >= 1"),
     (_set("pair", 0, 2), r"'pair' holds indices .*expected 0..1"),
     (lambda t: t.update(ap=t["ap"].astype(object)), r"holds object arrays"),
+    (_set("region_points", (0, 0, 0), np.nan), r"'region_points' holds NaN or inf"),
+    (_set("chosen_grasp_labels", (0, 0, 0), 7), r"'chosen_grasp_labels' must hold task labels"),
 ])
 def test_out_of_range_tables_are_refused_naming_the_array(fake, tmp_path, change, message):
     folder = tmp_path / "f"

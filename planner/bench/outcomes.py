@@ -97,7 +97,8 @@ SHARES = {name: (0.0, 1.0, False) for name in (
 SHARES.update({name: (0.0, 1.0, True) for name in (
     "ap_step3", "ap_gt_step3", "ap_gt_both_step3", "visible_step3")})
 SHARES.update({"task_gains": (0.0, np.inf, False), "policy_seconds": (0.0, np.inf, True)})
-FINITE = ("view_positions", "points", "obstacles")
+FINITE = ("view_positions", "points", "obstacles", "region_points", "chosen_grasp_poses",
+          "chosen_grasp_widths", "chosen_grasp_scores")
 
 
 def check_tables(tables: dict, meta: dict, where: str = "outcomes") -> None:
@@ -167,6 +168,9 @@ def check_values(tables: dict, meta: dict, where: str = "outcomes") -> None:
         if np.asarray(tables[name]).size and np.min(tables[name]) < low:
             raise ValueError(f"{where}: array {name!r} must hold counts >= {low}, got "
                              f"{np.min(tables[name])}")
+    labels = np.asarray(tables["chosen_grasp_labels"])
+    if labels.size and not np.isin(labels, (-1, 0, 1)).all():
+        raise ValueError(f"{where}: array 'chosen_grasp_labels' must hold task labels -1, 0 or 1")
     for positive, total in (("num_positive", "num_candidates"),
                             ("num_positive_initial", "num_candidates_initial")):
         if np.any(np.asarray(tables[positive]) > np.asarray(tables[total])):
