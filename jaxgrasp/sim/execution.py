@@ -1,0 +1,285 @@
+"""Executing grasps: one MuJoCo model per object, grasps batched through `mujoco.rollout`.
+
+    obj, sim = objects.world_object("mug", 0)
+    scene = build_scene(sim)                               # compiled once per object and physics
+    out = execute(scene, pool.poses, allowed=("handle",))  # Outcomes, one entry per grasp
+
+Each grasp is an independent open-loop rollout from its own initial state (a zero solver warm
+start included), so the outcomes are bitwise the same for any number of threads and in any
+process. The scene is the object on a table plane and the free-floating gripper of
+`jaxgrasp.sim.gripper`; options: elliptic friction cones, `impratio`, the implicit-fast
+integrator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+# Module imports, not `from jaxgrasp.sim import ...`: the package re-exports this module.
+import jaxgrasp.sim.gripper as gripper
+import jaxgrasp.sim.objects as objects
+import jaxgrasp.sim.protocol as proto
+
+__all__ = ["Outcomes", "Scene", "build_scene", "execute"]
+
+_CONTROL = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
+            | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """A compiled object-and-gripper model.
+
+    Attributes:
+      model: the MjModel.
+      sim: the `SimObject` it holds.
+      physics: the `jaxgrasp.sim.protocol.Physics` it was built with.
+      xml: its MJCF.
+      geom_part: [ngeom] int32 part of each geom (-1 for geoms that are no object piece).
+      finger_geoms: (left, right) geom ids.
+      gripper_geoms: [4] geom ids of the fingers, palm and wrist.
+    """
+
+    model: mujoco.MjModel
+    sim: objects.SimObject
+    physics: proto.Physics
+    xml: str
+    geom_part: np.ndarray
+    finger_geoms: tuple
+    gripper_geoms: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcomes:
+    """What happened to G grasps.
+
+    Attributes:
+      outcome: [G] int8, `proto.HELD`, `SLIPPED`, `DROPPED`, `COLLISION` or `UNSTABLE`.
+      success: [G] bool, outcome == HELD.
+      task_success: [G] bool, success and every finger contact on an allowed part.
+      penetration: [G] float32, the open hand's deepest penetration at the pose (m).
+      slip: [G] float32, centre-of-mass motion relative to the hand after closing (m; NaN when
+        not simulated).
+      slip_angle: [G] float32, rotation relative to the hand after closing (rad; NaN likewise).
+      force: [G] float32, sum of the fingers' normal forces on the object at the end (N).
+      finger_contact: [G, 2] bool, (left, right) finger touches the object at the end.
+      touched_parts: [G] int32 bitmask of the parts the fingers touch at the end (bit p = part p).
+    """
+
+    outcome: np.ndarray
+    success: np.ndarray
+    task_success: np.ndarray
+    penetration: np.ndarray
+    slip: np.ndarray
+    slip_angle: np.ndarray
+    force: np.ndarray
+    finger_contact: np.ndarray
+    touched_parts: np.ndarray
+
+    def counts(self) -> dict:
+        """Outcome name -> number of grasps."""
+        return {n: int((self.outcome == i).sum()) for i, n in enumerate(proto.OUTCOME_NAMES)}
+
+
+def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()) -> Scene:
+    """Compiles the scene of `sim` under `physics`."""
+    if not isinstance(sim, objects.SimObject):
+        raise ValueError(f"sim: expected a SimObject, got {type(sim).__name__}")
+    if not (0 < physics.timestep <= 0.01):
+        raise ValueError(f"physics.timestep: expected (0, 0.01] s, got {physics.timestep}")
+    assets, body = objects.object_xml(sim, physics.friction, physics.torsional)
+    hand, blocks = gripper.gripper_xml(physics.friction, physics.torsional)
+    xml = (
+        '<mujoco model="grasp"><compiler angle="radian" inertiafromgeom="false"/>'
+        f'<option timestep="{physics.timestep:g}" cone="elliptic" impratio="{physics.impratio:g}"'
+        ' integrator="implicitfast"/>'
+        f'<asset>{assets}</asset><worldbody>'
+        f'<geom name="table" type="plane" size="2 2 0.1" pos="0 0 {physics.table_z:.9g}"'
+        f' contype="1" conaffinity="1" friction="{physics.friction:g} 0.005 0.0001"/>'
+        f'{body}{hand}</worldbody>{blocks}</mujoco>')
+    model = mujoco.MjModel.from_xml_string(xml)
+    obj_body = model.body("object").id
+    geom_part = np.full(model.ngeom, -1, np.int32)
+    first = model.body_geomadr[obj_body]
+    geom_part[first:first + len(sim.pieces)] = sim.piece_part
+    fingers = (model.geom("finger_left").id, model.geom("finger_right").id)
+    grip = np.array([*fingers, model.geom("palm").id, model.geom("wrist").id])
+    return Scene(model, sim, physics, xml, geom_part, fingers, grip)
+
+
+def _indices(model: mujoco.MjModel, spec: int, fields) -> dict:
+    """Where each named MjData field lands in a state vector of `spec`: name -> index array."""
+    out = {}
+    for name in fields:
+        data = mujoco.MjData(model)
+        for other in fields:
+            if other == "time":
+                data.time = 0.0
+            else:
+                getattr(data, other)[...] = 0
+        if name == "time":
+            data.time, shape = 1.0, (1,)
+        else:
+            values = getattr(data, name)
+            values[...] = np.arange(1, values.size + 1).reshape(values.shape)
+            shape = values.shape
+        vec = np.zeros(mujoco.mj_stateSize(model, spec))
+        mujoco.mj_getState(model, data, vec, spec)
+        hit = np.flatnonzero(vec)
+        index = np.zeros(int(np.prod(shape)), np.int64)
+        index[vec[hit].astype(np.int64) - 1] = hit
+        out[name] = index.reshape(shape)
+    return out
+
+
+def execute(scene: Scene, poses, widths=None, *, allowed=(),
+            protocol: proto.Protocol = proto.Protocol(), threads: int | None = None,
+            chunk: int = 128) -> Outcomes:
+    """Executes G grasps on the scene's object (resting in its frame, table at `table_z`).
+
+    Args:
+      scene: from `build_scene`.
+      poses: [G, 4, 4] gripper-to-object rigid transforms (gripper frame of `jaxgrasp.gripper`).
+      widths: [G] pre-grasp openings in [0, 0.08] m; None opens fully (0.08 m), which is what
+        the analytic collision test of `jaxgrasp.world.grasps` assumes.
+      allowed: the task's allowed part names (or indices); empty makes every task_success False.
+      protocol: timing and thresholds.
+      threads: rollout threads (default: the CPU count); the outcomes do not depend on it.
+      chunk: grasps per rollout call (bounds the memory of the state trajectories).
+
+    Raises:
+      ValueError: naming the argument, for a pose that is not a finite rigid transform, a width
+        outside the opening, or an unknown part.
+    """
+    poses = gripper.check_poses(poses)
+    g = len(poses)
+    widths = np.full(g, gripper.MAX_OPENING) if widths is None else gripper.check_widths(widths, g)
+    allowed_mask = _part_mask(allowed, scene.sim.part_names)
+    model, physics = scene.model, scene.physics
+    threads = (os.cpu_count() or 1) if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads: expected >= 1, got {threads}")
+
+    travel = gripper.opening_travel(widths)
+    quat = proto.matrix_to_quat(poses[:, :3, :3])
+    qadr = {n: model.jnt_qposadr[model.joint(n).id] for n in ("hand", "left", "right", "object")}
+    data = mujoco.MjData(model)
+    initial = np.zeros((g, mujoco.mj_stateSize(model, _STATE)))
+    penetration = np.zeros(g)
+    for i in range(g):
+        mujoco.mj_resetData(model, data)
+        data.qpos[qadr["hand"]:qadr["hand"] + 7] = np.r_[poses[i, :3, 3], quat[i]]
+        data.qpos[qadr["left"]] = data.qpos[qadr["right"]] = travel[i]
+        data.mocap_pos[0], data.mocap_quat[0] = poses[i, :3, 3], quat[i]
+        mujoco.mj_forward(model, data)
+        penetration[i] = _hand_penetration(scene, data)
+        mujoco.mj_getState(model, data, initial[i], _STATE)
+
+    outcome = np.full(g, proto.COLLISION, np.int8)
+    slip = np.full(g, np.nan)
+    slip_angle = np.full(g, np.nan)
+    force = np.zeros(g)
+    finger_contact = np.zeros((g, 2), bool)
+    touched = np.zeros(g, np.int32)
+    run = np.flatnonzero(penetration <= protocol.max_penetration)
+    close, total = protocol.steps(physics.timestep)
+    target, lift, tug = protocol.schedule(physics.timestep, travel, gripper.CLOSED_TARGET,
+                                           scene.sim.mass)
+    layout = _indices(model, _CONTROL, ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat"))
+    index = _indices(model, _STATE, ("time", "qpos", "qvel"))
+    obj_dof = model.jnt_dofadr[model.joint("object").id]
+    obj_body = model.body("object").id
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    for start in range(0, len(run), chunk):
+        idx = run[start:start + chunk]
+        control = np.zeros((len(idx), total, mujoco.mj_stateSize(model, _CONTROL)))
+        control[:, :, layout["ctrl"][0]] = target[idx]
+        mocap = poses[idx, None, :3, 3] + lift[None, :, None] * [0.0, 0.0, 1.0]
+        control[:, :, layout["mocap_pos"][0]] = mocap
+        control[:, :, layout["mocap_quat"][0]] = quat[idx, None]
+        control[:, :, layout["xfrc_applied"][obj_body, :3]] = tug[None]
+        states, _ = rollout.rollout(model, datas, initial[idx], control, control_spec=_CONTROL,
+                                    initial_warmstart=np.zeros((len(idx), model.nv)))
+        qpos = states[..., index["qpos"]]
+        hand = qpos[..., qadr["hand"]:qadr["hand"] + 7]
+        obj = qpos[..., qadr["object"]:qadr["object"] + 7]
+        time = states[..., index["time"][0]]
+        obj_speed = np.linalg.norm(states[..., index["qvel"][obj_dof:obj_dof + 3]], axis=-1)
+        unstable = (~np.isfinite(states).all(-1).all(-1)
+                    | (np.abs(np.diff(time, axis=1) - physics.timestep) > 1e-9).any(1)
+                    | (np.nan_to_num(obj_speed, nan=np.inf) > protocol.max_speed).any(1)
+                    | (np.linalg.norm(np.nan_to_num(hand[..., :3] - mocap, nan=1.0), axis=-1)
+                       > 0.05).any(1))
+        s, a = proto.slip(hand[..., :3], hand[..., 3:], obj[..., :3], obj[..., 3:],
+                             scene.sim.com, close - 1, total - 1)
+        for j, i in enumerate(idx):
+            if unstable[j]:
+                outcome[i] = proto.UNSTABLE
+                continue
+            mujoco.mj_setState(model, data, states[j, -1], _STATE)
+            mujoco.mj_setState(model, data, control[j, -1], _CONTROL)
+            mujoco.mj_forward(model, data)
+            finger_contact[i], touched[i], force[i] = _finger_contacts(scene, data)
+            slip[i], slip_angle[i] = s[j], a[j]
+            if not finger_contact[i].all():
+                outcome[i] = proto.DROPPED
+            elif s[j] > protocol.max_slip or a[j] > protocol.max_slip_angle:
+                outcome[i] = proto.SLIPPED
+            else:
+                outcome[i] = proto.HELD
+    success = outcome == proto.HELD
+    on_allowed = (touched & ~allowed_mask) == 0
+    return Outcomes(outcome, success, success & on_allowed & (allowed_mask != 0),
+                    penetration.astype(np.float32), slip.astype(np.float32),
+                    slip_angle.astype(np.float32), force.astype(np.float32), finger_contact,
+                    touched)
+
+
+def _part_mask(allowed, part_names) -> int:
+    mask = 0
+    for p in allowed:
+        if isinstance(p, str):
+            if p not in part_names:
+                raise ValueError(f"allowed: unknown part {p!r}; parts: {list(part_names)}")
+            p = part_names.index(p)
+        elif not 0 <= int(p) < len(part_names):
+            raise ValueError(f"allowed: part index {p} outside [0, {len(part_names)})")
+        mask |= 1 << int(p)
+    return mask
+
+
+def _hand_penetration(scene: Scene, data: mujoco.MjData) -> float:
+    """Deepest penetration (m) of a gripper geom into the object or the table, 0 if none."""
+    n = data.ncon
+    if n == 0:
+        return 0.0
+    geom = data.contact.geom[:n]
+    hand = np.isin(geom, scene.gripper_geoms).any(1)
+    dist = data.contact.dist[:n][hand]
+    return float(max(0.0, -dist.min())) if len(dist) else 0.0
+
+
+def _finger_contacts(scene: Scene, data: mujoco.MjData):
+    """((left, right) touch the object [2] bool, touched-part bitmask, sum of normal forces)."""
+    n = data.ncon
+    touch = np.zeros(2, bool)
+    if n == 0:
+        return touch, 0, 0.0
+    geom = data.contact.geom[:n]
+    part = np.maximum(scene.geom_part[geom[:, 0]], scene.geom_part[geom[:, 1]])
+    address = data.contact.efc_address[:n]
+    normal = np.where(address >= 0, data.efc_force[np.maximum(address, 0)], 0.0)
+    mask, force = 0, 0.0
+    for side, finger in enumerate(scene.finger_geoms):
+        mine = (geom == finger).any(1) & (part >= 0)
+        touch[side] = mine.any()
+        for p in np.unique(part[mine]):
+            mask |= 1 << int(p)
+        force += float(normal[mine].sum())
+    return touch, mask, force
