@@ -52,6 +52,15 @@ def test_box_held_in_the_pads_and_dropped_beside_them(box_scene):
     assert out.slip[0] < 0.005 and out.slip_angle[0] < np.deg2rad(5)
 
 
+@pytest.mark.parametrize("density", [100.0, 8000.0])
+def test_light_and_heavy_boxes_held(density):
+    """6 g and 480 g: the contacts' stiffness does not depend on the object's mass."""
+    box = _box([0.04, 0.03, 0.05])
+    obj = PartMesh(box, np.zeros(len(box.faces), np.int32), ("body",), "test")
+    scene = sim.build_scene(sim.sim_object(obj, density=density))
+    assert sim.execute(scene, [_top(0.035)]).outcome.tolist() == [sim.HELD]
+
+
 def test_sphere_held():
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.025)
     ball.apply_translation([0, 0, 0.025])

@@ -64,8 +64,8 @@ class Outcomes:
       success: [G] bool, outcome == HELD.
       task_success: [G] bool, success and every finger contact on an allowed part.
       penetration: [G] float32, the open hand's deepest penetration at the pose (m).
-      slip: [G] float32, centre-of-mass motion relative to the hand after closing (m; NaN when
-        not simulated).
+      slip: [G] float32, sliding at the grasp centre relative to the hand after closing (m; NaN
+        when not simulated).
       slip_angle: [G] float32, rotation relative to the hand after closing (rad; NaN likewise).
       force: [G] float32, sum of the fingers' normal forces on the object at the end (N).
       finger_contact: [G, 2] bool, (left, right) finger touches the object at the end.
@@ -99,6 +99,7 @@ def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()
         '<mujoco model="grasp"><compiler angle="radian" inertiafromgeom="false"/>'
         f'<option timestep="{physics.timestep:g}" cone="elliptic" impratio="{physics.impratio:g}"'
         ' integrator="implicitfast"/>'
+        f'<default><geom solref="{physics.contact_timeconst:g} 1"/></default>'
         f'<asset>{assets}</asset><worldbody>'
         f'<geom name="table" type="plane" size="2 2 0.1" pos="0 0 {physics.table_z:.9g}"'
         f' contype="1" conaffinity="1" friction="{physics.friction:g} 0.005 0.0001"/>'
@@ -217,7 +218,7 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
                     | (np.linalg.norm(np.nan_to_num(hand[..., :3] - mocap, nan=1.0), axis=-1)
                        > 0.05).any(1))
         s, a = proto.slip(hand[..., :3], hand[..., 3:], obj[..., :3], obj[..., 3:],
-                             scene.sim.com, close - 1, total - 1)
+                          close - 1, total - 1)
         for j, i in enumerate(idx):
             if unstable[j]:
                 outcome[i] = proto.UNSTABLE

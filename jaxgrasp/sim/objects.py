@@ -28,6 +28,9 @@ import hashlib
 import json
 import os
 import pathlib
+import subprocess
+import sys
+import tempfile
 
 import manifold3d
 import numpy as np
@@ -56,13 +59,14 @@ class Decomposition:
         r (1 - cos(pi / 32)) = 0.5 mm of the circle at r = 10 cm.
       coacd_threshold: CoACD's concavity threshold (fraction of the bounding-box diagonal).
       seed: CoACD's seed.
-      lathe_tolerance: largest relative volume error for a solid to count as a lathe.
+      lathe_tolerance: largest relative volume error for a solid to count as a lathe, beyond
+        what the chords of `sectors` lose.
     """
 
     sectors: int = 32
     coacd_threshold: float = 0.03
     seed: int = 0
-    lathe_tolerance: float = 0.015
+    lathe_tolerance: float = 0.01
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -268,7 +272,9 @@ def _lathe_pieces(solid: trimesh.Trimesh, settings: Decomposition):
             pieces.extend(_hull_vertices(ring[:, k:k + 2].reshape(-1, 3))
                           for k in range(settings.sectors))
     volume = sum(_hull(p).volume() for p in pieces)
-    if abs(volume / solid.volume - 1) > settings.lathe_tolerance:
+    # The chords lose up to 1 - sin(2 pi / n) n / (2 pi) of a circle's area.
+    chords = 1 - np.sin(2 * np.pi / settings.sectors) * settings.sectors / (2 * np.pi)
+    if abs(volume / solid.volume - 1) > settings.lathe_tolerance + chords:
         return None
     return pieces
 
@@ -295,15 +301,41 @@ def _coacd_pieces(solid: trimesh.Trimesh, settings: Decomposition, cache_dir):
     if path.exists():
         with np.load(path) as f:
             return np.split(f["vertices"], np.cumsum(f["counts"])[:-1])
-    coacd.set_log_level("error")
-    parts = coacd.run_coacd(coacd.Mesh(verts, faces), threshold=settings.coacd_threshold,
-                            max_convex_hull=-1, seed=settings.seed)
-    pieces = [_hull_vertices(v) for v, _ in parts if _hull(v).volume() > 1e-10]
     folder.mkdir(parents=True, exist_ok=True)
+    parts = _run_coacd(verts, faces, settings, folder)
+    pieces = [_hull_vertices(v) for v in parts if _hull(v).volume() > 1e-10]
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     np.savez(tmp, vertices=np.concatenate(pieces), counts=[len(p) for p in pieces])
     os.replace(tmp, path)
     return pieces
+
+
+_COACD_CHILD = """
+import sys, numpy as np, coacd
+src, dst, threshold, seed = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
+with np.load(src) as f:
+    mesh = coacd.Mesh(f["vertices"], f["faces"])
+coacd.set_log_level("error")
+parts = coacd.run_coacd(mesh, threshold=threshold, max_convex_hull=-1, seed=seed)
+np.savez(dst, vertices=np.concatenate([np.asarray(v) for v, _ in parts]),
+         counts=[len(v) for v, _ in parts])
+"""
+
+
+def _run_coacd(verts, faces, settings: Decomposition, folder: pathlib.Path):
+    """CoACD's hull vertex sets of one solid, computed in a child process: CoACD aborts the
+    process on some inputs (a failed assertion in its triangle intersection test)."""
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        src, dst = pathlib.Path(tmp, "in.npz"), pathlib.Path(tmp, "out.npz")
+        np.savez(src, vertices=verts, faces=faces)
+        run = subprocess.run([sys.executable, "-c", _COACD_CHILD, str(src), str(dst),
+                              repr(settings.coacd_threshold), str(settings.seed)],
+                             capture_output=True, text=True)
+        if run.returncode != 0 or not dst.exists():
+            raise RuntimeError(f"CoACD failed on a solid of {len(faces)} faces (settings "
+                               f"{settings}): exit {run.returncode}; {run.stderr.strip()[-400:]}")
+        with np.load(dst) as f:
+            return np.split(f["vertices"], np.cumsum(f["counts"])[:-1])
 
 
 def object_xml(sim: SimObject, friction: float, torsional: float) -> tuple[str, str]:

@@ -3,7 +3,11 @@
 Timeline at `Physics.timestep` (defaults: 2 ms, 600 steps, 1.2 s):
 
     [0, close_s)           the servo's target ramps from the pre-grasp opening to closed over
-                           `close_ramp_s`, then holds; the hand stays at the pose
+                           `close_ramp_s`, then holds; the hand stays at the pose; the object
+                           is weightless (an upward force of its weight at its centre of mass,
+                           ramped out over the last `release_s`): the world rests objects with
+                           their lowest point on the table, and some of those poses do not stand
+                           (a spoon on its bowl tips onto its handle before the fingers close)
     [close_s, +lift_s)     the hand rises `lift_height` (10 cm) along world +z, minimum-jerk
     [.., +hold_s)          the hand holds still
     6 x tug_s              a force of `tug_g` times the object's weight pulls its centre of mass
@@ -15,7 +19,7 @@ A grasp whose hand, at the pose and open, already penetrates the object or the t
 `max_penetration` (1 mm) is a COLLISION and is not simulated. Of the others, a run that goes
 unstable (a NaN state, MuJoCo's automatic reset, the object faster than `max_speed`, the hand torn
 more than 5 cm from its mocap target) is UNSTABLE; one that ends without both fingers touching the
-object is DROPPED; one whose object moved more than `max_slip` (2 cm, its centre of mass) or
+object is DROPPED; one whose object slid more than `max_slip` (2 cm, at the grasp centre) or
 turned more than `max_slip_angle` (20 deg) relative to the hand between the end of closing and the
 end is SLIPPED; the rest are HELD (success).
 """
@@ -55,6 +59,11 @@ class Physics:
       torsional: torsional friction (m), the pads' resistance to turning about the normal.
       impratio: friction-to-normal impedance ratio (elliptic cones; high values stop creep).
       table_z: height of the table plane in the object's frame.
+      contact_timeconst: the contacts' solref time constant (s; damping ratio 1). MuJoCo scales a
+        contact's stiffness by the bodies' effective mass, so at its default (0.02 s) a 15 g spoon
+        squeezed by 30 N sinks into the pads and is pressed out; 0.004 s (twice the timestep)
+        holds objects from 4 g to 2.5 kg alike. MuJoCo raises it to twice the timestep at
+        larger steps.
     """
 
     timestep: float = 0.002
@@ -62,6 +71,7 @@ class Physics:
     torsional: float = 0.005
     impratio: float = 10.0
     table_z: float = 0.0
+    contact_timeconst: float = 0.004
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +79,8 @@ class Protocol:
     """Timing and thresholds of the protocol (seconds, metres, radians)."""
 
     close_s: float = 0.2
-    close_ramp_s: float = 0.08
+    close_ramp_s: float = 0.12
+    release_s: float = 0.05
     lift_s: float = 0.35
     lift_height: float = 0.10
     hold_s: float = 0.05
@@ -97,7 +108,7 @@ class Protocol:
 
         Returns:
           target [G, T] servo target, lift [T] hand height above the pose, force [T, 3] world
-          force on the object's centre of mass.
+          force on the object's centre of mass (the support while closing, then the tugs).
         """
         _, total = self.steps(timestep)
         t = np.arange(total) * timestep
@@ -113,6 +124,8 @@ class Protocol:
         envelope = np.where(active, 0.5 - 0.5 * np.cos(np.pi * edge), 0.0)
         force = (self.tug_g * mass * GRAVITY * envelope)[:, None] * \
             TUG_DIRECTIONS[np.clip(k, 0, len(TUG_DIRECTIONS) - 1)]
+        support = np.clip((self.close_s - t) / self.release_s, 0.0, 1.0)
+        force[:, 2] += mass * GRAVITY * support
         return target, lift, force
 
 
@@ -148,22 +161,23 @@ def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     return q * np.where(q[:, :1] < 0, -1.0, 1.0)
 
 
-def slip(hand_pos, hand_quat, obj_pos, obj_quat, com, ref: int, end: int):
+def slip(hand_pos, hand_quat, obj_pos, obj_quat, ref: int, end: int):
     """The object's motion relative to the hand from step `ref` to step `end`.
 
+    The translation is that of the object point at the grasp centre (the hand's origin) at
+    `ref`, in the hand frame: sliding between the pads. Turning about the pads shows in the angle.
+
     Args:
-      hand_pos, obj_pos: [G, T, 3]; hand_quat, obj_quat: [G, T, 4]; com: [3] in the object frame.
+      hand_pos, obj_pos: [G, T, 3]; hand_quat, obj_quat: [G, T, 4] (w, x, y, z).
 
     Returns:
-      (translation of the centre of mass in the hand frame [G] m, rotation angle [G] rad).
+      (translation [G] m, rotation angle [G] rad).
     """
-    def relative(i):
-        rh, ro = quat_to_matrix(hand_quat[:, i]), quat_to_matrix(obj_quat[:, i])
-        centre = obj_pos[:, i] + ro @ com
-        return (np.einsum("gji,gj->gi", rh, centre - hand_pos[:, i]),
-                np.einsum("gji,gjk->gik", rh, ro))
-
-    p0, r0 = relative(ref)
-    p1, r1 = relative(end)
-    cos = (np.einsum("gij,gij->g", r0, r1) - 1) / 2
-    return np.linalg.norm(p1 - p0, axis=-1), np.arccos(np.clip(cos, -1.0, 1.0))
+    rh0, ro0 = quat_to_matrix(hand_quat[:, ref]), quat_to_matrix(obj_quat[:, ref])
+    rh1, ro1 = quat_to_matrix(hand_quat[:, end]), quat_to_matrix(obj_quat[:, end])
+    centre = np.einsum("gji,gj->gi", ro0, hand_pos[:, ref] - obj_pos[:, ref])
+    moved = obj_pos[:, end] + np.einsum("gij,gj->gi", ro1, centre) - hand_pos[:, end]
+    rel0 = np.einsum("gji,gjk->gik", rh0, ro0)
+    rel1 = np.einsum("gji,gjk->gik", rh1, ro1)
+    cos = (np.einsum("gij,gij->g", rel0, rel1) - 1) / 2
+    return np.linalg.norm(moved, axis=-1), np.arccos(np.clip(cos, -1.0, 1.0))
