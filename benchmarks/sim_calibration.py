@@ -90,6 +90,7 @@ def main() -> None:
 
     load_before, start = os.getloadavg(), time.perf_counter()
     table, agreement, task_rows, decomposition = [], {s: [] for s in args.settings}, [], []
+    colliders = {}                      # valid grasps that physics calls a collision: by box
     for name in args.classes:
         obj, body = sim.world_object(name, 0)
         bodies = {d: body if d == sim.DENSITY else sim.world_object(name, 0, density=d)[1]
@@ -116,6 +117,10 @@ def main() -> None:
             if group != "valid":
                 continue
             ref = results[args.settings[0]]
+            for i in np.flatnonzero(ref.outcome == sim.COLLISION):
+                what = sim.execution.GRIPPER_BOXES[ref.collider[i]].split("_")[0]
+                what += " in the table" if ref.collider_table[i] else " in the object"
+                colliders[what] = colliders.get(what, 0) + 1
             gs = grasps.GraspSet(poses, np.zeros((len(poses), 2, 3)), np.zeros(len(poses)),
                                  cparts, centre)
             for task in catalog.TASKS:
@@ -160,6 +165,8 @@ def main() -> None:
     load_after = os.getloadavg()
     text = "\n".join(lines) + (
         f"\n\nsuccess agreement with `{ref}`: {agree}\n"
+        f"valid grasps that physics calls a collision, by the box that penetrates most: "
+        f"{dict(sorted(colliders.items()))}\n"
         f"valid grasps, analytic task label +1: {tasks['1']['task_success']} / {tasks['1']['n']}"
         f" task successes; label -1: {tasks['-1']['task_success']} / {tasks['-1']['n']}\n"
         f"load average {load_before[0]:.2f} before, {load_after[0]:.2f} after, "
@@ -170,7 +177,7 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.md").write_text(text)
     (folder / "calibration.json").write_text(json.dumps({
-        "rows": table, "agreement": agree, "task_rows": task_rows, "task_totals": tasks,
+        "rows": table, "agreement": agree, "valid_colliders": colliders, "task_rows": task_rows, "task_totals": tasks,
         "decomposition": decomposition, "settings": {s: {**SETTINGS[s][0].__dict__, "density": SETTINGS[s][1]}
                                     for s in args.settings},
         "load_average_before": load_before, "load_average_after": load_after,

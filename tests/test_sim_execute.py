@@ -74,10 +74,13 @@ def test_wider_than_the_opening_and_into_the_table_are_collisions():
     out = sim.execute(wide, [_top(0.035)])
     assert out.outcome.tolist() == [sim.COLLISION]
     assert out.penetration[0] > 0.005 and np.isnan(out.slip[0])
+    assert not out.collider_table[0] and out.collider[0] in (0, 1)     # a finger in the box
     small = _scene(_box([0.04, 0.03, 0.02]))
     out = sim.execute(small, [_top(0.015), _top(0.03)])   # fingertips 1.5 cm into the table
     assert out.outcome.tolist() == [sim.COLLISION, sim.HELD]
     assert out.penetration[0] == pytest.approx(0.015, abs=1e-4)
+    assert out.collider_table.tolist() == [True, False]
+    assert sim.execution.GRIPPER_BOXES[out.collider[0]].startswith("finger")
 
 
 def test_flung_object_is_unstable(box_scene):
@@ -98,7 +101,7 @@ def _grasps():
 def _flat(out):
     return np.concatenate([np.asarray(getattr(out, f), np.float64).reshape(len(out.outcome), -1)
                            for f in ("outcome", "penetration", "slip", "slip_angle", "force",
-                                     "finger_contact", "touched_parts")], 1)
+                                     "finger_contact", "touched_parts", "collider")], 1)
 
 
 def test_outcomes_do_not_depend_on_threads_chunks_or_process(box_scene, tmp_path):

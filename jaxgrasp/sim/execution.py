@@ -25,7 +25,10 @@ import jaxgrasp.sim.gripper as gripper
 import jaxgrasp.sim.objects as objects
 import jaxgrasp.sim.protocol as proto
 
-__all__ = ["Outcomes", "Scene", "build_scene", "execute"]
+__all__ = ["GRIPPER_BOXES", "Outcomes", "Scene", "build_scene", "execute"]
+
+#: The gripper's collision boxes, in the order of `Outcomes.collider`.
+GRIPPER_BOXES = ("finger_left", "finger_right", "palm", "wrist")
 
 _CONTROL = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
             | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
@@ -43,7 +46,8 @@ class Scene:
       xml: its MJCF.
       geom_part: [ngeom] int32 part of each geom (-1 for geoms that are no object piece).
       finger_geoms: (left, right) geom ids.
-      gripper_geoms: [4] geom ids of the fingers, palm and wrist.
+      gripper_geoms: [4] geom ids of `GRIPPER_BOXES`.
+      table_geom: the table plane's geom id.
     """
 
     model: mujoco.MjModel
@@ -53,6 +57,7 @@ class Scene:
     geom_part: np.ndarray
     finger_geoms: tuple
     gripper_geoms: np.ndarray
+    table_geom: int
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +69,9 @@ class Outcomes:
       success: [G] bool, outcome == HELD.
       task_success: [G] bool, success and every finger contact on an allowed part.
       penetration: [G] float32, the open hand's deepest penetration at the pose (m).
+      collider: [G] int8, the gripper box of that penetration, an index into `GRIPPER_BOXES`
+        (-1 where nothing touches).
+      collider_table: [G] bool, that penetration is into the table (not the object).
       slip: [G] float32, sliding at the grasp centre relative to the hand after closing (m; NaN
         when not simulated).
       slip_angle: [G] float32, rotation relative to the hand after closing (rad; NaN likewise).
@@ -76,6 +84,8 @@ class Outcomes:
     success: np.ndarray
     task_success: np.ndarray
     penetration: np.ndarray
+    collider: np.ndarray
+    collider_table: np.ndarray
     slip: np.ndarray
     slip_angle: np.ndarray
     force: np.ndarray
@@ -110,8 +120,8 @@ def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()
     first = model.body_geomadr[obj_body]
     geom_part[first:first + len(sim.pieces)] = sim.piece_part
     fingers = (model.geom("finger_left").id, model.geom("finger_right").id)
-    grip = np.array([*fingers, model.geom("palm").id, model.geom("wrist").id])
-    return Scene(model, sim, physics, xml, geom_part, fingers, grip)
+    grip = np.array([model.geom(name).id for name in GRIPPER_BOXES])
+    return Scene(model, sim, physics, xml, geom_part, fingers, grip, model.geom("table").id)
 
 
 def _indices(model: mujoco.MjModel, spec: int, fields) -> dict:
@@ -173,13 +183,15 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
     data = mujoco.MjData(model)
     initial = np.zeros((g, mujoco.mj_stateSize(model, _STATE)))
     penetration = np.zeros(g)
+    collider = np.full(g, -1, np.int8)
+    collider_table = np.zeros(g, bool)
     for i in range(g):
         mujoco.mj_resetData(model, data)
         data.qpos[qadr["hand"]:qadr["hand"] + 7] = np.r_[poses[i, :3, 3], quat[i]]
         data.qpos[qadr["left"]] = data.qpos[qadr["right"]] = travel[i]
         data.mocap_pos[0], data.mocap_quat[0] = poses[i, :3, 3], quat[i]
         mujoco.mj_forward(model, data)
-        penetration[i] = _hand_penetration(scene, data)
+        penetration[i], collider[i], collider_table[i] = _hand_penetration(scene, data)
         mujoco.mj_getState(model, data, initial[i], _STATE)
 
     outcome = np.full(g, proto.COLLISION, np.int8)
@@ -237,7 +249,8 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
     success = outcome == proto.HELD
     on_allowed = (touched & ~allowed_mask) == 0
     return Outcomes(outcome, success, success & on_allowed & (allowed_mask != 0),
-                    penetration.astype(np.float32), slip.astype(np.float32),
+                    penetration.astype(np.float32), collider, collider_table,
+                    slip.astype(np.float32),
                     slip_angle.astype(np.float32), force.astype(np.float32), finger_contact,
                     touched)
 
@@ -255,15 +268,20 @@ def _part_mask(allowed, part_names) -> int:
     return mask
 
 
-def _hand_penetration(scene: Scene, data: mujoco.MjData) -> float:
-    """Deepest penetration (m) of a gripper geom into the object or the table, 0 if none."""
+def _hand_penetration(scene: Scene, data: mujoco.MjData):
+    """(deepest penetration (m) of a gripper box into the object or the table, 0 if none; that
+    box's index in `GRIPPER_BOXES`, -1 if none; whether it is the table)."""
     n = data.ncon
-    if n == 0:
-        return 0.0
     geom = data.contact.geom[:n]
-    hand = np.isin(geom, scene.gripper_geoms).any(1)
-    dist = data.contact.dist[:n][hand]
-    return float(max(0.0, -dist.min())) if len(dist) else 0.0
+    box = np.full(n, -1)
+    for k, gid in enumerate(scene.gripper_geoms):
+        box[(geom == gid).any(1)] = k
+    if not (box >= 0).any():
+        return 0.0, -1, False
+    depth = np.where(box >= 0, -data.contact.dist[:n], -np.inf)
+    worst = int(np.argmax(depth))
+    table = bool((geom[worst] == scene.table_geom).any())
+    return float(max(0.0, depth[worst])), int(box[worst]), table
 
 
 def _finger_contacts(scene: Scene, data: mujoco.MjData):
