@@ -13,10 +13,12 @@ For each class (instance seed 0) three groups of grasps, `--per-group` of each d
 
 Each group runs under each setting of `SETTINGS`: the reference (friction 1.0, torsional 0.005 m,
 timestep 2 ms, density 1000 kg/m^3), then one change each: friction 0.5; timestep 1 ms; 4 ms;
-torsional friction 0.02 m; density 400 kg/m^3. Prints and writes, under `--out`: per class and group the share that holds (success) and
-the shares of each outcome; per setting, the share of grasps whose success agrees with the
-reference setting; and on the valid grasps, the task labels (`grasps.task_labels`, +1 / -1) against
-physics' task success (held, every finger contact on an allowed part), over every affording task.
+torsional friction 0.02 m; density 400 kg/m^3. Prints and writes, under `--out`: per class and
+group the share that holds (success) and the shares of each outcome; per setting, the share of
+grasps whose success agrees with the reference setting; which gripper box a valid grasp that
+physics calls a collision penetrates; and on the valid grasps, the task labels
+(`grasps.task_labels`, +1 / -1) against physics' task success (held, every finger contact on an
+allowed part), over every affording task.
 """
 
 from __future__ import annotations
@@ -177,9 +179,10 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.md").write_text(text)
     (folder / "calibration.json").write_text(json.dumps({
-        "rows": table, "agreement": agree, "valid_colliders": colliders, "task_rows": task_rows, "task_totals": tasks,
-        "decomposition": decomposition, "settings": {s: {**SETTINGS[s][0].__dict__, "density": SETTINGS[s][1]}
-                                    for s in args.settings},
+        "rows": table, "agreement": agree, "valid_colliders": colliders,
+        "task_rows": task_rows, "task_totals": tasks, "decomposition": decomposition,
+        "settings": {s: {**SETTINGS[s][0].__dict__, "density": SETTINGS[s][1]}
+                     for s in args.settings},
         "load_average_before": load_before, "load_average_after": load_after,
         "seconds": time.perf_counter() - start, "mujoco": mujoco.__version__,
     }, indent=1) + "\n")

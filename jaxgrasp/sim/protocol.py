@@ -61,8 +61,8 @@ class Physics:
       table_z: height of the table plane in the object's frame.
       contact_timeconst: the contacts' solref time constant (s; damping ratio 1). MuJoCo scales a
         contact's stiffness by the bodies' effective mass, so at its default (0.02 s) a 15 g spoon
-        squeezed by 30 N sinks into the pads and is pressed out; 0.004 s (twice the timestep)
-        holds objects from 4 g to 2.5 kg alike. MuJoCo raises it to twice the timestep at
+        squeezed by 30 N sinks into the pads and is pressed out; at 0.004 s (twice the timestep)
+        a 4 g spoon holds as a 36 g one does. MuJoCo raises it to twice the timestep at
         larger steps.
     """
 
