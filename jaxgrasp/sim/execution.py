@@ -129,22 +129,18 @@ def _indices(model: mujoco.MjModel, spec: int, fields) -> dict:
     out = {}
     for name in fields:
         data = mujoco.MjData(model)
-        for other in fields:
-            if other == "time":
-                data.time = 0.0
-            else:
-                getattr(data, other)[...] = 0
+        size = 1 if name == "time" else getattr(data, name).size
+        # Markers no default value takes (quaternions hold 1, everything else 0).
+        marker = 1000.5 + np.arange(size)
         if name == "time":
-            data.time, shape = 1.0, (1,)
+            data.time = marker[0]
+            shape = (1,)
         else:
-            values = getattr(data, name)
-            values[...] = np.arange(1, values.size + 1).reshape(values.shape)
-            shape = values.shape
+            shape = getattr(data, name).shape
+            getattr(data, name)[...] = marker.reshape(shape)
         vec = np.zeros(mujoco.mj_stateSize(model, spec))
         mujoco.mj_getState(model, data, vec, spec)
-        hit = np.flatnonzero(vec)
-        index = np.zeros(int(np.prod(shape)), np.int64)
-        index[vec[hit].astype(np.int64) - 1] = hit
+        index = np.array([np.flatnonzero(vec == m)[0] for m in marker], np.int64)
         out[name] = index.reshape(shape)
     return out
 
@@ -172,28 +168,13 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
     g = len(poses)
     widths = np.full(g, gripper.MAX_OPENING) if widths is None else gripper.check_widths(widths, g)
     allowed_mask = _part_mask(allowed, scene.sim.part_names)
-    model, physics = scene.model, scene.physics
     threads = (os.cpu_count() or 1) if threads is None else int(threads)
     if threads < 1:
         raise ValueError(f"threads: expected >= 1, got {threads}")
 
     travel = gripper.opening_travel(widths)
     quat = proto.matrix_to_quat(poses[:, :3, :3])
-    qadr = {n: model.jnt_qposadr[model.joint(n).id] for n in ("hand", "left", "right", "object")}
-    data = mujoco.MjData(model)
-    initial = np.zeros((g, mujoco.mj_stateSize(model, _STATE)))
-    penetration = np.zeros(g)
-    collider = np.full(g, -1, np.int8)
-    collider_table = np.zeros(g, bool)
-    for i in range(g):
-        mujoco.mj_resetData(model, data)
-        data.qpos[qadr["hand"]:qadr["hand"] + 7] = np.r_[poses[i, :3, 3], quat[i]]
-        data.qpos[qadr["left"]] = data.qpos[qadr["right"]] = travel[i]
-        data.mocap_pos[0], data.mocap_quat[0] = poses[i, :3, 3], quat[i]
-        mujoco.mj_forward(model, data)
-        penetration[i], collider[i], collider_table[i] = _hand_penetration(scene, data)
-        mujoco.mj_getState(model, data, initial[i], _STATE)
-
+    initial, penetration, collider, collider_table = _start_states(scene, poses, quat, travel)
     outcome = np.full(g, proto.COLLISION, np.int8)
     slip = np.full(g, np.nan)
     slip_angle = np.full(g, np.nan)
@@ -201,44 +182,20 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
     finger_contact = np.zeros((g, 2), bool)
     touched = np.zeros(g, np.int32)
     run = np.flatnonzero(penetration <= protocol.max_penetration)
-    close, total = protocol.steps(physics.timestep)
-    target, lift, tug = protocol.schedule(physics.timestep, travel, gripper.CLOSED_TARGET,
-                                           scene.sim.mass)
-    layout = _indices(model, _CONTROL, ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat"))
-    index = _indices(model, _STATE, ("time", "qpos", "qvel"))
-    obj_dof = model.jnt_dofadr[model.joint("object").id]
-    obj_body = model.body("object").id
-    datas = [mujoco.MjData(model) for _ in range(threads)]
+    datas = [mujoco.MjData(scene.model) for _ in range(threads)]
     for start in range(0, len(run), chunk):
         idx = run[start:start + chunk]
-        control = np.zeros((len(idx), total, mujoco.mj_stateSize(model, _CONTROL)))
-        control[:, :, layout["ctrl"][0]] = target[idx]
-        mocap = poses[idx, None, :3, 3] + lift[None, :, None] * [0.0, 0.0, 1.0]
-        control[:, :, layout["mocap_pos"][0]] = mocap
-        control[:, :, layout["mocap_quat"][0]] = quat[idx, None]
-        control[:, :, layout["xfrc_applied"][obj_body, :3]] = tug[None]
-        states, _ = rollout.rollout(model, datas, initial[idx], control, control_spec=_CONTROL,
-                                    initial_warmstart=np.zeros((len(idx), model.nv)))
-        qpos = states[..., index["qpos"]]
-        hand = qpos[..., qadr["hand"]:qadr["hand"] + 7]
-        obj = qpos[..., qadr["object"]:qadr["object"] + 7]
-        time = states[..., index["time"][0]]
-        obj_speed = np.linalg.norm(states[..., index["qvel"][obj_dof:obj_dof + 3]], axis=-1)
-        unstable = (~np.isfinite(states).all(-1).all(-1)
-                    | (np.abs(np.diff(time, axis=1) - physics.timestep) > 1e-9).any(1)
-                    | (np.nan_to_num(obj_speed, nan=np.inf) > protocol.max_speed).any(1)
-                    | (np.linalg.norm(np.nan_to_num(hand[..., :3] - mocap, nan=1.0), axis=-1)
-                       > 0.05).any(1))
-        s, a = proto.slip(hand[..., :3], hand[..., 3:], obj[..., :3], obj[..., 3:],
-                          close - 1, total - 1)
+        control = _controls(scene, protocol, poses[idx], quat[idx], travel[idx])
+        states, _ = rollout.rollout(scene.model, datas, initial[idx], control,
+                                    control_spec=_CONTROL,
+                                    initial_warmstart=np.zeros((len(idx), scene.model.nv)))
+        unstable, s, a = _trajectories(scene, protocol, states, control)
         for j, i in enumerate(idx):
             if unstable[j]:
                 outcome[i] = proto.UNSTABLE
                 continue
-            mujoco.mj_setState(model, data, states[j, -1], _STATE)
-            mujoco.mj_setState(model, data, control[j, -1], _CONTROL)
-            mujoco.mj_forward(model, data)
-            finger_contact[i], touched[i], force[i] = _finger_contacts(scene, data)
+            finger_contact[i], touched[i], force[i] = _final_contacts(scene, states[j, -1],
+                                                                      control[j, -1])
             slip[i], slip_angle[i] = s[j], a[j]
             if not finger_contact[i].all():
                 outcome[i] = proto.DROPPED
@@ -253,6 +210,80 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
                     slip.astype(np.float32),
                     slip_angle.astype(np.float32), force.astype(np.float32), finger_contact,
                     touched)
+
+
+def _qpos_address(model: mujoco.MjModel) -> dict:
+    return {n: model.jnt_qposadr[model.joint(n).id] for n in ("hand", "left", "right", "object")}
+
+
+def _start_states(scene: Scene, poses, quat, travel):
+    """The open hand at each pose: full physics states [G, S] and the hand's penetration [G]
+    (m), its box [G] int8 and whether that is the table [G] bool (`_hand_penetration`)."""
+    model = scene.model
+    qadr = _qpos_address(model)
+    data = mujoco.MjData(model)
+    g = len(poses)
+    initial = np.zeros((g, mujoco.mj_stateSize(model, _STATE)))
+    penetration, collider, table = np.zeros(g), np.full(g, -1, np.int8), np.zeros(g, bool)
+    for i in range(g):
+        mujoco.mj_resetData(model, data)
+        data.qpos[qadr["hand"]:qadr["hand"] + 7] = np.r_[poses[i, :3, 3], quat[i]]
+        data.qpos[qadr["left"]] = data.qpos[qadr["right"]] = travel[i]
+        data.mocap_pos[0], data.mocap_quat[0] = poses[i, :3, 3], quat[i]
+        mujoco.mj_forward(model, data)
+        penetration[i], collider[i], table[i] = _hand_penetration(scene, data)
+        mujoco.mj_getState(model, data, initial[i], _STATE)
+    return initial, penetration, collider, table
+
+
+def _controls(scene: Scene, protocol: proto.Protocol, poses, quat, travel) -> np.ndarray:
+    """The open-loop inputs [B, T, C] of B grasps (servo target, mocap pose, tug on the object)."""
+    model = scene.model
+    target, lift, tug = protocol.schedule(scene.physics.timestep, travel,
+                                          gripper.CLOSED_TARGET, scene.sim.mass)
+    layout = _indices(model, _CONTROL, ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat"))
+    control = np.zeros((len(poses), len(lift), mujoco.mj_stateSize(model, _CONTROL)))
+    control[:, :, layout["ctrl"][0]] = target
+    control[:, :, layout["mocap_pos"][0]] = poses[:, None, :3, 3] + lift[None, :, None] * \
+        np.array([0.0, 0.0, 1.0])
+    control[:, :, layout["mocap_quat"][0]] = quat[:, None]
+    control[:, :, layout["xfrc_applied"][model.body("object").id, :3]] = tug[None]
+    return control
+
+
+def _trajectories(scene: Scene, protocol: proto.Protocol, states, control):
+    """From state trajectories [B, T, S]: unstable [B] bool, slip [B] (m), slip angle [B] (rad).
+
+    Unstable: a non-finite state, a reset (MuJoCo restarts the clock), the object faster than
+    `protocol.max_speed`, or the hand 5 cm from its mocap target."""
+    model, dt = scene.model, scene.physics.timestep
+    index = _indices(model, _STATE, ("time", "qpos", "qvel"))
+    layout = _indices(model, _CONTROL, ("mocap_pos",))
+    qadr = _qpos_address(model)
+    qpos = states[..., index["qpos"]]
+    hand = qpos[..., qadr["hand"]:qadr["hand"] + 7]
+    obj = qpos[..., qadr["object"]:qadr["object"] + 7]
+    time = states[..., index["time"][0]]
+    dof = model.jnt_dofadr[model.joint("object").id]
+    speed = np.linalg.norm(states[..., index["qvel"][dof:dof + 3]], axis=-1)
+    torn = np.linalg.norm(hand[..., :3] - control[..., layout["mocap_pos"][0]], axis=-1)
+    unstable = (~np.isfinite(states).all((1, 2))
+                | (np.abs(np.diff(time, axis=1) - dt) > 1e-9).any(1)
+                | (np.nan_to_num(speed, nan=np.inf) > protocol.max_speed).any(1)
+                | (np.nan_to_num(torn, nan=np.inf) > 0.05).any(1))
+    close, total = protocol.steps(dt)
+    s, a = proto.slip(hand[..., :3], hand[..., 3:], obj[..., :3], obj[..., 3:], close - 1,
+                      total - 1)
+    return unstable, s, a
+
+
+def _final_contacts(scene: Scene, state, control):
+    """`_finger_contacts` at a final state [S] under its last inputs [C]."""
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_setState(scene.model, data, state, _STATE)
+    mujoco.mj_setState(scene.model, data, control, _CONTROL)
+    mujoco.mj_forward(scene.model, data)
+    return _finger_contacts(scene, data)
 
 
 def _part_mask(allowed, part_names) -> int:
