@@ -132,3 +132,7 @@ def test_bad_input_names_the_argument(box_scene):
         sim.execute(box_scene, [_top(0.03)], allowed=("handle",))
     with pytest.raises(ValueError, match="threads: "):
         sim.execute(box_scene, [_top(0.03)], threads=0)
+    with pytest.raises(ValueError, match="physics.friction: "):
+        sim.build_scene(box_scene.sim, sim.Physics(friction=float("nan")))
+    with pytest.raises(ValueError, match="sim: expected a SimObject"):
+        sim.build_scene(object())

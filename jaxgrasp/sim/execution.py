@@ -101,8 +101,13 @@ def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()
     """Compiles the scene of `sim` under `physics`."""
     if not isinstance(sim, objects.SimObject):
         raise ValueError(f"sim: expected a SimObject, got {type(sim).__name__}")
-    if not (0 < physics.timestep <= 0.01):
-        raise ValueError(f"physics.timestep: expected (0, 0.01] s, got {physics.timestep}")
+    for field, low, high in (("timestep", 0.0, 0.01), ("friction", 0.0, 10.0),
+                             ("torsional", -1e-12, 1.0), ("impratio", 1.0 - 1e-12, 1e3),
+                             ("contact_timeconst", 0.0, 1.0)):
+        value = getattr(physics, field)
+        if not (np.isfinite(value) and low < value <= high):
+            raise ValueError(f"physics.{field}: expected a value in ({max(low, 0):g}, {high:g}], "
+                             f"got {value}")
     assets, body = objects.object_xml(sim, physics.friction, physics.torsional)
     hand, blocks = gripper.gripper_xml(physics.friction, physics.torsional)
     xml = (
