@@ -149,23 +149,28 @@ def table_iv(directory, top: int = 1) -> str:
     if not len(index):
         return "no executed episodes"
     pair = np.asarray(tables["pair"])[index]
+    analytic = np.asarray(tables["chosen_grasp_labels"])[index, :, 0] == 1          # [E', P]
     head = "| policy | " + " | ".join(meta["pairs"]) + " | all |"
-    counts = [head, "|" + " --- |" * (len(meta["pairs"]) + 2)]
-    rates = [head, counts[1]]
+    rule = "|" + " --- |" * (len(meta["pairs"]) + 2)
+    counts, rates, labels = [head, rule], [head, rule], [head, rule]
     for p, policy in enumerate(meta["policies"]):
         trial = ex["outcome"][:, p, 0] != NO_GRASP
         ok = ex["task_success"][:, p, 0]
-        cells, rate_cells = [], []
+        cells, rate_cells, label_cells = [], [], []
         for q in [*range(len(meta["pairs"])), None]:
             sel = trial if q is None else trial & (pair == q)
             cells.append(f"{int(ok[sel].sum())}/{int(sel.sum())}")
+            label_cells.append(f"{int(analytic[sel, p].sum())}/{int(sel.sum())}")
             iv = results.bootstrap_interval(ok[sel].astype(np.float64))
             rate_cells.append("-" if iv.n == 0 else f"{iv.mean:.2f} [{iv.lo:.2f}, {iv.hi:.2f}]")
         counts.append(f"| {policy} | " + " | ".join(cells) + " |")
         rates.append(f"| {policy} | " + " | ".join(rate_cells) + " |")
+        labels.append(f"| {policy} | " + " | ".join(label_cells) + " |")
     return (f"Task successes / trials of each policy's top grasp ({len(index)} episodes; "
             "'initial': n = 1 view, the others n = 2)\n\n" + "\n".join(counts)
-            + "\n\nRates with bootstrap 95 % intervals over episodes\n\n" + "\n".join(rates))
+            + "\n\nRates with bootstrap 95 % intervals over episodes\n\n" + "\n".join(rates)
+            + "\n\nThe same grasps' analytic task labels (+1) / trials\n\n"
+            + "\n".join(labels))
 
 
 def main(argv=None) -> int:
