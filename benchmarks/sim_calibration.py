@@ -16,7 +16,8 @@ timestep 2 ms, density 1000 kg/m^3), then one change each: friction 0.5; timeste
 torsional friction 0.02 m; density 400 kg/m^3. Prints and writes, under `--out`: per class and
 group the share that holds (success) and the shares of each outcome; per setting, the share of
 grasps whose success agrees with the reference setting; which gripper box a valid grasp that
-physics calls a collision penetrates; and on the valid grasps, the task labels
+physics calls a collision penetrates; the mesh judge (`jaxgrasp.world.judge`) on all three
+groups against physics; and on the valid grasps, the task labels
 (`grasps.task_labels`, +1 / -1) against physics' task success (held, every finger contact on an
 allowed part), over every affording task.
 """
@@ -33,7 +34,7 @@ import mujoco
 import numpy as np
 
 from jaxgrasp import sim
-from jaxgrasp.world import catalog, grasps
+from jaxgrasp.world import catalog, grasps, judge
 
 #: name -> (physics, density kg/m^3); the first is the reference.
 SETTINGS = {
@@ -48,7 +49,7 @@ GROUPS = ("valid", "collides", "slips")
 
 
 def grasp_groups(obj, rng, contacts: int, per_group: int):
-    """{group: (poses [K, 4, 4], contact parts [K, 2], centre parts [K])} of one object."""
+    """{group: (poses [K, 4, 4], contact parts [K, 2], centre parts [K], widths [K])}."""
     pair_contacts, poses, pair, ok = grasps.mesh_candidates(
         obj, contacts, rng, 4, grasps.FRICTION, 0.0, None)
     p1, n1, _, _ = obj.sample_surface(contacts, rng)
@@ -74,10 +75,11 @@ def grasp_groups(obj, rng, contacts: int, per_group: int):
     for name, (p, c) in sources.items():
         pick = rng.permutation(len(p))[:per_group]
         if not len(pick):
-            out[name] = (p[:0], np.zeros((0, 2), np.int32), np.zeros(0, np.int32))
+            out[name] = (p[:0], np.zeros((0, 2), np.int32), np.zeros(0, np.int32), np.zeros(0))
             continue
         parts = obj.nearest_part(c[pick].reshape(-1, 3)).reshape(-1, 2)
-        out[name] = (p[pick], parts, obj.nearest_part(p[pick, :3, 3]))
+        out[name] = (p[pick], parts, obj.nearest_part(p[pick, :3, 3]),
+                     np.linalg.norm(c[pick, 0] - c[pick, 1], axis=-1))
     return out
 
 
@@ -93,6 +95,7 @@ def main() -> None:
     load_before, start = os.getloadavg(), time.perf_counter()
     table, agreement, task_rows, decomposition = [], {s: [] for s in args.settings}, [], []
     colliders = {}                      # valid grasps that physics calls a collision: by box
+    judged = []                         # the mesh judge against physics, per class
     for name in args.classes:
         obj, body = sim.world_object(name, 0)
         bodies = {d: body if d == sim.DENSITY else sim.world_object(name, 0, density=d)[1]
@@ -105,11 +108,13 @@ def main() -> None:
         scenes = {s: sim.build_scene(bodies[SETTINGS[s][1]], SETTINGS[s][0])
                   for s in args.settings}
         cls = catalog.get_class(name)
+        ref_success = {}
         for group in GROUPS:
-            poses, cparts, centre = groups[group]
+            poses, cparts, centre, _ = groups[group]
             if not len(poses):
                 continue
             results = {s: sim.execute(scenes[s], poses) for s in args.settings}
+            ref_success[group] = results[args.settings[0]].success
             for s, out in results.items():
                 row = {"class": name, "group": group, "setting": s, "n": len(poses),
                        "held": round(float(out.success.mean()), 3)}
@@ -136,6 +141,17 @@ def main() -> None:
                     sel = labels == label
                     task_rows.append({"class": name, "task": task, "label": label,
                                       "n": int(sel.sum()), "task_success": int(task_ok[sel].sum())})
+        # The mesh judge (`jaxgrasp.world.judge`) on all three groups, each grasp judged at its
+        # contact distance (as the pool is), against physics' success in the reference setting.
+        every = [g for g in GROUPS if len(groups[g][0])]
+        poses = np.concatenate([groups[g][0] for g in every])
+        widths = np.clip(np.concatenate([groups[g][3] for g in every]), 1e-4, grasps.MAX_OPENING)
+        held = np.concatenate([ref_success[g] for g in every])
+        verdict = judge.judge_grasps(obj, poses, widths)
+        judged.append({"class": name, "n": len(poses),
+                       "valid": int(verdict.valid.sum()),
+                       "valid_held": int((verdict.valid & held).sum()),
+                       "invalid_held": int((~verdict.valid & held).sum())})
         print(f"{name}: done ({time.perf_counter() - start:.0f} s)", flush=True)
 
     ref = args.settings[0]
@@ -159,6 +175,16 @@ def main() -> None:
         coll = sum(r["collision"] * r["n"] for r in rows) / max(n, 1)
         lines.append(f"| all | {group} | {n} | {held:.2f} | | | | collision {coll:.2f} | | | |")
     agree = {s: round(float(np.concatenate(v).mean()), 4) for s, v in agreement.items()}
+    lines += ["", "mesh judge (`jaxgrasp.world.judge`) against physics, all three groups:", "",
+              "| class | n | judged valid | of them held | judged invalid | of them held |",
+              "|" + " --- |" * 6]
+    for r in judged + [{"class": "all", **{k: sum(j[k] for j in judged)
+                                           for k in ("n", "valid", "valid_held",
+                                                     "invalid_held")}}]:
+        invalid = r["n"] - r["valid"]
+        lines.append(f"| {r['class']} | {r['n']} | {r['valid']} | "
+                     f"{r['valid_held'] / max(r['valid'], 1):.2f} | {invalid} | "
+                     f"{r['invalid_held'] / max(invalid, 1):.2f} |")
     tasks = {}
     for label in (1, -1):
         rows = [r for r in task_rows if r["label"] == label]
@@ -179,7 +205,7 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.md").write_text(text)
     (folder / "calibration.json").write_text(json.dumps({
-        "rows": table, "agreement": agree, "valid_colliders": colliders,
+        "rows": table, "agreement": agree, "valid_colliders": colliders, "judge": judged,
         "task_rows": task_rows, "task_totals": tasks, "decomposition": decomposition,
         "settings": {s: {**SETTINGS[s][0].__dict__, "density": SETTINGS[s][1]}
                      for s in args.settings},
