@@ -7,7 +7,8 @@ For each class: instance seed 0, its pool (`proposals.make_pool`, `--contacts` c
 random `--grasps` of the pool, executed with `jaxgrasp.sim.execute` (default protocol: 600 steps of
 2 ms). "executed/s" counts the grasps that were simulated (those the start-pose check calls a
 collision cost one forward pass and are not counted) over the wall time of the whole `execute`
-call; "steps/s" is executed grasps times 600 over the same time. Writes JSON beside the table
+call. `--timestep 0.004` halves the steps (97 % of the outcomes agree with 2 ms in
+benchmarks/sim_calibration.py). Writes JSON beside the table
 with the load average (from `os.getloadavg`) before and after, so a shared machine shows.
 """
 
@@ -33,19 +34,22 @@ def main() -> None:
     ap.add_argument("--grasps", type=int, default=96)
     ap.add_argument("--contacts", type=int, default=1500)
     ap.add_argument("--threads", type=int, nargs="*", default=[1, 2])
+    ap.add_argument("--timestep", type=float, default=sim.Physics().timestep,
+                    help="physics timestep (s); the protocol's duration stays 1.2 s")
     ap.add_argument("--out", default="results/sim/bench_sim.json")
     args = ap.parse_args()
 
     load_before = os.getloadavg()
     protocol = sim.Protocol()
-    steps = protocol.steps(sim.Physics().timestep)[1]
+    physics = sim.Physics(timestep=args.timestep)
+    steps = protocol.steps(physics.timestep)[1]
     rows, totals = [], {t: [0, 0.0] for t in args.threads}
     for name in args.classes:
         obj, body = sim.world_object(name, 0)
         pool = proposals.make_pool(obj, np.random.default_rng(0), contacts=args.contacts)
         pick = np.random.default_rng(1).permutation(len(pool))[:args.grasps]
         start = time.perf_counter()
-        scene = sim.build_scene(body)
+        scene = sim.build_scene(body, physics)
         compile_s = time.perf_counter() - start
         row = {"class": name, "pieces": len(body.pieces), "grasps": len(pick),
                "compile_s": round(compile_s, 3)}
@@ -80,7 +84,7 @@ def main() -> None:
         "rows": rows, "executed_per_s": summary, "steps_per_grasp": steps,
         "load_average_before": load_before, "load_average_after": load_after,
         "cores": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-        "mujoco": mujoco.__version__, "protocol": protocol.__dict__,
+        "mujoco": mujoco.__version__, "protocol": protocol.__dict__, "physics": physics.__dict__,
     }, indent=1) + "\n")
 
 
