@@ -18,6 +18,7 @@ from planner.losses import ViewLosses, view_losses
 from planner.pipeline import PlanResult, plan, plan_batch
 from planner.refine import RefineResult, refine
 from planner.target import dbscan, upsample_affordance
+from planner.task_grasps import NextView, TaskGrasps, grasps_for_task
 from planner.task_nbv import TaskGains, TaskNBVConfig, task_gains, task_nbv_scores
 from planner.voxels import (
     DepthCamera,
@@ -31,8 +32,8 @@ from planner.voxels import (
 )
 
 __all__ = [
-    "DepthCamera", "OccupancyGrid", "PlanResult", "PlannerConfig", "RefineResult", "TaskGains",
-    "TaskNBVConfig", "ViewGains", "ViewLosses", "affordance_weights", "candidate_views", "dbscan",
-    "depth_camera", "empty_grid", "integrate_depth", "plan", "plan_batch", "refine",
+    "DepthCamera", "NextView", "OccupancyGrid", "PlanResult", "PlannerConfig", "RefineResult", "TaskGains",
+    "TaskGrasps", "TaskNBVConfig", "ViewGains", "ViewLosses", "affordance_weights", "candidate_views", "dbscan",
+    "depth_camera", "empty_grid", "grasps_for_task", "integrate_depth", "plan", "plan_batch", "refine",
     "task_gains", "task_nbv_scores", "upsample_affordance", "view_gains", "view_losses",
 ]

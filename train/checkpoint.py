@@ -258,18 +258,23 @@ class Checkpoints:
         step = self.latest_step() if step is None else step
         if step is None:
             return None
-        try:
-            return self.manager.restore(step, args=ocp.args.StandardRestore(abstract(target_state)))
-        except Exception as err:  # noqa: BLE001 - TensorStore raises bare Exceptions for bad files
-            where = f"{self.workdir}/{CHECKPOINTS}/{step}"
+        # A step saved with metrics (an evaluation) holds two items, which the writing manager
+        # (it knows `best_fn`) refuses to restore without a Composite; a read-only manager
+        # restores its state item as it does any other step.
+        options = ocp.CheckpointManagerOptions(read_only=True, create=False)
+        with ocp.CheckpointManager(self.workdir / CHECKPOINTS, options=options) as reader:
             try:
-                self.manager.restore(step, args=ocp.args.StandardRestore())
-            except Exception:  # noqa: BLE001 - as above
-                raise CorruptCheckpointError(f"{where} is unreadable (truncated or damaged): "
-                                             f"{str(err)[:300]}") from err
-            raise CheckpointMismatchError(
-                f"{where} does not match the configured model / optimizer state "
-                f"(was it trained with another config?): {err}") from err
+                return reader.restore(step, args=ocp.args.StandardRestore(abstract(target_state)))
+            except Exception as err:  # noqa: BLE001 - TensorStore raises bare Exceptions for bad files
+                where = f"{self.workdir}/{CHECKPOINTS}/{step}"
+                try:
+                    reader.restore(step, args=ocp.args.StandardRestore())
+                except Exception:  # noqa: BLE001 - as above
+                    raise CorruptCheckpointError(f"{where} is unreadable (truncated or damaged): "
+                                                 f"{str(err)[:300]}") from err
+                raise CheckpointMismatchError(
+                    f"{where} does not match the configured model / optimizer state "
+                    f"(was it trained with another config?): {err}") from err
 
     def restore_intact(self, target_state):
         """The newest step that can be read (None without checkpoints), newer unreadable steps

@@ -177,8 +177,9 @@ def _from_dict(cls, d: dict, prefix: str):
     return cls(**{k: _coerce(f"{prefix}.{k}", v, hints[k]) for k, v in d.items()})
 
 
-def load_config(spec: str | Path) -> ExperimentConfig:
+def load_config(spec: str | Path, expected: type = ExperimentConfig):
     """`get_config(arg)` of a config file: 'configs/small.py' (arg None) or 'configs/small.py:v1'.
+    It must return an `expected` (the proposal network's trainer expects its own experiment).
 
     The file is Python and runs with the rights of the caller: load only config files from a
     trusted source. Its folder is importable while it runs (so configs share `common.py`), after
@@ -202,9 +203,10 @@ def load_config(spec: str | Path) -> ExperimentConfig:
         line = next((f.lineno for f in reversed(traceback.extract_tb(err.__traceback__))
                      if Path(f.filename) == path.resolve()), "?")
         raise ValueError(f"config file {path}:{line}: {type(err).__name__}: {err}") from None
-    if not isinstance(config, ExperimentConfig):
+    if not isinstance(config, expected):
         raise ValueError(f"config file {path}: get_config() returned {type(config).__name__}, "
-                         "expected an ExperimentConfig")
+                         f"expected {'an' if expected.__name__[0] in 'AEIOU' else 'a'} "
+                         f"{expected.__name__}")
     return config
 
 

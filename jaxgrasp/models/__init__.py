@@ -10,6 +10,9 @@ Call contract (docs/DESIGN.md):
 
     model, variables, config, graph = load_model()          # the shipped small model
     scored = score_grasps(model, variables, graph, [cloud], [poses], 'pan.n.01', 'pour')
+
+    net, net_variables, net_config = load_proposal_model()  # the shipped proposal network
+    proposals = propose_grasps(net, net_variables, cloud, count=128, key=jax.random.PRNGKey(0))
 """
 
 from jaxgrasp.models.config import (
@@ -26,6 +29,8 @@ from jaxgrasp.models.loading import (
     init_variables,
     load_model,
 )
+from jaxgrasp.models.proposer import ProposalConfig, ProposalNet, ProposalOutput, grasp_poses
+from jaxgrasp.models.proposing import Proposals, load_proposal_model, propose_grasps
 from jaxgrasp.models.scoring import GraspScores, score_batch, score_grasps
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input, dummy_input
 from jaxgrasp.models.v1 import GCNGraspV1
@@ -41,13 +46,20 @@ __all__ = [
     "ModelConfig",
     "ModelInput",
     "ModelOutput",
+    "ProposalConfig",
+    "ProposalNet",
+    "ProposalOutput",
+    "Proposals",
     "SAConfig",
     "check_input",
     "build_model",
     "dummy_input",
+    "grasp_poses",
     "init_variables",
     "load_model",
+    "load_proposal_model",
     "paper_config",
+    "propose_grasps",
     "score_batch",
     "score_grasps",
     "small_config",

@@ -250,8 +250,10 @@ def sample_grasps(obj: PartMesh, count: int, rng: np.random.Generator, *, candid
 
 
 def mesh_candidates(obj: PartMesh, n: int, rng: np.random.Generator, angles: int,
-                    friction: float, table_z: float | None, use_embree: bool | None):
-    """Antipodal candidates of `n` surface contacts (see `sample_grasps`), collision-checked.
+                    friction: float, table_z: float | None, use_embree: bool | None,
+                    depth_range=DEPTH_RANGE):
+    """Antipodal candidates of `n` surface contacts (see `sample_grasps`), collision-checked;
+    the contacts lie at a depth of `depth_range` along the approach axis (`poses_from_contacts`).
 
     Returns:
       contacts [C, 2, 3] (the pairs that pass the friction test), poses [C * angles, 4, 4], the
@@ -276,7 +278,7 @@ def mesh_candidates(obj: PartMesh, n: int, rng: np.random.Generator, angles: int
     width = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=-1)
     good = friction_cone_ok(contacts, normals, friction) & (width > 1e-3) & (width <= MAX_OPENING)
     contacts = contacts[good]
-    poses, pair = poses_from_contacts(contacts, rng, angles)
+    poses, pair = poses_from_contacts(contacts, rng, angles, depth_range)
     widths = np.linalg.norm(contacts[pair, 1] - contacts[pair, 0], axis=-1)
     valid = ~mesh_collisions(obj, poses, widths, table_z, use_embree)
     return contacts, poses, pair, valid

@@ -32,16 +32,18 @@ ANCHOR_TOLERANCE = 0.004
 
 
 def make_pool(obj: PartMesh, rng: np.random.Generator, *, contacts: int = 6000, angles: int = 4,
-              table_z: float | None = 0.0, use_embree: bool | None = None) -> grasps.GraspSet:
+              table_z: float | None = 0.0, use_embree: bool | None = None,
+              depth_range=grasps.DEPTH_RANGE) -> grasps.GraspSet:
     """The pool of `obj`: every collision-free grasp of `contacts` mesh contacts, `angles` approach
-    directions each (`grasps.mesh_candidates`), in the frame of `obj`, with contact parts and
-    centre parts from the mesh (as `grasps.sample_grasps`).
+    directions each (`grasps.mesh_candidates`, contacts at `depth_range` along the approach), in
+    the frame of `obj`, with contact parts and centre parts from the mesh (as
+    `grasps.sample_grasps`).
 
     Raises:
       RuntimeError: no collision-free grasp at all.
     """
     pair_contacts, poses, pair, valid = grasps.mesh_candidates(
-        obj, contacts, rng, angles, grasps.FRICTION, table_z, use_embree)
+        obj, contacts, rng, angles, grasps.FRICTION, table_z, use_embree, depth_range)
     keep = np.flatnonzero(valid)
     if len(keep) == 0:
         raise RuntimeError(f"{obj.class_name}: no collision-free antipodal grasp among "

@@ -1,0 +1,161 @@
+"""Point cloud to task grasps in one call: propose -> score for the task -> rank (-> next view).
+
+    import planner
+    result = planner.grasps_for_task(cloud, "mug", "drink", top=5)     # the shipped models
+    result.poses[0], result.task_scores[0]                             # the best task grasp
+    result = planner.grasps_for_task(cloud, "mug", "drink", next_view=True)
+    result.next_view.position                                          # Affordance-VP's view
+
+The proposal network (`jaxgrasp.models.propose_grasps`) proposes task-agnostic grasps on the
+segmented object's points; GCNGrasp-v2 (`jaxgrasp.models.score_grasps`) scores each for the
+(class, task) pair and predicts the affordance field; the grasps come back sorted by task score.
+With `next_view=True`, Affordance-VP (`planner.plan`) picks the next camera among candidate views
+on the planner's spherical band around the cloud's centroid; the band assumes the cloud's frame
+has z up (the table's normal), so a cloud in a camera's frame must be moved first.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxgrasp.models import load_model, score_grasps
+from jaxgrasp.models.proposing import check_cloud, load_proposal_model, propose_grasps
+from jaxgrasp.world import catalog
+from planner.candidates import candidate_views
+from planner.config import PlannerConfig
+from planner.pipeline import plan
+from planner.target import upsample_affordance
+
+__all__ = ["NextView", "TaskGrasps", "grasps_for_task", "resolve_class"]
+
+
+class NextView(NamedTuple):
+    """Affordance-VP's choice: position [3], rotation [3, 3] (OpenCV camera columns), index into
+    candidates [V, 3], and the total loss of every candidate [V]."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    index: int
+    candidates: np.ndarray
+    losses: np.ndarray
+
+
+class TaskGrasps(NamedTuple):
+    """K grasps for the task, best first (in the cloud's frame).
+
+    Attributes:
+      poses: [K, 4, 4] gripper poses (`jaxgrasp.gripper` convention).
+      widths: [K] predicted contact distances (m); execute from the full opening
+        (`jaxgrasp.models.proposing.EXECUTION_OPENING`), as the proposals' checks assume.
+      task_scores: [K] GCNGrasp-v2's probability that the grasp suits the task.
+      proposal_scores: [K] the proposal network's success probability.
+      contacts: [K, 3] the +y finger's contact.
+      next_view: `NextView`, or None unless asked for.
+    """
+
+    poses: np.ndarray
+    widths: np.ndarray
+    task_scores: np.ndarray
+    proposal_scores: np.ndarray
+    contacts: np.ndarray
+    next_view: NextView | None = None
+
+
+def resolve_class(name: str, argument: str = "class_name") -> str:
+    """The knowledge-graph node of a class: a catalog name ('mug') or its synset ('mug.n.04').
+
+    Raises:
+      ValueError naming class_name and listing the known classes.
+    """
+    if isinstance(name, str):
+        if name in catalog.CLASS_BY_NAME:
+            return catalog.CLASS_BY_NAME[name].synset
+        if name in {c.synset for c in catalog.CLASSES}:
+            return name
+    raise ValueError(f"{argument}: unknown class {name!r}; expected one of "
+                     f"{sorted(catalog.CLASS_BY_NAME)} (or their synsets)")
+
+
+def check_task(task: str, argument: str = "task") -> str:
+    """`task` when the knowledge graph knows it; ValueError naming `argument` otherwise."""
+    if not isinstance(task, str) or task not in catalog.TASKS:
+        raise ValueError(f"{argument}: unknown task {task!r}; expected one of {list(catalog.TASKS)}")
+    return task
+
+
+@functools.cache
+def _shipped_models():
+    return load_proposal_model(), load_model()
+
+
+def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: int = 128,
+                    mask=None, seed: int = 0, table_z: float | None = None,
+                    next_view: bool = False, num_views: int = 256,
+                    proposal_model=None, grasp_model=None,
+                    planner_config: PlannerConfig | None = None) -> TaskGrasps:
+    """Task grasps on a segmented object's observed points.
+
+    Args:
+      cloud: [P, 3] float points in metres.
+      class_name: a catalog class ('mug') or its knowledge-graph node ('mug.n.04').
+      task: a task of the knowledge graph ('drink').
+      top: grasps returned (at most the proposals the cloud yields).
+      count: proposals scored.
+      mask: optional [P] bool, True = real point.
+      seed: the random subsets of the cloud (proposals and scoring).
+      table_z: the table's height in the cloud's frame, if known (grasps below it are ruled out).
+      next_view: also run Affordance-VP over `num_views` candidate views (z-up frame).
+      proposal_model: (model, variables) of a proposal network; default the shipped one.
+      grasp_model: (model, variables, graph) of GCNGrasp-v2; default the shipped one.
+      planner_config: Affordance-VP's settings (default `PlannerConfig()`).
+
+    Raises:
+      ValueError naming the argument: a bad cloud (empty, NaN, millimetres, too sparse), an
+      unknown class or task, `top` < 1.
+    """
+    if proposal_model is None or grasp_model is None:
+        shipped = _shipped_models()
+        proposal_model = proposal_model or shipped[0][:2]
+        grasp_model = grasp_model or shipped[1][:2] + (shipped[1][3],)
+    net, net_variables = proposal_model[:2]
+    model, variables, graph = grasp_model[:3]
+    node = resolve_class(class_name)
+    task = check_task(task)
+    if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or top < 1:
+        raise ValueError(f"top: expected a positive int, got {top!r}")
+    points = check_cloud("cloud", cloud, mask)
+    props = propose_grasps(net, net_variables, points, count=count, key=jax.random.PRNGKey(seed),
+                           table_z=table_z)
+    keep = np.flatnonzero(np.asarray(props.mask))
+    poses = np.asarray(props.poses)[keep]
+    centre = points.mean(0)
+    shifted = poses.copy()
+    shifted[:, :3, 3] -= centre
+    scored = score_grasps(model, variables, graph, [points - centre], [shifted], node, task, seed=seed)[0]
+    task_scores = 1 / (1 + np.exp(-np.asarray(scored.logits, np.float64)))
+    order = np.argsort(-task_scores, kind="stable")[:top]
+    view = None
+    if next_view:
+        view = _next_view(points, scored, centre, num_views, planner_config or PlannerConfig())
+    return TaskGrasps(poses[order], np.asarray(props.widths)[keep][order],
+                      task_scores[order].astype(np.float32),
+                      np.asarray(props.scores)[keep][order], np.asarray(props.contacts)[keep][order],
+                      view)
+
+
+def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) -> NextView:
+    if scored.affordance is None:
+        raise ValueError("grasp_model: the next view needs GCNGrasp-v2's affordance field "
+                         "(a v2 model)")
+    affordance = upsample_affordance(points, np.asarray(scored.affordance_points) + centre,
+                                     np.asarray(scored.affordance))
+    views = np.asarray(candidate_views(num_views, config.view_radius, config.min_elevation_deg,
+                                       config.max_elevation_deg)) + centre
+    mask = np.ones(len(points), bool)
+    result = plan(points, affordance, mask, None, None, views, config)
+    return NextView(np.asarray(result.position), np.asarray(result.rotation), int(result.best_index),
+                    views, np.asarray(result.losses.total))
