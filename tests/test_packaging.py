@@ -105,10 +105,12 @@ def test_every_import_is_declared_in_the_right_extra():
               # `jaxgrasp tune` (planner/bench/tune.py) imports optuna only when it runs: its own extra.
               "planner": world | _requirement_names(extras["plan"]) | _requirement_names(extras["tune"])}
     dists = packages_distributions()
-    for package, declared in (("jaxgrasp", world | layers["train"] | layers["planner"]),
+    # `jaxgrasp.sim` (MuJoCo, CoACD) is its own extra, beside the layers.
+    sim = world | _requirement_names(extras["sim"])
+    for package, declared in (("jaxgrasp", world | layers["train"] | layers["planner"] | sim),
                               *layers.items()):
         for module in _third_party_imports(package):
             names = {d.lower().replace("_", "-") for d in dists.get(module, [module])}
             assert names & declared, f"{package} imports {module} ({names}), not in its extras"
-    assert set(extras["all"]) == {"jaxgrasp[world,train,plan,tune]"}
+    assert set(extras["all"]) == {"jaxgrasp[world,train,plan,tune,sim]"}
     assert "jaxgrasp[all]" in extras["test"]

@@ -74,6 +74,25 @@ def register_benchmark(subparsers) -> None:
                    help="also write an interactive 3D report of every episode, one offline file "
                         "(default DIR/report.html)")
     r.set_defaults(func=_benchmark_run)
+    x = sub.add_parser("execute", help="execute each policy's top grasps in MuJoCo (Table IV; "
+                                       "needs the [sim] extra)")
+    x.add_argument("dir", metavar="DIR", help="a built benchmark folder (resumes DIR/executed/)")
+    x.add_argument("--top", type=int, default=1, help="grasps of each policy to execute")
+    x.add_argument("--limit", type=int, default=None, help="episodes per pair (default all)")
+    x.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="rollout threads (default: the CPU count)")
+    x.set_defaults(func=_benchmark_execute)
+
+
+def _benchmark_execute(args: argparse.Namespace) -> int:
+    from planner.bench.execution import execute_build, table_iv
+
+    for flag, value in (("--top", args.top), ("--limit", args.limit), ("--workers", args.workers)):
+        if value is not None and value < 1:
+            raise ValueError(f"{flag}: expected a positive number, got {value}")
+    execute_build(args.dir, args.top, args.limit, args.workers)
+    print(table_iv(args.dir, args.top))
+    return 0
 
 
 def _plan(args: argparse.Namespace) -> int:
