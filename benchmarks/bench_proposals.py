@@ -56,11 +56,12 @@ def objects(instances: int):
             yield "foreign", make_foreign(name, np.random.default_rng([77, k]))
 
 
-def observe(obj, views: int, rng):
+def observe(obj, views: int, rng, noise: float = 1.0):
     scene = world_scene.make_scene(obj, rng)
     poses = world_scene.candidate_poses(scene, 24)
     picked = rng.choice(len(poses), views, replace=False)
-    cloud = world_scene.fuse([world_scene.observe(scene, poses[i], noise_rng=rng) for i in picked])
+    cloud = world_scene.fuse([world_scene.observe(scene, poses[i], noise_rng=rng if noise > 0 else None,
+                                                  noise=max(noise, 1e-6)) for i in picked])
     return scene.target, cloud.target()
 
 
@@ -161,7 +162,8 @@ def markdown(table: dict, tasks: dict, times: dict, machine: str) -> str:
               "| class:task | " + " | ".join(FRONTENDS) + " |", "|---|" + "---|" * len(FRONTENDS)]
     for pair, d in tasks.items():
         lines.append(f"| {pair} | " + " | ".join(f"{d.get(f, float('nan')):.3f}" for f in FRONTENDS) + " |")
-    lines += ["", "Timing (s): " + ", ".join(f"{k} {v:.4f}" for k, v in times.items())]
+    if times:
+        lines += ["", "Timing (s): " + ", ".join(f"{k} {v:.4f}" for k, v in times.items())]
     return "\n".join(lines) + "\n"
 
 
@@ -195,6 +197,9 @@ def main(argv=None) -> int:
     parser.add_argument("--instances", type=int, default=3, help="objects per class")
     parser.add_argument("--draws", type=int, default=2, help="observations per object and setting")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--noise", type=float, default=1.0,
+                        help="depth noise, times VGN's model (the benchmark's: 1; 0: none)")
+    parser.add_argument("--no-timing", action="store_true", help="skip the timing section")
     parser.add_argument("--out", default="results/proposals")
     args = parser.parse_args(argv)
     net, variables, _ = load_proposal_model(args.model)
@@ -205,17 +210,19 @@ def main(argv=None) -> int:
         for views in (1, 2):
             for d in range(args.draws):
                 rng = np.random.default_rng([args.seed, i, views, d])
-                target, cloud = observe(obj, views, rng)
+                target, cloud = observe(obj, views, rng, args.noise)
                 if len(cloud.points) < 32:
                     continue
                 rec = measure_cloud(net, variables, target, cloud, rng,
                                     jax.random.PRNGKey(hash((i, views, d)) % 2**31))
                 records.append({"set": subset, "views": views, "class": obj.class_name, **rec})
     table, tasks = summarise(records), task_table(records)
-    times = timings(net, variables)
+    times = {} if args.no_timing else timings(net, variables)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"machine": machine, "table": table, "tasks": tasks,
+    (out / "results.json").write_text(json.dumps({"machine": machine, "noise": args.noise,
+                                                  "instances": args.instances, "draws": args.draws,
+                                                  "table": table, "tasks": tasks,
                                                   "timings": times, "clouds": len(records)}, indent=1))
     text = markdown(table, tasks, times, machine)
     (out / "tables.md").write_text(text)

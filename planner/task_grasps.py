@@ -32,6 +32,10 @@ from planner.target import upsample_affordance
 
 __all__ = ["NextView", "TaskGrasps", "grasps_for_task", "resolve_class"]
 
+#: Affordance-VP plans on at most this many of the cloud's points (an even stride over them): its
+#: cylinder queries grow with the points, and the benchmark's clouds are of this size.
+PLAN_POINTS = 2048
+
 
 class NextView(NamedTuple):
     """Affordance-VP's choice: position [3], rotation [3, 3] (OpenCV camera columns), index into
@@ -151,6 +155,7 @@ def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) ->
     if scored.affordance is None:
         raise ValueError("grasp_model: the next view needs GCNGrasp-v2's affordance field "
                          "(a v2 model)")
+    points = points[np.linspace(0, len(points) - 1, min(len(points), PLAN_POINTS)).astype(int)]
     affordance = upsample_affordance(points, np.asarray(scored.affordance_points) + centre,
                                      np.asarray(scored.affordance))
     views = np.asarray(candidate_views(num_views, config.view_radius, config.min_elevation_deg,

@@ -242,3 +242,25 @@ def test_propose_grasps_bad_input_names_the_argument(tiny_model, cloud, kwargs, 
     with pytest.raises(ValueError, match=message):
         proposing.propose_grasps(model, variables, cloud, key=jax.random.PRNGKey(0),
                                  **{"count": 8, **kwargs})
+
+
+def test_the_shipped_proposal_model_loads_and_proposes_on_the_world():
+    from jaxgrasp.models import load_proposal_model
+    from jaxgrasp.models.proposer import proposal_small_config
+    from jaxgrasp.world import scene as world_scene
+    from jaxgrasp.world import shapes
+
+    net, variables, config = load_proposal_model()
+    assert config == proposal_small_config()
+    rng = np.random.default_rng(0)
+    scene = world_scene.make_scene(shapes.make_object("cup", 12345), rng)
+    view = world_scene.observe(scene, world_scene.candidate_poses(scene, 8)[3])
+    cloud = view.points[view.object_index == 0]
+    props = proposing.propose_grasps(net, variables, cloud, count=16, key=jax.random.PRNGKey(0),
+                                     table_z=0.0)
+    assert props.mask.all() and np.isfinite(np.asarray(props.poses)).all()
+    # the proposals' contacts are observed points, and their poses rigid
+    tree_d = np.min(np.linalg.norm(cloud[None] - np.asarray(props.contacts)[:, None], axis=-1), axis=1)
+    assert tree_d.max() < 1e-6
+    rot = np.asarray(props.poses)[:, :3, :3].astype(np.float64)
+    np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-4)

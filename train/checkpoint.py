@@ -52,7 +52,9 @@ class _NoMetricNotice(logging.Filter):
     """Latest-only saves carry no metric by design; orbax warns about each one."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "did not provide metrics" not in record.getMessage()
+        # ... and that a restore's manager is read-only, which it is by design (`restore`).
+        message = record.getMessage()
+        return "did not provide metrics" not in message and "is read only" not in message
 
 
 logging.getLogger("absl").addFilter(_NoMetricNotice())

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp import _checks, gripper, ops
-from jaxgrasp.models.proposer import ProposalConfig, ProposalNet, grasp_poses
+from jaxgrasp.models.proposer import CONTACT_DEPTH, ProposalConfig, ProposalNet, grasp_poses
 
 __all__ = [
     "DEFAULT_PROPOSAL_DIR",
@@ -145,12 +145,13 @@ def select_proposals(points: jax.Array, scores: jax.Array, mask: jax.Array, coun
 
 def propose_unchecked(model: ProposalNet, variables, points: jax.Array, mask: jax.Array,
                       count: int, min_score: float | jax.Array = MIN_SCORE,
-                      table_z: float | jax.Array | None = None) -> Proposals:
+                      table_z: float | jax.Array | None = None,
+                      depth: float | jax.Array = CONTACT_DEPTH) -> Proposals:
     """`propose_grasps` on one cut cloud, without checks: points [N, 3], mask [N] with
     N = `model.config.num_points`. Pure, jit- and vmap-safe."""
     out = model.apply(variables, points[None], mask[None], train=False)
     out = jax.tree.map(lambda x: x[0], out)
-    poses = grasp_poses(out.points, out.baseline, out.approach, out.widths)
+    poses = grasp_poses(out.points, out.baseline, out.approach, out.widths, depth)
     free = ~cloud_collisions(poses, points, mask, table_z)
     probs = jax.nn.sigmoid(out.logits) * free
     index, valid = select_proposals(out.points, probs, out.mask, count, min_score)
@@ -159,9 +160,9 @@ def propose_unchecked(model: ProposalNet, variables, points: jax.Array, mask: ja
 
 
 @functools.partial(jax.jit, static_argnames=("model", "count", "with_table"))
-def _propose(model, variables, points, mask, count, min_score, table_z, with_table):
+def _propose(model, variables, points, mask, count, min_score, table_z, with_table, depth):
     return propose_unchecked(model, variables, points, mask, count, min_score,
-                             table_z if with_table else None)
+                             table_z if with_table else None, depth)
 
 
 def cut_cloud(cloud: np.ndarray, size: int, key: jax.Array) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +201,7 @@ def check_cloud(name: str, cloud, mask=None) -> np.ndarray:
 
 def propose_grasps(model: ProposalNet, variables, cloud, mask=None, *, count: int = 128,
                    key: jax.Array, min_score: float = MIN_SCORE,
-                   table_z: float | None = None) -> Proposals:
+                   table_z: float | None = None, depth: float = CONTACT_DEPTH) -> Proposals:
     """Proposes `count` grasps on a segmented object's observed points.
 
     Args:
@@ -229,8 +230,10 @@ def propose_grasps(model: ProposalNet, variables, cloud, mask=None, *, count: in
         _checks.check_range("table_z", table_z, -MAX_CLOUD_EXTENT, MAX_CLOUD_EXTENT)
     points = check_cloud("cloud", cloud, mask)
     cut, cut_mask = cut_cloud(points, config.num_points, key)
+    _checks.check_range("depth", depth, -0.03, 0.03)
     return _propose(model, variables, cut, cut_mask, count, jnp.float32(min_score),
-                    jnp.float32(0.0 if table_z is None else table_z), table_z is not None)
+                    jnp.float32(0.0 if table_z is None else table_z), table_z is not None,
+                    jnp.float32(depth))
 
 
 # ---------------------------------------------------------------- model folders

@@ -113,7 +113,7 @@ def _grasp(args: argparse.Namespace) -> int:
         save_grasps(args.out, result)
         print(f"wrote {args.out}")
     if args.html:
-        from planner.grasp_view import write_grasp_page
+        from planner.bench.grasp_view import write_grasp_page
 
         write_grasp_page(args.html, cloud, result, f"{args.class_name}: {args.task}")
         print(f"wrote {args.html}")
