@@ -1,6 +1,8 @@
 """Quality and speed of the grasp-proposal network, beside the benchmark's two mesh rules.
 
     python -m benchmarks.bench_proposals [--model DIR] [--instances 3] [--draws 2] [--out results/proposals]
+    python -m benchmarks.bench_proposals --noise 0 --no-timing --out results/proposals/noise0
+    python -m benchmarks.bench_proposals --table-scale --no-timing --out results/proposals/table_scale
 
 Objects: held-out generator shapes (`HELD_OUT_SHAPE_SEEDS`, never trained on; every class) and
 the foreign shapes (`benchmarks/foreign_shapes.py`: other primitives and proportions), each alone
@@ -36,7 +38,7 @@ from benchmarks.common import machine_line, time_call
 from benchmarks.foreign_shapes import FOREIGN, make_foreign
 from jaxgrasp.models import load_proposal_model, propose_grasps
 from jaxgrasp.models.proposing import EXECUTION_OPENING
-from jaxgrasp.world import catalog, judge, proposals, shapes
+from jaxgrasp.world import calibration, catalog, judge, proposals, shapes
 from jaxgrasp.world import scene as world_scene
 from train.proposal_data import HELD_OUT_SHAPE_SEEDS, shape_seed
 
@@ -56,12 +58,17 @@ def objects(instances: int):
             yield "foreign", make_foreign(name, np.random.default_rng([77, k]))
 
 
-def observe(obj, views: int, rng, noise: float = 1.0):
+def observe(obj, views: int, rng, noise: float = 1.0, table_scale: bool = False):
+    """(target, its fused cloud) of `views` random views; with `table_scale` each view's depth
+    scale is first recovered from the table (`jaxgrasp.world.calibration`)."""
     scene = world_scene.make_scene(obj, rng)
     poses = world_scene.candidate_poses(scene, 24)
     picked = rng.choice(len(poses), views, replace=False)
-    cloud = world_scene.fuse([world_scene.observe(scene, poses[i], noise_rng=rng if noise > 0 else None,
-                                                  noise=max(noise, 1e-6)) for i in picked])
+    seen = [world_scene.observe(scene, poses[i], noise_rng=rng if noise > 0 else None,
+                                noise=max(noise, 1e-6)) for i in picked]
+    if table_scale:
+        seen = [calibration.rescale_view(v) for v in seen]
+    cloud = world_scene.fuse(seen)
     return scene.target, cloud.target()
 
 
@@ -199,6 +206,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", type=float, default=1.0,
                         help="depth noise, times VGN's model (the benchmark's: 1; 0: none)")
+    parser.add_argument("--table-scale", action="store_true",
+                        help="recover each view's depth scale from the table before fusing")
     parser.add_argument("--no-timing", action="store_true", help="skip the timing section")
     parser.add_argument("--out", default="results/proposals")
     args = parser.parse_args(argv)
@@ -210,7 +219,7 @@ def main(argv=None) -> int:
         for views in (1, 2):
             for d in range(args.draws):
                 rng = np.random.default_rng([args.seed, i, views, d])
-                target, cloud = observe(obj, views, rng, args.noise)
+                target, cloud = observe(obj, views, rng, args.noise, args.table_scale)
                 if len(cloud.points) < 32:
                     continue
                 rec = measure_cloud(net, variables, target, cloud, rng,
@@ -221,6 +230,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"machine": machine, "noise": args.noise,
+                                                  "table_scale": args.table_scale,
                                                   "instances": args.instances, "draws": args.draws,
                                                   "table": table, "tasks": tasks,
                                                   "timings": times, "clouds": len(records)}, indent=1))

@@ -15,6 +15,7 @@ is replaced by the new file; the file it pointed to is left as it was.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -43,6 +44,27 @@ def write_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def replace_folder(directory: str | os.PathLike, fill: Callable[[Path], None]) -> Path:
+    """Calls `fill(folder)` on a new folder beside `directory`, then puts it in `directory`'s
+    place; a folder already there is replaced only once the new one is complete, so a failure
+    leaves it intact. The new folder gets a plain `mkdir`'s permissions."""
+    directory = Path(directory)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}.new-"))
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())
+        fill(tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = directory.with_name(f"{tmp.name.replace('.new-', '.old-', 1)}")
+    if directory.exists():
+        directory.rename(old)
+    tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
+    return directory
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

@@ -3,7 +3,6 @@ and `jaxgrasp grasp` on every file format and every bad input (a tiny random pro
 shipped GCNGrasp-v2)."""
 
 import json
-import struct
 
 import jax
 import jax.numpy as jnp

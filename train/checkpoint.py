@@ -29,7 +29,7 @@ from pathlib import Path
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocm
 
-from jaxgrasp.files import write_text_atomic
+from jaxgrasp.files import replace_folder, write_text_atomic
 from jaxgrasp.models.loading import (
     CHECKPOINTS,
     VARIABLES,
@@ -351,25 +351,15 @@ def export_model(workdir: str | Path, out_dir: str | Path) -> Path:
     workdir, out_dir = Path(workdir), check_export_target(out_dir)
     _, variables, _, _ = load_model(workdir)
     step = _exported_step(workdir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir.with_name(f".{out_dir.name}.new-{os.getpid()}")
-    old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+
+    def fill(folder: Path) -> None:
         for name in ("config.json", "graph.json"):
-            shutil.copy(workdir / name, tmp / name)
+            shutil.copy(workdir / name, folder / name)
         with ocp.StandardCheckpointer() as ckptr:
-            ckptr.save((tmp / VARIABLES).resolve(), variables)
-        (tmp / "export.json").write_text(json.dumps({"source": str(workdir), "step": step}))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out_dir.exists():
-        out_dir.rename(old)
-    tmp.rename(out_dir)
-    shutil.rmtree(old, ignore_errors=True)
-    return out_dir
+            ckptr.save((folder / VARIABLES).resolve(), variables)
+        (folder / "export.json").write_text(json.dumps({"source": str(workdir), "step": step}))
+
+    return replace_folder(out_dir, fill)
 
 
 def _exported_step(workdir: Path) -> int:

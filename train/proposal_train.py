@@ -35,7 +35,7 @@ from train.checkpoint import Checkpoints, ConfigChangedError, WorkdirLock
 from train.config import _from_dict
 from train.loop import METRICS, truncate_metrics
 from train.proposal_data import ProposalDataConfig
-from train.proposal_losses import GraspLabels, LossWeights, batch_loss, cloud_losses
+from train.proposal_losses import GraspLabels, LossWeights, batch_loss
 
 
 @dataclasses.dataclass(frozen=True)

@@ -278,29 +278,16 @@ def save_proposal_model(directory: str | Path, config: ProposalConfig, variables
                         extra: dict[str, Any] | None = None) -> Path:
     """Writes a proposal model folder (config.json, variables/, and `extra` as export.json).
     An existing model folder there is replaced only once the new one is complete."""
-    import os
-    import shutil
-
     import orbax.checkpoint as ocp
 
-    directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = directory.with_name(f".{directory.name}.new-{os.getpid()}")
-    old = directory.with_name(f".{directory.name}.old-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        (tmp / "config.json").write_text(json.dumps({"kind": "proposals", "model": config.to_dict()},
-                                                    indent=1))
+    from jaxgrasp.files import replace_folder
+
+    def fill(folder: Path) -> None:
+        (folder / "config.json").write_text(
+            json.dumps({"kind": "proposals", "model": config.to_dict()}, indent=1))
         with ocp.StandardCheckpointer() as ckptr:
-            ckptr.save((tmp / "variables").resolve(),
+            ckptr.save((folder / "variables").resolve(),
                        {"params": variables["params"], "batch_stats": variables["batch_stats"]})
-        (tmp / "export.json").write_text(json.dumps(extra or {}, indent=1))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if directory.exists():
-        directory.rename(old)
-    tmp.rename(directory)
-    shutil.rmtree(old, ignore_errors=True)
-    return directory
+        (folder / "export.json").write_text(json.dumps(extra or {}, indent=1))
+
+    return replace_folder(directory, fill)
