@@ -49,7 +49,8 @@ class NextView(NamedTuple):
 
 
 class TaskGrasps(NamedTuple):
-    """K grasps for the task, best first (in the cloud's frame).
+    """K grasps for the task, best first (in the cloud's frame): by task score, those the observed
+    points rule out (proposal score 0) after every other.
 
     Attributes:
       poses: [K, 4, 4] gripper poses (`jaxgrasp.gripper` convention).
@@ -141,7 +142,9 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
     shifted[:, :3, 3] -= centre
     scored = score_grasps(model, variables, graph, [points - centre], [shifted], node, task, seed=seed)[0]
     task_scores = 1 / (1 + np.exp(-np.asarray(scored.logits, np.float64)))
-    order = np.argsort(-task_scores, kind="stable")[:top]
+    # Proposals that the observed points rule out (proposal score 0) come after every other.
+    ruled_out = np.asarray(props.scores)[keep] <= 0
+    order = np.lexsort((-task_scores, ruled_out))[:top]
     view = None
     if next_view:
         view = _next_view(points, scored, centre, num_views, planner_config or PlannerConfig())

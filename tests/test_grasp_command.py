@@ -50,8 +50,11 @@ def test_grasps_for_task_ranks_the_proposals_by_the_task_model(models):
     shifted[:, :3, 3] -= centre
     logits = np.asarray(score_grasps(*grasp[:2], grasp[2], [cloud - centre], [shifted], "mug.n.04",
                                      "drink", seed=2)[0].logits, np.float64)
-    expected = np.sort(1 / (1 + np.exp(-logits)))[::-1][:5]
+    task = 1 / (1 + np.exp(-logits))
+    free = np.asarray(props.scores)[np.asarray(props.mask)] > 0
+    expected = np.concatenate([np.sort(task[free])[::-1], np.sort(task[~free])[::-1]])[:5]
     np.testing.assert_allclose(result.task_scores, expected, rtol=1e-5)
+    assert np.all(np.diff(result.proposal_scores > 0) <= 0)    # ruled-out proposals come last
     for pose in result.poses:   # every returned grasp is one of the proposals
         assert np.min(np.abs(poses - pose).reshape(len(poses), -1).max(1)) < 1e-6
     assert result.next_view is None
@@ -104,7 +107,10 @@ def test_grasp_command_reads_each_format(models, tmp_path, fmt, capsys):
     else:
         saved = dict(np.load(out))
     assert saved["poses"].shape == (3, 4, 4)
-    assert np.all(np.diff(saved["task_scores"]) <= 0)
+    free = saved["proposal_scores"] > 0
+    assert np.all(np.diff(free.astype(int)) <= 0)           # ruled-out proposals last
+    for group in (free, ~free):
+        assert np.all(np.diff(saved["task_scores"][group]) <= 0)
     assert "rank" in capsys.readouterr().out
 
 
