@@ -54,7 +54,7 @@ def test_grasps_for_task_ranks_the_proposals_by_the_task_model(models):
     free = np.asarray(props.scores)[np.asarray(props.mask)] > 0
     expected = np.concatenate([np.sort(task[free])[::-1], np.sort(task[~free])[::-1]])[:5]
     np.testing.assert_allclose(result.task_scores, expected, rtol=1e-5)
-    assert np.all(np.diff(result.proposal_scores > 0) <= 0)    # ruled-out proposals come last
+    assert np.all(np.diff((result.proposal_scores > 0).astype(int)) <= 0)   # ruled out: last
     for pose in result.poses:   # every returned grasp is one of the proposals
         assert np.min(np.abs(poses - pose).reshape(len(poses), -1).max(1)) < 1e-6
     assert result.next_view is None
