@@ -45,3 +45,15 @@ def test_train_help_says_a_config_file_is_code(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "The file is Python and runs as it is loaded: use only config files from a trusted " \
            "source" in text
+
+
+def test_benchmark_execute_refuses_bad_counts_before_any_work(tmp_path, capsys):
+    for flag in ("--top", "--limit", "--workers"):
+        rc = cli.main(["benchmark", "execute", str(tmp_path / "nowhere"), flag, "0"])
+        assert rc == 1
+        assert f"{flag}: expected a positive number, got 0" in capsys.readouterr().err
+
+
+def test_benchmark_execute_names_a_folder_that_holds_no_benchmark(tmp_path, capsys):
+    assert cli.main(["benchmark", "execute", str(tmp_path)]) == 1
+    assert "meta.json: not found" in capsys.readouterr().err
