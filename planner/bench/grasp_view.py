@@ -4,7 +4,7 @@
 
 One self-contained file (the report's vendored plotly.js gl3d bundle inlined; nothing fetched):
 the cloud (at most `DISPLAY_POINTS`, evenly strided), each grasp as a gripper glyph coloured by
-its task score with its rank and scores on hover, and Affordance-VP's next camera when asked for.
+its task score with its rank and scores on hover, and an arrow toward Affordance-VP's next camera when asked for.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from jaxgrasp.files import check_out_file, write_text_atomic
 from planner.bench.report import grasp_glyphs
 
 DISPLAY_POINTS = 4096
+#: Length of the arrow toward Affordance-VP's next camera (m).
+VIEW_ARROW = 0.15
 
 _PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>{title}</title>
@@ -35,9 +37,9 @@ const traces = [{{type: 'scatter3d', mode: 'markers', name: 'cloud', x: d.cloud[
 d.grasps.forEach((g, i) => traces.push({{type: 'scatter3d', mode: 'lines', name: '#' + (i + 1),
   x: g.x, y: g.y, z: g.z, line: {{width: i ? 4 : 8, color: g.colour}},
   hovertext: g.label, hoverinfo: 'text', showlegend: i < 10}}));
-if (d.view) traces.push({{type: 'scatter3d', mode: 'markers+text', name: 'next view',
-  x: [d.view[0]], y: [d.view[1]], z: [d.view[2]], text: ['next view'],
-  marker: {{size: 6, color: '#d62728', symbol: 'diamond'}}}});
+if (d.view) traces.push({{type: 'scatter3d', mode: 'lines+markers+text', name: 'next view',
+  x: d.view[0], y: d.view[1], z: d.view[2], text: ['', 'next view (toward the camera)'],
+  line: {{width: 5, color: '#d62728'}}, marker: {{size: [0, 6], color: '#d62728', symbol: 'diamond'}}}});
 Plotly.newPlot('plot', traces, {{scene: {{aspectmode: 'data'}}, margin: {{l: 0, r: 0, t: 0, b: 0}}}});
 </script></body></html>
 """
@@ -68,7 +70,14 @@ def grasp_page(cloud, result, title: str) -> str:
                  f"{result.proposal_scores[i]:.3f}, width {1000 * result.widths[i]:.0f} mm")
         grasps.append({"x": xyz[0], "y": xyz[1], "z": xyz[2], "label": label,
                        "colour": _colour(result.task_scores[i])})
-    view = None if result.next_view is None else np.round(result.next_view.position, 4).tolist()
+    view = None
+    if result.next_view is not None:
+        # An arrow from the cloud's centre toward the camera, `VIEW_ARROW` long: the camera itself
+        # stands half a metre away and would shrink the object to a speck.
+        centre = cloud.mean(0)
+        toward = np.asarray(result.next_view.position, np.float64) - centre
+        tip = centre + VIEW_ARROW * toward / max(np.linalg.norm(toward), 1e-9)
+        view = np.round(np.stack([centre, tip], 1), 4).tolist()
     data = {"cloud": np.round(cloud.T, 4).tolist(), "grasps": grasps, "view": view}
     plotly = resources.files("planner.bench").joinpath("report_assets", "plotly-gl3d.min.js")
     return _PAGE.format(title=html.escape(title), count=len(grasps),
