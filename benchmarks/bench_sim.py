@@ -1,4 +1,4 @@
-"""Grasp-execution throughput: executed grasps per second on each class's object (issue 29, item 7).
+"""Grasp-execution throughput: executed grasps per second on each class's object.
 
     nice -n 10 .venv/bin/python benchmarks/bench_sim.py           # all classes, 1 and 2 threads
     .venv/bin/python benchmarks/bench_sim.py --classes mug pan --grasps 64 --threads 2

@@ -1,4 +1,4 @@
-"""Calibration of the analytic grasp labels against physics (issue 29, item 5).
+"""Calibration of the analytic grasp labels against physics.
 
     nice -n 10 .venv/bin/python benchmarks/sim_calibration.py             # ~3 min on 2 cores
     .venv/bin/python benchmarks/sim_calibration.py --classes mug --per-group 16 --settings ref

@@ -142,3 +142,20 @@ def test_a_damaged_data_file_is_made_again(tiny):
     after = proposal_data.read_instance(paths[0])
     for k in proposal_data.KEYS:
         np.testing.assert_array_equal(before[k], after[k])
+
+
+def test_a_resume_with_another_config_is_refused_naming_the_field(tiny, tmp_path):
+    from train.checkpoint import ConfigChangedError
+    from train.proposal_train import check_resume
+
+    e, _ = tiny
+    (tmp_path / "config.json").write_text(e.to_json())
+    longer = dataclasses.replace(e, train=dataclasses.replace(e.train, steps=e.train.steps + 10))
+    check_resume(tmp_path, longer, allow_change=False)            # more steps: a resume
+    faster = dataclasses.replace(e, train=dataclasses.replace(e.train, lr=e.train.lr * 2))
+    with pytest.raises(ConfigChangedError, match=r"train\.lr: checkpoint"):
+        check_resume(tmp_path, faster, allow_change=False)
+    check_resume(tmp_path, faster, allow_change=True)
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="config.json"):
+        check_resume(tmp_path, e, allow_change=False)

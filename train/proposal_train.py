@@ -10,6 +10,7 @@ validation), the workdir lock, `metrics.jsonl`, and exact resume (the step's key
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import json
@@ -29,13 +30,15 @@ from tqdm import tqdm
 from jaxgrasp._checks import check_range
 from jaxgrasp.files import write_text_atomic
 from jaxgrasp.models.proposer import ProposalConfig, ProposalNet
+from jaxgrasp.models.loading import read_json
 from jaxgrasp.models.proposing import save_proposal_model
 from train import proposal_data
-from train.checkpoint import Checkpoints, ConfigChangedError, WorkdirLock
+from train.checkpoint import Checkpoints, ConfigChangedError, WorkdirLock, _config_diff
 from train.config import _from_dict
 from train.loop import METRICS, truncate_metrics
 from train.proposal_data import ProposalDataConfig
-from train.proposal_losses import GraspLabels, LossWeights, batch_loss
+from train.proposal_losses import (GraspLabels, LossWeights, batch_loss, control_distances,
+                                   point_labels)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,13 +119,13 @@ class Arrays(typing.NamedTuple):
 def load_arrays(paths, val_instances: int, max_grasps: int) -> tuple[Arrays, Arrays | None]:
     """(train, val) arrays from instance files; the last `val_instances` of each class validate."""
     parts = {"train": [], "val": []}
-    for path in paths:
+    names = [Path(p).stem.rsplit("-", 1) for p in paths]            # (class, instance)
+    per_class = collections.Counter(c for c, _ in names)
+    for path, (c, k) in zip(paths, names):
         a = proposal_data.read_instance(path)
         if a is None:
             raise ValueError(f"{path}: missing or damaged; run the data build again")
-        k = int(Path(path).stem.rsplit("-", 1)[1])
-        per_class = sum(1 for p in paths if Path(p).stem.rsplit("-", 1)[0] == Path(path).stem.rsplit("-", 1)[0])
-        parts["val" if k >= per_class - val_instances else "train"].append(a)
+        parts["val" if int(k) >= per_class[c] - val_instances else "train"].append(a)
     return _stack(parts["train"], max_grasps), (_stack(parts["val"], max_grasps) if parts["val"] else None)
 
 
@@ -248,7 +251,6 @@ def _val_batch(state: ProposalState, arrays: Arrays, index, n: int):
     out = state.model.apply(state.variables, points, mask, train=False)
 
     def one(o, g):
-        from train.proposal_losses import control_distances, point_labels
         labels = point_labels(o.points, o.mask, g, e.data.label_radius)
         centre = jnp.sum(o.points * o.mask[:, None], 0) / jnp.maximum(jnp.sum(o.mask), 1)
         dist = control_distances(o.points, o.baseline, o.approach, o.widths, g, centre)
@@ -283,19 +285,22 @@ def validate(state: ProposalState, arrays: Arrays | None, chunk: int = 16) -> di
 
 
 def check_resume(workdir: Path, experiment: ProposalExperiment, allow_change: bool) -> None:
-    """A workdir's recorded experiment must be this one (but for `train.steps`)."""
+    """A workdir's recorded experiment must be this one (but for `train.steps`).
+
+    Raises:
+      ConfigChangedError naming the fields that differ; ValueError: config.json does not read.
+    """
     path = workdir / "config.json"
     if not path.is_file():
         return
-    recorded = json.loads(path.read_text())
+    recorded = read_json(path)
     now = json.loads(experiment.to_json())
     for d in (recorded, now):
-        d.get("train", {}).pop("steps", None)
-    if recorded != now and not allow_change:
-        diff = sorted(f"{s}.{k}" for s in now for k in set(now[s] if isinstance(now[s], dict) else {})
-                      | set(recorded.get(s, {}) if isinstance(recorded.get(s), dict) else {})
-                      if isinstance(now[s], dict) and now[s].get(k) != recorded.get(s, {}).get(k))
-        raise ConfigChangedError(f"{workdir} was trained with another config ({', '.join(diff)}); "
+        if isinstance(d.get("train"), dict):
+            d["train"].pop("steps", None)
+    diff = _config_diff(recorded, now)
+    if diff and not allow_change:
+        raise ConfigChangedError(f"{workdir} was trained with another config ({'; '.join(diff)}); "
                                  "use another --workdir, or --allow-config-change")
 
 
@@ -374,7 +379,7 @@ def export(workdir: str | Path, out_dir: str | Path) -> Path:
     from jaxgrasp.models.loading import chosen_step
 
     workdir = Path(workdir)
-    e = ProposalExperiment.from_dict(json.loads((workdir / "config.json").read_text()))
+    e = ProposalExperiment.from_dict(read_json(workdir / "config.json"))
     ckpts = Checkpoints(workdir)
     try:
         step = chosen_step(ckpts.manager)

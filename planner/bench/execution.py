@@ -1,4 +1,4 @@
-"""Table IV in simulation: the grasps a benchmark build chose, executed in MuJoCo (issue 29, 6).
+"""Table IV in simulation: the grasps a benchmark build chose, executed in MuJoCo.
 
     python -m planner.bench.execution DIR [--top K] [--limit N] [--threads T]
 
