@@ -131,3 +131,28 @@ def test_sweep_and_tune_refuse_an_out_file_before_writing(outcome_folder, tmp_pa
         err = capsys.readouterr().err
         assert f"--out {out}: {tmp_path / 'file'} exists and is not a folder" in err, err
     assert (tmp_path / "file").read_text() == "mine" and len(list(tmp_path.iterdir())) == 1
+
+
+@pytest.mark.parametrize("proposals, headline", [(None, "ap_net"), ("network", "ap_net"),
+                                                 ("mesh", "ap_gt"), ("mesh-both", "ap_gt_both")])
+def test_the_default_objective_is_the_folders_headline(outcome_folder, proposals, headline):
+    read = sweep.read_outcomes(outcome_folder)
+    settings = {k: v for k, v in read.meta["settings"].items() if k != "proposals"}
+    if proposals is not None:
+        settings["proposals"] = proposals
+    outcomes = read._replace(meta={**read.meta, "settings": settings})
+    assert sweep.objective_table(outcomes) == headline
+    best = np.random.default_rng(0).integers(0, 6, (3, len(read.instance)))
+    e = np.arange(best.shape[1])
+    np.testing.assert_array_equal(sweep.score(outcomes, best),
+                                  outcomes.arrays[headline][e[None], best].astype(np.float64))
+    assert sweep.objective_table(outcomes, "top_correct") == "top_correct"
+
+
+def test_the_network_objective_of_a_folder_without_the_network_is_refused(outcome_folder):
+    read = sweep.read_outcomes(outcome_folder)
+    arrays = {**read.arrays, "ap_net": np.full_like(read.arrays["ap_net"], np.nan)}
+    with pytest.raises(ValueError, match="--objective ap_net: .* NaN throughout"):
+        sweep.objective_table(read._replace(arrays=arrays))
+    with pytest.raises(ValueError, match="--objective 'visible': expected one of ap_net"):
+        sweep.objective_table(read, "visible")

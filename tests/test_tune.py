@@ -50,7 +50,8 @@ def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(outcome_folder,
     for t in trials:
         setting = np.array([[t.params["w1"], t.params["w2"]]])
         best = sweep.best_indices(outcomes, ["w1", "w2"], setting, episodes=tuning)
-        want.append(sweep.score(outcomes, best, "ap_gt_both", tuning).mean())  # the default
+        # The default: the folder's headline, the network frontend's AP.
+        want.append(sweep.score(outcomes, best, "ap_net", tuning).mean())
     np.testing.assert_allclose([t.value for t in trials], want, rtol=1e-6)
 
 
@@ -81,7 +82,7 @@ def test_tune_refuses_to_resume_a_study_with_another_setup(outcome_folder, tmp_p
     capsys.readouterr()
     for args, differs in [
         (["--params", "task_w_unknown", "--objective", "ap"],
-         "--objective ap (the study's: ap_gt_both)"),
+         "--objective ap (the study's: ap_net)"),
         (["--params", "task_w_unknown,task_w_rear"],
          "--params task_w_unknown=0:2,task_w_rear=0:2 (the study's: task_w_unknown=0:2)"),
         (["--params", "task_w_unknown=0:0.5"],

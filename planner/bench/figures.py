@@ -83,8 +83,9 @@ def yes_no(flag: bool) -> str:
 
 
 def draw_benchmark(results, path) -> Path:
-    """Bar chart of `planner.bench.results.BenchmarkResults`: mean AP after one planned view per
-    pair and policy with bootstrap 95 % intervals, and the top-1 task-correct rate (PNG, Agg)."""
+    """Bar chart of `planner.bench.results.BenchmarkResults`: the headline AP (its frontend's,
+    `results.headline`) after one and two planned views per pair and policy, with bootstrap 95 %
+    intervals (PNG, Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -93,24 +94,29 @@ def draw_benchmark(results, path) -> Path:
     from planner.bench.policies import entry
 
     pairs = list(results.pairs) + ["mean of pairs"]
-    names = list(results.stats["ap_gt_both_n2"])
+    names = list(results.stats[f"{results.headline}_n2"])
+    name = results.headline_name
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.5))
     width = 0.8 / len(names)
-    for ax, metric, label in ((axes[0], "ap_gt_both_n2", "seen-grasp AP after one planned view"),
-                              (axes[1], "ap_gt_both_n3", "seen-grasp AP after two planned views")):
-        for j, name in enumerate(names):
-            stats = [results.stats[metric][name][p] for p in results.pairs]
+    for ax, n, label in ((axes[0], 2, f"{name} after one planned view"),
+                         (axes[1], 3, f"{name} after two planned views")):
+        metric = f"{results.headline}_n{n}"
+        for j, policy in enumerate(names):
+            stats = [results.stats[metric][policy][p] for p in results.pairs]
             # The mean of pairs has no interval: its bar has no error bar.
-            mean = np.array([s.mean for s in stats] + [results.mean_of_pairs[metric][name]])
+            mean = np.array([s.mean for s in stats] + [results.mean_of_pairs[metric][policy]])
             err = np.array([[s.mean - s.lo for s in stats] + [0.0],
                             [s.hi - s.mean for s in stats] + [0.0]])
             ax.bar(np.arange(len(pairs)) + (j - len(names) / 2 + 0.5) * width, mean, width,
-                   yerr=np.nan_to_num(err), capsize=2, label=entry(name).title)
+                   yerr=np.nan_to_num(err), capsize=2, label=entry(policy).title)
         ax.set(xticks=np.arange(len(pairs)), ylabel=label, ylim=(0, 1.25), title=label)
         ax.set_xticklabels(pairs, rotation=20, fontsize=8)
     axes[0].legend(fontsize=7, loc="upper left", ncol=3)
-    fig.suptitle(f"view-planning benchmark ({results.settings['episodes']} episodes per pair, "
-                 f"{results.settings['views']} recorded views; 95 % bootstrap intervals)")
+    frontend = results.settings.get("proposals", "network")
+    fig.suptitle(f"view-planning benchmark, the {frontend} frontend ({results.headline}; "
+                 f"{results.settings.get('episodes', '?')} episodes per pair, "
+                 f"{results.settings.get('views', '?')} recorded views; 95 % bootstrap intervals; "
+                 "the oracle's view redrawn)")
     fig.tight_layout()
     path = Path(path)
     write_atomic(path, lambda f: fig.savefig(f, dpi=100, format="png"))

@@ -8,8 +8,10 @@ One self-contained file that opens from disk with nothing fetched: plotly.js's g
 twice as fast to open) and `report_assets/report.js` are inlined; the index is embedded as JSON,
 each episode as its own JSON block, parsed and drawn when it is opened.
 
-The index lists every episode (pair, protocol, seed, initial view, each policy's seen-grasp AP
-after n = 2 and 3 views, as `planner.bench.results.per_policy` computes them), sortable, filtered
+The index lists every episode (pair, protocol, seed, initial view, each policy's headline AP
+after n = 2 and 3 views: that of the folder's frontend, `outcomes.headline_table`, as
+`planner.bench.results.per_policy` computes them; the oracle's n = 2 on its redrawn view, its
+n = 3 none), sortable, filtered
 by pair and protocol. An episode shows, in its object frame (mm): the initial cloud coloured by
 the affordance field, the target cluster C* (recomputed with `planner.plan_batch` on the stored
 planner inputs, at `PolicyConfig().planner` as the build ran Affordance-VP), the ground-truth task
@@ -48,9 +50,11 @@ DISPLAY_POINTS, DISPLAY_OBSTACLES = 1024, 768
 REPORT_ARRAYS = tuple(n for n in outcomes.ARRAYS if n.startswith(("region_", "chosen_grasp_")))
 #: The planner's loss terms shown per view (`planner.ViewLosses` fields).
 LOSS_TERMS = ("orient", "occ", "elev", "total")
-#: Menu key -> (label, lower is better), in menu order; the first colours the views at first.
+#: Menu key -> (label, lower is better), in menu order; the headline's (`render_html`) comes
+#: first and colours the views at first.
 VIEW_TERMS = {
-    "ap_gt_both": ("AP, both contacts seen (headline)", False),
+    "ap_net": ("AP of the network's proposals", False),
+    "ap_gt_both": ("AP, both contacts seen", False),
     "ap_gt": ("AP, one contact seen", False),
     "ap": ("candidate AP", False),
     "visible": ("task region seen, initial + this view", False),
@@ -136,7 +140,10 @@ def episode_record(row: dict, names, target_mask, losses: dict) -> dict:
     shown = _strided(row["mask"], DISPLAY_POINTS)
     near = _strided(row["obstacle_mask"], DISPLAY_OBSTACLES)
     region = row["region_mask"]
-    terms = {**{k: row[k] for k in ("ap_gt_both", "ap_gt", "ap", "visible", "occluded")},
+    # A row without the network's AP (the demo's) shows none (null).
+    views = len(row["view_positions"])
+    terms = {**{k: row.get(k, np.full(views, np.nan))
+                for k in ("ap_net", "ap_gt_both", "ap_gt", "ap", "visible", "occluded")},
              **losses, "rear": row["task_gains"][0], "unknown": row["task_gains"][1]}
     choice = np.asarray(row["policy_choice"]).astype(int)
     grasps = {}
@@ -169,6 +176,7 @@ def benchmark_episodes(tables: dict, meta: dict, source: str = "") -> list[dict]
     target, losses = _plan(*(tables[k] for k in ("points", "affordance", "mask", "obstacles",
                                                  "obstacle_mask", "view_positions")))
     metrics = per_policy(tables, meta)
+    headline = outcomes.headline_table(meta)
     names = meta["policies"]
     protocol = meta.get("settings", {}).get("protocol", "?")
     episodes = []
@@ -177,8 +185,8 @@ def benchmark_episodes(tables: dict, meta: dict, source: str = "") -> list[dict]
         entry = {"pair": meta["pairs"][int(row["pair"])], "protocol": protocol,
                  "seed": int(row["episode_seed"]), "initial": int(row["initial_index"]),
                  "source": source,
-                 "ap": [_numbers([metrics["ap_gt_both_n2"][n][e], metrics["ap_gt_both_n3"][n][e]],
-                                 3) for n in names]}
+                 "ap": [_numbers([metrics[f"{headline}_n2"][n][e],
+                                  metrics[f"{headline}_n3"][n][e]], 3) for n in names]}
         episodes.append((entry, episode_record(row, names, target[e],
                                                {k: v[e] for k, v in losses.items()})))
     return episodes
@@ -210,16 +218,20 @@ def _json_block(value) -> str:
     return json.dumps(value, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
 
 
-def render_html(episodes, title: str, note: str = "") -> str:
+def render_html(episodes, title: str, note: str = "", headline: str = "ap_gt_both") -> str:
     """The report's HTML: `episodes` (index entry, scene record) pairs, all of the same policies
-    (those of the first record), under `title`, `note` a line of text below it."""
+    (those of the first record), under `title`, `note` a line of text below it; `headline` the
+    AP table (a `VIEW_TERMS` key) of the index's AP columns, first in the menu of view terms."""
     if not episodes:
         raise ValueError("report: no episode to show")
     names = episodes[0][1]["names"]
     index = {"title": title, "note": note,
              "policies": [{"name": n, "title": policies.entry(n).title} for n in names],
-             "terms": [{"key": k, "label": label, "lower_better": low}
-                       for k, (label, low) in VIEW_TERMS.items()],
+             "headline": headline,
+             "terms": [{"key": k, "label": label + (" (headline)" if k == headline else ""),
+                        "lower_better": low}
+                       for k, (label, low) in sorted(VIEW_TERMS.items(),
+                                                     key=lambda item: item[0] != headline)],
              "episodes": [entry for entry, _ in episodes]}
     blocks = "\n".join(f'<script type="application/json" id="episode-{i}">{_json_block(rec)}'
                        "</script>" for i, (_, rec) in enumerate(episodes))
@@ -229,11 +241,12 @@ def render_html(episodes, title: str, note: str = "") -> str:
     return re.sub(r"<!--([A-Z]+)-->", lambda m: values[m[1]], _asset("report.html"))
 
 
-def write_report(path, episodes, title: str, note: str = "", argument: str = "--html") -> Path:
+def write_report(path, episodes, title: str, note: str = "", argument: str = "--html",
+                 headline: str = "ap_gt_both") -> Path:
     """Writes `render_html(...)` to `path` (atomically); ValueError naming `argument` when `path`
     is a folder or cannot be written."""
     check_out_file(path, argument, "report.html")
-    write_text_atomic(path, render_html(episodes, title, note))
+    write_text_atomic(path, render_html(episodes, title, note, headline))
     return Path(path)
 
 
@@ -250,8 +263,11 @@ def write_benchmark_report(folder, path=None) -> Path:
     tables, meta = load_report_tables(folder)
     model = meta.get("model")
     scores = (model.get("source") or model.get("path")) if isinstance(model, dict) else model
+    settings = meta.get("settings", {})
+    headline = outcomes.headline_table(meta)
     note = (f"{len(tables['pair'])} episodes of {len(meta['pairs'])} pairs, protocol "
-            f"{meta.get('settings', {}).get('protocol', '?')}, "
-            f"{tables['view_positions'].shape[1]} recorded views; scores: {scores}")
+            f"{settings.get('protocol', '?')}, {tables['view_positions'].shape[1]} recorded views; "
+            f"frontend: {settings.get('proposals', 'network')} (the AP columns: {headline}; the "
+            f"oracle's n = 2 on its view drawn again); scores: {scores}")
     return write_report(path, benchmark_episodes(tables, meta, folder.name),
-                        f"benchmark {folder.name}", note)
+                        f"benchmark {folder.name}", note, headline=headline)

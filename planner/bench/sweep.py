@@ -35,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from planner import pipeline
 from planner.bench import outcomes
+from planner.bench.outcomes import headline_table
 from planner.bench.results import bootstrap_interval
 from planner.config import (
     COMPILER_OPTIONS,
@@ -48,7 +49,10 @@ from planner.losses import combine
 from planner.task_nbv import TaskNBVConfig
 from planner.task_nbv import weighted_scores
 
-OBJECTIVES = ("ap_gt_both", "ap_gt", "ap", "top_correct", "ap_fixed", "top_correct_fixed")
+#: The tables a sweep may score by; the default (None) is the folder's headline
+#: (`outcomes.headline_table`: the network frontend's `ap_net` unless built with a mesh rule).
+OBJECTIVES = ("ap_net", "ap_gt_both", "ap_gt", "ap", "top_correct", "ap_fixed",
+              "top_correct_fixed")
 #: Task-NBV's weights as sweep fields -> the `TaskNBVConfig` field each sets.
 TASK_FIELDS = {"task_w_rear": "w_rear", "task_w_unknown": "w_unknown"}
 SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(TASK_FIELDS)
@@ -304,13 +308,27 @@ def default_target_capacity(fields, settings, n: int) -> int | None:
     return None if capacity >= n else capacity
 
 
-def score(outcomes: Outcomes, best_index: np.ndarray, objective: str, episodes=None):
-    """per_episode [K, E]: the objective's table at each setting's chosen view."""
-    if objective not in OBJECTIVES:
-        raise ValueError(f"--objective {objective!r}: expected one of {', '.join(OBJECTIVES)}")
-    if objective not in outcomes.arrays:
-        raise ValueError(f"outcomes.npz: no '{objective}' array for --objective {objective}")
-    table = outcomes.arrays[objective].astype(np.float64)
+def objective_table(outcomes: Outcomes, objective: str | None = None) -> str:
+    """The table a sweep scores by: `objective` (one of `OBJECTIVES`), or the folder's headline
+    (`planner.bench.outcomes.headline_table`) when None; ValueError naming --objective when it is
+    unknown, or absent or all NaN in the folder (the network's AP of a folder built without the
+    network frontend)."""
+    name = headline_table(outcomes.meta) if objective is None else objective
+    if name not in OBJECTIVES:
+        raise ValueError(f"--objective {name!r}: expected one of {', '.join(OBJECTIVES)}")
+    if name not in outcomes.arrays:
+        raise ValueError(f"outcomes.npz: no '{name}' array for --objective {name}")
+    if not np.isfinite(outcomes.arrays[name]).any():
+        raise ValueError(f"--objective {name}: the folder's {name!r} is NaN throughout (built "
+                         "without the network frontend); choose ap_gt_both or ap_gt")
+    return name
+
+
+def score(outcomes: Outcomes, best_index: np.ndarray, objective: str | None = None,
+          episodes=None):
+    """per_episode [K, E]: the objective's table (`objective_table`: the folder's headline by
+    default) at each setting's chosen view."""
+    table = outcomes.arrays[objective_table(outcomes, objective)].astype(np.float64)
     index = np.arange(len(table)) if episodes is None else np.asarray(episodes)
     return table[index[None, :], best_index]
 

@@ -13,6 +13,8 @@ from planner.bench.results import bootstrap_interval
 
 PAPER = {"w1": 0.6, "w2": 0.2}
 DEFAULT_GRID = ["w1=0:1:21", "w2=0:0.5:11"]
+OBJECTIVE_HELP = ("the outcome table to maximise (default: the folder's headline, the AP of its "
+                  "frontend: ap_net for the proposal network)")
 CHUNK_HELP = (f"episodes per jitted call, >= 1; capped at the table's episodes and at an estimated "
               f"{sweep.CALL_BYTES >> 20} MiB a call")
 
@@ -24,7 +26,7 @@ def register(subparsers) -> None:
                    help=f"a swept field, both ends included; repeat for a product grid of at "
                         f"most {sweep.MAX_GRID_SETTINGS} settings "
                         f"(default: {' '.join(DEFAULT_GRID)})")
-    p.add_argument("--objective", default="ap_gt_both", choices=sweep.OBJECTIVES)
+    p.add_argument("--objective", choices=sweep.OBJECTIVES, help=OBJECTIVE_HELP)
     p.add_argument("--out", type=Path, help="output folder (default DIR/sweep)")
     p.add_argument("--chunk", type=int, default=8, help=CHUNK_HELP)
     p.add_argument("--top", type=int, default=5, help="settings to print (>= 1)")
@@ -37,7 +39,7 @@ def register(subparsers) -> None:
     t.add_argument("--params", default="w1,w2", help="FIELD[=LOW:HIGH],... to tune")
     t.add_argument("--storage", help="SQLAlchemy URL (default sqlite:///OUT/study.db)")
     t.add_argument("--study", default="planner", help="study name in the storage")
-    t.add_argument("--objective", default="ap_gt_both", choices=sweep.OBJECTIVES)
+    t.add_argument("--objective", choices=sweep.OBJECTIVES, help=OBJECTIVE_HELP)
     t.add_argument("--out", type=Path, help="output folder (default DIR/tune)")
     t.add_argument("--seed", type=int, default=0, help="sampler and split seed, 0..2**32-1")
     t.add_argument("--held-out", type=float, default=0.3, help="fraction of instances held out")
@@ -63,19 +65,20 @@ def run_sweep(args: argparse.Namespace) -> int:
     _check_counts(args, "--chunk", "--top")
     fields, settings = sweep.grid_settings([sweep.parse_grid(g) for g in args.grid or DEFAULT_GRID])
     outcomes = sweep.read_outcomes(args.dir)
+    objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
     out = _out_folder(args.out or args.dir / "sweep")
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         fields, settings, outcomes.arrays["points"].shape[1]))
     best = sweep.best_indices(outcomes, fields, settings, config, args.chunk, progress=True)
-    per_episode = sweep.score(outcomes, best, args.objective)
-    objective = per_episode.mean(axis=1)
+    per_episode = sweep.score(outcomes, best, objective)
+    means = per_episode.mean(axis=1)
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "sweep.npz", fields=np.array(fields), settings=settings, best_index=best,
-             per_episode=per_episode, objective=objective)
+             per_episode=per_episode, objective=means)
     print(f"{len(settings)} settings x {per_episode.shape[1]} episodes, objective "
-          f"{args.objective}; wrote {out / 'sweep.npz'}")
+          f"{objective}; wrote {out / 'sweep.npz'}")
     print(sweep.top_settings_table(outcomes, fields, settings, per_episode, args.top))
-    if sweep.heatmap(out / "heatmap.png", fields, settings, objective):
+    if sweep.heatmap(out / "heatmap.png", fields, settings, means):
         print(f"heatmap: {out / 'heatmap.png'}")
     return 0
 
@@ -86,16 +89,17 @@ def run_tune(args: argparse.Namespace) -> int:
     check_range("--seed", args.seed, 0, 2**32 - 1, integer=True)  # the sampler's range
     ranges = tune.parse_params(args.params)
     outcomes = sweep.read_outcomes(args.dir)
+    objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
     out = _out_folder(args.out or args.dir / "tune")
     out.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
     study = tune.open_study(storage, args.study, args.seed,
-                            tune.study_setup(ranges, args.objective, args.held_out, args.seed))
+                            tune.study_setup(ranges, objective, args.held_out, args.seed))
     tuning, held = tune.split_by_instance(outcomes.instance, args.held_out, args.seed)
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         list(ranges), np.array([[lo for lo, _ in ranges.values()]]),
         outcomes.arrays["points"].shape[1]))
-    told = tune.run_trials(study, outcomes, ranges, tuning, args.objective, args.trials,
+    told = tune.run_trials(study, outcomes, ranges, tuning, objective, args.trials,
                            args.batch, args.chunk, config)
     trials = tune.completed(study)
     best = max(trials, key=lambda t: t.value)
@@ -107,7 +111,7 @@ def run_tune(args: argparse.Namespace) -> int:
         index = held if len(held) else tuning
         values = sweep.score(outcomes, sweep.best_indices(outcomes, fields, setting[None], config,
                                                           args.chunk, index),
-                             args.objective, index)[0]
+                             objective, index)[0]
         return bootstrap_interval(values)
 
     rows = [("TPE best", np.array([best.params[f] for f in fields]), best.value)]
@@ -117,7 +121,7 @@ def run_tune(args: argparse.Namespace) -> int:
         gs = np.array([[row[gf.index(f)] for f in fields] for row in gs])
         scores = sweep.score(outcomes, sweep.best_indices(outcomes, fields, gs, config,
                                                           args.chunk, tuning),
-                             args.objective, tuning).mean(axis=1)
+                             objective, tuning).mean(axis=1)
         grid_optimum = float(scores.max())
         rows.append(("grid optimum", gs[int(np.argmax(scores))], grid_optimum))
         paper = np.array([PAPER[f] for f in fields])
@@ -128,6 +132,6 @@ def run_tune(args: argparse.Namespace) -> int:
         tuned_s = f"tuning {tuned:.4f}  " if tuned is not None else ""
         print(f"{name:>12}: {params}  {tuned_s}held-out {mean:.4f} [{lo:.4f}, {hi:.4f}]")
     values = [t.value for t in sorted(trials, key=lambda t: t.number)]
-    tune.best_so_far_figure(out / "tune_curve.png", values, grid_optimum, args.objective)
+    tune.best_so_far_figure(out / "tune_curve.png", values, grid_optimum, objective)
     print(f"figure: {out / 'tune_curve.png'}")
     return 0

@@ -8,8 +8,8 @@ Trials are asked `batch` at a time and evaluated in one vmapped planner call
 (`planner.bench.sweep.best_indices`), then told one by one: every told value is committed to the
 storage (SQLite by default, any SQLAlchemy URL, e.g. PostgreSQL shared by several workers) before
 the next, so a killed run loses at most the batch in flight and rerunning the command continues
-the study. Episodes are split by object instance into a tuning part (the objective) and a held-out
-part (reported).
+the study. Episodes are split by object instance into a tuning part (the objective: the folder's
+headline AP by default, the network frontend's `ap_net`) and a held-out part (reported).
 
 A study records what its values mean (`study_setup`: the objective, the tuned fields and their
 ranges, the split) as user attributes when it is created, and `open_study` refuses to resume it
@@ -156,9 +156,10 @@ def completed(study) -> list:
     return study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
 
 
-def run_trials(study, outcomes, ranges, episodes, objective: str, trials: int, batch: int,
-               chunk: int = 8, config=None, progress: bool = True) -> int:
-    """Asks/evaluates/tells until the study holds `trials` complete trials; returns how many this
+def run_trials(study, outcomes, ranges, episodes, objective: str | None, trials: int,
+               batch: int, chunk: int = 8, config=None, progress: bool = True) -> int:
+    """Asks/evaluates/tells until the study holds `trials` complete trials, scored by the table
+    `objective` (None: the folder's headline, `sweep.objective_table`); returns how many this
     call told."""
     import optuna
 
