@@ -49,21 +49,46 @@ def test_build_keeps_the_region_and_the_best_candidates_of_each_first_view(built
 
 def test_index_aps_are_the_tables_lookups(built, episodes):
     t, names = built.tables, built.meta["policies"]
+    h = outcomes.headline_table(built.meta)
     for e, (entry, record) in enumerate(episodes):
         assert entry["pair"] == "cup:drink" and entry["protocol"] == "paper"
         assert entry["seed"] == t["episode_seed"][e] and entry["initial"] == t["initial_index"][e]
         for p, name in enumerate(names):
             policy = policies.entry(name)
-            if policy.needs_view_outcomes:
-                continue
             n2, n3 = entry["ap"][p]
+            if policy.needs_view_outcomes:      # the oracle: its redrawn view, no n = 3
+                assert n2 == pytest.approx(t[f"{h}_redraw"][e], abs=5e-4) and n3 is None
+                continue
             if policy.takes_a_view:
-                want = (t["ap_gt_both"][e, t["policy_choice"][e, p, 0]],
-                        t["ap_gt_both_step3"][e, p])
+                want = (t[h][e, t["policy_choice"][e, p, 0]], t[f"{h}_step3"][e, p])
             else:
-                want = (t["ap_gt_both_initial"][e],) * 2
+                want = (t[f"{h}_initial"][e],) * 2
             assert (n2, n3) == pytest.approx(want, abs=5e-4)
         assert record["choice"] == t["policy_choice"][e].tolist() and record["names"] == names
+
+
+def test_the_index_shows_the_headline_of_the_frontend_on_random_tables():
+    from outcome_tables import random_tables
+
+    t, meta = random_tables(counts=(2, 1), views=5, seed=3)
+    pairs = report.benchmark_episodes(t, meta)
+    names = meta["policies"]
+    for e, (entry, record) in enumerate(pairs):
+        for p, name in enumerate(names):
+            policy = policies.entry(name)
+            if policy.needs_view_outcomes:
+                want = [t["ap_net_redraw"][e], None]
+            elif policy.takes_a_view:
+                want = [t["ap_net"][e, t["policy_choice"][e, p, 0]], t["ap_net_step3"][e, p]]
+            else:
+                want = [t["ap_net_initial"][e]] * 2
+            assert entry["ap"][p] == [None if w is None else round(float(w), 3) for w in want]
+        assert record["terms"]["ap_net"] == [round(float(v), 4) for v in t["ap_net"][e]]
+    html = report.render_html(pairs, "random", headline="ap_net")
+    index = json.loads(re.search(r'id="index-data">(.*?)</script>', html, re.S)[1])
+    assert index["headline"] == "ap_net" and index["terms"][0]["key"] == "ap_net"
+    assert index["terms"][0]["label"].endswith("(headline)")
+    assert [t["key"] for t in index["terms"]][1:] == [k for k in report.VIEW_TERMS if k != "ap_net"]
 
 
 def test_scene_record_is_the_episode_arrays(built, episodes):
