@@ -7,7 +7,7 @@ grids, and the policies' decisions, with the number of XLA compilations that hap
 warm-up (each one a shape seen for the first time). Run it on a quiet machine.
 
 Run: python -m benchmarks.bench_build_profile [--pair pan:pour] [--episodes 3]
-     [--protocol hidden] [--views 48]
+     [--protocol hidden] [--views 48] [--proposals network|mesh]
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ STAGES = {
     "  of which the model": ("models/scoring.py", "score_grasps"),
     "  of which anchoring candidates": ("world/proposals.py", "anchored"),
     "  of which fusing clouds": ("world/episode.py", "fused"),
+    "  of which the proposal network": ("bench/frontend.py", "propose"),
+    "  of which judging proposals": ("bench/frontend.py", "judge_proposed"),
+    "oracle's redrawn view": ("bench/rows.py", "redrawn_outcome"),
     "observations and occupancy grids": ("bench/rows.py", "observation"),
     "policy decisions": ("bench/rows.py", "decide"),
 }
@@ -50,12 +53,16 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--protocol", default="hidden")
     parser.add_argument("--views", type=int, default=48)
+    parser.add_argument("--proposals", default="network", choices=("network", "mesh"))
     args = parser.parse_args()
     print(machine_line())
-    s = build.BuildSettings(protocol=args.protocol, views=args.views, seed=101)
+    s = build.BuildSettings(protocol=args.protocol, views=args.views, seed=101,
+                            proposals=args.proposals)
     scorer = build.make_scorer(s)
+    frontend = build.make_frontend(s)
     config = policies.PolicyConfig()
-    rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, 99), s, scorer, config)
+    rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, 99), s, scorer, config,
+                   frontend)
 
     import jax
 
@@ -66,7 +73,8 @@ def main() -> None:
     wall = time.perf_counter()
     profile.enable()
     for k in range(args.episodes):
-        rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, k), s, scorer, config)
+        rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, k), s, scorer, config,
+                       frontend)
     profile.disable()
     wall = (time.perf_counter() - wall) / args.episodes
     jax.config.update("jax_log_compiles", False)

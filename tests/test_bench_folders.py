@@ -14,7 +14,7 @@ from jaxgrasp import cli
 from planner.bench import build, outcomes, results
 from tests.outcome_tables import make_outcome_folder
 
-TINY = dict(pairs=("cup:drink",), episodes=1, views=3, oracle=True, image_scale=0.25,
+TINY = dict(pairs=("cup:drink",), episodes=1, views=3, oracle=True, image_scale=0.25, proposals="mesh",
             candidates=8, pool_contacts=600, fixed_grasps=8, cloud_points=256,
             obstacle_points=256, grid_size=8)
 

@@ -12,7 +12,7 @@ from jaxgrasp import cli
 from planner.bench import build, outcomes, results
 from planner.bench.scoring import average_precision, top_correct
 
-TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=0.25,
+TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=0.25, proposal_count=8,
             candidates=8, pool_contacts=600, fixed_grasps=8, cloud_points=256,
             obstacle_points=256, grid_size=8)
 
@@ -58,10 +58,15 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
     assert np.all((tables["ap_gt"] >= 0) & (tables["ap_gt"] <= 1))
     assert np.all(tables["ap_gt_both"] <= tables["ap_gt"] + 1e-6)
     p = meta["policies"].index("oracle")
+    assert outcomes.headline_table(meta) == "ap_net"
     for k in range(e):
-        ap = tables["ap_gt"][k].copy()
+        ap = tables["ap_net"][k].astype(np.float64)
         ap[tables["initial_index"][k]] = -np.inf
-        assert tables["policy_choice"][k, p, 0] == np.argmax(ap)
+        assert ap[tables["policy_choice"][k, p, 0]] == ap.max()
+    # The oracle's view is the one drawn again.
+    np.testing.assert_array_equal(tables["redraw_view"], tables["policy_choice"][:, p, 0])
+    assert np.all(tables["num_proposals"] <= 8) and np.all(tables["num_proposals_initial"] <= 8)
+    assert np.all(tables["net_task"] <= tables["net_valid"] + 1e-6)
     assert np.all(tables["policy_choice"][:, meta["policies"].index("initial")] ==
                   tables["initial_index"][:, None])
     # A policy that reads the tabulated outcomes is not asked for a second view.
@@ -75,14 +80,14 @@ def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
     text = capsys.readouterr().out
     tables, meta = outcomes.load_outcomes(built)
     summary = json.loads((built / "results.json").read_text())["results"]
-    p = meta["policies"].index("oracle")
+    p = meta["policies"].index("affordance_vp")
     choice = tables["policy_choice"][:, p, 0]
-    want = tables["ap_gt"][np.arange(2), choice].mean()
-    assert summary["ap_gt_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(want)
-    # The oracle row of every table is that table's own best view but the initial one.
-    other = tables["ap"].copy()
-    other[np.arange(2), tables["initial_index"]] = -np.inf
-    assert summary["ap_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(other.max(1).mean())
+    want = tables["ap_net"][np.arange(2), choice].mean()
+    assert summary["ap_net_n2"]["affordance_vp"]["cup:drink"]["mean"] == pytest.approx(want)
+    # The oracle is scored on its view drawn again, never on the draw it picked by.
+    for name in ("ap_net", "ap_gt", "ap"):
+        assert summary[f"{name}_n2"]["oracle"]["cup:drink"]["mean"] == pytest.approx(
+            tables[f"{name}_redraw"].mean())
     assert f"{100 * want:.1f}" in text and "Affordance-VP" in text and "n = 3" in text
     assert text.endswith(f"figure: {built / 'benchmark.png'}\n")
     assert (built / "benchmark.png").stat().st_size > 10_000

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jaxgrasp.world import calibration, shapes
+from jaxgrasp.world import calibration, camera, shapes
 from jaxgrasp.world import scene as world_scene
 from jaxgrasp.world.render import TABLE
 
@@ -41,3 +41,30 @@ def test_rescaled_views_lie_on_the_true_surface():
     table = fixed.points[fixed.object_index == TABLE]
     assert abs(np.median(table[:, 2])) < 1e-3
     np.testing.assert_array_equal(fixed.object_index, view.object_index)
+
+
+def test_rescaled_depth_image_backprojects_to_the_rescaled_points():
+    rng = np.random.default_rng(4)
+    scene = world_scene.make_scene(shapes.make_object("mug", 6), rng)
+    pose = world_scene.candidate_poses(scene, 6)[2]
+    view = world_scene.observe(scene, pose, noise_rng=rng)
+    fixed = calibration.rescale_view(view)
+    points, _ = camera.backproject(fixed.image.depth, fixed.image.intrinsics, pose)
+    np.testing.assert_allclose(points, fixed.points, atol=2e-5)
+    assert not np.allclose(fixed.image.depth, view.image.depth)
+
+
+def test_redraw_view_is_a_new_noise_draw_of_the_same_pose():
+    from jaxgrasp.world import episode as world_episode
+
+    ep = world_episode.make_episode("mug", "pour", 3, num_views=6,
+                                    intr=camera.Intrinsics().scaled(0.25))
+    i = ep.initial
+    again = world_episode.redraw_view(ep, i, 1)
+    same = world_episode.redraw_view(ep, i, 1)
+    np.testing.assert_array_equal(again.points, same.points)
+    np.testing.assert_array_equal(again.image.true_depth, ep.views[i].image.true_depth)
+    assert not np.array_equal(again.image.depth, ep.views[i].image.depth)
+    assert not np.array_equal(world_episode.redraw_view(ep, i, 2).image.depth, again.image.depth)
+    with pytest.raises(ValueError, match="stream"):
+        world_episode.redraw_view(ep, i, 0)

@@ -11,7 +11,7 @@ import planner.bench
 from jaxgrasp import cli
 from planner.bench import outcomes, policies, report, rows
 
-TINY = dict(pairs=("cup:drink",), episodes=2, views=4, oracle=True, image_scale=0.25,
+TINY = dict(pairs=("cup:drink",), episodes=2, views=4, oracle=True, image_scale=0.25, proposals="mesh",
             candidates=40, pool_contacts=600, fixed_grasps=4, cloud_points=256,
             obstacle_points=64, grid_size=8)
 

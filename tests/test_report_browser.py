@@ -22,7 +22,7 @@ CHROMIUM = os.environ.get("JAXGRASP_CHROMIUM") or next(
 if CHROMIUM is None:
     pytest.skip("no chromium binary (apt-get install chromium)", allow_module_level=True)
 
-SETTINGS = dict(pairs=("cup:drink", "pan:pour"), episodes=1, views=4, oracle=True,
+SETTINGS = dict(pairs=("cup:drink", "pan:pour"), episodes=1, views=4, oracle=True, proposals="mesh",
                 image_scale=0.25, candidates=40, pool_contacts=600, fixed_grasps=4,
                 cloud_points=256, obstacle_points=64, grid_size=8)
 

@@ -43,8 +43,10 @@ def depth_scale(points: np.ndarray, viewpoint: np.ndarray, table_z: float = 0.0)
 
 def rescale_view(view, table_z: float = 0.0):
     """`view` (a `world.scene.View`) with every point moved to `c + (p - c) / g`, g its
-    `depth_scale` from its table points."""
+    `depth_scale` from its table points, and its depth image divided by g (so an occupancy grid
+    integrated from the image agrees with the points)."""
     c = np.asarray(view.viewpoint, np.float64)
     g = depth_scale(view.points[view.object_index == TABLE], c, table_z)
     points = (c + (view.points.astype(np.float64) - c) / g).astype(np.float32)
-    return dataclasses.replace(view, points=points)
+    image = dataclasses.replace(view.image, depth=(view.image.depth / g).astype(np.float32))
+    return dataclasses.replace(view, points=points, image=image)

@@ -10,9 +10,11 @@ Protocols (`PROTOCOLS`), one per benchmark folder:
   it (at least `min_target_pixels`), as the paper's "random initial views and seeds".
 - 'hidden': the target alone; the initial view is drawn at random among those that also see under
   `MAX_VISIBLE` of the task region (self-occlusion). A thin or convex task part shows about half of
-  itself from anywhere (a pan's handle: 39-53 % from each of the 48 views, in 8 draws of 8), so
-  where no view of a draw sees under `MAX_VISIBLE` the initial view is drawn among the
-  `HIDDEN_FALLBACK` share of the views that see least of it; the share it sees is recorded.
+  itself from anywhere (a pan's handle: 39-53 % from each of the 48 views, in 8 draws of 8): a
+  pair with no such view in `max_attempts` draws raises `NoQualifyingDraw`, and the benchmark
+  lists the episode as excluded rather than fill it with an easier draw. Only with
+  `hidden_fallback=True` (the demo) is the initial view then drawn among the `HIDDEN_FALLBACK`
+  share of the views that see least of it.
 - 'clutter': 2 to 4 other objects stand between the target and one recorded view (drawn at
   random); the scene qualifies when, by ray casting, they hide at least `MIN_OCCLUDED` of the task
   region that the target alone would show from some view and at least `MIN_BLOCKED` of it from a
@@ -62,6 +64,10 @@ CLUTTER_HEADROOM = 0.05
 UNSEEN_SHAPE_SEEDS = 1 << 31
 #: Elevations (degrees above the table plane) of the rings of recorded views, below the top view.
 RING_ELEVATIONS_DEG = (15.0, 35.0, 55.0, 75.0)
+
+
+class NoQualifyingDraw(ValueError):
+    """No scene draw of an episode met its protocol's rule for the initial view."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -179,7 +185,7 @@ def check_protocol(protocol: str) -> None:
 def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "paper",
                  num_views: int = 48, intr: camera.Intrinsics = camera.Intrinsics().scaled(0.4),
                  noise: float = 1.0, min_target_pixels: int = 1000, max_attempts: int = 60,
-                 radius: float = 0.6) -> Episode:
+                 radius: float = 0.6, hidden_fallback: bool = False) -> Episode:
     """The episode of `(class_name, task, seed)` under `protocol` (see the module docstring).
 
     A scene draw qualifies when some recorded view meets the protocol's rule and sees at least
@@ -187,8 +193,8 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
     drawn at random among those. Every view is rendered with `noise` times VGN's depth noise.
 
     Raises:
-      ValueError: unknown or non-affording pair, unknown protocol, num_views < 2, noise < 0, or
-        no qualifying draw in `max_attempts`.
+      ValueError: unknown or non-affording pair, unknown protocol, num_views < 2 or noise < 0;
+        `NoQualifyingDraw` (a ValueError): no qualifying draw in `max_attempts`.
     """
     check_pair(class_name, task)
     check_protocol(protocol)
@@ -219,7 +225,7 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
             shown = seen_alone.sum(1)
             occluded = np.where(shown > 0, (seen_alone & ~seen).sum(1) / np.maximum(shown, 1),
                                 0.0).astype(np.float32)
-        candidates = _initial_candidates(protocol, seen, occluded)
+        candidates = _initial_candidates(protocol, seen, occluded, hidden_fallback)
         if len(candidates) == 0:
             continue
         views = tuple(world_scene.observe(sc, poses[i], intr, noise=noise,
@@ -234,9 +240,21 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
         initial = int(rng.choice(candidates))
         return Episode(class_name, task, seed, attempt, protocol, float(noise), shape_seed, sc,
                        region, poses, views, seen, occluded, initial, intr)
-    raise ValueError(f"{max_attempts} scene draws of {class_name} (seed {seed}) had no recorded "
+    raise NoQualifyingDraw(f"{max_attempts} scene draws of {class_name} (seed {seed}) had no recorded "
                      f"view that qualifies as the {protocol!r} protocol's initial view of the "
                      f"{task!r} region with >= {min_target_pixels} target pixels")
+
+
+def redraw_view(episode: Episode, index: int, stream: int) -> world_scene.View:
+    """Recorded view `index` of `episode` rendered again with new sensor noise, drawn from
+    `(seed, attempt, index, stream)` (`stream` >= 1; the recorded draw is the stream-free one), so
+    the same arguments give the same view and any other stream an independent draw."""
+    _checks.check_range("index", index, 0, len(episode.poses) - 1, integer=True)
+    _checks.check_range("stream", stream, 1, integer=True)
+    rng = np.random.default_rng([episode.seed, episode.attempt, index, stream]) \
+        if episode.noise > 0 else None
+    return world_scene.observe(episode.scene, episode.poses[index], episode.intrinsics,
+                               noise=episode.noise, noise_rng=rng)
 
 
 def _region_seen(scene: world_scene.Scene, poses, region, intr) -> np.ndarray:
@@ -244,14 +262,15 @@ def _region_seen(scene: world_scene.Scene, poses, region, intr) -> np.ndarray:
     return world_scene.visible_masks(scene, poses, region, intr)
 
 
-def _initial_candidates(protocol: str, seen: np.ndarray, occluded: np.ndarray) -> np.ndarray:
+def _initial_candidates(protocol: str, seen: np.ndarray, occluded: np.ndarray,
+                        hidden_fallback: bool = False) -> np.ndarray:
     """Recorded views that the protocol allows as the initial view (before the pixel count)."""
     every = np.arange(len(seen))
     if protocol == "paper":
         return every
     if protocol == "hidden":
         share = seen.mean(1)
-        if (share < MAX_VISIBLE).any():
+        if (share < MAX_VISIBLE).any() or not hidden_fallback:
             return every[share < MAX_VISIBLE]
         return every[share <= np.quantile(share, HIDDEN_FALLBACK)]
     if (occluded >= MIN_BLOCKED).mean() < MIN_BLOCKED_VIEWS:

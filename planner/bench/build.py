@@ -14,6 +14,7 @@ the same tables (but the decision times).
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing
 import os
 import re
@@ -25,11 +26,12 @@ import numpy as np
 from tqdm import tqdm
 
 from jaxgrasp._checks import check_range
-from jaxgrasp.files import check_writable, write_atomic
+from jaxgrasp.files import check_writable, write_atomic, write_text_atomic
 from jaxgrasp.models.loading import read_json
 from jaxgrasp.world import catalog
 from jaxgrasp.world import episode as world_episode
-from planner.bench import outcomes, policies, rows
+from planner.bench import instrument, outcomes, policies, rows
+from planner.bench.frontend import NetworkFrontend
 from planner.bench.scoring import ModelScorer, OracleScorer
 
 PAPER_PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
@@ -50,6 +52,14 @@ class BuildSettings:
         reported ones). checkpoint: model folder (None: the shipped one); oracle: score with
         `OracleScorer` instead of a model (tests, and a model-free upper bound).
       image_scale: of the 640x480 camera.
+      proposals: the frontend whose AP is the headline (`outcomes.HEADLINES`): 'network' (the
+        proposal network of `proposal_checkpoint`, None: the shipped one, `proposal_count` per
+        cloud), or one of the mesh rules that bound it, 'mesh' (one observed contact) and
+        'mesh-both' (both); the mesh rules are tabulated in every build, the network only
+        with 'network'.
+      calibrate: take each noisy view's depth scale from the table (`rows.calibrate_view`).
+      hidden_draws: the scene draws a hidden episode may take to find an initial view that sees
+        under 30 % of the task region; an episode without one is excluded (meta.json lists it).
       candidates: grasps anchored at observed contacts per scored cloud (at most);
         both_contacts: anchor at both contacts instead of one; pool_contacts: mesh contacts the
         episode's grasp pool is sampled from; fixed_grasps: the fixed grasps scored on every cloud;
@@ -68,6 +78,11 @@ class BuildSettings:
     checkpoint: str | None = None
     oracle: bool = False
     image_scale: float = 0.4
+    proposals: str = "network"
+    proposal_checkpoint: str | None = None
+    proposal_count: int = 128
+    calibrate: bool = True
+    hidden_draws: int = 16
     candidates: int = 128
     both_contacts: bool = False
     pool_contacts: int = 6000
@@ -110,7 +125,11 @@ def check_settings(s: BuildSettings) -> None:
     check_range("--seed", s.seed, 0, integer=True)
     check_range("--noise", s.noise, 0)
     world_episode.check_protocol(s.protocol)
-    for name in ("candidates", "pool_contacts", "cloud_points", "obstacle_points", "grid_size"):
+    if s.proposals not in outcomes.HEADLINES:
+        raise ValueError(f"--proposals: expected one of {list(outcomes.HEADLINES)}, got "
+                         f"{s.proposals!r}")
+    for name in ("candidates", "pool_contacts", "cloud_points", "obstacle_points", "grid_size",
+                 "proposal_count", "hidden_draws"):
         check_range(f"BuildSettings.{name}", getattr(s, name), 1, integer=True)
     check_range("BuildSettings.fixed_grasps", s.fixed_grasps, 0, integer=True)
     check_range("BuildSettings.truth_grasps", s.truth_grasps, 1, integer=True)
@@ -138,7 +157,8 @@ def _settings_json(s: BuildSettings) -> dict:
 
 #: What a build and `jaxgrasp benchmark run [--html]` write in its folder (besides episodes/):
 #: all that `--overwrite` removes.
-OWN_FILES = (outcomes.OUTCOMES, outcomes.META, outcomes.RESULTS, outcomes.FIGURE, "report.html")
+OWN_FILES = (outcomes.OUTCOMES, outcomes.META, outcomes.RESULTS, outcomes.FIGURE, "report.html",
+             instrument.INSTRUMENT_FILE)
 
 
 def prepare_folder(out: Path, s: BuildSettings, model: dict, overwrite: bool,
@@ -196,19 +216,32 @@ def _remove_build_files(out: Path) -> None:
 
 
 def make_scorer(s: BuildSettings):
-    """The settings' scorer; the model scores a cloud's candidates and fixed grasps in one block."""
+    """The settings' scorer; the model scores a cloud's candidates, fixed grasps and proposals in
+    one block."""
     if s.oracle:
         return OracleScorer()
-    return ModelScorer(s.checkpoint, grasp_chunk=s.candidates + s.fixed_grasps)
+    proposals = s.proposal_count if s.proposals == "network" else 0
+    return ModelScorer(s.checkpoint, grasp_chunk=s.candidates + s.fixed_grasps + proposals)
+
+
+def make_frontend(s: BuildSettings) -> NetworkFrontend | None:
+    """The proposal network of a 'network' build; None for the mesh frontends."""
+    if s.proposals != "network":
+        return None
+    return NetworkFrontend(s.proposal_checkpoint, s.proposal_count)
 
 
 def _model_meta(s: BuildSettings, scorer) -> dict:
     if s.oracle:
-        return {"source": "oracle (world part labels)"}
-    export = scorer.path / "export.json"
-    # The folder as given (not resolved), so a build resumes from another checkout of the repo.
-    return {"path": s.checkpoint or "jaxgrasp/assets/models/small (shipped)",
-            "export": read_json(export) if export.is_file() else None}
+        model = {"source": "oracle (world part labels)"}
+    else:
+        export = scorer.path / "export.json"
+        # The folder as given (not resolved), so a build resumes from another checkout.
+        model = {"path": s.checkpoint or "jaxgrasp/assets/models/small (shipped)",
+                 "export": read_json(export) if export.is_file() else None}
+    if s.proposals == "network":
+        model["proposals"] = s.proposal_checkpoint or "jaxgrasp/assets/models/proposals (shipped)"
+    return model
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,12 +285,24 @@ def check_shard(shard) -> None:
 
 #: An episode file's name, class-task-k.npz, or a temp file of one that a killed build left
 #: (today's `write_atomic` names, and the fixed .tmp.npz of format 3's builds).
-EPISODE_NAME = re.compile(r"[a-z_]+-[a-z_ ]+-\d{3,}\.npz|\.[a-z_]+-[a-z_ ]+-\d{3,}\.npz\.\w+\.tmp"
+EPISODE_NAME = re.compile(r"[a-z_]+-[a-z_ ]+-\d{3,}\.(npz|excluded\.json)"
+                          r"|\.[a-z_]+-[a-z_ ]+-\d{3,}\.(npz|excluded\.json)\.\w+\.tmp"
                           r"|[a-z_]+-[a-z_ ]+-\d{3,}\.tmp\.npz")
 
 
 def _episode_path(out: Path, pair: str, k: int) -> Path:
     return out / "episodes" / f"{pair.replace(':', '-')}-{k:03d}.npz"
+
+
+def excluded_path(out: Path, pair: str, k: int) -> Path:
+    """The record (JSON: pair, episode, seed, reason) of an episode its protocol excluded."""
+    return out / "episodes" / f"{pair.replace(':', '-')}-{k:03d}.excluded.json"
+
+
+def _excluded(out: Path, pair: str, k: int) -> dict | None:
+    """The exclusion record of an episode, or None when it has none."""
+    path = excluded_path(out, pair, k)
+    return read_json(path) if path.is_file() else None
 
 
 def episode_problem(path: Path, meta: dict) -> str | None:
@@ -298,16 +343,24 @@ def _meta(s: BuildSettings, model: dict, jobs, shard) -> dict:
 _WORKER: dict = {}
 
 
-def _worker_start(s: BuildSettings, scorer=None) -> None:
-    """Sets this process's settings and scorer (a new one unless given)."""
-    _WORKER.update(settings=s, scorer=scorer or make_scorer(s), config=policies.PolicyConfig())
+def _worker_start(s: BuildSettings, scorer=None, frontend=None) -> None:
+    """Sets this process's settings, scorer and frontend (new ones unless given)."""
+    _WORKER.update(settings=s, scorer=scorer or make_scorer(s),
+                   frontend=frontend or make_frontend(s), config=policies.PolicyConfig())
 
 
 def _build_episode(out: Path, pair: str, k: int) -> None:
-    """Builds and saves one episode row with this process's scorer."""
+    """Builds and saves one episode row with this process's scorer, or the record of its
+    exclusion when its protocol finds no qualifying draw (`excluded_path`)."""
     s = _WORKER["settings"]
-    row = rows.build_row(pair, episode_seed(s.seed, pair, k), s, _WORKER["scorer"],
-                         _WORKER["config"])
+    seed = episode_seed(s.seed, pair, k)
+    try:
+        row = rows.build_row(pair, seed, s, _WORKER["scorer"], _WORKER["config"],
+                             _WORKER["frontend"])
+    except world_episode.NoQualifyingDraw as err:
+        record = {"pair": pair, "episode": k, "seed": seed, "reason": str(err)}
+        write_text_atomic(excluded_path(out, pair, k), json.dumps(record))
+        return
     row["pair"] = np.int32(s.pairs.index(pair))
     write_atomic(_episode_path(out, pair, k), lambda f: np.savez(f, **row))
 
@@ -316,17 +369,34 @@ def _build_job(job) -> None:
     _build_episode(*job)
 
 
-def _assemble(out: Path, jobs, meta: dict) -> None:
-    loaded = []
+def _assemble(out: Path, jobs, meta: dict) -> bool:
+    """Stacks the episode files of `jobs` into outcomes.npz and writes meta.json with the
+    excluded episodes; False (meta.json only) when every one was excluded and `meta` is a
+    shard's (a whole build with no row is an error)."""
+    loaded, excluded = [], []
     for pair, k in jobs:
+        record = _excluded(out, pair, k)
+        if record is not None:
+            excluded.append(record)
+            continue
         path = _episode_path(out, pair, k)
         problem = episode_problem(path, meta)
         if problem:
             raise ValueError(f"{path}: {problem}; rerun `jaxgrasp benchmark build` with the same "
                              "settings to build it again")
         loaded.append(outcomes.read_npz(path, ""))
+    if not loaded:
+        if "shard" in meta:
+            outcomes.write_meta(out, {**meta, "excluded": excluded})
+            return False
+        raise ValueError(f"{out}: every episode was excluded ({excluded[0]['reason']}); no table "
+                         "to assemble")
     tables = {name: np.stack([r[name] for r in loaded]) for name in outcomes.ARRAYS}
+    meta = {**meta, "excluded": excluded}
     outcomes.save_outcomes(out, tables, meta)
+    write_text_atomic(out / instrument.INSTRUMENT_FILE,
+                      instrument.instrument_checks(tables, meta).format() + "\n")
+    return True
 
 
 def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bool = True,
@@ -352,8 +422,8 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
     meta = _meta(s, model, jobs, shard)
     prepare_folder(out, s, model, overwrite, shard)
     outcomes.write_meta(out, meta)
-    todo = [(out, pair, k) for pair, k in jobs
-            if not _episode_done(_episode_path(out, pair, k), meta)]
+    todo = [(out, pair, k) for pair, k in jobs if _excluded(out, pair, k) is None
+            and not _episode_done(_episode_path(out, pair, k), meta)]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="benchmark build",
                disable=not progress)
     if workers == 1 or len(todo) <= 1:
@@ -367,7 +437,8 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
             for _ in pool.imap_unordered(_build_job, todo):
                 bar.update()
     bar.close()
-    _assemble(out, jobs, meta)
+    if not _assemble(out, jobs, meta):
+        return Benchmark(out, {}, outcomes.read_meta(out))   # a shard of excluded episodes only
     return load_benchmark(out)
 
 
@@ -402,11 +473,13 @@ def merge_shards(out, parts, overwrite: bool = False) -> Benchmark:
     prepare_folder(out, s, first["model"], overwrite)
     for part, meta in zip(parts, metas):
         for pair, k in episode_jobs(s, tuple(meta["shard"])):
-            source = _episode_path(part, pair, k)
+            source, target = _episode_path(part, pair, k), _episode_path(out, pair, k)
+            if excluded_path(part, pair, k).is_file():
+                source, target = excluded_path(part, pair, k), excluded_path(out, pair, k)
             if not source.is_file():
                 raise ValueError(f"merge: {part} lacks {source.name} (its build has not finished)")
             data = source.read_bytes()
-            write_atomic(_episode_path(out, pair, k), lambda f, data=data: f.write(data))
+            write_atomic(target, lambda f, data=data: f.write(data))
     meta = _meta(s, first["model"], jobs, None)
     outcomes.write_meta(out, meta)
     _assemble(out, jobs, meta)

@@ -49,6 +49,12 @@ def register_benchmark(subparsers) -> None:
     b.add_argument("--episodes", type=int, default=None, help="episodes per pair (default 30)")
     b.add_argument("--views", type=int, default=None, help="recorded views (default 48)")
     b.add_argument("--checkpoint", default=None, metavar="DIR", help="model folder")
+    b.add_argument("--proposals", default="network", choices=("network", "mesh", "mesh-both"),
+                   help="the frontend whose AP is the headline: the proposal network (default) "
+                        "or a mesh rule that bounds it (one / both contacts observed); the mesh "
+                        "rules are tabulated in every build")
+    b.add_argument("--proposal-checkpoint", default=None, metavar="DIR",
+                   help="proposal model folder (default: jaxgrasp/assets/models/proposals)")
     b.add_argument("--oracle", action="store_true", help="oracle scores instead of a model")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--quick", action="store_true", help="2 episodes per pair, 12 views")
@@ -132,10 +138,17 @@ def _benchmark_build(args: argparse.Namespace) -> int:
 
     given = {k: v for k, v in (("episodes", args.episodes), ("views", args.views)) if v is not None}
     common = dict(pairs=parse_pairs(args.pairs), seed=args.seed, checkpoint=args.checkpoint,
-                  oracle=args.oracle, protocol=args.protocol, noise=args.noise, **given)
+                  oracle=args.oracle, protocol=args.protocol, noise=args.noise,
+                  proposals=args.proposals, proposal_checkpoint=args.proposal_checkpoint,
+                  **given)
     settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
     benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite,
                                 workers=args.workers, shard=parse_shard(args.shard))
+    from planner.bench.instrument import INSTRUMENT_FILE
+
+    instrument = benchmark.folder / INSTRUMENT_FILE
+    if instrument.is_file():
+        print(instrument.read_text(), end="")
     print(f"benchmark written to {benchmark.folder}")
     return 0
 

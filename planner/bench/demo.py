@@ -194,7 +194,7 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
                                    obstacle_points=opts.obstacle_points)
     build.check_settings(settings)
     ep = _timed(latency, "episode (render every recorded view)", rows.make_episode,
-                settings.pairs[0], opts.seed, settings)
+                settings.pairs[0], opts.seed, settings, hidden_fallback=True)
     rng = np.random.default_rng([opts.seed, 1])
     candidates = _timed(latency, "grasp pool", rows.episode_candidates, ep, settings, rng)
     before = _timed(latency, "candidates + scores", rows.score_view_sets, ep, scorer,

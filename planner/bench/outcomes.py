@@ -11,9 +11,14 @@ or weight setting is scored by lookup:
 
 `DIR/meta.json` names the pairs (`pair [E]` indexes `meta['pairs']`), the policies (the columns P
 of the `policy_*` arrays), the settings (the protocol among them), the model and the seeds, with
-`"format_version": 4` (earlier folders must be rebuilt: version 1 predates the protocols and the
+`"format_version": 5` (earlier folders must be rebuilt: version 1 predates the protocols and the
 anchored candidates, version 2 the ground-truth AP, version 3 the arrays of the HTML report:
-the task region and the grasps of the policies' chosen views).
+the task region and the grasps of the policies' chosen views, version 4 the learned proposal
+frontend, the oracle's redrawn view, the blind baselines and the hidden protocol's exclusions).
+
+The headline table is the AP of the build's frontend (`headline_table`): the proposal network's
+(`ap_net`, `--proposals network`, the default) or one of the two mesh rules that bound it
+(`ap_gt`: one observed contact, the mesh supplies the other; `ap_gt_both`: both observed).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import numpy as np
 
 from jaxgrasp.files import write_atomic, write_text_atomic
 
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 OUTCOMES, META = "outcomes.npz", "meta.json"
 #: meta.json's "kind" of a folder that `jaxgrasp benchmark build` wrote.
 KIND = "jaxgrasp view-planning benchmark"
@@ -45,6 +50,19 @@ ARRAYS = {
     "ap_gt_both": (("E", "R"), "f"), "ap_gt_both_initial": (("E",), "f"),
     "ap_gt_both_step3": (("E", "P"), "f"),
     "num_truth": (("E",), "i"),
+    # The same against the learned frontend: the proposal network's grasps on the fused cloud,
+    # judged on the mesh (`jaxgrasp.world.judge`) and ranked by the scorer (NaN where the build
+    # had no network frontend), with the share of them that the judge finds valid and valid on
+    # the task part, and how many it proposed.
+    "ap_net": (("E", "R"), "f"), "ap_net_initial": (("E",), "f"), "ap_net_step3": (("E", "P"), "f"),
+    "net_valid": (("E", "R"), "f"), "net_valid_initial": (("E",), "f"),
+    "net_task": (("E", "R"), "f"), "net_task_initial": (("E",), "f"),
+    "num_proposals": (("E", "R"), "i"), "num_proposals_initial": (("E",), "i"),
+    # The oracle's view (its pick on the recorded draw by the headline table) drawn again: new
+    # depth noise, new candidates and proposals, fused with the recorded initial view. The oracle
+    # is scored on these (the recorded draw's maximum would carry the winner's curse).
+    "redraw_view": (("E",), "i"), "ap_redraw": (("E",), "f"), "ap_gt_redraw": (("E",), "f"),
+    "ap_gt_both_redraw": (("E",), "f"), "ap_net_redraw": (("E",), "f"),
     # Task-NBV's terms (`planner.task_nbv.TaskGains`: rear, unknown) of each view after the
     # initial one, for sweeps of its weights by lookup.
     "task_gains": (("E", 2, "R"), "f"),
@@ -93,9 +111,13 @@ SHARES = {name: (0.0, 1.0, False) for name in (
     "ap", "ap_gt", "ap_gt_initial", "ap_gt_both", "ap_gt_both_initial", "ap_fixed", "ap_initial",
     "ap_fixed_initial", "visible", "visible_initial", "occluded_initial", "occluded",
     "affordance")}
-# NaN where a policy did not take its second view.
+# NaN where a policy did not take its second view, or the build had no network frontend.
 SHARES.update({name: (0.0, 1.0, True) for name in (
-    "ap_step3", "ap_gt_step3", "ap_gt_both_step3", "visible_step3")})
+    "ap_step3", "ap_gt_step3", "ap_gt_both_step3", "visible_step3", "ap_net", "ap_net_initial",
+    "ap_net_step3", "net_valid", "net_valid_initial", "net_task", "net_task_initial",
+    "ap_net_redraw")})
+SHARES.update({name: (0.0, 1.0, False) for name in (
+    "ap_redraw", "ap_gt_redraw", "ap_gt_both_redraw")})
 SHARES.update({"task_gains": (0.0, np.inf, False), "policy_seconds": (0.0, np.inf, True)})
 FINITE = ("view_positions", "points", "obstacles", "region_points", "chosen_grasp_poses",
           "chosen_grasp_widths", "chosen_grasp_scores")
@@ -159,12 +181,14 @@ def check_values(tables: dict, meta: dict, where: str = "outcomes") -> None:
     views = np.asarray(tables["ap"]).shape[1]
     choice = np.asarray(tables["policy_choice"])
     _check_index(where, "initial_index", tables["initial_index"], 0, views)
+    _check_index(where, "redraw_view", tables["redraw_view"], 0, views)
     _check_index(where, "policy_choice (first view)", choice[..., 0], 0, views)
     _check_index(where, "policy_choice (second view)", choice[..., 1], -1, views)
     _check_index(where, "pair", tables["pair"], 0, len(meta.get("pairs", ())))
     for name, low in (("num_truth", 1), ("num_candidates", 0), ("num_candidates_initial", 0),
                       ("num_positive", 0), ("num_positive_initial", 0), ("num_occluders", 0),
-                      ("num_positive_step3", -1), ("episode_seed", 0)):
+                      ("num_positive_step3", -1), ("episode_seed", 0), ("num_proposals", 0),
+                      ("num_proposals_initial", 0)):
         if np.asarray(tables[name]).size and np.min(tables[name]) < low:
             raise ValueError(f"{where}: array {name!r} must hold counts >= {low}, got "
                              f"{np.min(tables[name])}")
@@ -176,6 +200,20 @@ def check_values(tables: dict, meta: dict, where: str = "outcomes") -> None:
         if np.any(np.asarray(tables[positive]) > np.asarray(tables[total])):
             raise ValueError(f"{where}: array {positive!r} exceeds {total!r} (more task-correct "
                              "candidates than candidates)")
+
+
+#: The `--proposals` frontends -> the AP table that is the headline of a folder built with it.
+HEADLINES = {"network": "ap_net", "mesh": "ap_gt", "mesh-both": "ap_gt_both"}
+
+
+def headline_table(meta: dict) -> str:
+    """The name of the headline AP table ([E, R]; with `_initial`, `_step3` and `_redraw`
+    siblings) of a folder's `meta`: its frontend's (`HEADLINES`)."""
+    frontend = meta.get("settings", {}).get("proposals", "network")
+    if frontend not in HEADLINES:
+        raise ValueError(f"meta.json: settings.proposals {frontend!r}, expected one of "
+                         f"{list(HEADLINES)}")
+    return HEADLINES[frontend]
 
 
 def save_outcomes(directory, tables: dict, meta: dict) -> None:

@@ -10,8 +10,9 @@ first, so a lowest-index rule would favour it). A `Policy` entry of the registry
 whether it reads the tabulated view outcomes, whether it takes a view), so the harness never asks
 for a policy by name; the harness also times each decision.
 
-Policies: 'initial' (no new view), 'random', 'top' (the recorded view nearest straight above the
-cloud), 'affordance_vp' (`planner.plan`, score -L_nbv), 'entropy_ig' (occupancy-entropy gain,
+Policies: 'initial' (no new view), the blind baselines 'random', 'top' (the recorded view nearest
+straight above the cloud), 'opposite' (the initial view's ring, opposite azimuth) and 'farthest'
+(the direction farthest from every view taken), 'affordance_vp' (`planner.plan`, score -L_nbv), 'entropy_ig' (occupancy-entropy gain,
 Isler et al. 2016), 'rear_side_ig' (rear-side voxel gain, as in active_grasp), 'affordance_ig'
 (ours: the entropy gain weighted by the affordance field), 'task_nbv' (ours: the rear side of the
 seen task part, `planner.task_nbv`) and 'oracle' (the best recorded view by its tabulated outcome;
@@ -173,6 +174,43 @@ def task_nbv(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     return _pick(key, obs, task_nbv_scores(observation_task_gains(obs, config), config.task_nbv))
 
 
+#: The blind baselines' angles are rounded to this many decimals (radians), so that views equal by
+#: construction (a ring's views from the top) tie exactly and the key, not float rounding, breaks
+#: the tie.
+TIE_DECIMALS = 6
+
+
+def _directions(obs: Observation) -> np.ndarray:
+    """[R, 3] unit directions from the look target to each recorded camera."""
+    d = np.asarray(obs.view_positions, np.float64) - np.asarray(obs.look_target, np.float64)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def opposite_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
+    """A blind baseline: the view on the initial view's elevation ring nearest to the opposite
+    azimuth (score: minus the azimuth difference to it; the other rings -inf). From the straight
+    top view, whose azimuth is undefined, every view of the lowest ring ties (drawn with `key`)."""
+    d = _directions(obs)
+    elevation = np.arcsin(np.clip(d[:, 2], -1.0, 1.0))
+    azimuth = np.arctan2(d[:, 1], d[:, 0])
+    start = obs.initial
+    if np.hypot(*d[start, :2]) < 1e-6:   # straight above
+        ring = np.isclose(elevation, elevation.min(), atol=1e-3)
+        return _pick(key, obs, np.where(ring, 0.0, -np.inf))
+    ring = np.isclose(elevation, elevation[start], atol=1e-3)
+    gap = np.angle(np.exp(1j * (azimuth - azimuth[start] - np.pi)))
+    return _pick(key, obs, np.where(ring, -np.round(np.abs(gap), TIE_DECIMALS), -np.inf))
+
+
+def farthest_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
+    """A blind baseline: the view whose direction makes the largest angle with the nearest of the
+    views taken so far (score: that angle, radians)."""
+    d = _directions(obs)
+    taken = d[np.asarray(obs.visited, bool)]
+    angle = np.arccos(np.clip(d @ taken.T, -1.0, 1.0)).min(1)
+    return _pick(key, obs, np.round(angle, TIE_DECIMALS))
+
+
 def oracle(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """The unvisited view with the best tabulated outcome (needs `obs.view_outcomes`)."""
     if obs.view_outcomes is None:
@@ -192,25 +230,32 @@ class Policy:
         per pair of views, so the harness does not ask it again).
       takes_a_view: False for a policy that keeps the initial view (its n = 2 and n = 3 rows are
         the initial view's outcome).
+      role: 'planner' (reads the observation to plan), 'baseline' (a blind rule a planner must
+        beat: it reads only the view geometry), or 'reference' (the initial view alone, the
+        oracle's upper bound).
     """
 
     choose: Callable[..., ViewChoice]
     title: str
     needs_view_outcomes: bool = False
     takes_a_view: bool = True
+    role: str = "planner"
 
 
 #: Name -> policy, in table order.
 POLICIES = {
-    "initial": Policy(initial_view, "initial view only", takes_a_view=False),
-    "random": Policy(random_view, "random view"),
-    "top": Policy(top_view, "top view"),
+    "initial": Policy(initial_view, "initial view only", takes_a_view=False, role="reference"),
+    "random": Policy(random_view, "random view", role="baseline"),
+    "top": Policy(top_view, "top view", role="baseline"),
+    "opposite": Policy(opposite_view, "opposite view", role="baseline"),
+    "farthest": Policy(farthest_view, "farthest view", role="baseline"),
     "entropy_ig": Policy(entropy_ig, "occupancy-entropy IG"),
     "rear_side_ig": Policy(rear_side_ig, "rear-side voxel IG"),
     "affordance_vp": Policy(affordance_vp, "Affordance-VP"),
     "affordance_ig": Policy(affordance_ig, "affordance-weighted IG (ours)"),
     "task_nbv": Policy(task_nbv, "Task-NBV (ours)"),
-    "oracle": Policy(oracle, "oracle best view", needs_view_outcomes=True),
+    "oracle": Policy(oracle, "oracle best view (redrawn)", needs_view_outcomes=True,
+                     role="reference"),
 }
 
 
@@ -224,3 +269,8 @@ def entry(name: str) -> Policy:
         raise ValueError(f"policy {name!r}: not in this version's registry")
 
     return Policy(missing, name)
+
+
+def names_with_role(role: str) -> tuple[str, ...]:
+    """The registry's policy names of one `Policy.role`, in table order."""
+    return tuple(name for name, p in POLICIES.items() if p.role == role)

@@ -31,17 +31,22 @@ import jax
 import numpy as np
 
 from jaxgrasp.data.clouds import subsample_and_pad
-from jaxgrasp.world import camera, catalog, grasps, proposals
+from jaxgrasp.world import calibration, camera, catalog, grasps, proposals
 from jaxgrasp.world import episode as world_episode
 from jaxgrasp.world import scene as world_scene
 from planner import voxels
-from planner.bench import policies
+from planner.bench import outcomes, policies
+from planner.bench.frontend import judge_proposed
 from planner.bench.scoring import ScoringTask, average_precision, ground_truth_ap, top_correct
 
 #: Q, the ground-truth task region points kept per episode (`task_region_points` gives <= 500).
 REGION_POINTS = 512
 #: K, the candidates kept of each policy's first chosen view (its highest-scored).
 CHOSEN_GRASPS = 32
+#: The noise stream of the oracle's redrawn view (`world.episode.redraw_view`), and the offset of
+#: its scoring and proposal seed from the episode's (episode seeds of one build stay far below).
+REDRAW_STREAM = 1
+REDRAW_SEED_OFFSET = 1 << 30
 
 
 class CloudOutcome(NamedTuple):
@@ -57,6 +62,10 @@ class CloudOutcome(NamedTuple):
       affordance_at: the scorer's field, world points [Q, 3] -> [Q].
       candidates: [G] int indices into the episode's pool of the cloud's candidates;
         scores: [G] their scores; both_seen: [G] bool, both their contacts observed.
+      ap_net: AP of the network's proposals (judged on the mesh, ranked by the scorer) against
+        the ground-truth task grasps; net_valid, net_task: the share of them the judge finds
+        valid, and valid on the task part (label 1); num_proposals: how many (all NaN and 0
+        without a network frontend).
     """
 
     ap: float
@@ -71,6 +80,10 @@ class CloudOutcome(NamedTuple):
     candidates: np.ndarray
     scores: np.ndarray
     both_seen: np.ndarray
+    ap_net: float = float("nan")
+    net_valid: float = float("nan")
+    net_task: float = float("nan")
+    num_proposals: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,18 +124,18 @@ def episode_candidates(ep: world_episode.Episode, s, rng: np.random.Generator) -
     return Candidates(pool, labels, centres, np.sort(truth), np.sort(fixed))
 
 
-def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng,
-                    seed: int) -> list[CloudOutcome]:
+def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng, seed: int,
+                    frontend=None) -> list[CloudOutcome]:
     """The `CloudOutcome` of the fused target cloud of each set of recorded views: its anchored
-    candidates and the fixed grasps, labelled and scored by `scorer` (`ModelScorer` or
-    `OracleScorer`, one signature)."""
+    candidates, the fixed grasps and (with a `frontend.NetworkFrontend`) the network's proposals,
+    labelled and scored by `scorer` (`ModelScorer` or `OracleScorer`, one signature)."""
     return score_views(ep, scorer, candidates, [[ep.views[i] for i in views]
-                                                for views in view_sets], s, rng, seed)
+                                                for views in view_sets], s, rng, seed, frontend)
 
 
-def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng,
-                seed: int) -> list[CloudOutcome]:
-    """As `score_view_sets`, of lists of rendered `View`s (recorded or not: a refined pose's)."""
+def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng, seed: int,
+                frontend=None) -> list[CloudOutcome]:
+    """As `score_view_sets`, of lists of rendered `View`s (recorded or not: a redrawn one's)."""
     clouds, chosen, poses, contacts, both_seen = [], [], [], [], []
     pool, fixed = candidates.pool, candidates.fixed
     for views in view_lists:
@@ -135,23 +148,39 @@ def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng,
         both = np.concatenate([index, fixed])
         poses.append(pool.poses[both])
         contacts.append(pool.contacts[both])
+    proposed = frontend.propose(clouds, seed) if frontend is not None else [None] * len(clouds)
+    for i, p in enumerate(proposed):
+        if p is not None:
+            poses[i] = np.concatenate([poses[i], p.poses])
+            contacts[i] = np.concatenate([contacts[i], p.contacts])
     scored = scorer.score(clouds, poses, contacts, ScoringTask(ep.class_name, ep.task, ep.region),
                           seed)
     fixed_labels = candidates.labels[fixed]
+    allowed = catalog.allowed_parts(ep.class_name, ep.task)
     rows = []
     truth = candidates.centres[candidates.truth]
-    for index, seen, (scores, field) in zip(chosen, both_seen, scored):
+    for index, seen, (scores, field), p in zip(chosen, both_seen, scored, proposed):
         labels = candidates.labels[index]
-        own, rest = scores[:len(index)], scores[len(index):]
+        own, rest = scores[:len(index)], scores[len(index):len(index) + len(fixed)]
         centres = candidates.centres[index]
         ap_gt = ground_truth_ap(labels, own, centres, truth, s.match_radius)
         ap_gt_both = ground_truth_ap(np.where(seen, labels, -1), own, centres, truth,
                                      s.match_radius)
+        net = {}
+        if p is not None:
+            judged = judge_proposed(p, ep.scene.target, allowed, ep.scene.table_z)
+            net_scores = scores[len(index) + len(fixed):]
+            k = len(p.poses)
+            net = dict(ap_net=ground_truth_ap(judged.labels, net_scores, p.poses[:, :3, 3], truth,
+                                              s.match_radius),
+                       net_valid=float(judged.valid.mean()) if k else 0.0,
+                       net_task=float(np.mean(judged.labels == 1)) if k else 0.0,
+                       num_proposals=k)
         rows.append(CloudOutcome(average_precision(labels, own), top_correct(labels, own), ap_gt,
                                  ap_gt_both,
                                  average_precision(fixed_labels, rest),
                                  top_correct(fixed_labels, rest), len(index),
-                                 int(np.sum(labels == 1)), field, index, own, seen))
+                                 int(np.sum(labels == 1)), field, index, own, seen, **net))
     return rows
 
 
@@ -229,28 +258,68 @@ def chosen_grasps(outcome: CloudOutcome, candidates: Candidates, origin) -> dict
             "chosen_grasp_mask": np.arange(CHOSEN_GRASPS) < k}
 
 
-def make_episode(pair: str, seed: int, s) -> world_episode.Episode:
-    """The episode of `pair` ('class:task') and `seed` under the settings `s`."""
+def make_episode(pair: str, seed: int, s, hidden_fallback: bool = False
+                 ) -> world_episode.Episode:
+    """The episode of `pair` ('class:task') and `seed` under the settings `s`, its views
+    calibrated when `s.calibrate` (`calibrate_view`); the hidden protocol draws at most
+    `s.hidden_draws` scenes (`world.episode.NoQualifyingDraw` when none hides the region)."""
     cls, task = pair.split(":")
-    return world_episode.make_episode(cls, task, seed, protocol=s.protocol, num_views=s.views,
-                                      intr=camera.Intrinsics().scaled(s.image_scale),
-                                      noise=s.noise)
+    draws = {"max_attempts": s.hidden_draws} if s.protocol == "hidden" else {}
+    ep = world_episode.make_episode(cls, task, seed, protocol=s.protocol, num_views=s.views,
+                                    intr=camera.Intrinsics().scaled(s.image_scale),
+                                    noise=s.noise, hidden_fallback=hidden_fallback, **draws)
+    return dataclasses.replace(ep, views=tuple(calibrate_view(ep, v, s) for v in ep.views))
 
 
-def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) -> dict:
+def calibrate_view(ep: world_episode.Episode, view: world_scene.View, s) -> world_scene.View:
+    """`view` with its depth scale taken from the table (`world.calibration.rescale_view`) when
+    `s.calibrate` and the view is noisy, as a robot that knows its table's height would; else
+    as it is."""
+    if not s.calibrate or ep.noise == 0:
+        return view
+    return calibration.rescale_view(view, ep.scene.table_z)
+
+
+def redrawn_outcome(ep, scorer, candidates: Candidates, view: int, s, seed: int,
+                    frontend=None) -> CloudOutcome:
+    """The outcome of recorded view `view` drawn again (`REDRAW_STREAM`: new depth noise; new
+    candidates and proposals from their own streams), fused with the recorded initial view."""
+    again = calibrate_view(ep, world_episode.redraw_view(ep, view, REDRAW_STREAM), s)
+    rng = np.random.default_rng([seed, 4])
+    return score_views(ep, scorer, candidates, [[ep.views[ep.initial], again]], s, rng,
+                       seed + REDRAW_SEED_OFFSET, frontend)[0]
+
+
+def _net_arrays(first: CloudOutcome, table: list[CloudOutcome]) -> dict:
+    """The network frontend's arrays of a row (`outcomes.ARRAYS`' ap_net, net_* and
+    num_proposals), initial view and each recorded view."""
+    out = {}
+    for name, dtype in (("ap_net", np.float32), ("net_valid", np.float32),
+                        ("net_task", np.float32), ("num_proposals", np.int32)):
+        out[name] = np.array([getattr(r, name) for r in table], dtype)
+        out[f"{name}_initial"] = dtype(getattr(first, name))
+    return out
+
+
+def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig,
+              frontend=None) -> dict:
     """The outcome row of one episode: name -> array (as `outcomes.ARRAYS`, without the E axis;
-    `pair` is left to the caller, which knows the pair's column)."""
+    `pair` is left to the caller, which knows the pair's column). `frontend`: the
+    `frontend.NetworkFrontend` of `s.proposals == 'network'` (None: no network arrays)."""
     ep = make_episode(pair, seed, s)
     rng = np.random.default_rng([seed, 1])
     candidates = episode_candidates(ep, s, rng)
     views = range(s.views)
     rows = score_view_sets(ep, scorer, candidates,
-                           [[ep.initial]] + [[ep.initial, r] for r in views], s, rng, seed)
+                           [[ep.initial]] + [[ep.initial, r] for r in views], s, rng, seed,
+                           frontend)
     first, table = rows[0], rows[1:]
     origin = ep.fused([ep.initial]).target().points.mean(0)
     ap = np.array([r.ap for r in table], np.float32)
     ap_gt = np.array([r.ap_gt for r in table], np.float32)
-    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=ap_gt)
+    headline = outcomes.HEADLINES[s.proposals]
+    head = np.array([getattr(r, headline) for r in table], np.float32)
+    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=head)
     registry = list(policies.POLICIES.values())
     choice = np.full((len(registry), 2), -1, np.int32)
     seconds = np.full((len(registry), 2), np.nan, np.float32)
@@ -258,6 +327,9 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
     for p, policy in enumerate(registry):
         d = decide(policy, jax.random.fold_in(key, p), obs, config)
         choice[p, 0], seconds[p, 0] = d.choice.index, d.seconds
+    # The oracle's pick on this draw, drawn again: it is scored on the second draw.
+    oracle_view = int(choice[list(policies.POLICIES).index("oracle"), 0])
+    redraw = redrawn_outcome(ep, scorer, candidates, oracle_view, s, seed, frontend)
     # Task-NBV's terms of every view, so that its weights are swept by lookup.
     gains = policies.observation_task_gains(obs, config, unknown_term=True)
     # Step 2: each policy chooses again after fusing its first view, but those that read the
@@ -275,26 +347,29 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig) ->
         step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
     grasps_of = [chosen_grasps(table[int(c)], candidates, origin) for c in choice[:, 0]]
     keys = list(step3)
-    scored3 = score_view_sets(ep, scorer, candidates, [list(v) for v in keys], s, rng, seed)
+    scored3 = score_view_sets(ep, scorer, candidates, [list(v) for v in keys], s, rng, seed,
+                              frontend)
     ap3 = np.full(len(registry), np.nan, np.float32)
-    gt3 = np.full(len(registry), np.nan, np.float32)
-    both3 = np.full(len(registry), np.nan, np.float32)
+    gt3, both3, net3, vis3 = (np.full(len(registry), np.nan, np.float32) for _ in range(4))
     top3 = np.zeros(len(registry), bool)
-    vis3 = np.full(len(registry), np.nan, np.float32)
     positive3 = np.full(len(registry), -1, np.int32)
     for v, row in zip(keys, scored3):
         for p in step3[v]:
             ap3[p], top3[p], vis3[p], gt3[p] = row.ap, row.top_correct, ep.visible(v), row.ap_gt
-            both3[p] = row.ap_gt_both
+            both3[p], net3[p] = row.ap_gt_both, row.ap_net
             positive3[p] = row.num_positive
     return {
         "ap": ap, "ap_gt": ap_gt, "ap_gt_initial": np.float32(first.ap_gt), "ap_gt_step3": gt3,
         "ap_gt_both": np.array([r.ap_gt_both for r in table], np.float32),
         "ap_gt_both_initial": np.float32(first.ap_gt_both), "ap_gt_both_step3": both3,
         "num_truth": np.int32(len(candidates.truth)),
+        **_net_arrays(first, table), "ap_net_step3": net3,
+        "redraw_view": np.int32(oracle_view), "ap_redraw": np.float32(redraw.ap),
+        "ap_gt_redraw": np.float32(redraw.ap_gt),
+        "ap_gt_both_redraw": np.float32(redraw.ap_gt_both),
+        "ap_net_redraw": np.float32(redraw.ap_net),
         "task_gains": np.stack([np.asarray(gains.rear), np.asarray(gains.unknown)]).astype(
-            np.float32), "top_correct": np.array([r.top_correct for r in table]),
-        "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
+            np.float32), "top_correct": np.array([r.top_correct for r in table]),        "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
         "top_correct_fixed": np.array([r.top_correct_fixed for r in table]),
         "ap_initial": np.float32(first.ap), "top_correct_initial": np.bool_(first.top_correct),
         "ap_fixed_initial": np.float32(first.ap_fixed),
