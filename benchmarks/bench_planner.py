@@ -31,7 +31,8 @@ import numpy as np
 from planner import PlannerConfig, candidate_views, reference
 from planner.config import COMPILER_OPTIONS
 from planner.losses import view_losses_unchecked
-from planner.occlusion import brute_min_perp_distance, min_perp_distance, split_views
+from planner.occlusion import brute_min_perp_distance, min_perp_distance
+from planner.sharding import split_views
 
 WORKLOADS = {"W1": (1024, 256, 4096), "W2": (4096, 1024, 16384)}
 NUMPY_VIEWS = {"W1": 64, "W2": 4}

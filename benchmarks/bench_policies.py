@@ -13,7 +13,10 @@ field) per decision; ours are voxel grids in JAX, so the ratio here says what a 
 costs, not what those reconstructions cost.
 
 With `--views 48,1024` every policy also decides among 1024 candidate views (a denser hemisphere
-of the same rings and radius, on the same grid and cloud), one column per count.
+of the same rings and radius, on the same grid and cloud), one column per count. Task-NBV and
+rear-side IG run again with their candidate views split over 1 and 2 JAX CPU devices
+(`TaskNBVConfig.view_devices`, `view_gains(..., devices=)`; XLA:CPU runs a loop on one core, so
+the split uses two): the process starts with `jax_num_cpu_devices` = 2.
 
 Run: python -m benchmarks.bench_policies [--repeats 5] [--views 48,1024]
 """
@@ -34,6 +37,36 @@ from planner import voxels
 from planner.bench import build as benchmark, policies, rows as bench_rows
 from planner.bench.scoring import OracleScorer, ScoringTask
 
+#: Device counts of the split rows.
+SPLIT_DEVICES = (1, 2)
+
+
+def _rear_side_ig_over(devices: int) -> policies.Policy:
+    """Rear-side IG (`policies.rear_side_ig`) with the views split over `devices` devices."""
+    def choose(key, obs, config):
+        gains = voxels.view_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
+                                  obs.box_hi, obs.camera, np.zeros(obs.grid.log_odds.size,
+                                                                  np.float32), devices=devices)
+        scores = np.where(obs.visited, -np.inf, np.asarray(gains.rear_side))
+        index = int(np.argmax(scores))
+        return policies.ViewChoice(index, obs.view_positions[index], scores)
+
+    return policies.Policy(choose, f"rear-side IG, views over {devices} device(s)")
+
+
+def split_rows(config: policies.PolicyConfig) -> list:
+    """(title, policy, config) of Task-NBV and rear-side IG over each of `SPLIT_DEVICES`."""
+    task_nbv = policies.POLICIES["task_nbv"]
+    out = []
+    for d in SPLIT_DEVICES:
+        over = dataclasses.replace(config, task_nbv=dataclasses.replace(config.task_nbv,
+                                                                         view_devices=d))
+        out.append((f"{task_nbv.title}, views over {d} device(s)", task_nbv, over))
+    for d in SPLIT_DEVICES:
+        rear = _rear_side_ig_over(d)
+        out.append((rear.title, rear, config))
+    return out
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -41,6 +74,7 @@ def main() -> None:
     parser.add_argument("--views", default="48,1024", help="candidate view counts, comma-separated")
     args = parser.parse_args()
     counts = [int(v) for v in args.views.split(",")]
+    jax.config.update("jax_num_cpu_devices", max(SPLIT_DEVICES))   # before JAX's first use
     print(machine_line())
     s = benchmark.BuildSettings()
     ep = world_episode.make_episode("cup", "drink", 1, num_views=s.views,
@@ -59,12 +93,13 @@ def main() -> None:
             obs, view_positions=positions.astype(np.float32), visited=np.zeros(r, bool),
             view_outcomes=np.zeros(r, np.float32), initial=0) if r != s.views else obs
     rows = []
-    for p, policy in enumerate(policies.POLICIES.values()):
+    runs = [(policy.title, policy, config) for policy in policies.POLICIES.values()]
+    for p, (title, policy, settings) in enumerate(runs + split_rows(config)):
         key = jax.random.PRNGKey(p)
-        row = [policy.title]
+        row = [title]
         for r in counts:
-            compile_s = bench_rows.decide(policy, key, variants[r], config).seconds
-            times = sorted(bench_rows.decide(policy, key, variants[r], config).seconds
+            compile_s = bench_rows.decide(policy, key, variants[r], settings).seconds
+            times = sorted(bench_rows.decide(policy, key, variants[r], settings).seconds
                            for _ in range(args.repeats))
             row += [f"{1e3 * times[len(times) // 2]:.2f}", f"{1e3 * compile_s:.0f}"]
         rows.append(row)

@@ -84,7 +84,7 @@ class PlannerConfig:
         (`planner.occlusion.brute_min_perp_distance`, the reference, chunked by `view_chunk` and
         `obstacle_chunk`). Both give bitwise equal d_i.
       view_devices: static, the number of local devices the occlusion query splits one scene's
-        candidate views over (`planner.occlusion.split_views`, `jax.shard_map`), >= 1; d_i are
+        candidate views over (`planner.sharding.split_views`, `jax.shard_map`), >= 1; d_i are
         bitwise unchanged. XLA:CPU runs the pruned query's loops on one core, so on a CPU host
         started with one JAX device per core (`jax.config.update("jax_num_cpu_devices", N)`
         before JAX's first use) `view_devices=N` uses every core. Inputs committed to a single

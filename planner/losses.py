@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxgrasp import _checks
 from jaxgrasp.geometry import safe_normalize
-from planner import occlusion
+from planner import occlusion, sharding
 from planner.config import COMPILER_OPTIONS
 
 
@@ -85,8 +85,8 @@ def view_losses_unchecked(positions, target_points, target_weights, target_mask,
                                   obstacle_chunk=config.obstacle_chunk)
     else:
         query = occlusion.min_perp_distance
-    d = occlusion.split_views(query, positions, target_points, obstacles, obstacle_mask,
-                              config.cylinder_radius, devices=config.view_devices)
+    d = sharding.split_views(query, positions, target_points, obstacles, obstacle_mask,
+                             config.cylinder_radius, devices=config.view_devices)
     # d is materialised, so the weighted sum below compiles the same whichever query made it.
     d = jax.lax.optimization_barrier(d)
     occ = (1.0 / (1.0 + config.occlusion_scale * d)) @ w

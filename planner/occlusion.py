@@ -33,9 +33,9 @@ float error: r grows by 0.1 % and, in quadrature, by 1e-3 times the coordinate s
 force's perp^2 < r^2 is rounded with an absolute error of ~1e-7 scale^2), chords, ball radii and
 reaches by 0.1 % + 1e-5 (times the scale for lengths), and the dot product test by 1e-5.
 
-Devices: XLA:CPU runs the loops on one core, so `split_views` (`PlannerConfig.view_devices`)
-spreads one scene's views over the local devices (on a CPU host, one JAX device per core), and
-the planner's jits ask XLA:CPU for 512-bit vectors (`planner.config.COMPILER_OPTIONS`).
+Devices: XLA:CPU runs the loops on one core, so `planner.sharding.split_views`
+(`PlannerConfig.view_devices`) spreads one scene's views over the local devices (on a CPU host,
+one JAX device per core), and the planner's jits ask XLA:CPU for 512-bit vectors (`planner.config.COMPILER_OPTIONS`).
 `docs/occlusion.md` has the measurements behind these choices and the designs that were slower.
 
 Internal API: `frustum_keep`, level 1's bound, is documented for its test (it must keep every
@@ -53,7 +53,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.sharding import Mesh, PartitionSpec
 
 from jaxgrasp import chunking
 
@@ -368,38 +367,3 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
     best = best[jnp.argsort(views.reshape(-1)[:v])][:, jnp.argsort(groups.reshape(-1)[:t])]
     return jnp.sqrt(best)
 
-
-def split_views(query, positions, *args, devices: int) -> jax.Array:
-    """`query(positions, *args)` [V, ...] with the views cut into `devices` contiguous blocks,
-    one per local device (`jax.shard_map`; the last view is repeated to fill the last block).
-
-    Each view's triples and their minimum do not depend on which views share its block, so d_i
-    are bitwise those of one call. XLA:CPU runs the pruned query's loops on one core; on a host
-    started with one CPU device per core this uses them all.
-
-    Args:
-      query: a cylinder query `(positions [Vb, 3], *args) -> [Vb, ...]` (static settings bound).
-      positions: [V, 3].
-      *args: the query's other inputs, replicated on every device.
-      devices: how many of `jax.local_devices()` to use, >= 1 (1 calls `query` directly).
-
-    Raises:
-      ValueError: fewer local devices than `devices`.
-    """
-    if devices == 1:
-        return query(positions, *args)
-    local = jax.local_devices()
-    if devices > len(local):
-        raise ValueError(
-            f"PlannerConfig.view_devices: expected at most the {len(local)} local "
-            f"{local[0].platform} device(s), got {devices}; on a CPU host call "
-            f"jax.config.update('jax_num_cpu_devices', {devices}) before JAX's first use")
-    v = positions.shape[0]
-    fill = -(-v // devices) * devices - v
-    padded = jnp.concatenate([positions, jnp.repeat(positions[-1:], fill, axis=0)])
-    mesh = Mesh(np.array(local[:devices]), ("views",))
-    # check_vma=False: the queries' loops carry values that vary over the views axis.
-    split = jax.shard_map(query, mesh=mesh, in_specs=(PartitionSpec("views"),)
-                          + (PartitionSpec(),) * len(args), out_specs=PartitionSpec("views"),
-                          check_vma=False)
-    return split(padded, *args)[:v]

@@ -41,7 +41,12 @@ import jax.numpy as jnp
 
 from jaxgrasp import _checks
 from jaxgrasp._checks import check_range
-from planner import voxels
+from planner import sharding, voxels
+from planner.config import COMPILER_OPTIONS
+
+#: Views vmapped together (`voxels.per_view`): Task-NBV's default 16 x 12 rays are a quarter of
+#: the information-gain planners' 32 x 24, so four times their `voxels.VIEWS_PER_STEP`.
+VIEWS_PER_STEP = 32
 
 __all__ = ["TaskGains", "TaskNBVConfig", "task_gains", "task_nbv_scores", "weighted_scores"]
 
@@ -58,6 +63,11 @@ class TaskNBVConfig:
       rays: (columns, rows) of each candidate camera's ray grid over the target box (static).
       target_surface_only: the rear term counts a ray only when its first occupied voxel holds
         an observed target point (static; False counts the rear of any surface, for ablation).
+      view_devices: the number of local devices the candidate views are split over (static,
+        >= 1; `planner.sharding.split_views`, the gains bitwise unchanged). On a CPU host
+        started with one JAX device per core (`jax.config.update("jax_num_cpu_devices", N)`
+        before JAX's first use) `view_devices=N` uses every core, as
+        `PlannerConfig.view_devices` does for Affordance-VP.
     """
 
     w_rear: float = 1.0
@@ -66,6 +76,7 @@ class TaskNBVConfig:
     support: int = 256
     rays: tuple = (16, 12)
     target_surface_only: bool = True
+    view_devices: int = 1
 
     def __post_init__(self):
         check_range("TaskNBVConfig.w_rear", self.w_rear, 0)
@@ -76,6 +87,7 @@ class TaskNBVConfig:
             raise ValueError(f"TaskNBVConfig.rays: expected (columns, rows), got {self.rays!r}")
         for n in self.rays:
             check_range("TaskNBVConfig.rays", n, 1, integer=True)
+        check_range("TaskNBVConfig.view_devices", self.view_devices, 1, integer=True)
 
 
 class TaskGains(NamedTuple):
@@ -103,28 +115,24 @@ def _view_terms(rays: voxels.Rays, log_odds_flat, weight_flat, target_flat=None,
         voxel counts as the surface a ray stops at).
       rear_weight: flat voxel indices [Q] -> A there [Q] (used when `weight_flat` is None).
     """
-    valid = rays.valid
-    log_odds = jnp.where(valid, log_odds_flat[rays.index], -1.0)
-    unknown = valid & (log_odds == 0.0)
-    occupied = valid & (log_odds > 0.0)
-    first = jnp.argmax(occupied, axis=-1)
+    tables = (log_odds_flat,) if weight_flat is None else (log_odds_flat, weight_flat)
+    log_odds, *weight = voxels.samples(rays, *tables)
+    unknown = rays.valid & (log_odds == 0.0)
+    first, hit, index = voxels.first_occupied(rays, rays.valid & (log_odds > 0.0))
     q = jnp.arange(log_odds.shape[0])
-    before = jnp.maximum(first - 1, 0)
-    counted = occupied.any(-1) & (first > 0) & unknown[q, before]
+    counted = hit & unknown[q, jnp.maximum(first - 1, 0)]
     if target_flat is not None:
         counted &= target_flat[rays.index[q, first]]
-    index = rays.index[q, before]
+    key, new = voxels.distinct(index, counted)
+    key = jnp.where(new, key, 0)
     if weight_flat is None:
         seen_unknown = jnp.float32(0.0)
-        marked = rear_weight(index)
+        marked = rear_weight(key)
     else:
-        weight = jnp.where(valid, weight_flat[rays.index], 0.0)
-        p = jnp.where(valid, jax.nn.sigmoid(log_odds), 0.0)
-        seen_unknown = jnp.sum(voxels.visibility(p) * unknown * weight)
-        marked = weight[q, before]
-    marks = jnp.zeros(log_odds_flat.shape, jnp.float32).at[index].max(
-        jnp.where(counted, marked, 0.0))
-    return jnp.sum(marks), seen_unknown
+        p = jnp.where(rays.valid, jax.nn.sigmoid(log_odds), 0.0)
+        seen_unknown = jnp.sum(voxels.visibility(p) * unknown * weight[0])
+        marked = weight_flat[key]
+    return jnp.sum(jnp.where(new, marked, 0.0)), seen_unknown
 
 
 def target_voxels(grid: voxels.OccupancyGrid, points, mask) -> jax.Array:
@@ -136,20 +144,14 @@ def target_voxels(grid: voxels.OccupancyGrid, points, mask) -> jax.Array:
     return jnp.zeros(s ** 3, bool).at[jnp.where(inside, flat, 0)].max(inside)
 
 
-@functools.partial(jax.jit, static_argnames=("rays", "target_surface_only", "support",
-                                             "unknown_term"))
-def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mask, sigma, rays,
-           target_surface_only, support, unknown_term) -> TaskGains:
-    box = voxels.in_box(grid, box_lo, box_hi)
+def _terms_of_views(positions, grid, target, box_lo, box_hi, cam, surface, weight, field,
+                    rays) -> TaskGains:
+    """`TaskGains` of positions [V, 3]; `weight` [S^3] A at every voxel, or None and `field` =
+    (kernels, z, sigma, box) to evaluate A where the rear term marks a voxel."""
     log_odds = grid.log_odds.reshape(-1)
-    surface = target_voxels(grid, points, mask) if target_surface_only else None
-    if unknown_term:      # A at every voxel centre: the unknown term needs it along every ray
-        weight = voxels.affordance_weights(grid, points, affordance, mask, sigma,
-                                           support=support) * box
-        rear_weight = None
-    else:                 # A only where the rear term marks a voxel: one per ray
-        weight = None
-        kernels, z = voxels.field_support(points, affordance, mask, support)
+    rear_weight = None
+    if weight is None:
+        kernels, z, sigma, box = field
         centres = voxels.voxel_centres(grid).reshape(-1, 3)
 
         def rear_weight(index):
@@ -159,7 +161,26 @@ def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mas
         return _view_terms(voxels.view_rays(position, target, box_lo, box_hi, grid, cam, rays),
                            log_odds, weight, surface, rear_weight)
 
-    return TaskGains(*jax.vmap(one)(positions))
+    return TaskGains(*voxels.per_view(one, positions, chunk=VIEWS_PER_STEP))
+
+
+@functools.partial(jax.jit, static_argnames=("rays", "target_surface_only", "support",
+                                             "unknown_term", "devices"),
+                   compiler_options=COMPILER_OPTIONS)
+def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mask, sigma, rays,
+           target_surface_only, support, unknown_term, devices) -> TaskGains:
+    box = voxels.in_box(grid, box_lo, box_hi)
+    surface = target_voxels(grid, points, mask) if target_surface_only else None
+    if unknown_term:      # A at every voxel centre: the unknown term needs it along every ray
+        weight = voxels.affordance_weights(grid, points, affordance, mask, sigma,
+                                           support=support) * box
+        field = None
+    else:                 # A only where the rear term marks a voxel: one per ray
+        weight = None
+        field = (*voxels.field_support(points, affordance, mask, support), sigma, box)
+    return sharding.split_views(functools.partial(_terms_of_views, rays=rays), positions, grid,
+                                target, box_lo, box_hi, cam, surface, weight, field,
+                                devices=devices, setting="TaskNBVConfig.view_devices")
 
 
 def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
@@ -197,7 +218,7 @@ def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
     return _gains(grid, f32(positions), f32(target), f32(box_lo), f32(box_hi), cam, f32(points),
                   f32(affordance), jnp.asarray(mask, bool), jnp.float32(config.sigma),
                   tuple(int(n) for n in config.rays), bool(config.target_surface_only),
-                  int(config.support), bool(unknown_term))
+                  int(config.support), bool(unknown_term), int(config.view_devices))
 
 
 def _scaled(term):

@@ -24,13 +24,20 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxgrasp import chunking
+from jaxgrasp._checks import check_range
 from jaxgrasp.geometry import look_at_rotation
+from planner import sharding
+from planner.config import COMPILER_OPTIONS
 
 P_HIT, P_MISS, P_MIN, P_MAX = 0.7, 0.4, 0.12, 0.97
 #: OctoMap's threshold (SPEC section 10): occupied p > 0.5, free p < 0.5; unknown means never
 #: updated (log-odds exactly 0, the prior), so that one depth view already makes its surface
 #: occupied and the space behind it unknown.
 OCCUPIED_P = 0.5
+#: Views vmapped together by `per_view`: their ray samples ([views, Q, K] per voxel table) stay
+#: in cache, where one vmap over all R views streams them through memory.
+VIEWS_PER_STEP = 8
 
 
 def _logit(p: float) -> float:
@@ -167,10 +174,14 @@ def view_rays(position, target, box_lo, box_hi, grid: OccupancyGrid, cam: DepthC
     t_out = jnp.maximum(t_a, t_b).min(-1)
     steps = int(math.ceil(math.sqrt(3.0) * s)) + 1
     t = t_in[:, None] + (jnp.arange(steps) + 0.5) * grid.voxel
-    points = position + t[..., None] * dirs[:, None]
-    ijk = jnp.floor((points - grid.origin) / grid.voxel).astype(jnp.int32)
-    valid = (t < t_out[:, None]) & jnp.all((ijk >= 0) & (ijk < s), -1)
-    flat = (ijk[..., 0] * s + ijk[..., 1]) * s + ijk[..., 2]
+    # Coordinate by coordinate: [Q, K] arrays vectorise, [Q, K, 3] ones do not (minor axis 3).
+    valid = t < t_out[:, None]
+    flat = jnp.zeros(t.shape, jnp.int32)
+    for k in range(3):
+        point = position[k] + t * dirs[:, k, None]
+        c = jnp.floor((point - grid.origin[k]) / grid.voxel).astype(jnp.int32)
+        valid &= (c >= 0) & (c < s)
+        flat = flat * s + c
     return Rays(jnp.where(valid, flat, 0), valid)
 
 
@@ -178,6 +189,39 @@ def visibility(p: jax.Array) -> jax.Array:
     """[Q, K] P_v(x_k) = prod_{i<k} (1 - p(x_i)) along each ray of sample probabilities [Q, K]."""
     free = jnp.cumprod(1.0 - p, axis=-1)
     return jnp.concatenate([jnp.ones_like(free[:, :1]), free[:, :-1]], axis=-1)
+
+
+def samples(rays: Rays, *tables) -> tuple[jax.Array, ...]:
+    """The voxel tables [S^3] (float or bool) at the ray samples, each [Q, K] float32, 0 where
+    invalid: one gather of the tables stacked (XLA:CPU gathers C values at an index about as
+    fast as one)."""
+    table = jnp.stack([jnp.asarray(t, jnp.float32) for t in tables], -1)
+    values = jnp.where(rays.valid[..., None], table[rays.index], 0.0)
+    return tuple(jnp.moveaxis(values, -1, 0))
+
+
+def first_occupied(rays: Rays, occupied) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(first [Q] the step of each ray's first occupied sample, hit [Q] bool: there is one past
+    the first step, before [Q] int32 the voxel of the sample just before it) of occupied [Q, K]
+    bool (valid samples only)."""
+    first = jnp.argmax(occupied, axis=-1)
+    q = jnp.arange(occupied.shape[0])
+    return first, occupied.any(-1) & (first > 0), rays.index[q, jnp.maximum(first - 1, 0)]
+
+
+def distinct(index, counted) -> tuple[jax.Array, jax.Array]:
+    """(key [Q] int32: the counted entries of the voxel indices index [Q] sorted, then int32 max
+    for the others; new [Q] bool: key holds a counted index not met before it). Sorting Q indices
+    per view costs less than marking them in an [S^3] array per view."""
+    none = jnp.iinfo(jnp.int32).max
+    key = jnp.sort(jnp.where(counted, index, none))
+    new = jnp.concatenate([jnp.ones(1, bool), key[1:] != key[:-1]]) & (key < none)
+    return key, new
+
+
+def _entropy_sum(p, w) -> jax.Array:
+    """sum over rays and samples of P_v(x) H(x) w(x), from samples p, w [Q, K]."""
+    return jnp.sum(visibility(p) * entropy(p) * w)
 
 
 def entropy_gain(rays: Rays, prob_flat, weight_flat) -> jax.Array:
@@ -189,9 +233,17 @@ def entropy_gain(rays: Rays, prob_flat, weight_flat) -> jax.Array:
       weight_flat: [S^3] voxel weights (1 inside the target box and 0 outside for Isler et al.'s
         gain; times the affordance field for the affordance-weighted one).
     """
-    p = jnp.where(rays.valid, prob_flat[rays.index], 0.0)
-    w = jnp.where(rays.valid, weight_flat[rays.index], 0.0)
-    return jnp.sum(visibility(p) * entropy(p) * w)
+    return _entropy_sum(*samples(rays, prob_flat, weight_flat))
+
+
+def _rear_count(rays: Rays, log_odds, in_box) -> jax.Array:
+    """`rear_side_gain` from the samples log_odds, in_box [Q, K] (0 where invalid)."""
+    q = jnp.arange(log_odds.shape[0])
+    first, hit, index = first_occupied(rays, rays.valid & (log_odds > _logit(OCCUPIED_P)))
+    before = jnp.maximum(first - 1, 0)
+    counted = (hit & rays.valid[q, before] & (log_odds[q, before] == 0.0)
+               & (in_box[q, before] > 0))
+    return jnp.sum(distinct(index, counted)[1]).astype(jnp.float32)
 
 
 def rear_side_gain(rays: Rays, log_odds_flat, in_box_flat) -> jax.Array:
@@ -205,16 +257,7 @@ def rear_side_gain(rays: Rays, log_odds_flat, in_box_flat) -> jax.Array:
       log_odds_flat: [S^3] the grid's log-odds (`OccupancyGrid.log_odds` flattened).
       in_box_flat: [S^3] bool, voxel inside the target box.
     """
-    log_odds = jnp.where(rays.valid, log_odds_flat[rays.index], -1.0)
-    occupied = rays.valid & (log_odds > _logit(OCCUPIED_P))
-    first = jnp.argmax(occupied, axis=-1)
-    has = occupied.any(-1) & (first > 0)
-    before = jnp.maximum(first - 1, 0)
-    q = jnp.arange(log_odds.shape[0])
-    index = rays.index[q, before]
-    counted = has & rays.valid[q, before] & (log_odds[q, before] == 0.0) & in_box_flat[index]
-    marks = jnp.zeros(log_odds_flat.shape, bool).at[index].max(counted)
-    return jnp.sum(marks).astype(jnp.float32)
+    return _rear_count(rays, *samples(rays, log_odds_flat, in_box_flat))
 
 
 def in_box(grid: OccupancyGrid, box_lo, box_hi) -> jax.Array:
@@ -250,7 +293,8 @@ def field_support(points, affordance, mask, support: int):
 
 def field_at(query, kernels, z, sigma) -> jax.Array:
     """[Q] the field at query points [Q, 3]: max_j z_j exp(-|x - k_j|^2 / (2 sigma^2))."""
-    d2 = jnp.sum(jnp.square(query[:, None] - kernels[None]), -1)
+    # Coordinate by coordinate: [Q, K] arrays vectorise, [Q, K, 3] ones do not (minor axis 3).
+    d2 = sum(jnp.square(query[:, k, None] - kernels[None, :, k]) for k in range(3))
     return jnp.max(z * jnp.exp(-d2 / (2 * sigma ** 2)), -1)
 
 
@@ -268,9 +312,31 @@ class ViewGains(NamedTuple):
     rear_side: jax.Array
 
 
-@jax.jit
+def per_view(one, positions, *args, chunk: int):
+    """`one(position [3], *args)` for positions [V, 3], vmapped over `chunk` views at a time
+    (`lax.map` over chunks, the last one filled): the ray samples of a chunk stay in cache, and
+    every view goes through the one [chunk] program whatever V is, so its result does not depend
+    on how the views are split (`planner.sharding.split_views`)."""
+    chunks, _ = chunking.to_chunks(positions, chunk)
+    out = jax.lax.map(lambda p: jax.vmap(lambda x: one(x, *args))(p), chunks)
+    return chunking.from_chunks(out, positions.shape[0])
+
+
+def _gains_of_views(positions, grid, target, box_lo, box_hi, cam, table) -> ViewGains:
+    """`ViewGains` of positions [V, 3] from the stacked voxel table (prob, box, box * weight,
+    log-odds) [4, S^3]."""
+    def one(position):
+        rays = view_rays(position, target, box_lo, box_hi, grid, cam)
+        prob, box, weighted, log_odds = samples(rays, *table)
+        return (_entropy_sum(prob, box), _entropy_sum(prob, weighted),
+                _rear_count(rays, log_odds, box))
+
+    return ViewGains(*per_view(one, positions, chunk=VIEWS_PER_STEP))
+
+
+@functools.partial(jax.jit, static_argnames=("devices",), compiler_options=COMPILER_OPTIONS)
 def view_gains(grid: OccupancyGrid, positions, target, box_lo, box_hi, cam: DepthCamera,
-               weight_flat) -> ViewGains:
+               weight_flat, devices: int = 1) -> ViewGains:
     """Entropy, weighted-entropy and rear-side gains of every candidate position [R, 3].
 
     Args:
@@ -279,17 +345,18 @@ def view_gains(grid: OccupancyGrid, positions, target, box_lo, box_hi, cam: Dept
       box_lo, box_hi: [3] the target box (the gains count voxels inside it only).
       cam: the candidate cameras' `DepthCamera`.
       weight_flat: [S^3] affordance weights for the weighted gain (`affordance_weights`).
+      devices: static, the number of local devices the views are split over
+        (`planner.sharding.split_views`; the gains are bitwise unchanged), >= 1.
 
     Returns:
       `ViewGains`.
+
+    Raises:
+      ValueError: `devices` below 1 or above the local device count (named `view_gains.devices`).
     """
+    check_range("view_gains.devices", devices, 1, integer=True)
     prob = probability(grid).reshape(-1)
     box = in_box(grid, box_lo, box_hi)
-
-    def one(position):
-        rays = view_rays(position, target, box_lo, box_hi, grid, cam)
-        return (entropy_gain(rays, prob, box.astype(jnp.float32)),
-                entropy_gain(rays, prob, box * weight_flat),
-                rear_side_gain(rays, grid.log_odds.reshape(-1), box))
-
-    return ViewGains(*jax.vmap(one)(positions))
+    table = jnp.stack([prob, box, box * weight_flat, grid.log_odds.reshape(-1)])
+    return sharding.split_views(_gains_of_views, positions, grid, target, box_lo, box_hi, cam,
+                                table, devices=devices, setting="view_gains.devices")

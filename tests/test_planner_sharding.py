@@ -1,6 +1,7 @@
 """`plan_batch` over scenes sharded across devices equals the unsharded call (SPEC 9); the
 occlusion query with one scene's views split over devices (`PlannerConfig.view_devices`) is
-bitwise the unsplit one.
+bitwise the unsplit one, and so are Task-NBV's terms (`TaskNBVConfig.view_devices`) and the
+voxel information gains (`view_gains(..., devices=)`).
 
 CI has one CPU device, so the checks run in a subprocess with 4 host devices forced through
 XLA_FLAGS (the flag must be set before JAX initialises).
@@ -50,7 +51,7 @@ SPLIT_VIEWS = textwrap.dedent(
     import sys
     import jax, numpy as np
     import planner
-    from planner.occlusion import split_views
+    from planner.sharding import split_views
     sys.path.insert(0, "tests")
     from occlusion_scenes import hard_scene
 
@@ -90,6 +91,63 @@ SPLIT_VIEWS = textwrap.dedent(
 )
 
 
+VOXEL_SPLIT = textwrap.dedent(
+    """
+    import jax, numpy as np
+    import planner
+    from jaxgrasp.world import camera
+    from planner import task_nbv, voxels
+
+    assert len(jax.devices()) == 4, jax.devices()
+    rng = np.random.default_rng(0)
+    logit = lambda p: np.log(p / (1 - p))
+    grid = voxels.empty_grid(np.zeros(3), size=12, extent=0.3)
+    steps = rng.choice([-2, -1, 0, 0, 1, 2], 12 ** 3)
+    log_odds = np.where(steps > 0, steps * logit(0.7), -steps * logit(0.4)).astype(np.float32)
+    grid = grid._replace(log_odds=jax.numpy.asarray(log_odds.reshape((12,) * 3)))
+    cam = voxels.depth_camera(camera.Intrinsics(16, 12, 10.0, 10.0, 7.5, 5.5))
+    lo, hi = np.full(3, -0.1, np.float32), np.full(3, 0.1, np.float32)
+    points = rng.uniform(-0.1, 0.1, (400, 3)).astype(np.float32)
+    z = rng.random(400).astype(np.float32)
+    mask = np.ones(400, bool)
+    settings = dict(rays=(6, 5), sigma=0.1)
+    gains = jax.jit(voxels.view_gains, static_argnames="devices")
+    # 1 view; 5 and 19 (a view copied to fill the last block of 2 and 3 devices; 19 over a chunk
+    # of voxels.VIEWS_PER_STEP views); 45 (over task_nbv.VIEWS_PER_STEP).
+    for r in (1, 5, 19, 45):
+        dirs = rng.normal(size=(r, 3))
+        positions = (0.6 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)).astype(np.float32)
+        weight = rng.random(12 ** 3).astype(np.float32)
+        want = voxels.view_gains(grid, positions, np.zeros(3), lo, hi, cam, weight)
+        terms = [planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points, z, mask,
+                                    planner.TaskNBVConfig(**settings), unknown)
+                 for unknown in (False, True)]
+        assert all(np.asarray(t.rear).any() for t in terms) and np.asarray(terms[1].unknown).all()
+        assert np.asarray(want.rear_side).all() and np.asarray(want.weighted_entropy).all()
+        for devices in (2, 3):
+            got = voxels.view_gains(grid, positions, np.zeros(3), lo, hi, cam, weight,
+                                    devices=devices)
+            for a, b in zip(got, want):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            config = planner.TaskNBVConfig(**settings, view_devices=devices)
+            for unknown, t in zip((False, True), terms):
+                got = planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points, z,
+                                         mask, config, unknown)
+                for a, b in zip(got, t):
+                    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # New grids, weights and fields reuse the split programs: nothing is compiled per call.
+    sizes = voxels.view_gains._cache_size(), task_nbv._gains._cache_size()
+    grid = grid._replace(log_odds=grid.log_odds[::-1])
+    voxels.view_gains(grid, positions, np.ones(3, np.float32) * 0.01, lo, hi, cam, weight[::-1],
+                      devices=3)
+    planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points[::-1], z[::-1], mask,
+                       planner.TaskNBVConfig(rays=(6, 5), view_devices=3, sigma=0.05), True)
+    assert (voxels.view_gains._cache_size(), task_nbv._gains._cache_size()) == sizes
+    print("ok")
+    """
+)
+
+
 def _run_on_four_host_devices(script):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     root = Path(__file__).resolve().parents[1]
@@ -105,3 +163,7 @@ def test_plan_batch_sharded_over_host_devices_matches_unsharded():
 
 def test_views_split_over_host_devices_are_bitwise_the_unsplit_query():
     _run_on_four_host_devices(SPLIT_VIEWS)
+
+
+def test_voxel_gains_split_over_host_devices_are_bitwise_the_unsplit_ones():
+    _run_on_four_host_devices(VOXEL_SPLIT)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import planner
+from jaxgrasp.world import camera
 from planner import task_nbv, voxels
 
 
@@ -142,6 +143,7 @@ def test_weights_are_traced_and_scores_scale_each_term_to_one():
     ("w_rear", -1, "TaskNBVConfig.w_rear: expected a number >= 0"),
     ("sigma", 0.0, "TaskNBVConfig.sigma: expected a number > 0"),
     ("support", 0, "TaskNBVConfig.support: expected an integer >= 1"),
+    ("view_devices", 0, "TaskNBVConfig.view_devices: expected an integer >= 1"),
 ])
 def test_bad_settings_are_named(field, value, message):
     with pytest.raises(ValueError, match=message):
@@ -191,3 +193,21 @@ def test_bad_inputs_are_named():
         planner.task_gains(**args(mask=np.zeros(4, bool)))
     with pytest.raises(ValueError, match="positions: expected shape"):
         planner.task_gains(**args(positions=np.zeros((2, 2), np.float32)))
+
+
+def test_more_view_devices_than_the_host_has_are_named():
+    """Task-NBV's and the voxel gains' device counts, as `PlannerConfig.view_devices`: named,
+    with the way to get more (the split itself: tests/test_planner_sharding.py)."""
+    grid = voxels.empty_grid(np.zeros(3), size=4, extent=0.2)
+    cam = voxels.depth_camera(camera.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5))
+    lo, hi = np.full(3, -0.05, np.float32), np.full(3, 0.05, np.float32)
+    positions = np.array([[0.0, 0.0, 0.5], [0.5, 0.0, 0.1]], np.float32)
+    points, z = np.zeros((3, 3), np.float32), np.ones(3, np.float32)
+    too_many = len(jax.local_devices()) + 1
+    with pytest.raises(ValueError, match="TaskNBVConfig.view_devices.*jax_num_cpu_devices"):
+        planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points, z, np.ones(3, bool),
+                           planner.TaskNBVConfig(view_devices=too_many))
+    with pytest.raises(ValueError, match="view_gains.devices.*jax_num_cpu_devices"):
+        planner.view_gains(grid, positions, np.zeros(3), lo, hi, cam, np.zeros(64), devices=too_many)
+    with pytest.raises(ValueError, match="view_gains.devices: expected an integer >= 1"):
+        planner.view_gains(grid, positions, np.zeros(3), lo, hi, cam, np.zeros(64), devices=0)
