@@ -41,19 +41,6 @@ from planner.bench.scoring import OracleScorer, ScoringTask
 SPLIT_DEVICES = (1, 2)
 
 
-def _rear_side_ig_over(devices: int) -> policies.Policy:
-    """Rear-side IG (`policies.rear_side_ig`) with the views split over `devices` devices."""
-    def choose(key, obs, config):
-        gains = voxels.view_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
-                                  obs.box_hi, obs.camera, np.zeros(obs.grid.log_odds.size,
-                                                                  np.float32), devices=devices)
-        scores = np.where(obs.visited, -np.inf, np.asarray(gains.rear_side))
-        index = int(np.argmax(scores))
-        return policies.ViewChoice(index, obs.view_positions[index], scores)
-
-    return policies.Policy(choose, f"rear-side IG, views over {devices} device(s)")
-
-
 def split_rows(config: policies.PolicyConfig) -> list:
     """(title, policy, config) of Task-NBV and rear-side IG over each of `SPLIT_DEVICES`."""
     task_nbv = policies.POLICIES["task_nbv"]
@@ -62,9 +49,10 @@ def split_rows(config: policies.PolicyConfig) -> list:
         over = dataclasses.replace(config, task_nbv=dataclasses.replace(config.task_nbv,
                                                                          view_devices=d))
         out.append((f"{task_nbv.title}, views over {d} device(s)", task_nbv, over))
+    rear = policies.POLICIES["rear_side_ig"]
     for d in SPLIT_DEVICES:
-        rear = _rear_side_ig_over(d)
-        out.append((rear.title, rear, config))
+        out.append((f"rear-side IG, views over {d} device(s)", rear,
+                    dataclasses.replace(config, view_devices=d)))
     return out
 
 

@@ -79,3 +79,10 @@ def test_the_baselines_and_references_are_named_by_role():
     assert policies.names_with_role("reference") == ("initial", "oracle")
     assert set(policies.names_with_role("planner")) == {
         "entropy_ig", "rear_side_ig", "affordance_vp", "affordance_ig", "task_nbv"}
+
+
+def test_farthest_with_no_view_taken_draws_any_view_by_the_key():
+    obs = _observation(3)
+    obs = policies.Observation(**{**obs.__dict__, "visited": np.zeros(48, bool)})
+    picks = {policies.farthest_view(jax.random.PRNGKey(k), obs, CONFIG).index for k in range(12)}
+    assert len(picks) > 6

@@ -88,12 +88,15 @@ class PolicyConfig:
     Attributes:
       planner: `PlannerConfig` of Affordance-VP.
       affordance_sigma: length scale (m) of the affordance field at voxel centres.
-      task_nbv: `TaskNBVConfig` of Task-NBV.
+      task_nbv: `TaskNBVConfig` of Task-NBV (its `view_devices` splits its views).
+      view_devices: the local devices the voxel IG planners split their views over
+        (`voxels.view_gains`' `devices`; the gains are bitwise those of one device).
     """
 
     planner: PlannerConfig = PlannerConfig(target_capacity=256)
     affordance_sigma: float = 0.03
     task_nbv: TaskNBVConfig = TaskNBVConfig()
+    view_devices: int = 1
 
 
 def _pick(key, obs: Observation, scores) -> ViewChoice:
@@ -135,21 +138,21 @@ def affordance_vp(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     return _pick(key, obs, -result.losses.total)
 
 
-def _gains(obs: Observation, weights=None):
+def _gains(obs: Observation, config: PolicyConfig, weights=None):
     if weights is None:
         weights = np.zeros(obs.grid.log_odds.size, np.float32)
     return voxels.view_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
-                             obs.box_hi, obs.camera, weights)
+                             obs.box_hi, obs.camera, weights, devices=config.view_devices)
 
 
 def entropy_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Occupancy-entropy information gain (Isler et al. 2016), target box only."""
-    return _pick(key, obs, _gains(obs)[0])
+    return _pick(key, obs, _gains(obs, config)[0])
 
 
 def rear_side_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Rear-side voxel information gain (`voxels.rear_side_gain`)."""
-    return _pick(key, obs, _gains(obs)[2])
+    return _pick(key, obs, _gains(obs, config)[2])
 
 
 def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
@@ -157,7 +160,7 @@ def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     field says where the task is, the grid what is still unseen there)."""
     weights = voxels.affordance_weights(obs.grid, obs.points, obs.affordance, obs.mask,
                                         config.affordance_sigma)
-    return _pick(key, obs, _gains(obs, weights)[1])
+    return _pick(key, obs, _gains(obs, config, weights)[1])
 
 
 def observation_task_gains(obs: Observation, config: PolicyConfig, unknown_term=None):
@@ -204,9 +207,11 @@ def opposite_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
 
 def farthest_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """A blind baseline: the view whose direction makes the largest angle with the nearest of the
-    views taken so far (score: that angle, radians)."""
+    views taken so far (score: that angle, radians; with none taken, every view ties)."""
     d = _directions(obs)
     taken = d[np.asarray(obs.visited, bool)]
+    if len(taken) == 0:
+        return _pick(key, obs, np.zeros(len(d), np.float32))
     angle = np.arccos(np.clip(d @ taken.T, -1.0, 1.0)).min(1)
     return _pick(key, obs, np.round(angle, TIE_DECIMALS))
 
