@@ -225,10 +225,16 @@ def test_bad_input_names_the_argument():
             judge_grasps(obj, pose, widths)
     scaled, flipped, sheared = (np.diag([2.0, 1, 1, 1]), np.diag([1.0, 1, -1, 1]),
                                 np.eye(4) + np.eye(4, k=1) * 0.1)
-    bad_poses = (scaled[None], flipped[None], sheared[None], np.eye(4), np.full((1, 4, 4), np.nan))
+    slightly = np.eye(4) + np.eye(4, k=1) * 2e-3            # 2e-3 off orthonormal: refused
+    bad_poses = (scaled[None], flipped[None], sheared[None], slightly[None], np.eye(4),
+                 np.full((1, 4, 4), np.nan))
     for poses in bad_poses:
         with pytest.raises(ValueError, match="poses"):
             judge_grasps(obj, poses, [0.02])
+    # A float32 rotation 1.3e-4 off orthonormal (a network's near-parallel heads) is judged.
+    near = np.eye(4)
+    near[:3, :3] += np.array([[0, 1.3e-4, 0], [0, 0, 0], [0, 0, 0]])
+    assert judge_grasps(obj, near[None], [0.02]).closes.shape == (1,)
     empty = judge_grasps(obj, np.zeros((0, 4, 4)), np.zeros(0))
     assert len(empty) == 0 and empty.contacts.shape == (0, 2, 3)
 

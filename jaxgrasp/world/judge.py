@@ -55,7 +55,9 @@ __all__ = ["PAD_X", "Judgement", "judge_grasps", "task_labels_judged"]
 #: curved parts hold along a narrower band of lines than the spacing).
 PAD_X = np.linspace(-0.03, 0.03, 61)
 _WIDTH_SLACK = 1e-6
-_RIGID_TOL = 1e-4
+#: A rotation may be off orthonormal by this much (max |R^T R - I|): float32 poses built by a
+#: network's Gram-Schmidt carry up to ~1e-4 where its two heads are nearly parallel (0.06 deg).
+_RIGID_TOL = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
