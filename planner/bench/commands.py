@@ -80,9 +80,12 @@ def register_benchmark(subparsers) -> None:
                    help="also write an interactive 3D report of every episode, one offline file "
                         "(default DIR/report.html)")
     r.set_defaults(func=_benchmark_run)
-    x = sub.add_parser("execute", help="execute each policy's top grasps in MuJoCo (Table IV; "
-                                       "needs the [sim] extra)")
+    x = sub.add_parser("execute", help="execute each policy's top grasps after 1, 2 and 3 views "
+                                       "in MuJoCo (Table IV; needs the [sim] extra)")
     x.add_argument("dir", metavar="DIR", help="a built benchmark folder (resumes DIR/executed/)")
+    x.add_argument("--frontend", default=None, choices=("network", "mesh"),
+                   help="who proposes the executed grasps: the proposal network or the mesh rule "
+                        "(default: the folder's frontend, its --proposals)")
     x.add_argument("--top", type=int, default=1, help="grasps of each policy to execute")
     x.add_argument("--limit", type=int, default=None, help="episodes per pair (default all)")
     x.add_argument("--workers", type=int, default=None, metavar="N",
@@ -91,13 +94,14 @@ def register_benchmark(subparsers) -> None:
 
 
 def _benchmark_execute(args: argparse.Namespace) -> int:
-    from planner.bench.execution import execute_build, table_iv
+    from planner.bench.executed import write_table_iv
+    from planner.bench.execution import check_options, execute_build
 
-    for flag, value in (("--top", args.top), ("--limit", args.limit), ("--workers", args.workers)):
-        if value is not None and value < 1:
-            raise ValueError(f"{flag}: expected a positive number, got {value}")
-    execute_build(args.dir, args.top, args.limit, args.workers)
-    print(table_iv(args.dir, args.top))
+    check_options(args.frontend, args.top, args.limit, args.workers)
+    execute_build(args.dir, args.frontend, args.top, args.limit, args.workers)
+    path = write_table_iv(args.dir, args.top)
+    print(path.read_text(), end="")
+    print(f"tables: {path}")
     return 0
 
 
@@ -106,9 +110,9 @@ def _plan(args: argparse.Namespace) -> int:
         print("jaxgrasp plan: only --demo is available from the command line; plan your own cloud "
               "with planner.plan(...) in Python", file=sys.stderr)
         return 2
-    from planner.bench.scoring import ModelNotFoundError
     from jaxgrasp.files import check_out_file
     from planner.bench.demo import DemoOptions, format_report, run_demo
+    from planner.bench.scoring import ModelNotFoundError
 
     check_out_file(args.out, "--out", "demo.png")
     check_out_file(args.html, "--html", "report.html")

@@ -1,39 +1,157 @@
-"""Table IV in simulation: the grasps a benchmark build chose, executed in MuJoCo.
+"""Table IV in simulation: each policy's top-ranked grasps after n = 1, 2 and 3 views, executed in
+MuJoCo (`jaxgrasp benchmark execute DIR [--top K] [--workers N] [--frontend network|mesh]`).
 
-    python -m planner.bench.execution DIR [--top K] [--limit N] [--threads T]
+    execute_build('runs/bench', frontend='network', top=1)     # DIR/executed/, resumable
+    print(executed.table_iv('runs/bench'))
 
-A build stores, for every policy, the K highest-scored candidates of the cloud after its first
-view (`chosen_grasp_*` of `outcomes.ARRAYS`): n = 2 views, and n = 1 for the 'initial' policy,
-which takes no view, so the 'initial' row is the paper's "initial view" column and each planner's
-row its "after one planned view". The top `--top` of them execute with `jaxgrasp.sim` (default
-protocol and physics). Each episode is rebuilt (`rows.make_episode`, the build's seed and
-settings: a few seconds) for its target and the origin of the object frame of the stored poses;
-the target runs as its `jaxgrasp.sim.world_object` in its own frame (the episode's placement is
-recovered from the meshes). One file per episode under DIR/executed/ (written atomically: a
-killed run resumes where it stopped; a shard's files merge by copying them).
+A policy's clouds fuse the recorded views it has taken (`policy_views`): the initial view
+(n = 1), then its first planned view (`policy_choice[e, p, 0]`, n = 2) and its second
+(`[e, p, 1]`, n = 3; the oracle has none). Per frontend (`top_grasps`):
 
-Not yet: n = 3 (a build keeps no grasps of the second view), the top grasp of every recorded view,
-the mesh frontend, the HTML report's colours and `--judge physics`; see docs/sim.md.
+- **network** (the learned frontend, the headline of a format-5 build): the proposal network
+  (`frontend.NetworkFrontend`) proposes on each fused target cloud and the folder's scorer
+  (`build.make_scorer`: GCNGrasp-v2, or the oracle when the folder was built with it) ranks the
+  proposals, each cloud in its own mean frame (`ModelScorer.score`), as `rows.score_views` does;
+  a build keeps no proposals, so they are drawn again here, from `PROPOSAL_SEED_OFFSET`;
+- **mesh** (the mesh rule, one observed contact): at n = 1 and 2 the candidates the build stored
+  (`chosen_grasp_*`: the 'initial' policy's row for n = 1); at n = 3, which a build stores no
+  grasps of, `rows.score_views` on the three views with its own random stream
+  (`MESH_STREAM`): the top of a fresh draw of candidates from the episode's pool, not
+  necessarily the build's.
+
+Each grasp executes from the full opening (`EXECUTION_OPENING`, 8 cm) with `jaxgrasp.sim`
+(default protocol and physics) on the target as its `sim.world_object`, in its own frame (the
+episode's placement is recovered from the meshes). Every seed derives from the episode's, so a
+rerun writes the same files; one file per episode (`executed.episode_file`, written
+atomically: a killed run resumes where it stopped; a shard's files merge by copying them).
 """
 
 from __future__ import annotations
 
 import argparse
 import io
-from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from jaxgrasp import sim
 from jaxgrasp.files import write_atomic
+from jaxgrasp.models.proposing import EXECUTION_OPENING
 from jaxgrasp.world import catalog, shapes
-from planner.bench import build, outcomes, results, rows
+from jaxgrasp.world import scene as world_scene
+from planner.bench import build, outcomes, rows
+from planner.bench.executed import (
+    EXECUTED,
+    FRONTENDS,
+    NO_GRASP,
+    NOT_RUN,
+    NUM_VIEWS,
+    check_record,
+    episode_file,
+    policy_views,
+    read_record,
+    views_array,
+    write_table_iv,
+)
+from planner.bench.frontend import NetworkFrontend
+from planner.bench.scoring import ScoringTask
 
-__all__ = ["EXECUTED", "episode_execution", "execute_build", "load_executed", "table_iv"]
+__all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "TopGrasps",
+           "check_options", "episode_execution", "execute_build", "folder_frontend",
+           "make_executor", "policy_views", "top_grasps"]
 
-#: The folder of the per-episode files, inside the benchmark folder.
-EXECUTED = "executed"
-NO_GRASP = -1
+#: The offset of the network's proposal and scoring seed from the episode's (the build's own
+#: seeds are the episode's and the oracle's redraw, `rows.REDRAW_SEED_OFFSET`, above it).
+PROPOSAL_SEED_OFFSET = 1 << 29
+#: The random stream of the mesh frontend's n = 3 candidates (the build's rows use 1 to 4).
+MESH_STREAM = 5
+
+
+class TopGrasps(NamedTuple):
+    """The top grasps of one cloud, best first: poses [k, 4, 4] gripper-to-world, scores [k]
+    (k <= top; 0 when the cloud offered none)."""
+
+    poses: np.ndarray
+    scores: np.ndarray
+
+
+class Executor(NamedTuple):
+    """What executes one folder's episodes: its settings, scorer and (for 'network') frontend."""
+
+    settings: build.BuildSettings
+    scorer: object
+    frontend: NetworkFrontend | None
+
+
+def make_executor(meta: dict, frontend: str) -> Executor:
+    """The `Executor` of a folder's `meta` for `frontend` (the network is loaded only for it)."""
+    s = build.settings_of(meta)
+    network = NetworkFrontend(s.proposal_checkpoint, s.proposal_count) \
+        if frontend == "network" else None
+    return Executor(s, build.make_scorer(s), network)
+
+
+def _top(poses, scores, top: int) -> TopGrasps:
+    order = np.argsort(-np.asarray(scores), kind="stable")[:top]
+    return TopGrasps(np.asarray(poses, np.float64)[order], np.asarray(scores, np.float32)[order])
+
+
+def network_top(ep, keys, ex: Executor, seed: int, top: int) -> dict:
+    """view set -> `TopGrasps` of the network's proposals on each fused target cloud, ranked by
+    the scorer; proposed and scored in the order of `keys` from seed + `PROPOSAL_SEED_OFFSET`."""
+    clouds = [world_scene.fuse([ep.views[i] for i in v]).target().points for v in keys]
+    seed = seed + PROPOSAL_SEED_OFFSET
+    proposed = ex.frontend.propose(clouds, seed)
+    if not any(len(p.poses) for p in proposed):          # nothing to score, nothing to execute
+        return {v: _top(p.poses, p.scores, top) for v, p in zip(keys, proposed)}
+    scored = ex.scorer.score(clouds, [p.poses for p in proposed],
+                             [p.contacts for p in proposed],
+                             ScoringTask(ep.class_name, ep.task, ep.region), seed)
+    return {v: _top(p.poses, c.scores, top) for v, p, c in zip(keys, proposed, scored)}
+
+
+def mesh_top(ep, keys, ex: Executor, seed: int, top: int) -> dict:
+    """view set -> `TopGrasps` of the mesh rule's candidates (`rows.score_views` on the views of
+    each set, anchored from the stream `MESH_STREAM`) from the episode's pool (the build's:
+    `rows.episode_candidates` on the stream the build draws it from)."""
+    if not keys:
+        return {}
+    candidates = rows.episode_candidates(ep, ex.settings, np.random.default_rng([seed, 1]))
+    scored = rows.score_views(ep, ex.scorer, candidates,
+                              [[ep.views[i] for i in v] for v in keys], ex.settings,
+                              np.random.default_rng([seed, MESH_STREAM]), seed)
+    return {v: _top(candidates.pool.poses[c.candidates], c.scores, top)
+            for v, c in zip(keys, scored)}
+
+
+def _stored_top(tables: dict, e: int, p: int, origin, top: int) -> TopGrasps:
+    """The build's stored candidates of policy p's first view (`chosen_grasp_*`), world frame."""
+    keep = np.asarray(tables["chosen_grasp_mask"][e, p, :top])
+    poses = np.zeros((int(keep.sum()), 4, 4))
+    poses[:, :3] = tables["chosen_grasp_poses"][e, p, :top][keep]
+    poses[:, 3, 3] = 1.0
+    poses[:, :3, 3] += origin
+    return TopGrasps(poses, np.asarray(tables["chosen_grasp_scores"][e, p, :top][keep]))
+
+
+def top_grasps(tables: dict, meta: dict, e: int, ep, ex: Executor, frontend: str,
+               top: int) -> tuple[list, dict]:
+    """(`policy_views(tables, e)`, view set -> `TopGrasps` of every view set in it) of episode
+    `e`, whose episode `ep` is `rows.make_episode` of its pair and seed."""
+    views = policy_views(tables, e)
+    seed = int(tables["episode_seed"][e])
+    keys = sorted({v for row in views for v in row if v is not None})
+    if frontend == "network":
+        return views, network_top(ep, keys, ex, seed, top)
+    origin = ep.fused([ep.initial]).target().points.mean(0)
+    names = meta["policies"]
+    grasps = {views[names.index("initial")][0]: _stored_top(tables, e, names.index("initial"),
+                                                            origin, top)}
+    for p, row in enumerate(views):
+        grasps.setdefault(row[1], _stored_top(tables, e, p, origin, top))
+    # A build stores no grasp of three views: they are drawn here.
+    fresh = sorted({row[2] for row in views if row[2] is not None} - set(grasps))
+    return views, {**grasps, **mesh_top(ep, fresh, ex, seed, top)}
 
 
 def _placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray:
@@ -48,77 +166,47 @@ def _placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray
     return out
 
 
-def episode_execution(tables: dict, meta: dict, e: int, s: build.BuildSettings, top: int = 1,
-                      threads: int | None = None) -> dict:
-    """Executes the top `top` chosen grasps of every policy of episode `e`.
-
-    Returns:
-      name -> array: `outcome` [P, top] int8 (`jaxgrasp.sim` codes, -1 where the cloud had fewer
-      candidates), `success`, `task_success` [P, top] bool, `slip`, `slip_angle`, `force`
-      [P, top] float32.
-    """
+def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: str,
+                      top: int = 1, threads: int | None = None) -> dict:
+    """Executes the top `top` grasps of every policy of episode `e` after n = 1, 2, 3 views (each
+    distinct cloud's once): name -> array as `executed.RECORD`."""
+    if frontend not in FRONTENDS:
+        raise ValueError(f"--frontend: expected one of {list(FRONTENDS)}, got {frontend!r}")
     pair = meta["pairs"][int(tables["pair"][e])]
     class_name, task = pair.split(":")
-    ep = rows.make_episode(pair, int(tables["episode_seed"][e]), s)
-    origin = ep.fused([ep.initial]).target().points.mean(0)
+    ep = rows.make_episode(pair, int(tables["episode_seed"][e]), ex.settings)
+    views, grasps = top_grasps(tables, meta, e, ep, ex, frontend, top)
+    keys = list(grasps)
+    world = np.concatenate([grasps[v].poses for v in keys]).reshape(-1, 4, 4)
     obj, body = sim.world_object(class_name, ep.shape_seed)
     to_object = np.linalg.inv(_placement(ep.scene.target, obj))
-    poses = np.asarray(tables["chosen_grasp_poses"][e, :, :top], np.float64)     # [P, top, 3, 4]
-    mask = np.asarray(tables["chosen_grasp_mask"][e, :, :top])
-    full = np.zeros(poses.shape[:2] + (4, 4))
-    full[..., :3, :] = poses
-    full[..., 3, 3] = 1.0
-    full[..., :3, 3] += origin
-    full = to_object @ full
-    allowed = catalog.allowed_parts(class_name, task)
-    out = sim.execute(sim.build_scene(body), full[mask], allowed=allowed, threads=threads)
-    shape = mask.shape
-    result = {"outcome": np.full(shape, NO_GRASP, np.int8), "success": np.zeros(shape, bool),
-              "task_success": np.zeros(shape, bool)}
-    result["outcome"][mask] = out.outcome
-    result["success"][mask] = out.success
-    result["task_success"][mask] = out.task_success
-    for name in ("slip", "slip_angle", "force"):
-        result[name] = np.full(shape, np.nan, np.float32)
-        result[name][mask] = getattr(out, name)
-    return result
-
-
-def _episode_file(directory: Path, e: int, top: int) -> Path:
-    return directory / EXECUTED / f"top{top}-episode{e:05d}.npz"
-
-
-def execute_build(directory, top: int = 1, limit: int | None = None,
-                  threads: int | None = None, progress: bool = True) -> int:
-    """Executes every episode of the build in `directory` that has no file yet (the first
-    `limit` per pair when given); returns how many it executed."""
-    directory = Path(directory)
-    tables, meta = outcomes.load_outcomes(directory)
-    s = build.settings_of(meta)
-    k = tables["chosen_grasp_poses"].shape[2]
-    if not 1 <= top <= k:
-        raise ValueError(f"top: expected 1 to {k} (the grasps a build keeps), got {top}")
-    (directory / EXECUTED).mkdir(exist_ok=True)
-    todo = _episodes(tables, limit)
-    done = 0
-    for e in todo:
-        path = _episode_file(directory, e, top)
-        if path.exists():
-            continue
-        arrays = episode_execution(tables, meta, e, s, top, threads)
-
-        def write(f, arrays=arrays):
-            buffer = io.BytesIO()
-            np.savez(buffer, **arrays)
-            f.write(buffer.getvalue())
-
-        write_atomic(path, write)
-        done += 1
-        if progress:
-            print(f"episode {e} ({meta['pairs'][int(tables['pair'][e])]}): "
-                  f"{arrays['task_success'][:, 0].sum()} / {len(arrays['outcome'])} policies' "
-                  "top grasps are task successes", flush=True)
-    return done
+    out = sim.execute(sim.build_scene(body), to_object @ world,
+                      widths=np.full(len(world), EXECUTION_OPENING),
+                      allowed=catalog.allowed_parts(class_name, task), threads=threads)
+    start = dict(zip(keys, np.cumsum([0] + [len(grasps[v].poses) for v in keys])))
+    shape = (len(views), NUM_VIEWS, top)
+    record = {"outcome": np.full(shape, NOT_RUN, np.int8), "success": np.zeros(shape, bool),
+              "task_success": np.zeros(shape, bool),
+              **{n: np.full(shape, np.nan, np.float32)
+                 for n in ("slip", "slip_angle", "force", "score")},
+              "poses": np.zeros(shape + (3, 4), np.float32), "views": views_array(views),
+              "episode_seed": np.int64(tables["episode_seed"][e]),
+              "outcome_names": np.array(sim.OUTCOME_NAMES)}
+    origin = ep.fused([ep.initial]).target().points.mean(0)
+    for p, row in enumerate(views):
+        for n, v in enumerate(row):
+            if v is None:
+                continue
+            g = grasps[v]
+            k, at = len(g.poses), slice(start[v], start[v] + len(g.poses))
+            record["outcome"][p, n] = NO_GRASP
+            record["outcome"][p, n, :k] = out.outcome[at]
+            for name in ("success", "task_success", "slip", "slip_angle", "force"):
+                record[name][p, n, :k] = getattr(out, name)[at]
+            record["score"][p, n, :k] = g.scores
+            record["poses"][p, n, :k] = g.poses[:, :3]
+            record["poses"][p, n, :k, :, 3] -= origin
+    return record
 
 
 def _episodes(tables: dict, limit: int | None) -> list:
@@ -128,60 +216,80 @@ def _episodes(tables: dict, limit: int | None) -> list:
     return [e for p in np.unique(pair) for e in np.flatnonzero(pair == p)[:limit]]
 
 
-def load_executed(directory, top: int = 1) -> tuple[np.ndarray, dict]:
-    """(episode indices [E'], name -> [E', P, top] arrays) of the executed episodes."""
-    directory = Path(directory)
-    found = sorted((directory / EXECUTED).glob(f"top{top}-episode*.npz"))
-    index = np.array([int(p.stem.split("episode")[1]) for p in found], np.int64)
-    arrays = {}
-    for p in found:
-        with np.load(p) as f:
-            for name in f.files:
-                arrays.setdefault(name, []).append(f[name])
-    return index, {n: np.stack(v) for n, v in arrays.items()}
+def check_options(frontend: str | None, top: int, limit: int | None = None,
+                  workers: int | None = None) -> None:
+    """ValueError naming the first bad option (by its command-line flag); `frontend` None is the
+    folder's (`folder_frontend`)."""
+    if frontend is not None and frontend not in FRONTENDS:
+        raise ValueError(f"--frontend: expected one of {list(FRONTENDS)}, got {frontend!r}")
+    for flag, value in (("--top", top), ("--limit", limit), ("--workers", workers)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or value < 1):
+            raise ValueError(f"{flag}: expected a positive number, got {value!r}")
 
 
-def table_iv(directory, top: int = 1) -> str:
-    """Markdown: per pair and policy, task successes / trials of the top grasp (the paper's
-    Table IV form), then the rates with bootstrap 95 % intervals over episodes."""
+def folder_frontend(meta: dict) -> str:
+    """The executed frontend of a folder's own: 'network' for a `--proposals network` build,
+    'mesh' for the mesh rules'."""
+    return "network" if outcomes.headline_table(meta) == "ap_net" else "mesh"
+
+
+def execute_build(directory, frontend: str | None = None, top: int = 1,
+                  limit: int | None = None, threads: int | None = None,
+                  progress: bool = True) -> int:
+    """Executes every episode of the build in `directory` that has no file for `frontend` (None:
+    `folder_frontend`) and `top` yet (the first `limit` per pair when given); returns how many
+    it executed.
+
+    Raises:
+      ValueError: a bad option (named by its flag: `check_options`), or `top` above the grasps a
+        build stores (mesh frontend). FileNotFoundError / ValueError: no readable build.
+    """
+    check_options(frontend, top, limit, threads)
     tables, meta = outcomes.load_outcomes(directory)
-    index, ex = load_executed(directory, top)
-    if not len(index):
-        return "no executed episodes"
-    pair = np.asarray(tables["pair"])[index]
-    analytic = np.asarray(tables["chosen_grasp_labels"])[index, :, 0] == 1          # [E', P]
-    head = "| policy | " + " | ".join(meta["pairs"]) + " | all |"
-    rule = "|" + " --- |" * (len(meta["pairs"]) + 2)
-    counts, rates, labels = [head, rule], [head, rule], [head, rule]
-    for p, policy in enumerate(meta["policies"]):
-        trial = ex["outcome"][:, p, 0] != NO_GRASP
-        ok = ex["task_success"][:, p, 0]
-        cells, rate_cells, label_cells = [], [], []
-        for q in [*range(len(meta["pairs"])), None]:
-            sel = trial if q is None else trial & (pair == q)
-            cells.append(f"{int(ok[sel].sum())}/{int(sel.sum())}")
-            label_cells.append(f"{int(analytic[sel, p].sum())}/{int(sel.sum())}")
-            iv = results.bootstrap_interval(ok[sel].astype(np.float64))
-            rate_cells.append("-" if iv.n == 0 else f"{iv.mean:.2f} [{iv.lo:.2f}, {iv.hi:.2f}]")
-        counts.append(f"| {policy} | " + " | ".join(cells) + " |")
-        rates.append(f"| {policy} | " + " | ".join(rate_cells) + " |")
-        labels.append(f"| {policy} | " + " | ".join(label_cells) + " |")
-    return (f"Task successes / trials of each policy's top grasp ({len(index)} episodes; "
-            "'initial': n = 1 view, the others n = 2)\n\n" + "\n".join(counts)
-            + "\n\nRates with bootstrap 95 % intervals over episodes\n\n" + "\n".join(rates)
-            + "\n\nThe same grasps' analytic task labels (+1) / trials\n\n"
-            + "\n".join(labels))
+    frontend = frontend or folder_frontend(meta)
+    k = tables["chosen_grasp_poses"].shape[2]
+    if frontend == "mesh" and top > k:
+        raise ValueError(f"--top: expected 1 to {k} (the grasps a build keeps), got {top}")
+    todo = []
+    for e in _episodes(tables, limit):
+        path = episode_file(directory, frontend, top, e)
+        if path.exists():
+            check_record(read_record(path), tables, e, path)     # not an earlier build's
+        else:
+            todo.append(e)
+    if not todo:
+        return 0
+    episode_file(directory, frontend, top, 0).parent.mkdir(exist_ok=True)
+    ex = make_executor(meta, frontend)
+    for e in todo:
+        record = episode_execution(tables, meta, e, ex, frontend, top, threads)
+
+        def write(f, record=record):
+            buffer = io.BytesIO()
+            np.savez(buffer, **record)
+            f.write(buffer.getvalue())
+
+        write_atomic(episode_file(directory, frontend, top, e), write)
+        if progress:
+            ok = record["task_success"][:, :, 0].sum(0)
+            print(f"{frontend} episode {e} ({meta['pairs'][int(tables['pair'][e])]}): task "
+                  f"successes of the policies' top grasps at n = 1, 2, 3: {ok.tolist()}",
+                  flush=True)
+    return len(todo)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dir", metavar="DIR", help="a built benchmark folder")
+    ap.add_argument("--frontend", default=None, choices=FRONTENDS,
+                    help="who proposes the executed grasps (default: the folder's frontend)")
     ap.add_argument("--top", type=int, default=1, help="grasps of each policy to execute")
     ap.add_argument("--limit", type=int, default=None, help="episodes per pair (default all)")
-    ap.add_argument("--threads", type=int, default=None, help="rollout threads")
+    ap.add_argument("--workers", type=int, default=None, help="rollout threads")
     args = ap.parse_args(argv)
-    execute_build(args.dir, args.top, args.limit, args.threads)
-    print(table_iv(args.dir, args.top))
+    execute_build(args.dir, args.frontend, args.top, args.limit, args.workers)
+    print(write_table_iv(args.dir, args.top).read_text(), end="")
     return 0
 
 

@@ -19,6 +19,10 @@ region (toggle; seen or hidden from the initial view), the obstacles, every reco
 by a per-view term chosen in a menu (`VIEW_TERMS`), each policy's chosen view labelled, and the
 candidates of a chosen view as gripper glyphs coloured by score, the task-correct ones outlined;
 beside it, the per-view APs and Affordance-VP's and Task-NBV's terms, the chosen views marked.
+Where the folder has executed grasps (`jaxgrasp benchmark execute`: DIR/executed/), the chosen
+policy's executed grasps after n = 1, 2, 3 views are drawn too, coloured by their outcome in
+MuJoCo (`executed.OUTCOME_CLASSES`: task success, held off the task part, failure, collision,
+unstable), one legend entry per outcome.
 
 Display subsampling (the report of 4 pairs x 30 episodes stays near 8 MB): at most
 `DISPLAY_POINTS` cloud points and `DISPLAY_OBSTACLES` obstacle points per episode, evenly strided
@@ -39,9 +43,9 @@ from pathlib import Path
 import numpy as np
 
 import planner
-from jaxgrasp.files import write_text_atomic
-from planner.bench import outcomes, policies
-from jaxgrasp.files import check_out_file
+from jaxgrasp.files import check_out_file, write_text_atomic
+from jaxgrasp.models.proposing import EXECUTION_OPENING
+from planner.bench import executed, outcomes, policies
 from planner.bench.results import per_policy
 
 REPORT_FILE = "report.html"
@@ -163,6 +167,37 @@ def episode_record(row: dict, names, target_mask, losses: dict) -> dict:
     }
 
 
+def executed_records(folder, tables: dict) -> list[dict | None]:
+    """Per episode of the folder's `tables`, the JSON of its executed grasps (every frontend's,
+    of its largest `--top`; `executed.load_executed`, checked against the tables), or None where
+    none was executed: flat lists
+    `glyph` (6 points x 3 mm per grasp, at the full opening), `policy`, `n` (views), `rank`,
+    `frontend`, `outcome` (`executed.OUTCOME_CLASSES` index) and `score`."""
+    out: list[dict | None] = [None] * len(tables["pair"])
+    for frontend in executed.FRONTENDS:
+        tops = executed.executed_tops(folder, frontend)
+        if not tops:
+            continue
+        index, record = executed.load_executed(folder, frontend, tops[-1], tables)
+        classes = executed.outcome_class(record["outcome"], record["task_success"],
+                                         record["outcome_names"])
+        for i, e in enumerate(index.tolist()):
+            ran = classes[i] >= 0                                             # [P, V, K]
+            policy, n, rank = np.nonzero(ran)
+            poses = record["poses"][i][ran]
+            glyphs = grasp_glyphs(poses, np.full(len(poses), EXECUTION_OPENING, np.float32))
+            got = out[e] = out[e] or {k: [] for k in ("glyph", "policy", "n", "rank", "frontend",
+                                                      "outcome", "score")}
+            got["glyph"] += _mm(glyphs)
+            got["policy"] += policy.tolist()
+            got["n"] += (n + 1).tolist()
+            got["rank"] += (rank + 1).tolist()
+            got["frontend"] += [frontend] * len(poses)
+            got["outcome"] += classes[i][ran].tolist()
+            got["score"] += _numbers(record["score"][i][ran], 4)
+    return out
+
+
 def _plan(points, affordance, mask, obstacles, obstacle_mask, views):
     """(target_mask [E, N], `LOSS_TERMS` -> [E, R]) of the planner on E stored scenes."""
     plan = planner.plan_batch(points, affordance, mask, obstacles, obstacle_mask, views,
@@ -171,8 +206,10 @@ def _plan(points, affordance, mask, obstacles, obstacle_mask, views):
             {k: np.asarray(getattr(plan.losses, k)) for k in LOSS_TERMS})
 
 
-def benchmark_episodes(tables: dict, meta: dict, source: str = "") -> list[dict]:
-    """(index entry, scene record) of every episode of a benchmark folder's tables."""
+def benchmark_episodes(tables: dict, meta: dict, source: str = "",
+                       executed_grasps=None) -> list[dict]:
+    """(index entry, scene record) of every episode of a benchmark folder's tables;
+    `executed_grasps` (`executed_records`, per episode) adds each episode's executed grasps."""
     target, losses = _plan(*(tables[k] for k in ("points", "affordance", "mask", "obstacles",
                                                  "obstacle_mask", "view_positions")))
     metrics = per_policy(tables, meta)
@@ -187,8 +224,10 @@ def benchmark_episodes(tables: dict, meta: dict, source: str = "") -> list[dict]
                  "source": source,
                  "ap": [_numbers([metrics[f"{headline}_n2"][n][e],
                                   metrics[f"{headline}_n3"][n][e]], 3) for n in names]}
-        episodes.append((entry, episode_record(row, names, target[e],
-                                               {k: v[e] for k, v in losses.items()})))
+        rec = episode_record(row, names, target[e], {k: v[e] for k, v in losses.items()})
+        if executed_grasps is not None and executed_grasps[e] is not None:
+            rec["executed"] = executed_grasps[e]
+        episodes.append((entry, rec))
     return episodes
 
 
@@ -226,6 +265,9 @@ def render_html(episodes, title: str, note: str = "", headline: str = "ap_gt_bot
         raise ValueError("report: no episode to show")
     names = episodes[0][1]["names"]
     index = {"title": title, "note": note,
+             **({"outcome_classes": [{"label": label, "colour": colour}
+                                     for label, colour in executed.OUTCOME_CLASSES]}
+                if any("executed" in rec for _, rec in episodes) else {}),
              "policies": [{"name": n, "title": policies.entry(n).title} for n in names],
              "headline": headline,
              "terms": [{"key": k, "label": label + (" (headline)" if k == headline else ""),
@@ -269,5 +311,9 @@ def write_benchmark_report(folder, path=None) -> Path:
             f"{settings.get('protocol', '?')}, {tables['view_positions'].shape[1]} recorded views; "
             f"frontend: {settings.get('proposals', 'network')} (the AP columns: {headline}; the "
             f"oracle's n = 2 on its view drawn again); scores: {scores}")
-    return write_report(path, benchmark_episodes(tables, meta, folder.name),
+    grasps = None
+    if (folder / executed.EXECUTED).is_dir():
+        grasps = executed_records(folder, tables)
+        note += "; executed grasps coloured by their outcome in MuJoCo"
+    return write_report(path, benchmark_episodes(tables, meta, folder.name, grasps),
                         f"benchmark {folder.name}", note, headline=headline)

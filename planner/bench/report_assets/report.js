@@ -5,7 +5,9 @@
 // #episode-<i>: the scene of episode i, parsed when it is opened: cloud / obstacles / region /
 //   views as flat [x, y, z, ...] mm; affordance, target (C*, 0/1), region_seen (0/1) per point;
 //   terms: key -> [R] (null: not scored); choice: [P][2] views (-1: none); names: [P];
-//   grasps: view -> {glyph: flat [6 points x 3] mm per grasp, score, label, seen}.
+//   grasps: view -> {glyph: flat [6 points x 3] mm per grasp, score, label, seen};
+//   executed (only where the folder has executed grasps): {glyph, policy, n, rank, frontend,
+//   outcome (an index into #index-data's outcome_classes: [{label, colour}]), score}, per grasp.
 // window.reportFirstDrawn: when the first 3D scene was drawn (ms since navigation start);
 // window.reportReady: when its plots were too. Then #report-scene gets data-episode = i.
 "use strict";
@@ -243,6 +245,32 @@ function sceneTraces(rec) {
         cmax: hi > lo ? hi : lo + 1e-6,
         colorbar: {title: {text: "grasp score"}, x: 1.0, y: 0.25, len: 0.45, thickness: 10}}});
   }
+  traces.push(...executedTraces(rec, p));
+  return traces;
+}
+
+// The chosen policy's executed grasps, one trace (and legend entry) per outcome class.
+function executedTraces(rec, p) {
+  const ex = rec.executed, traces = [];
+  if (!ex || !INDEX.outcome_classes) return traces;
+  INDEX.outcome_classes.forEach((cls, c) => {
+    const keep = (k) => ex.policy[k] === p && ex.outcome[k] === c;
+    const lines = glyphLines(ex, keep), text = [];
+    let count = 0;
+    for (let k = 0; k < ex.score.length; k++) {
+      if (!keep(k)) continue;
+      count++;
+      const score = ex.score[k] === null ? "" : `, score ${fmt(ex.score[k])}`;
+      // Eight vertices per glyph (glyphLines: two polylines and their gaps).
+      const line = `${ex.frontend[k]}, n = ${ex.n[k]}, grasp ${ex.rank[k]}: ${cls.label}${score}`;
+      for (let j = 0; j < 8; j++) text.push(line);
+    }
+    if (count) {
+      traces.push({type: "scatter3d", mode: "lines", x: lines.x, y: lines.y, z: lines.z, text,
+        name: `executed (${rec.names[p]}): ${cls.label} (${count})`, hoverinfo: "text",
+        line: {width: 6, color: cls.colour}});
+    }
+  });
   return traces;
 }
 
