@@ -162,8 +162,8 @@ def test_an_earlier_folder_or_one_without_the_report_arrays_says_rebuild(built, 
                                          ".*rebuild the folder"):
         report.write_benchmark_report(copy)
     (copy / outcomes.META).write_text(json.dumps({**built.meta, "format_version": 3}))
-    with pytest.raises(ValueError, match="format_version 3, expected 4 .an earlier benchmark: "
-                                         "rebuild it"):
+    with pytest.raises(ValueError, match=f"format_version 3, expected {outcomes.FORMAT_VERSION} "
+                                         ".an earlier benchmark: rebuild it"):
         report.write_benchmark_report(copy)
     assert not (copy / report.REPORT_FILE).exists()
 
