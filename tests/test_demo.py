@@ -31,9 +31,11 @@ def test_demo_with_oracle_reports_every_policy(tmp_path):
     for name, v in r.policies.items():
         assert v.index != r.episode.initial and 0 <= v.ap <= 1
         assert 0 <= v.ap_gt_both <= v.ap_gt + 1e-9 <= 1 + 1e-9
+        assert 0 <= v.ap_net <= 1 and 0 <= v.net_valid <= 1
         assert r.visible_before <= v.visible <= 1
         assert re.search(rf"^{re.escape(demo.policies.POLICIES[name].title)}\s+{v.index}\s+"
-                         rf"{v.ap_gt_both:.3f}\s+{v.ap_gt:.3f}\s+{v.ap:.3f}", text, re.MULTILINE)
+                         rf"{v.ap_net:.3f}\s+{v.net_valid:.2f}\s+{v.ap_gt_both:.3f}\s+"
+                         rf"{v.ap_gt:.3f}\s+{v.ap:.3f}", text, re.MULTILINE)
     assert r.before.index == r.episode.initial and r.before.ap == r.ap_before
     assert r.policies["top"].index == 0  # recorded view 0 is straight above
     assert "ORACLE" in text and out.is_file() and out.stat().st_size > 10_000

@@ -31,7 +31,7 @@ from planner.bench.scoring import ModelScorer, OracleScorer
 
 #: The policies the demo compares (the oracle needs every view's outcome, so it is left out).
 DEMO_POLICIES = ("affordance_vp", "task_nbv", "affordance_ig", "entropy_ig", "rear_side_ig",
-                 "top", "random")
+                 "top", "opposite", "farthest", "random")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +49,8 @@ class DemoOptions:
       candidates, cloud_points, obstacle_points, noise: as in `planner.bench.build.BuildSettings`.
       report: keep the episode as an outcome row for the HTML report (`DemoResult.row`; one more
         Task-NBV call, with its compilation).
+      proposals: also propose with the shipped proposal network on each fused cloud (the
+        benchmark's headline frontend, `planner.bench.frontend`; its AP is `ViewOutcome.ap_net`).
     """
 
     class_name: str = "pan"
@@ -66,6 +68,7 @@ class DemoOptions:
     obstacle_points: int = 4096
     noise: float = 1.0
     report: bool = False
+    proposals: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +79,8 @@ class ViewOutcome:
       index: the recorded view; ap, top_correct: of the candidates scored on the fused cloud;
       ap_gt, ap_gt_both: their AP against the episode's ground-truth task grasps (one observed
       contact enough / both contacts observed, `planner.bench.scoring.ground_truth_ap`);
+      ap_net, net_valid: the proposal network's AP against them, and the share of its proposals
+      the mesh judge finds valid (NaN without the network);
       visible: share of the task region either view sees; seconds: the decision time (warm: the
       policy's second call; its first, with compilation, is in `DemoResult.latency`)."""
 
@@ -83,6 +88,8 @@ class ViewOutcome:
     ap: float
     ap_gt: float
     ap_gt_both: float
+    ap_net: float
+    net_valid: float
     top_correct: bool
     visible: float
     seconds: float
@@ -152,7 +159,7 @@ def report_row(ep, obs, candidates: rows.Candidates, scored: dict, chosen: dict,
     """`DemoResult.row`: `scored` maps the chosen views to their `rows.CloudOutcome`, `chosen`
     the policies to their `ViewChoice`."""
     per_view = {k: np.full(len(ep.poses), np.nan, np.float32) for k in ("ap", "ap_gt",
-                                                                      "ap_gt_both")}
+                                                                      "ap_gt_both", "ap_net")}
     for index, outcome in scored.items():
         for k in per_view:
             per_view[k][index] = getattr(outcome, k)
@@ -193,12 +200,14 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
                                    cloud_points=opts.cloud_points,
                                    obstacle_points=opts.obstacle_points)
     build.check_settings(settings)
+    frontend = _timed(latency, "proposal network load", build.make_frontend, settings) \
+        if opts.proposals else None
     ep = _timed(latency, "episode (render every recorded view)", rows.make_episode,
                 settings.pairs[0], opts.seed, settings, hidden_fallback=True)
     rng = np.random.default_rng([opts.seed, 1])
     candidates = _timed(latency, "grasp pool", rows.episode_candidates, ep, settings, rng)
-    before = _timed(latency, "candidates + scores", rows.score_view_sets, ep, scorer,
-                    candidates, [[ep.initial]], settings, rng, opts.seed)[0]
+    before = _timed(latency, "candidates, proposals + scores", rows.score_view_sets, ep, scorer,
+                    candidates, [[ep.initial]], settings, rng, opts.seed, frontend)[0]
     origin = ep.fused([ep.initial]).target().points.mean(0)
     obs = rows.observation(ep, [ep.initial], origin, before.affordance_at, settings, rng)
     config = policies.PolicyConfig()
@@ -225,13 +234,15 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
     indices = sorted({c.index for c in chosen.values()})
     scored = dict(zip(indices, _timed(latency, "score the chosen views", rows.score_view_sets,
                                       ep, scorer, candidates, [[ep.initial, i] for i in indices],
-                                      settings, rng, opts.seed)))
+                                      settings, rng, opts.seed, frontend)))
     outcomes = {name: ViewOutcome(c.index, scored[c.index].ap, scored[c.index].ap_gt,
-                                  scored[c.index].ap_gt_both, scored[c.index].top_correct,
+                                  scored[c.index].ap_gt_both, scored[c.index].ap_net,
+                                  scored[c.index].net_valid, scored[c.index].top_correct,
                                   ep.visible([ep.initial, c.index]), seconds[name])
                 for name, c in chosen.items()}
-    first = ViewOutcome(ep.initial, before.ap, before.ap_gt, before.ap_gt_both,
-                        before.top_correct, ep.visible([ep.initial]), float("nan"))
+    first = ViewOutcome(ep.initial, before.ap, before.ap_gt, before.ap_gt_both, before.ap_net,
+                        before.net_valid, before.top_correct, ep.visible([ep.initial]),
+                        float("nan"))
     planned = outcomes["affordance_vp"]
     fused = ep.fused([ep.initial, planned.index]).target()
     new = np.all(fused.viewpoints == ep.views[planned.index].viewpoint, axis=1)
@@ -279,15 +290,18 @@ def format_report(r: DemoResult) -> str:
         lines.append(f"refine: L_nbv -> {r.refined['total']:.4f}, snapped to recorded view "
                      f"{r.refined['snapped']}" + ("" if r.refined["improved"]
                                                   else " (no improvement; kept the candidate)"))
-    lines += ["", "AP: of the candidates alone; AP seen / AP 1-contact: against the episode's "
-                  "ground-truth task grasps, a candidate counting when both / one of its contacts "
-                  "were observed",
-              f"{'next view':32s}{'view':>6s}{'AP seen':>9s}{'AP 1-contact':>13s}{'AP':>8s}"
-              f"{'top grasp':>11s}{'visible':>9s}{'decision ms (warm)':>20s}"]
+    lines += ["", "AP net: the proposal network's grasps on the fused cloud, judged on the mesh, "
+                  "ranked by the model, against the episode's ground-truth task grasps (the "
+                  "benchmark's headline; valid: the share the judge accepts); AP seen / AP "
+                  "1-contact: the mesh pool's candidates, a candidate counting when both / one of "
+                  "its contacts were observed (the bounds); AP: of the candidates alone",
+              f"{'next view':32s}{'view':>6s}{'AP net':>8s}{'valid':>7s}{'AP seen':>9s}"
+              f"{'AP 1-contact':>13s}{'AP':>7s}{'top grasp':>11s}{'visible':>9s}"
+              f"{'decision ms (warm)':>20s}"]
     rows = [("none (initial view only)", r.before)]
     rows += [(policies.POLICIES[name].title, v) for name, v in r.policies.items()]
-    lines += [f"{title:32s}{v.index:6d}{v.ap_gt_both:9.3f}{v.ap_gt:13.3f}{v.ap:8.3f}"
-              f"{yes_no(v.top_correct):>11s}{v.visible:9.1%}"
+    lines += [f"{title:32s}{v.index:6d}{v.ap_net:8.3f}{v.net_valid:7.2f}{v.ap_gt_both:9.3f}"
+              f"{v.ap_gt:13.3f}{v.ap:7.3f}{yes_no(v.top_correct):>11s}{v.visible:9.1%}"
               + ("" if np.isnan(v.seconds) else f"{1e3 * v.seconds:20.1f}") for title, v in rows]
     lines += ["", "latency (s): " + ", ".join(f"{k} {v:.3f}" for k, v in r.latency.items())]
     if r.figure:
