@@ -50,6 +50,18 @@ def main(argv: list[str] | None = None) -> int:
         # Bad input is the user's to fix: one clear line (the message names the argument or file).
         print(f"jaxgrasp {args.command}: error: {err}", file=sys.stderr)
         return 1
+    except OSError as err:
+        # A full disk, a read-only folder, a lost mount: the path and the cause, no traceback.
+        print(f"jaxgrasp {args.command}: error: {os_error_line(err)}", file=sys.stderr)
+        return 1
+
+
+def os_error_line(err: OSError) -> str:
+    """'PATH: cause' of an OSError (both paths of a rename), or its text when it names none."""
+    if err.filename is None:
+        return str(err)
+    paths = " -> ".join(str(p) for p in (err.filename, err.filename2) if p is not None)
+    return f"{paths}: {err.strerror or err}"
 
 
 if __name__ == "__main__":

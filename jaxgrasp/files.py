@@ -4,19 +4,35 @@
     write_text_atomic(folder / 'meta.json', text)
     check_writable(folder, '--out')                       # a file can be created in folder
     check_out_file('demo.png', '--out', 'demo.png')       # this file can be written
+    with folder_lock(folder, shared=True):                # no exclusive writer meanwhile
+        ...
+    remove_own_file(folder / 'meta.json')                 # a file or a link, never followed
 
 Each write goes to a fresh temp file in the target's folder, created with O_EXCL under a random
 name (`tempfile.mkstemp`), so a planted symlink or a user's file of a fixed name (`.write_test`,
 `meta.json.tmp`) is never opened; it is renamed over the target only when complete, so a killed
 process leaves the old file or the new one, never half of one. A target that is itself a symlink
-is replaced by the new file; the file it pointed to is left as it was.
+is replaced by the new file; the file it pointed to is left as it was. A killed process leaves
+its temp file (`.NAME.XXXX.tmp`); `remove_stale_temps` removes those of the names a command
+writes, when it holds the folder alone.
+
+A folder is locked by an `flock` on the folder itself (no lock file to leave behind or to plant a
+link at): a writer that replaces the folder's contents holds it alone, readers that replace only
+their own files share it. Each holder leaves a note, `.jaxgrasp-lock.PID` (its command), so that a
+process refused can name who holds the folder; the kernel drops the flock of a dead holder.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
+import shlex
 import shutil
+import stat
+import sys
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
@@ -41,8 +57,10 @@ def write_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> 
         with os.fdopen(fd, "wb") as f:
             write(f)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(err, OSError) and err.filename is None:
+            err.filename = os.fspath(path)   # a full disk: say which file it stopped
         raise
 
 
@@ -106,3 +124,146 @@ def check_out_file(out: str | os.PathLike | None, argument: str, example: str) -
     except OSError as err:
         raise ValueError(f"{argument}: cannot write {path}: {parent} is not writable "
                          f"({err.strerror})") from None
+
+
+#: The name prefix of a lock holder's note (`folder_lock`); the pid follows.
+LOCK_NOTE = ".jaxgrasp-lock."
+
+
+class FolderInUseError(ValueError):
+    """Another live process holds a folder's lock (`folder_lock`)."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def lock_holders(folder: str | os.PathLike) -> list[tuple[int, str]]:
+    """(pid, command) of each live process whose note `folder` holds (`folder_lock`)."""
+    holders = []
+    for path in Path(folder).glob(f"{LOCK_NOTE}*"):
+        pid = path.name[len(LOCK_NOTE):]
+        if not pid.isdigit() or not _alive(int(pid)):
+            continue
+        try:
+            command = " ".join(path.read_text(errors="replace").split())
+        except OSError:
+            command = "?"
+        holders.append((int(pid), command if len(command) <= 160 else command[:157] + "..."))
+    return sorted(holders)
+
+
+def is_lock_note(path: Path) -> bool:
+    """Whether `path` is a lock holder's note (not a file of the user's)."""
+    return path.name.startswith(LOCK_NOTE) and path.name[len(LOCK_NOTE):].isdigit()
+
+
+def _in_use(folder: Path, argument: str) -> FolderInUseError:
+    holders = lock_holders(folder)
+    who = ", ".join(f"process {pid} ({command})" for pid, command in holders) or "another process"
+    return FolderInUseError(f"{argument}: {folder} is in use by {who}; wait for it to finish "
+                            "(or pass --wait), or use another folder")
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike, argument: str = "folder", *, shared: bool = False,
+                wait: bool = False, temps=()):
+    """Holds `folder`'s lock for a `with` block: alone, or `shared` with other readers.
+
+    A process that cannot take it raises `FolderInUseError` naming the holders' pids and commands
+    (`lock_holders`), or blocks until it can with `wait`. While the lock is held alone (a shared
+    lock is taken alone first when nobody else holds it), the notes of dead holders and the stale
+    temp files of the target paths `temps` (`remove_stale_temps`) are removed.
+
+    Raises:
+      FolderInUseError: held by another process (and not `wait`).
+      FileNotFoundError, NotADirectoryError: `folder` is no folder.
+    """
+    folder = Path(folder)
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    note = folder / f"{LOCK_NOTE}{os.getpid()}"
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            alone = True
+        except BlockingIOError:
+            _flock_held(fd, folder, argument, shared, wait)
+            alone = not shared
+        if alone:
+            for path in folder.glob(f"{LOCK_NOTE}*"):
+                if is_lock_note(path) and not _alive(int(path.name[len(LOCK_NOTE):])):
+                    path.unlink(missing_ok=True)
+            for target in temps:
+                remove_stale_temps(target)
+            if shared:
+                fcntl.flock(fd, fcntl.LOCK_SH)
+        with contextlib.suppress(OSError):   # a read-only folder: no note, the flock still holds
+            note.write_text(shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]) + "\n")
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            note.unlink(missing_ok=True)
+        os.close(fd)
+
+
+#: Seconds a reader retries a folder held alone: another reader holds it so while it cleans up.
+_READER_PATIENCE = 1.0
+
+
+def _flock_held(fd: int, folder: Path, argument: str, shared: bool, wait: bool) -> None:
+    """Takes the flock of a folder that another process holds (`folder_lock`)."""
+    mode = fcntl.LOCK_SH if shared else fcntl.LOCK_EX
+    if wait:
+        fcntl.flock(fd, mode)
+        return
+    deadline = time.monotonic() + (_READER_PATIENCE if shared else 0.0)
+    while True:
+        try:
+            fcntl.flock(fd, mode | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                raise _in_use(folder, argument) from None
+            time.sleep(0.01)
+
+
+def remove_stale_temps(target: str | os.PathLike) -> list[Path]:
+    """Removes the temp files that killed writes of `target` left (`write_atomic`'s
+    `.NAME.XXXX.tmp` beside it; links as links); returns them. Call it only while no other
+    process can be writing `target` (`folder_lock`)."""
+    target = Path(target)
+    removed = []
+    if not target.parent.is_dir():
+        return removed
+    for path in target.parent.glob(f".{glob_escape(target.name)}.*.tmp"):
+        if remove_own_file(path):
+            removed.append(path)
+    return removed
+
+
+def glob_escape(name: str) -> str:
+    """`name` with glob's special characters taken literally."""
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+
+
+def remove_own_file(path: str | os.PathLike) -> bool:
+    """Removes `path` when it is a regular file or a link (the link itself: what it points to is
+    left); True when it removed something. A folder, a device, a missing path: nothing."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return False
+    if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+        return False
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        return False
+    return True
+
