@@ -213,14 +213,14 @@ def test_resume_and_overwrite(built, tmp_path):
     (["--pairs", "cup:juggle"], "unknown task 'juggle'"),
     (["--pairs", "hammer:drink"], "does not afford"),
     (["--pairs", "cup"], "'cup' is not class:task"),
-    (["--views", "1"], "--views: expected an integer >= 2, got 1"),
-    (["--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
-    (["--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
+    (["--views", "1"], "--views: expected an integer in [2, 256], got 1"),
+    (["--episodes", "0"], "--episodes: expected an integer in [1, 1000], got 0"),
+    (["--seed", "-1"], "--seed: expected an integer in [0, 4294967295], got -1"),
     (["--pairs", "cup:drink,cup:drink"], "--pairs: cup:drink is listed twice"),
     (["--noise", "-0.5"], "--noise: expected a number >= 0, got -0.5"),
     (["--shard", "3/2"], "--shard K: expected an integer in [1, 2], got 3"),
     (["--shard", "two"], "--shard: expected K/N"),
-    (["--workers", "0"], "--workers: expected an integer >= 1, got 0"),
+    (["--workers", "0"], "--workers: expected an integer in [1, "),
 ])
 def test_bad_build_arguments_are_named_and_write_nothing(tmp_path, capsys, args, message):
     out = tmp_path / "x"

@@ -23,6 +23,7 @@ The headline table is the AP of the build's frontend (`headline_table`): the pro
 
 from __future__ import annotations
 
+import hashlib
 import json
 import zipfile
 import zlib
@@ -38,6 +39,11 @@ OUTCOMES, META = "outcomes.npz", "meta.json"
 KIND = "jaxgrasp view-planning benchmark"
 #: What `planner.bench.results.run_benchmark` writes beside them.
 RESULTS, FIGURE = "results.json", "benchmark.png"
+#: What `jaxgrasp tune` and `jaxgrasp sweep` write in their default folders DIR/tune and DIR/sweep
+#: (studies of DIR's tables: `--overwrite` of DIR removes them, `tables_fingerprint`).
+STUDY, TUNE_CURVE, SWEEP, HEATMAP = "study.db", "tune_curve.png", "sweep.npz", "heatmap.png"
+STUDY_FILES = {"tune": (STUDY, f"{STUDY}-journal", f"{STUDY}-wal", f"{STUDY}-shm", TUNE_CURVE),
+               "sweep": (SWEEP, HEATMAP)}
 
 #: name -> (shape in the symbols E, R, N, M, P, Q, K and literal ints, dtype kind: f float, b bool,
 #: i int).
@@ -225,6 +231,20 @@ def save_outcomes(directory, tables: dict, meta: dict) -> None:
     write_atomic(directory / OUTCOMES, lambda f: np.savez_compressed(
         f, **{k: np.asarray(tables[k]) for k in ARRAYS}))
     write_meta(directory, meta)
+
+
+def tables_fingerprint(directory) -> str:
+    """A SHA-256 (hex) of what a study of a folder's tables depends on: meta.json's settings,
+    model and seeds, and outcomes.npz's bytes. Another build (a seed, a setting, a model) gives
+    another fingerprint, a rewrite of the same build the same."""
+    directory = Path(directory)
+    meta = read_meta(directory)
+    digest = hashlib.sha256(json.dumps({k: meta.get(k) for k in ("settings", "model", "seeds")},
+                                       sort_keys=True).encode())
+    with open(directory / OUTCOMES, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def write_meta(directory, meta: dict) -> None:
