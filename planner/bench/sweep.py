@@ -18,6 +18,8 @@ every weight setting costs only a weighted sum and an argmin. Episodes run `chun
 one jitted call, sharded over the local devices (`jax.sharding`; under `jax.distributed` the same
 code sees every process's devices). The chunk is capped at the table's episodes and so that one
 call's estimated memory (`episode_bytes`) stays under `CALL_BYTES`; a chunk changes no result.
+A sweep whose one episode is estimated above the device's memory (`memory_bytes`) is refused
+before any work.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
+import os
 from pathlib import Path
 from typing import NamedTuple
 
@@ -33,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxgrasp.files import write_atomic
 from planner import pipeline
 from planner.bench import outcomes
 from planner.bench.outcomes import headline_table
@@ -46,8 +50,7 @@ from planner.config import (
     sweep_axes,
 )
 from planner.losses import combine
-from planner.task_nbv import TaskNBVConfig
-from planner.task_nbv import weighted_scores
+from planner.task_nbv import TaskNBVConfig, weighted_scores
 
 #: The tables a sweep may score by; the default (None) is the folder's headline
 #: (`outcomes.headline_table`: the network frontend's `ap_net` unless built with a mesh rule).
@@ -199,6 +202,15 @@ def episode_bytes(n: int, m: int, r: int, capacity: int | None, loss_settings: i
     return loss_settings * per_loss + settings * 12 * r
 
 
+def memory_bytes() -> int:
+    """The memory one sweep call may use at most: the first device's limit where it reports one
+    (a GPU), else the machine's physical memory."""
+    stats = jax.local_devices()[0].memory_stats() or {}
+    if stats.get("bytes_limit"):
+        return int(stats["bytes_limit"])
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
 def chunk_size(chunk: int, episodes: int, devices: int, bytes_per_episode: int) -> int:
     """Episodes per call: `chunk`, at most `episodes` (padding beyond them is wasted work) and
     `CALL_BYTES // bytes_per_episode`, as a multiple of `devices`: at least one episode a device,
@@ -228,14 +240,19 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
     index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
     loss_fields, loss_values, weights, loss_index = _split_settings(list(fields), settings)
     PlannerConfig(**{f: settings[:, i] for i, f in enumerate(fields)})  # range checks
+    n, m, r = a["points"].shape[1], a["obstacles"].shape[1], a["view_positions"].shape[1]
+    need = episode_bytes(n, m, r, config.target_capacity, len(loss_values), len(settings))
+    have = memory_bytes()
+    if need > have:
+        raise ValueError(f"--grid: one episode of this sweep needs an estimated {need >> 20} MiB "
+                         f"({len(loss_values)} settings of {', '.join(loss_fields)} x "
+                         f"{len(settings)} settings), more than the {have >> 20} MiB of "
+                         "memory; sweep fewer values of those fields per run")
     check_episodes(outcomes, index)
     devices = jax.local_devices()
     mesh = Mesh(np.array(devices), ("episodes",))
     config = config.replace(view_devices=1)   # the episodes are already spread over the devices
-    n, m, r = a["points"].shape[1], a["obstacles"].shape[1], a["view_positions"].shape[1]
-    chunk = chunk_size(chunk, len(a["ap"]), len(devices),
-                       episode_bytes(n, m, r, config.target_capacity, len(loss_values),
-                                     len(settings)))
+    chunk = chunk_size(chunk, len(a["ap"]), len(devices), need)
     by_episode = NamedSharding(mesh, PartitionSpec("episodes"))
     replicated = NamedSharding(mesh, PartitionSpec())
     f32 = lambda x: jnp.asarray(x, jnp.float32)
@@ -385,8 +402,10 @@ def heatmap(path, fields, settings, objective) -> bool:
     ax.set_ylabel("w2 (elevation)")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        write_atomic(path, lambda f: fig.savefig(f, dpi=120, format="png"))
+    finally:
+        plt.close(fig)
     return True
 
 

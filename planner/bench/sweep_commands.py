@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxgrasp._checks import check_range
+from jaxgrasp.files import folder_lock, write_atomic
+from planner.bench import outcomes as folder
 from planner.bench import sweep, tune
 from planner.bench.results import bootstrap_interval
 
@@ -17,6 +19,7 @@ OBJECTIVE_HELP = ("the outcome table to maximise (default: the folder's headline
                   "frontend: ap_net for the proposal network)")
 CHUNK_HELP = (f"episodes per jitted call, >= 1; capped at the table's episodes and at an estimated "
               f"{sweep.CALL_BYTES >> 20} MiB a call")
+WAIT_HELP = "wait for a build or merge that writes DIR instead of refusing"
 
 
 def register(subparsers) -> None:
@@ -30,6 +33,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, help="output folder (default DIR/sweep)")
     p.add_argument("--chunk", type=int, default=8, help=CHUNK_HELP)
     p.add_argument("--top", type=int, default=5, help="settings to print (>= 1)")
+    p.add_argument("--wait", action="store_true", help=WAIT_HELP)
     p.set_defaults(func=run_sweep)
 
     t = subparsers.add_parser("tune", help="Bayesian tuning (Optuna TPE) on outcome tables")
@@ -44,6 +48,7 @@ def register(subparsers) -> None:
     t.add_argument("--seed", type=int, default=0, help="sampler and split seed, 0..2**32-1")
     t.add_argument("--held-out", type=float, default=0.3, help="fraction of instances held out")
     t.add_argument("--chunk", type=int, default=8, help=CHUNK_HELP)
+    t.add_argument("--wait", action="store_true", help=WAIT_HELP)
     t.set_defaults(func=run_tune)
 
 
@@ -62,24 +67,34 @@ def _out_folder(out: Path) -> Path:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
+    """Holds DIR's lock shared (no build replaces its tables meanwhile)."""
     _check_counts(args, "--chunk", "--top")
     fields, settings = sweep.grid_settings([sweep.parse_grid(g) for g in args.grid or DEFAULT_GRID])
-    outcomes = sweep.read_outcomes(args.dir)
-    objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
     out = _out_folder(args.out or args.dir / "sweep")
+    with folder_lock(args.dir, "DIR", shared=True, wait=args.wait,
+                     temps=[out / folder.SWEEP, out / folder.HEATMAP]):
+        return _sweep(args, fields, settings, out)
+
+
+def _sweep(args: argparse.Namespace, fields, settings, out: Path) -> int:
+    outcomes = sweep.read_outcomes(args.dir)
+    tables = folder.tables_fingerprint(args.dir)
+    objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         fields, settings, outcomes.arrays["points"].shape[1]))
     best = sweep.best_indices(outcomes, fields, settings, config, args.chunk, progress=True)
     per_episode = sweep.score(outcomes, best, objective)
     means = per_episode.mean(axis=1)
     out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / "sweep.npz", fields=np.array(fields), settings=settings, best_index=best,
-             per_episode=per_episode, objective=means)
+    # `tables`: the fingerprint of the tables it scored (`outcomes.tables_fingerprint`).
+    write_atomic(out / folder.SWEEP, lambda f: np.savez(
+        f, fields=np.array(fields), settings=settings, best_index=best,
+        per_episode=per_episode, objective=means, tables=np.array(tables)))
     print(f"{len(settings)} settings x {per_episode.shape[1]} episodes, objective "
-          f"{objective}; wrote {out / 'sweep.npz'}")
+          f"{objective}; wrote {out / folder.SWEEP}")
     print(sweep.top_settings_table(outcomes, fields, settings, per_episode, args.top))
-    if sweep.heatmap(out / "heatmap.png", fields, settings, means):
-        print(f"heatmap: {out / 'heatmap.png'}")
+    if sweep.heatmap(out / folder.HEATMAP, fields, settings, means):
+        print(f"heatmap: {out / folder.HEATMAP}")
     return 0
 
 
@@ -88,13 +103,22 @@ def run_tune(args: argparse.Namespace) -> int:
     check_range("--held-out", args.held_out, 0, 1, low_open=True, high_open=True)
     check_range("--seed", args.seed, 0, 2**32 - 1, integer=True)  # the sampler's range
     ranges = tune.parse_params(args.params)
+    out = _out_folder(args.out or args.dir / "tune")
+    with folder_lock(args.dir, "DIR", shared=True, wait=args.wait,
+                     temps=[out / folder.TUNE_CURVE]):
+        return _tune(args, ranges, out)
+
+
+def _tune(args: argparse.Namespace, ranges: dict, out: Path) -> int:
+    """`jaxgrasp tune` holding DIR's lock shared (no build replaces its tables meanwhile); the
+    study records the tables' fingerprint and refuses to resume on others."""
     outcomes = sweep.read_outcomes(args.dir)
     objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
-    out = _out_folder(args.out or args.dir / "tune")
     out.mkdir(parents=True, exist_ok=True)
-    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
-    study = tune.open_study(storage, args.study, args.seed,
-                            tune.study_setup(ranges, objective, args.held_out, args.seed))
+    storage = args.storage or tune.sqlite_url(out / folder.STUDY)
+    setup = tune.study_setup(ranges, objective, args.held_out, args.seed,
+                             folder.tables_fingerprint(args.dir))
+    study = tune.open_study(storage, args.study, args.seed, setup)
     tuning, held = tune.split_by_instance(outcomes.instance, args.held_out, args.seed)
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         list(ranges), np.array([[lo for lo, _ in ranges.values()]]),
@@ -132,6 +156,6 @@ def run_tune(args: argparse.Namespace) -> int:
         tuned_s = f"tuning {tuned:.4f}  " if tuned is not None else ""
         print(f"{name:>12}: {params}  {tuned_s}held-out {mean:.4f} [{lo:.4f}, {hi:.4f}]")
     values = [t.value for t in sorted(trials, key=lambda t: t.number)]
-    tune.best_so_far_figure(out / "tune_curve.png", values, grid_optimum, objective)
-    print(f"figure: {out / 'tune_curve.png'}")
+    tune.best_so_far_figure(out / folder.TUNE_CURVE, values, grid_optimum, objective)
+    print(f"figure: {out / folder.TUNE_CURVE}")
     return 0

@@ -12,8 +12,9 @@ the study. Episodes are split by object instance into a tuning part (the objecti
 headline AP by default, the network frontend's `ap_net`) and a held-out part (reported).
 
 A study records what its values mean (`study_setup`: the objective, the tuned fields and their
-ranges, the split) as user attributes when it is created, and `open_study` refuses to resume it
-with another setup: its trials would mix two objectives or lie outside the ranges. Workers started
+ranges, the split, and the fingerprint of the tables, `outcomes.tables_fingerprint`) as user
+attributes when it is created, and `open_study` refuses to resume it with another setup: its
+trials would mix two objectives, lie outside the ranges, or score tables that were rebuilt. Workers started
 together on a fresh storage race to create its schema; all but one fail once, so opening retries
 (`OPEN_ATTEMPTS`, with a short random backoff).
 """
@@ -27,6 +28,7 @@ import time
 import numpy as np
 
 from jaxgrasp._checks import check_range
+from jaxgrasp.files import write_atomic
 from planner.bench import sweep
 
 # Search ranges of the sweepable fields (the sweep's default grid for w1 and w2).
@@ -75,12 +77,25 @@ def split_by_instance(instance, held_out: float = 0.3, seed: int = 0):
     return np.flatnonzero(~is_held), np.flatnonzero(is_held)
 
 
-def study_setup(ranges: dict, objective: str, held_out: float, seed: int) -> dict:
+def study_setup(ranges: dict, objective: str, held_out: float, seed: int,
+                tables: str | None = None) -> dict:
     """What a study's values mean, as JSON user attributes: {'objective', 'ranges' {field:
-    [low, high]}, 'held_out', 'split_seed'}."""
-    return {"objective": objective,
-            "ranges": {f: [float(lo), float(hi)] for f, (lo, hi) in ranges.items()},
-            "held_out": float(held_out), "split_seed": int(seed)}
+    [low, high]}, 'held_out', 'split_seed'} and, when given, 'tables' (the fingerprint of the
+    outcome tables, `planner.bench.outcomes.tables_fingerprint`)."""
+    setup = {"objective": objective,
+             "ranges": {f: [float(lo), float(hi)] for f, (lo, hi) in ranges.items()},
+             "held_out": float(held_out), "split_seed": int(seed)}
+    return setup if tables is None else {**setup, "tables": tables}
+
+
+def sqlite_url(path) -> str:
+    """The SQLAlchemy URL of the SQLite database file `path` (absolute), its characters quoted:
+    a '?', '#' or '%' in a folder name stays part of the path."""
+    from pathlib import Path
+
+    from sqlalchemy.engine import URL
+
+    return URL.create("sqlite", database=str(Path(path).resolve())).render_as_string()
 
 
 def _setup_differences(stored: dict, setup: dict) -> list[str]:
@@ -105,7 +120,13 @@ def check_setup(study, setup: dict, where: str) -> None:
         for key, value in setup.items():
             if key not in stored:
                 study.set_user_attr(key, value)
-    differ = _setup_differences(study.user_attrs, setup)
+    stored = study.user_attrs
+    if "tables" in setup and stored.get("tables") != setup["tables"]:
+        raise ValueError(f"{where} was run on other outcome tables (fingerprint "
+                         f"{stored.get('tables', 'not recorded')}) than those of the folder now "
+                         f"(fingerprint {setup['tables']}): the folder was built again; start "
+                         "another study (--study NAME or --out), or remove this one")
+    differ = _setup_differences(stored, setup)
     if differ:
         raise ValueError(f"{where} holds trials of another setup: {'; '.join(differ)}; resume it "
                          "with the study's, or use another --study name or --out")
@@ -203,5 +224,7 @@ def best_so_far_figure(path, values, grid_optimum: float | None, objective: str)
     ax.set_ylabel(f"{objective} (tuning episodes)")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        write_atomic(path, lambda f: fig.savefig(f, dpi=120, format="png"))
+    finally:
+        plt.close(fig)
