@@ -14,6 +14,12 @@ from jaxgrasp.geometry import band_directions
 from jaxgrasp.world.camera import Intrinsics
 
 
+#: Views `candidate_views` spreads at most: the farthest point sampling costs n x density * n
+#: (quadratic in n: 32768 views took 102 s; 4096 take 4 s, compile included, on the 2-core
+#: machine under load).
+MAX_VIEWS = 4096
+
+
 def candidate_views(n: int, radius: float, min_elevation_deg: float, max_elevation_deg: float,
                     density: int = 32) -> jax.Array:
     """Evenly spread camera positions on a spherical band around the origin.
@@ -33,9 +39,11 @@ def candidate_views(n: int, radius: float, min_elevation_deg: float, max_elevati
       [n, 3] float32 positions, ||p|| = radius.
 
     Raises:
-      ValueError: n < 1, bad band, or a band too thin to hold n dense points.
+      ValueError: n < 1 or above `MAX_VIEWS`, bad band, or a band too thin to hold n dense
+        points.
     """
     n = _checks.check_positive_int("n", n)
+    _checks.check_range("n", n, 1, MAX_VIEWS, integer=True)
     _checks.check_range("radius", radius, 0.0, low_open=True)
     return radius * band_directions(n, min_elevation_deg, max_elevation_deg, density * n)
 
