@@ -63,6 +63,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from jaxgrasp.files import write_text_atomic
     from train.evaluate import merge_results, run_evaluation
 
     if args.seed < 0:
@@ -74,8 +75,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         if args.out:
             out = Path(args.out)
             out.mkdir(parents=True, exist_ok=True)
-            (out / "results.json").write_text(json.dumps(records, indent=1))
-            (out / "tables.md").write_text(md + "\n")
+            write_text_atomic(out / "results.json", json.dumps(records, indent=1))
+            write_text_atomic(out / "tables.md", md + "\n")
         print(md)
         return 0
     if not args.checkpoint and args.no_random:

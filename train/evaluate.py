@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxgrasp.data.taskgrasp import SPLIT_MODE_NAMES
+from jaxgrasp.files import write_text_atomic
 from train import batches, metrics, scoring
 from train.partial_views import partial_cloud
 
@@ -239,6 +240,6 @@ def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None, 
     if out_dir:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(results, indent=1))
-        (out / "tables.md").write_text(md + "\n")
+        write_text_atomic(out / "results.json", json.dumps(results, indent=1))
+        write_text_atomic(out / "tables.md", md + "\n")
     return results, md
