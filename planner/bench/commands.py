@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+WAIT_HELP = ("wait for another process that writes the folder (a build or merge) instead of "
+             "refusing")
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -61,16 +64,19 @@ def register_benchmark(subparsers) -> None:
     b.add_argument("--overwrite", action="store_true",
                    help="replace a benchmark of other settings in --out")
     b.add_argument("--workers", type=int, default=1,
-                   help="processes building episodes (each loads the model once)")
+                   help="processes building episodes (each loads the model once), at most the "
+                        "CPU count")
     b.add_argument("--shard", default=None, metavar="K/N",
                    help="build only the K-th of N disjoint parts into --out (join the parts with "
                         "`jaxgrasp benchmark merge`), e.g. one part per job of an array")
+    b.add_argument("--wait", action="store_true", help=WAIT_HELP)
     b.set_defaults(func=_benchmark_build)
     m = sub.add_parser("merge", help="join the shard folders of one build into one folder")
     m.add_argument("out", metavar="OUT", help="the merged benchmark folder")
     m.add_argument("parts", metavar="PART", nargs="+", help="shard folders (--shard 1/N ... N/N)")
     m.add_argument("--overwrite", action="store_true",
                    help="replace a benchmark of other settings in OUT")
+    m.add_argument("--wait", action="store_true", help=WAIT_HELP)
     m.set_defaults(func=_benchmark_merge)
     r = sub.add_parser("run", help="print the tables of a built benchmark folder")
     r.add_argument("dir", metavar="DIR")
@@ -79,6 +85,7 @@ def register_benchmark(subparsers) -> None:
     r.add_argument("--html", nargs="?", const="", default=None, metavar="OUT.html",
                    help="also write an interactive 3D report of every episode, one offline file "
                         "(default DIR/report.html)")
+    r.add_argument("--wait", action="store_true", help=WAIT_HELP)
     r.set_defaults(func=_benchmark_run)
     x = sub.add_parser("execute", help="execute each policy's top grasps after 1, 2 and 3 views "
                                        "in MuJoCo (Table IV; needs the [sim] extra)")
@@ -147,7 +154,8 @@ def _benchmark_build(args: argparse.Namespace) -> int:
                   **given)
     settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
     benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite,
-                                workers=args.workers, shard=parse_shard(args.shard))
+                                workers=args.workers, shard=parse_shard(args.shard),
+                                wait=args.wait)
     from planner.bench.instrument import INSTRUMENT_FILE
 
     instrument = benchmark.folder / INSTRUMENT_FILE
@@ -172,23 +180,46 @@ def parse_shard(text: str | None):
 def _benchmark_merge(args: argparse.Namespace) -> int:
     from planner.bench.build import merge_shards
 
-    benchmark = merge_shards(args.out, args.parts, overwrite=args.overwrite)
+    benchmark = merge_shards(args.out, args.parts, overwrite=args.overwrite, wait=args.wait)
     print(f"benchmark of {len(args.parts)} shards written to {benchmark.folder}")
     return 0
 
 
 def _benchmark_run(args: argparse.Namespace) -> int:
+    """Prints the tables first: a folder where results.json or the figure cannot be written
+    (read-only, full) still shows them, with a warning per file not written."""
+    import json
     from pathlib import Path
 
-    from jaxgrasp.files import check_out_file
-    from planner.bench.outcomes import FIGURE
+    from jaxgrasp.files import check_out_file, folder_lock, write_text_atomic
+    from planner.bench import outcomes
+    from planner.bench.figures import draw_benchmark
     from planner.bench.report import REPORT_FILE, write_benchmark_report
-    from planner.bench.results import run_benchmark
+    from planner.bench.results import summarize
 
-    html = None if args.html is None else Path(args.html or Path(args.dir) / REPORT_FILE)
+    folder = Path(args.dir)
+    html = None if args.html is None else Path(args.html or folder / REPORT_FILE)
     check_out_file(html, "--html", REPORT_FILE)
-    print(run_benchmark(args.dir).format(args.views_n))
-    print(f"figure: {Path(args.dir) / FIGURE}")
-    if html is not None:
-        print(f"report: {write_benchmark_report(args.dir, html)}")
+    written = (outcomes.RESULTS, outcomes.FIGURE, REPORT_FILE)
+    with folder_lock(folder, "DIR", shared=True, wait=args.wait,
+                     temps=[folder / name for name in written]):
+        results = summarize(*outcomes.load_outcomes(folder))
+        print(results.format(args.views_n))
+        _write_or_warn(folder / outcomes.RESULTS, lambda path: write_text_atomic(
+            path, json.dumps(results.to_json(), indent=1)))
+        if _write_or_warn(folder / outcomes.FIGURE, lambda path: draw_benchmark(results, path)):
+            print(f"figure: {folder / outcomes.FIGURE}")
+        if html is not None:
+            print(f"report: {write_benchmark_report(folder, html)}")
     return 0
+
+
+def _write_or_warn(path, write) -> bool:
+    """`write(path)`; False, with a warning naming the file and the cause, when it fails."""
+    try:
+        write(path)
+    except OSError as err:
+        print(f"jaxgrasp benchmark run: warning: could not write {path} "
+              f"({err.strerror or err}); the tables above are complete", file=sys.stderr)
+        return False
+    return True
