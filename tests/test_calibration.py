@@ -28,11 +28,16 @@ def test_depth_scale_edge_cases():
         calibration.depth_scale(np.zeros((100, 3)), np.array([0.0, 0.0, -0.1]))
 
 
+def _noisy_view(seed: int, shape_seed: int, pose_index: int):
+    """(a noisy view of a mug alone, its pose)."""
+    rng = np.random.default_rng(seed)
+    scene = world_scene.make_scene(shapes.make_object("mug", shape_seed), rng)
+    pose = world_scene.candidate_poses(scene, 6)[pose_index]
+    return world_scene.observe(scene, pose, noise_rng=rng), pose
+
+
 def test_rescaled_views_lie_on_the_true_surface():
-    rng = np.random.default_rng(3)
-    scene = world_scene.make_scene(shapes.make_object("mug", 5), rng)
-    pose = world_scene.candidate_poses(scene, 6)[3]
-    view = world_scene.observe(scene, pose, noise_rng=rng)
+    view, _ = _noisy_view(3, 5, 3)
     fixed = calibration.rescale_view(view)
     target = view.object_index == 0
     before = np.median(np.linalg.norm(view.points[target] - view.surface[target], axis=1))
@@ -44,10 +49,7 @@ def test_rescaled_views_lie_on_the_true_surface():
 
 
 def test_rescaled_depth_image_backprojects_to_the_rescaled_points():
-    rng = np.random.default_rng(4)
-    scene = world_scene.make_scene(shapes.make_object("mug", 6), rng)
-    pose = world_scene.candidate_poses(scene, 6)[2]
-    view = world_scene.observe(scene, pose, noise_rng=rng)
+    view, pose = _noisy_view(4, 6, 2)
     fixed = calibration.rescale_view(view)
     points, _ = camera.backproject(fixed.image.depth, fixed.image.intrinsics, pose)
     np.testing.assert_allclose(points, fixed.points, atol=2e-5)
