@@ -290,6 +290,23 @@ def test_a_full_disk_at_the_tables_names_the_file_and_the_same_call_resumes(copy
     assert not list(copy.rglob("*.tmp"))
 
 
+def test_an_overwrite_killed_midway_finishes_on_the_rerun(copy, monkeypatch):
+    (copy / "results.json").write_text("{}")
+    other = build.BuildSettings(**{**TINY, "seed": 4})
+
+    def killed(out):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build, "_remove_studies", killed)
+    with pytest.raises(KeyboardInterrupt):
+        build.build_benchmark(copy, other, overwrite=True, progress=False)
+    assert json.loads((copy / "meta.json").read_text())[build.REPLACING] is True
+    monkeypatch.undo()
+    benchmark = build.build_benchmark(copy, other, progress=False)   # no --overwrite needed
+    assert benchmark.meta["settings"]["seed"] == 4 and build.REPLACING not in benchmark.meta
+    assert benchmark.tables["episode_seed"][0] == build.episode_seed(4, "cup:drink", 0)
+
+
 def test_a_merge_stopped_by_a_full_disk_resumes(copy, tmp_path, monkeypatch):
     meta = json.loads((copy / "meta.json").read_text())
     (copy / "meta.json").write_text(json.dumps({**meta, "shard": [1, 1]}))   # a 1-of-1 shard
