@@ -183,10 +183,15 @@ def folder_lock(folder: str | os.PathLike, argument: str = "folder", *, shared: 
 
     Raises:
       FolderInUseError: held by another process (and not `wait`).
-      FileNotFoundError, NotADirectoryError: `folder` is no folder.
+      FileNotFoundError: no `folder`. ValueError: `folder` is a file.
     """
     folder = Path(folder)
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{argument}: {folder}: folder not found") from None
+    except NotADirectoryError:
+        raise ValueError(f"{argument}: {folder} is not a folder") from None
     note = folder / f"{LOCK_NOTE}{os.getpid()}"
     try:
         try:
