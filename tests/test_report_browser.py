@@ -94,3 +94,11 @@ def test_makes_no_network_request(page_of):
     _, _, requests, path = page_of
     assert requests and all(url == path.resolve().as_uri() or url.startswith(("data:", "blob:"))
                             for url in requests), requests
+
+
+def test_names_reach_plotly_as_text_never_as_markup(page_of):
+    page, messages, _, _ = page_of
+    got = page.evaluate("plain('<a href=\"https://example.com\">x</a> & <b>y</b>')")
+    assert got == "&lt;a href=\"https://example.com\"&gt;x&lt;/a&gt; &amp; &lt;b&gt;y&lt;/b&gt;"
+    # Every label the scene drew is text: no link and no markup came out of a name.
+    assert page.evaluate("document.querySelectorAll('.js-plotly-plot a').length") == 0

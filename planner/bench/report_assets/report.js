@@ -146,11 +146,18 @@ function termInfo(key) {
   return INDEX.terms.find((t) => t.key === key);
 }
 
+// A string shown as text in plotly's labels, which read a limited HTML (<a href>, <b>, entities):
+// every &, < and > becomes an entity, so a policy or pair name is never markup.
+function plain(s) {
+  return String(s).replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
+}
+window.plain = plain;
+
 function chosenBy(rec) {
   const by = new Map([[rec.initial, ["initial view"]]]);
   rec.names.forEach((name, p) => {
     const v = rec.choice[p][0];
-    if (v >= 0 && name !== "initial") by.set(v, (by.get(v) || []).concat(name));
+    if (v >= 0 && name !== "initial") by.set(v, (by.get(v) || []).concat(plain(name)));
   });
   return by;
 }
@@ -235,7 +242,7 @@ function sceneTraces(rec) {
     }
     const lines = glyphLines(g);
     const lo = Math.min(...g.score), hi = Math.max(...g.score);
-    const name = `${g.score.length} grasps of view ${view} (${rec.names[p]}), by score`;
+    const name = `${g.score.length} grasps of view ${view} (${plain(rec.names[p])}), by score`;
     // Plotly cannot draw a legend swatch of per-vertex colours: a one-point stand-in shows it.
     traces.push({type: "scatter3d", mode: "lines", name, legendgroup: "grasps", x: [lines.x[0]],
       y: [lines.y[0]], z: [lines.z[0]], hoverinfo: "skip", line: {width: 4, color: "#4a7fc0"}});
@@ -267,7 +274,7 @@ function executedTraces(rec, p) {
     }
     if (count) {
       traces.push({type: "scatter3d", mode: "lines", x: lines.x, y: lines.y, z: lines.z, text,
-        name: `executed (${rec.names[p]}): ${cls.label} (${count})`, hoverinfo: "text",
+        name: `executed (${plain(rec.names[p])}): ${cls.label} (${count})`, hoverinfo: "text",
         line: {width: 6, color: cls.colour}});
     }
   });
