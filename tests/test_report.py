@@ -182,3 +182,21 @@ def test_html_path_that_is_a_folder_is_refused_before_any_work(built, tmp_path, 
         report.write_report(folder, [], "t")
     with pytest.raises(ValueError, match="report: no episode"):
         report.render_html([], "t")
+
+
+def test_a_folder_name_that_is_no_utf8_is_reported(built, tmp_path):
+    """The command line, in its own process: a byte 0xff in DIR reaches the lock's note, the
+    printed paths (as the byte) and the report's title (as U+FFFD), with no error."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    folder = os.fsencode(str(tmp_path)) + b"/bench\xff"
+    shutil.copytree(built, os.fsdecode(folder), ignore=shutil.ignore_patterns("episodes"))
+    done = subprocess.run([sys.executable, "-m", "jaxgrasp.cli", "benchmark", "run", folder,
+                           "--html"], capture_output=True, timeout=600)
+    assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
+    assert b"report: " + folder + b"/report.html" in done.stdout
+    html = (tmp_path / os.fsdecode(b"bench\xff") / report.REPORT_FILE).read_text()
+    assert "benchmark bench\ufffd" in html

@@ -315,5 +315,7 @@ def write_benchmark_report(folder, path=None) -> Path:
     if (folder / executed.EXECUTED).is_dir():
         grasps = executed_records(folder, tables)
         note += "; executed grasps coloured by their outcome in MuJoCo"
-    return write_report(path, benchmark_episodes(tables, meta, folder.name, grasps),
-                        f"benchmark {folder.name}", note, headline=headline)
+    # A name with bytes that are no UTF-8 (kept by Python as surrogates) is shown with U+FFFD.
+    name = folder.name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    return write_report(path, benchmark_episodes(tables, meta, name, grasps),
+                        f"benchmark {name}", note, headline=headline)
