@@ -52,11 +52,14 @@ def main() -> None:
     parser.add_argument("--report", required=True, help="reported folders, {} = protocol")
     parser.add_argument("--tune-protocols", default=",".join(PROTOCOLS),
                         help="the protocols with a tuning folder (default: all three)")
+    parser.add_argument("--report-protocols", default=",".join(PROTOCOLS),
+                        help="the protocols with a reported folder (default: all three)")
     args = parser.parse_args()
     print(machine_line())
     tuned_on = tuple(p for p in args.tune_protocols.split(",") if p)
+    reported = tuple(p for p in args.report_protocols.split(",") if p)
     tuning = {p: sweep.read_outcomes(args.tune.format(p)) for p in tuned_on}
-    report = {p: sweep.read_outcomes(args.report.format(p)) for p in PROTOCOLS}
+    report = {p: sweep.read_outcomes(args.report.format(p)) for p in reported}
     for planner_name, grid in GRIDS.items():
         fields, settings = sweep.grid_settings([sweep.parse_grid(g) for g in grid])
         best = {}
@@ -69,21 +72,21 @@ def main() -> None:
                   + ", ".join(f"{f}={v:.3g}" for f, v in zip(fields, settings[k]))
                   + f" -> {100 * scores[k]:.1f} on the tuning episodes")
         names, values = DEFAULTS[planner_name]
-        headline = sweep.objective_table(report[PROTOCOLS[0]], OBJECTIVE)
+        headline = sweep.objective_table(report[reported[0]], OBJECTIVE)
         print(f"\n{planner_name}: {headline} x 100 after one planned view on the reported "
               "episodes (rows: the setting; columns: the protocol it is scored on)")
-        print("| setting | " + " | ".join(PROTOCOLS) + " |\n|" + "---|" * (len(PROTOCOLS) + 1))
+        print("| setting | " + " | ".join(reported) + " |\n|" + "---|" * (len(reported) + 1))
         rows = [("default " + ", ".join(f"{f}={v:g}" for f, v in zip(names, values)),
                  names, np.array(values))]
         rows += [(f"tuned on {p}: " + ", ".join(f"{f}={v:.3g}" for f, v in zip(fields, best[p])),
                   fields, best[p]) for p in tuned_on]
         for title, f, v in rows:
-            cells = [f"{100 * evaluate(report[q], f, v[None])[0]:.1f}" for q in PROTOCOLS]
+            cells = [f"{100 * evaluate(report[q], f, v[None])[0]:.1f}" for q in reported]
             print(f"| {title} | " + " | ".join(cells) + " |")
-        grid = {q: evaluate(report[q], fields, settings) for q in PROTOCOLS}
+        grid = {q: evaluate(report[q], fields, settings) for q in reported}
         for title, pick in (("worst of the grid (on these episodes)", np.min),
                             ("best of the grid (on these episodes)", np.max)):
-            print(f"| {title} | " + " | ".join(f"{100 * pick(grid[q]):.1f}" for q in PROTOCOLS)
+            print(f"| {title} | " + " | ".join(f"{100 * pick(grid[q]):.1f}" for q in reported)
                   + " |")
         print()
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 from pathlib import Path
 from typing import NamedTuple
 
@@ -350,7 +351,8 @@ def excluded_by_pair(meta: dict) -> dict:
                              f"{meta['pairs']}")
         row = out.setdefault(pair, {"count": 0, "reasons": {}, "seeds": []})
         row["count"] += 1
-        reason = str(item.get("reason", "not given"))
+        # One line per kind of reason: the episode's own seed (in 'seeds') is left out of it.
+        reason = re.sub(r"\(seed \d+\)", "(seed ...)", str(item.get("reason", "not given")))
         row["reasons"][reason] = row["reasons"].get(reason, 0) + 1
         if item.get("seed") is not None:
             row["seeds"].append(item["seed"])
