@@ -240,3 +240,13 @@ def test_instrument_checks_skip_what_does_not_apply():
     assert np.isnan(report.saturation["ap_net"]).all()
     text = report.format()
     assert "skipped (no network frontend" in text and "skipped (protocol 'paper'" in text
+
+
+def test_excluded_reasons_are_grouped_without_their_episode_seeds():
+    meta = {"pairs": ["pan:pour"], "excluded": [
+        {"pair": "pan:pour", "episode": k, "seed": s,
+         "reason": f"16 scene draws of pan (seed {s}) had no recorded view"}
+        for k, s in ((0, 3), (1, 17))]}
+    got = results.excluded_by_pair(meta)["pan:pour"]
+    assert got == {"count": 2, "seeds": [3, 17],
+                   "reasons": {"16 scene draws of pan (seed ...) had no recorded view": 2}}
