@@ -1,4 +1,4 @@
-"""Size and opening time of the HTML report (issue 22's targets: < 20 MB for 4 pairs x 30
+"""Size and opening time of the HTML report (its targets: < 20 MB for 4 pairs x 30
 episodes, open in < 3 s in Chromium on 2 cores).
 
     python -m benchmarks.bench_report results/benchmark_paper [--pairs 4] [--opens 5]

@@ -1,4 +1,4 @@
-"""Bad input to the base layer (issue 10): each case fails loudly, naming the argument or the file
+"""Bad input to the base layer: each case fails loudly, naming the argument or the file
 (and line), and a data set never runs code on the machine that loads it."""
 
 import os

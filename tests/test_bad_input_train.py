@@ -1,4 +1,4 @@
-"""Bad input, faults and misuse of the train layer (issue 10, items 2, 4, 5, 6, 8, 11, 13).
+"""Bad input, faults and misuse of the train layer.
 
 Every failure names the argument or file, and nothing on disk is lost. The runs share the tiny
 config of the other training tests, so the train step compiles once per process.

@@ -1,4 +1,4 @@
-"""Damaged model folders (issue 21, items 8, 12, 13): every failure names the folder or the file.
+"""Damaged model folders: every failure names the folder or the file.
 
 The folder is the tiny run's export (tests/conftest.py), copied into each test's `tmp_path`
 before it is damaged. Loading a folder builds no compiled program: its weights are checked

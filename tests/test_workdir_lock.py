@@ -1,4 +1,4 @@
-"""The workdir lock (issue 21, item 15): of processes taking over a stale lock at the same moment,
+"""The workdir lock: of processes taking over a stale lock at the same moment,
 exactly one gets it."""
 
 import os
