@@ -134,7 +134,8 @@ class FolderInUseError(ValueError):
     """Another live process holds a folder's lock (`folder_lock`)."""
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether a process `pid` exists (one of another user's included)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -149,7 +150,7 @@ def lock_holders(folder: str | os.PathLike) -> list[tuple[int, str]]:
     holders = []
     for path in Path(folder).glob(f"{LOCK_NOTE}*"):
         pid = path.name[len(LOCK_NOTE):]
-        if not pid.isdigit() or not _alive(int(pid)):
+        if not pid.isdigit() or not process_alive(int(pid)):
             continue
         try:
             command = " ".join(path.read_text(errors="replace").split())
@@ -202,7 +203,7 @@ def folder_lock(folder: str | os.PathLike, argument: str = "folder", *, shared: 
             alone = not shared
         if alone:
             for path in folder.glob(f"{LOCK_NOTE}*"):
-                if is_lock_note(path) and not _alive(int(path.name[len(LOCK_NOTE):])):
+                if is_lock_note(path) and not process_alive(int(path.name[len(LOCK_NOTE):])):
                     path.unlink(missing_ok=True)
             for target in temps:
                 remove_stale_temps(target)

@@ -29,6 +29,7 @@ from pathlib import Path
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocm
 
+from jaxgrasp.files import process_alive as _alive  # patched by the lock tests
 from jaxgrasp.files import replace_folder, write_text_atomic
 from jaxgrasp.models.loading import (
     CHECKPOINTS,
@@ -205,16 +206,6 @@ def _pid_in(text: bytes) -> int | None:
     except (UnicodeDecodeError, ValueError):
         return None
     return pid if pid > 0 else None
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # exists, owned by someone else
-    return True
 
 
 # ---------------------------------------------------------------- checkpoints
