@@ -1,6 +1,6 @@
 """Table IV in simulation (`planner.bench.execution`, `planner.bench.executed`) on a tiny build:
 the network's executed grasp is the top-scored proposal of the policy's recomputed cloud, n = 3
-fuses the policy's three views, the mesh frontend executes the build's stored candidates, reruns
+fuses the policy's three views, the oracle executes on its redrawn view, the mesh frontend executes the build's stored candidates, reruns
 and resumes are identical, the tables count the files, the report colours the outcomes, and bad
 options are named."""
 
@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from jaxgrasp import cli  # noqa: E402
+from jaxgrasp.world import episode as world_episode  # noqa: E402
 from jaxgrasp.world import scene as world_scene  # noqa: E402
 from jaxgrasp.world import shapes  # noqa: E402
 from planner.bench import build, executed, execution, outcomes, report, rows  # noqa: E402
@@ -43,29 +44,47 @@ def _world(record, origin):
     return poses
 
 
+def _network_clouds(tables, meta, ep, s):
+    """(keys, clouds) as the network frontend must propose on them, built here from the
+    definition: every policy's recorded view sets, sorted, but the oracle's n = 2, which is the
+    recorded initial view fused with the oracle's view drawn again, last."""
+    initial, choice = int(tables["initial_index"][0]), tables["policy_choice"][0]
+    oracle = meta["policies"].index("oracle")
+    sets = [(initial,)]
+    for p, (first, second) in enumerate(choice.tolist()):
+        if p != oracle:
+            sets.append(tuple(sorted({initial, first})))
+        if second >= 0:
+            sets.append(tuple(sorted({initial, first, second})))
+    keys = sorted(set(sets))
+    views = [[ep.views[i] for i in v] for v in keys]
+    again = world_episode.redraw_view(ep, int(choice[oracle, 0]), rows.REDRAW_STREAM)
+    views.append([ep.views[initial], rows.calibrate_view(ep, again, s)])
+    keys.append("redrawn")
+    return keys, [world_scene.fuse(v).target().points for v in views]
+
+
 def test_network_executes_the_top_scored_proposal_of_the_recomputed_cloud(folder):
     tables, meta, s = _tables(folder)
     _, record = executed.load_executed(folder, "network", 2)
     seed = int(tables["episode_seed"][0])
     ep = rows.make_episode("mug:pour", seed, s)
     initial, choice = int(tables["initial_index"][0]), tables["policy_choice"][0]
-    sets = [(initial,)]
-    for first, second in choice.tolist():
-        sets.append(tuple(sorted({initial, first})))
-        if second >= 0:
-            sets.append(tuple(sorted({initial, first, second})))
-    keys = sorted(set(sets))
-    clouds = [world_scene.fuse([ep.views[i] for i in v]).target().points for v in keys]
+    assert int(tables["redraw_view"][0]) == int(choice[meta["policies"].index("oracle"), 0])
+    keys, clouds = _network_clouds(tables, meta, ep, s)
     offset = seed + execution.PROPOSAL_SEED_OFFSET
     proposed = NetworkFrontend(None, count=s.proposal_count).propose(clouds, offset)
     scored = OracleScorer().score(clouds, [p.poses for p in proposed],
                                   [p.contacts for p in proposed],
                                   ScoringTask("mug", "pour", ep.region), offset)
     origin = ep.fused([ep.initial]).target().points.mean(0)
-    p = meta["policies"].index("affordance_vp")
-    for n, views in enumerate([(initial,), tuple(sorted({initial, choice[p, 0]})),
-                               tuple(sorted({initial, *choice[p]}))]):
-        assert record["views"][0, p, n][:len(views)].tolist() == list(views)
+    cells = [(p, n, views) for p in (meta["policies"].index("affordance_vp"),)
+             for n, views in enumerate([(initial,), tuple(sorted({initial, choice[p, 0]})),
+                                        tuple(sorted({initial, *choice[p]}))])]
+    cells.append((meta["policies"].index("oracle"), 1, "redrawn"))
+    for p, n, views in cells:
+        if views != "redrawn":
+            assert record["views"][0, p, n][:len(views)].tolist() == list(views)
         k = keys.index(views)
         order = np.argsort(-scored[k].scores, kind="stable")[:2]
         np.testing.assert_allclose(_world(record["poses"][0, p, n], origin),
@@ -97,7 +116,10 @@ def test_mesh_executes_the_stored_candidates_then_a_fresh_draw_at_n3(folder):
     _, record = executed.load_executed(folder, "mesh", 2)
     names = meta["policies"]
     stored = tables["chosen_grasp_poses"][0, :, :2]                          # [P, 2, 3, 4]
-    np.testing.assert_allclose(record["poses"][0, :, 1], stored, atol=1e-6)
+    recorded = [p for p, name in enumerate(names) if name != "oracle"]  # the oracle's: redrawn
+    np.testing.assert_allclose(record["poses"][0, recorded, 1], stored[recorded], atol=1e-6)
+    assert not np.allclose(record["poses"][0, names.index("oracle"), 1],
+                           stored[names.index("oracle")], atol=1e-6)
     for p in range(len(names)):
         np.testing.assert_allclose(record["poses"][0, p, 0], stored[names.index("initial")])
     # n = 3: the top of rows.score_views on the three views, from the execution's stream.

@@ -6,7 +6,9 @@ MuJoCo (`jaxgrasp benchmark execute DIR [--top K] [--workers N] [--frontend netw
 
 A policy's clouds fuse the recorded views it has taken (`policy_views`): the initial view
 (n = 1), then its first planned view (`policy_choice[e, p, 0]`, n = 2) and its second
-(`[e, p, 1]`, n = 3; the oracle has none). Per frontend (`top_grasps`):
+(`[e, p, 1]`, n = 3; the oracle has none). The oracle's n = 2 cloud is its view drawn again
+(`Redrawn`: new depth noise, as the build scores it), not the recorded draw it chose the view
+on. Per frontend (`top_grasps`):
 
 - **network** (the learned frontend, the headline of a format-5 build): the proposal network
   (`frontend.NetworkFrontend`) proposes on each fused target cloud and the folder's scorer
@@ -29,6 +31,7 @@ atomically: a killed run resumes where it stopped; a shard's files merge by copy
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 from typing import NamedTuple
 
@@ -38,6 +41,7 @@ from jaxgrasp import sim
 from jaxgrasp.files import write_atomic
 from jaxgrasp.models.proposing import EXECUTION_OPENING
 from jaxgrasp.world import catalog, shapes
+from jaxgrasp.world import episode as world_episode
 from jaxgrasp.world import scene as world_scene
 from planner.bench import build, outcomes, rows
 from planner.bench.executed import (
@@ -56,8 +60,8 @@ from planner.bench.executed import (
 from planner.bench.frontend import NetworkFrontend
 from planner.bench.scoring import ScoringTask
 
-__all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "TopGrasps",
-           "check_options", "episode_execution", "execute_build", "folder_frontend",
+__all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "Redrawn", "TopGrasps",
+           "check_options", "cloud_keys", "episode_execution", "execute_build", "folder_frontend",
            "make_executor", "policy_views", "top_grasps"]
 
 #: The offset of the network's proposal and scoring seed from the episode's (the build's own
@@ -96,10 +100,28 @@ def _top(poses, scores, top: int) -> TopGrasps:
     return TopGrasps(np.asarray(poses, np.float64)[order], np.asarray(scores, np.float32)[order])
 
 
+@dataclasses.dataclass(frozen=True)
+class Redrawn:
+    """The oracle's n = 2 cloud: the recorded initial view fused with its chosen view `view`
+    drawn again (`rows.redrawn_outcome`'s draw, on which the build scores the oracle). A class of
+    its own, so that it never equals a tuple of recorded views as a dict key."""
+
+    view: int
+
+
+def key_views(ep, key, settings) -> list:
+    """The rendered views of a cloud's key: a tuple of recorded view indices or `Redrawn`."""
+    if isinstance(key, Redrawn):
+        again = world_episode.redraw_view(ep, key.view, rows.REDRAW_STREAM)
+        return [ep.views[ep.initial], rows.calibrate_view(ep, again, settings)]
+    return [ep.views[i] for i in key]
+
+
 def network_top(ep, keys, ex: Executor, seed: int, top: int) -> dict:
-    """view set -> `TopGrasps` of the network's proposals on each fused target cloud, ranked by
-    the scorer; proposed and scored in the order of `keys` from seed + `PROPOSAL_SEED_OFFSET`."""
-    clouds = [world_scene.fuse([ep.views[i] for i in v]).target().points for v in keys]
+    """cloud key -> `TopGrasps` of the network's proposals on each fused target cloud (`key_views`),
+    ranked by the scorer; proposed and scored in the order of `keys` from seed +
+    `PROPOSAL_SEED_OFFSET`."""
+    clouds = [world_scene.fuse(key_views(ep, v, ex.settings)).target().points for v in keys]
     seed = seed + PROPOSAL_SEED_OFFSET
     proposed = ex.frontend.propose(clouds, seed)
     if not any(len(p.poses) for p in proposed):          # nothing to score, nothing to execute
@@ -111,14 +133,14 @@ def network_top(ep, keys, ex: Executor, seed: int, top: int) -> dict:
 
 
 def mesh_top(ep, keys, ex: Executor, seed: int, top: int) -> dict:
-    """view set -> `TopGrasps` of the mesh rule's candidates (`rows.score_views` on the views of
-    each set, anchored from the stream `MESH_STREAM`) from the episode's pool (the build's:
+    """cloud key -> `TopGrasps` of the mesh rule's candidates (`rows.score_views` on the views of
+    each key, anchored from the stream `MESH_STREAM`) from the episode's pool (the build's:
     `rows.episode_candidates` on the stream the build draws it from)."""
     if not keys:
         return {}
     candidates = rows.episode_candidates(ep, ex.settings, np.random.default_rng([seed, 1]))
     scored = rows.score_views(ep, ex.scorer, candidates,
-                              [[ep.views[i] for i in v] for v in keys], ex.settings,
+                              [key_views(ep, v, ex.settings) for v in keys], ex.settings,
                               np.random.default_rng([seed, MESH_STREAM]), seed)
     return {v: _top(candidates.pool.poses[c.candidates], c.scores, top)
             for v, c in zip(keys, scored)}
@@ -134,24 +156,36 @@ def _stored_top(tables: dict, e: int, p: int, origin, top: int) -> TopGrasps:
     return TopGrasps(poses, np.asarray(tables["chosen_grasp_scores"][e, p, :top][keep]))
 
 
+def cloud_keys(tables: dict, meta: dict, e: int) -> list[list]:
+    """[P][n - 1] the cloud key of each policy's n = 1, 2, 3 views (`policy_views`; None where it
+    took no view), the oracle's n = 2 a `Redrawn`: it is executed on the draw it is scored on."""
+    views = policy_views(tables, e)
+    if "oracle" in meta["policies"]:
+        row = views[meta["policies"].index("oracle")]
+        row[1] = Redrawn(int(tables["redraw_view"][e]))
+    return views
+
+
 def top_grasps(tables: dict, meta: dict, e: int, ep, ex: Executor, frontend: str,
                top: int) -> tuple[list, dict]:
-    """(`policy_views(tables, e)`, view set -> `TopGrasps` of every view set in it) of episode
+    """(`cloud_keys(tables, meta, e)`, cloud key -> `TopGrasps` of every cloud in it) of episode
     `e`, whose episode `ep` is `rows.make_episode` of its pair and seed."""
-    views = policy_views(tables, e)
+    views = cloud_keys(tables, meta, e)
     seed = int(tables["episode_seed"][e])
-    keys = sorted({v for row in views for v in row if v is not None})
+    recorded = {v for row in views for v in row if v is not None and not isinstance(v, Redrawn)}
+    redrawn = [v for row in views for v in row if isinstance(v, Redrawn)]
     if frontend == "network":
-        return views, network_top(ep, keys, ex, seed, top)
+        return views, network_top(ep, sorted(recorded) + redrawn, ex, seed, top)
     origin = ep.fused([ep.initial]).target().points.mean(0)
     names = meta["policies"]
     grasps = {views[names.index("initial")][0]: _stored_top(tables, e, names.index("initial"),
                                                             origin, top)}
     for p, row in enumerate(views):
-        grasps.setdefault(row[1], _stored_top(tables, e, p, origin, top))
-    # A build stores no grasp of three views: they are drawn here.
+        if not isinstance(row[1], Redrawn):
+            grasps.setdefault(row[1], _stored_top(tables, e, p, origin, top))
+    # A build stores no grasp of three views, nor of the redrawn view: they are drawn here.
     fresh = sorted({row[2] for row in views if row[2] is not None} - set(grasps))
-    return views, {**grasps, **mesh_top(ep, fresh, ex, seed, top)}
+    return views, {**grasps, **mesh_top(ep, fresh + redrawn, ex, seed, top)}
 
 
 def _placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray:
@@ -189,7 +223,7 @@ def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: 
               "task_success": np.zeros(shape, bool),
               **{n: np.full(shape, np.nan, np.float32)
                  for n in ("slip", "slip_angle", "force", "score")},
-              "poses": np.zeros(shape + (3, 4), np.float32), "views": views_array(views),
+              "poses": np.zeros(shape + (3, 4), np.float32), "views": views_array(policy_views(tables, e)),
               "episode_seed": np.int64(tables["episode_seed"][e]),
               "outcome_names": np.array(sim.OUTCOME_NAMES)}
     origin = ep.fused([ep.initial]).target().points.mean(0)
