@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 from jaxgrasp import ops
 
 __all__ = [
@@ -87,8 +87,8 @@ def band_directions(count: int, min_elevation_deg: float, max_elevation_deg: flo
     Raises:
       ValueError: count < 1, a bad band, or a band holding fewer than `count` spiral points.
     """
-    count = _checks.check_positive_int("count", count)
-    dense = _checks.check_positive_int("dense", dense)
+    count = validation.check_positive_int("count", count)
+    dense = validation.check_positive_int("dense", dense)
     if not -90.0 <= min_elevation_deg <= max_elevation_deg <= 90.0:
         raise ValueError(f"elevation band: need -90 <= min <= max <= 90 (degrees), got "
                          f"[{min_elevation_deg}, {max_elevation_deg}]")

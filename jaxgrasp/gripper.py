@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 
 #: The paper's six control points: wrist, palm, left base, left tip, right base, right tip.
 CONTROL_POINTS = np.array(
@@ -50,7 +50,7 @@ def _check_poses(poses) -> jax.Array:
     poses = jnp.asarray(poses)
     if poses.ndim < 2 or poses.shape[-2:] != (4, 4):
         raise ValueError(f"poses: expected shape [..., 4, 4], got {list(poses.shape)}")
-    return _checks.check_array("poses", poses, poses.shape, kind="float")
+    return validation.check_array("poses", poses, poses.shape, kind="float")
 
 
 def transform_points(poses: jax.Array, points: jax.Array) -> jax.Array:

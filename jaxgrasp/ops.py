@@ -5,7 +5,7 @@ are marked by a bool `mask` (True = real point): they are never sampled, never r
 neighbour and never counted.
 
 The public ops (`__all__`) validate shapes (at trace time) and values (on concrete arrays only,
-see `jaxgrasp._checks`). Each calls its unchecked kernel `<op>_unchecked`, defined here with the
+see `jaxgrasp.validation`). Each calls its unchecked kernel `<op>_unchecked`, defined here with the
 same semantics and no checks: a documented internal API (not in `__all__`) that jaxgrasp's Flax
 layers, models, world and the planner call inside their jitted code, where shapes were checked
 once at the entry.
@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 
 __all__ = [
     "ball_query", "batched_gather", "farthest_point_sampling", "gather_points", "knn",
@@ -53,7 +53,7 @@ def sq_distances(a, b) -> jax.Array:
     Returns:
       [P, Q] float32, `out[p, q] = ||a_p - b_q||^2`.
     """
-    return sq_distances_unchecked(_checks.check_points("a", a), _checks.check_points("b", b))
+    return sq_distances_unchecked(validation.check_points("a", a), validation.check_points("b", b))
 
 
 def gather_points_unchecked(values: jax.Array, idx: jax.Array) -> jax.Array:
@@ -68,8 +68,8 @@ def batched_gather_unchecked(values: jax.Array, idx: jax.Array) -> jax.Array:
 
 def _check_indices(name: str, idx, count: int, lead=()) -> jax.Array:
     """`idx` as int32 with leading axes `lead`, every entry in [0, count) when concrete."""
-    idx = _checks.check_array(name, idx, lead + (None,) * (jnp.ndim(idx) - len(lead)), kind="int")
-    if _checks.is_concrete(idx) and idx.size:
+    idx = validation.check_array(name, idx, lead + (None,) * (jnp.ndim(idx) - len(lead)), kind="int")
+    if validation.is_concrete(idx) and idx.size:
         host = np.asarray(idx)
         if host.min() < 0 or host.max() >= count:
             raise ValueError(f"{name}: expected indices in [0, {count}), got "
@@ -87,7 +87,7 @@ def gather_points(values, idx) -> jax.Array:
     Returns:
       [*idx.shape, ...] of `values`' dtype.
     """
-    values = _checks.check_array("values", values, (None,) * max(jnp.ndim(values), 1), kind="any")
+    values = validation.check_array("values", values, (None,) * max(jnp.ndim(values), 1), kind="any")
     return gather_points_unchecked(values, _check_indices("idx", idx, values.shape[0]))
 
 
@@ -101,7 +101,7 @@ def batched_gather(values, idx) -> jax.Array:
     Returns:
       [Bt, *idx.shape[1:], ...] of `values`' dtype.
     """
-    values = _checks.check_array("values", values, (None,) * max(jnp.ndim(values), 2), kind="any")
+    values = validation.check_array("values", values, (None,) * max(jnp.ndim(values), 2), kind="any")
     idx = _check_indices("idx", idx, values.shape[1], lead=(values.shape[0],))
     return batched_gather_unchecked(values, idx)
 
@@ -150,11 +150,11 @@ def farthest_point_sampling(points, n: int, mask=None) -> jax.Array:
       ValueError: bad shapes, NaN/inf points, an empty or all-masked cloud, or `n` > N (always)
         or > the valid points of a concrete mask.
     """
-    points = _checks.check_points("points", points)
+    points = validation.check_points("points", points)
     count = points.shape[0]
-    n = _checks.check_positive_int("n", n)
-    mask = _checks.check_mask("mask", mask, count, min_valid=n)
-    _checks.check_finite("points", points, mask)
+    n = validation.check_positive_int("n", n)
+    mask = validation.check_mask("mask", mask, count, min_valid=n)
+    validation.check_finite("points", points, mask)
     return farthest_point_sampling_unchecked(points, n, mask)
 
 
@@ -194,14 +194,14 @@ def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
     Returns:
       int32 [S, k] indices into `points`.
     """
-    points = _checks.check_points("points", points)
-    centers = _checks.check_points("centers", centers)
-    k = _checks.check_positive_int("k", k)
-    mask = _checks.check_mask("mask", mask, points.shape[0])
-    _checks.check_finite("points", points, mask)
-    _checks.check_finite("centers", centers)
-    radius = _checks.check_array("radius", radius, (), kind="float")
-    if _checks.is_concrete(radius) and not float(radius) > 0:
+    points = validation.check_points("points", points)
+    centers = validation.check_points("centers", centers)
+    k = validation.check_positive_int("k", k)
+    mask = validation.check_mask("mask", mask, points.shape[0])
+    validation.check_finite("points", points, mask)
+    validation.check_finite("centers", centers)
+    radius = validation.check_array("radius", radius, (), kind="float")
+    if validation.is_concrete(radius) and not float(radius) > 0:
         raise ValueError(f"radius: expected a positive finite value, got {float(radius)}")
     return ball_query_unchecked(points, centers, radius, k, mask)
 
@@ -236,12 +236,12 @@ def knn(query, points, k: int, mask=None):
       (sq_dist [Q, k] float32, idx [Q, k] int32). Under `jit`, slots beyond the valid count have
       sq_dist = inf and repeat the nearest index.
     """
-    query = _checks.check_points("query", query)
-    points = _checks.check_points("points", points)
-    k = _checks.check_positive_int("k", k, maximum=points.shape[0])
-    mask = _checks.check_mask("mask", mask, points.shape[0], min_valid=k)
-    _checks.check_finite("points", points, mask)
-    _checks.check_finite("query", query)
+    query = validation.check_points("query", query)
+    points = validation.check_points("points", points)
+    k = validation.check_positive_int("k", k, maximum=points.shape[0])
+    mask = validation.check_mask("mask", mask, points.shape[0], min_valid=k)
+    validation.check_finite("points", points, mask)
+    validation.check_finite("query", query)
     return knn_unchecked(query, points, k, mask)
 
 
@@ -278,15 +278,15 @@ def three_nn_interpolate(query, points, values, mask=None) -> jax.Array:
     Returns:
       [Q, C] float32 (or [Q] for vector `values`).
     """
-    query = _checks.check_points("query", query)
-    points = _checks.check_points("points", points)
+    query = validation.check_points("query", query)
+    points = validation.check_points("points", points)
     count = points.shape[0]
     vector = jnp.ndim(values) == 1
-    values = _checks.check_array("values", values, (count,) if vector else (count, None))
-    mask = _checks.check_mask("mask", mask, count)
-    _checks.check_finite("points", points, mask)
-    _checks.check_finite("values", values, mask)
-    _checks.check_finite("query", query)
+    values = validation.check_array("values", values, (count,) if vector else (count, None))
+    mask = validation.check_mask("mask", mask, count)
+    validation.check_finite("points", points, mask)
+    validation.check_finite("values", values, mask)
+    validation.check_finite("query", query)
     out = three_nn_interpolate_unchecked(query, points, values[:, None] if vector else values,
                                          mask)
     return out[:, 0] if vector else out

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 from jaxgrasp.geometry import band_directions
 from jaxgrasp.world.camera import Intrinsics
 
@@ -42,9 +42,9 @@ def candidate_views(n: int, radius: float, min_elevation_deg: float, max_elevati
       ValueError: n < 1 or above `MAX_VIEWS`, bad band, or a band too thin to hold n dense
         points.
     """
-    n = _checks.check_positive_int("n", n)
-    _checks.check_range("n", n, 1, MAX_VIEWS, integer=True)
-    _checks.check_range("radius", radius, 0.0, low_open=True)
+    n = validation.check_positive_int("n", n)
+    validation.check_range("n", n, 1, MAX_VIEWS, integer=True)
+    validation.check_range("radius", radius, 0.0, low_open=True)
     return radius * band_directions(n, min_elevation_deg, max_elevation_deg, density * n)
 
 

@@ -6,7 +6,7 @@ new weights, percentile, DBSCAN radius or cylinder radius reuses its compiled co
 the device count, which set array shapes or the program, are static (`pytree_node=False`):
 changing them recompiles.
 
-Values are range-checked (`jaxgrasp._checks.check_range`) when a config is built, naming the
+Values are range-checked (`jaxgrasp.validation.check_range`) when a config is built, naming the
 field; traced values (inside `jit`/`vmap`, where JAX rebuilds the config from tracers) cannot be
 checked and are skipped.
 """
@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from flax import struct
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 
 # Traced fields by the stage of `plan` they enter: the target region, the occlusion query, the
 # final weighted sum, and the candidate generator / refinement (not used by `plan` itself).
@@ -113,7 +113,7 @@ class PlannerConfig:
         check_config(self)
 
 
-# (low, high, low_open) of each traced field: `_checks.check_range`'s interval.
+# (low, high, low_open) of each traced field: `validation.check_range`'s interval.
 _RANGES = {
     "w1": (0.0, None, False), "w2": (0.0, None, False), "percentile": (0.0, 100.0, False),
     "dbscan_eps": (0.0, None, True), "dbscan_min_samples": (1.0, None, False),
@@ -128,7 +128,7 @@ def check_config(config: PlannerConfig) -> None:
     for name in STATIC_FIELDS:
         value = getattr(config, name)
         if value is not None or name != "target_capacity":
-            _checks.check_range(f"PlannerConfig.{name}", value, 1, integer=True)
+            validation.check_range(f"PlannerConfig.{name}", value, 1, integer=True)
     if config.occlusion_query not in OCCLUSION_QUERIES:
         raise ValueError(f"PlannerConfig.occlusion_query: expected one of {OCCLUSION_QUERIES}, "
                          f"got {config.occlusion_query!r}")
@@ -136,7 +136,7 @@ def check_config(config: PlannerConfig) -> None:
         value = getattr(config, name)
         # JAX rebuilds configs from tracers and from placeholders that are not numbers.
         if _concrete_scalars(value) is not None:
-            _checks.check_range(f"PlannerConfig.{name}", value, low, high, low_open=low_open)
+            validation.check_range(f"PlannerConfig.{name}", value, low, high, low_open=low_open)
     lo = _concrete_scalars(config.min_elevation_deg)
     hi = _concrete_scalars(config.max_elevation_deg)
     if lo is not None and hi is not None and lo.size == hi.size and (lo > hi).any():

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 from jaxgrasp.geometry import safe_normalize
 from planner import occlusion, sharding
 from planner.config import COMPILER_OPTIONS
@@ -116,26 +116,26 @@ def view_losses(positions, target_points, target_weights, target_mask, obstacles
       ValueError: bad shapes or dtypes, V = 0, or (eager) non-finite inputs or a negative
         valid target weight.
     """
-    positions = _checks.check_points("positions", positions)
+    positions = validation.check_points("positions", positions)
     if positions.shape[0] == 0:
         raise ValueError("positions: got 0 candidate views; need at least 1")
-    target_points = _checks.check_points("target_points", target_points)
+    target_points = validation.check_points("target_points", target_points)
     t = target_points.shape[0]
-    target_weights = _checks.check_array("target_weights", target_weights, (t,))
-    target_mask = _checks.check_mask("target_mask", target_mask, t, min_valid=0)
-    obstacles = _checks.check_points("obstacles", obstacles)
-    obstacle_mask = _checks.check_mask("obstacle_mask", obstacle_mask, obstacles.shape[0],
+    target_weights = validation.check_array("target_weights", target_weights, (t,))
+    target_mask = validation.check_mask("target_mask", target_mask, t, min_valid=0)
+    obstacles = validation.check_points("obstacles", obstacles)
+    obstacle_mask = validation.check_mask("obstacle_mask", obstacle_mask, obstacles.shape[0],
                                        min_valid=0)
-    centroid = _checks.check_array("centroid", centroid, (3,))
-    _checks.check_finite("positions", positions)
-    _checks.check_finite("target_points", target_points, target_mask)
-    _checks.check_finite("target_weights", target_weights, target_mask)
-    if _checks.is_concrete(target_weights) and _checks.is_concrete(target_mask):
+    centroid = validation.check_array("centroid", centroid, (3,))
+    validation.check_finite("positions", positions)
+    validation.check_finite("target_points", target_points, target_mask)
+    validation.check_finite("target_weights", target_weights, target_mask)
+    if validation.is_concrete(target_weights) and validation.is_concrete(target_mask):
         # Padding (masked-out entries) may hold anything.
-        _checks.check_range("target_weights", np.asarray(target_weights)[np.asarray(target_mask)],
+        validation.check_range("target_weights", np.asarray(target_weights)[np.asarray(target_mask)],
                             0.0)
-    _checks.check_finite("obstacles", obstacles, obstacle_mask)
-    _checks.check_finite("centroid", centroid)
+    validation.check_finite("obstacles", obstacles, obstacle_mask)
+    validation.check_finite("centroid", centroid)
     return _view_losses_jit(positions, target_points, target_weights, target_mask, obstacles,
                             obstacle_mask, centroid, config)
 

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks, chunking
+from jaxgrasp import chunking, validation
 from jaxgrasp.geometry import look_at_rotation
 from planner.config import COMPILER_OPTIONS, PlannerConfig, sweep_axes
 from planner.losses import ViewLosses, view_losses_unchecked
@@ -176,7 +176,7 @@ def check_values(points, affordance, mask, obstacles, obstacle_mask, candidates)
     """Raises ValueError with the first failing condition of one scene; a no-op on tracers
     (under jit/vmap, where `PlanResult.valid` flags it instead)."""
     arrays = (points, affordance, mask, obstacles, obstacle_mask, candidates)
-    if all(_checks.is_concrete(a) for a in arrays):
+    if all(validation.is_concrete(a) for a in arrays):
         message = first_failure(_input_failures_jit(*arrays))
         if message is not None:
             raise ValueError(message)
@@ -206,24 +206,24 @@ _plan_jit = jax.jit(plan_unchecked, compiler_options=COMPILER_OPTIONS)
 def _check_cloud(points, affordance, mask, obstacles, obstacle_mask, batched: bool = False):
     """Shape/dtype checks of the cloud and obstacle arrays; fills in absent obstacles."""
     lead = (None,) if batched else ()
-    points = _checks.check_array("points", points, lead + (None, 3))
+    points = validation.check_array("points", points, lead + (None, 3))
     if points.shape[-2] == 0:
         raise ValueError("points: the cloud is empty (N = 0)")
-    affordance = _checks.check_array("affordance", affordance, points.shape[:-1])
-    mask = _checks.check_array("mask", mask, points.shape[:-1], kind="bool")
+    affordance = validation.check_array("affordance", affordance, points.shape[:-1])
+    mask = validation.check_array("mask", mask, points.shape[:-1], kind="bool")
     if obstacles is None:
         obstacles = jnp.zeros(points.shape[:-2] + (0, 3), jnp.float32)
         obstacle_mask = jnp.zeros(points.shape[:-2] + (0,), bool)
-    obstacles = _checks.check_array("obstacles", obstacles, points.shape[:-2] + (None, 3))
+    obstacles = validation.check_array("obstacles", obstacles, points.shape[:-2] + (None, 3))
     if obstacle_mask is None:
         obstacle_mask = jnp.ones(obstacles.shape[:-1], bool)
-    obstacle_mask = _checks.check_array("obstacle_mask", obstacle_mask, obstacles.shape[:-1],
+    obstacle_mask = validation.check_array("obstacle_mask", obstacle_mask, obstacles.shape[:-1],
                                         kind="bool")
     return points, affordance, mask, obstacles, obstacle_mask
 
 
 def _check_candidates(candidates, lead=()):
-    candidates = _checks.check_array("candidates", candidates, lead + (None, 3))
+    candidates = validation.check_array("candidates", candidates, lead + (None, 3))
     if candidates.shape[-2] == 0:
         raise ValueError("candidates: got 0 candidate views (V = 0); need at least 1")
     return candidates
@@ -316,7 +316,7 @@ def plan_batch(points, affordance, mask, obstacles, obstacle_mask, candidates,
     cloud = _check_cloud(points, affordance, mask, obstacles, obstacle_mask, batched=True)
     shared = jnp.ndim(candidates) != 3
     candidates = _check_candidates(candidates, () if shared else (cloud[0].shape[0],))
-    if all(_checks.is_concrete(a) for a in (*cloud, candidates)):
+    if all(validation.is_concrete(a) for a in (*cloud, candidates)):
         failures = [np.asarray(f) for f in _batch_failures_jit[shared](*cloud, candidates)]
         bad = np.any([f.reshape(len(f), -1).any(axis=1) for f in failures], axis=0)
         if bad.any():

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxgrasp import _checks, chunking
+from jaxgrasp import chunking, validation
 from jaxgrasp.geometry import look_at_rotation
 from planner.config import COMPILER_OPTIONS, PlannerConfig
 from planner.losses import (
@@ -99,7 +99,7 @@ def _point(azimuth_rad, elevation_rad, radius, centroid):
 def _radians(degrees):
     """float32 radians of a band edge in degrees: rounded once from float64 when concrete, so a
     band in degrees gives the float32 nearest its radians; in float32 when traced."""
-    if _checks.is_concrete(degrees):
+    if validation.is_concrete(degrees):
         return np.float32(np.radians(np.asarray(degrees, np.float64)))
     return jnp.radians(degrees)
 

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxgrasp import _checks, ops
+from jaxgrasp import ops, validation
 
 
 def upsample_affordance(points, aff_points, affordance, aff_mask=None) -> jax.Array:
@@ -31,14 +31,14 @@ def upsample_affordance(points, aff_points, affordance, aff_mask=None) -> jax.Ar
       ValueError: bad shapes or dtypes, an all-masked `aff_mask`, or (eager) NaN/inf in a valid
         entry, naming this function's argument.
     """
-    points = _checks.check_points("points", points)
-    aff_points = _checks.check_points("aff_points", aff_points)
+    points = validation.check_points("points", points)
+    aff_points = validation.check_points("aff_points", aff_points)
     n = aff_points.shape[0]
-    affordance = _checks.check_array("affordance", affordance, (n,))
-    aff_mask = _checks.check_mask("aff_mask", aff_mask, n, points_name="aff_points")
-    _checks.check_finite("points", points)
-    _checks.check_finite("aff_points", aff_points, aff_mask)
-    _checks.check_finite("affordance", affordance, aff_mask)
+    affordance = validation.check_array("affordance", affordance, (n,))
+    aff_mask = validation.check_mask("aff_mask", aff_mask, n, points_name="aff_points")
+    validation.check_finite("points", points)
+    validation.check_finite("aff_points", aff_points, aff_mask)
+    validation.check_finite("affordance", affordance, aff_mask)
     out = ops.three_nn_interpolate_unchecked(points, aff_points, affordance[:, None], aff_mask)
     return out[:, 0]
 
@@ -54,7 +54,7 @@ def masked_percentile(values: jax.Array, mask: jax.Array, q) -> jax.Array:
     Returns:
       scalar float32.
     """
-    _checks.check_range("q", q, 0.0, 100.0)
+    validation.check_range("q", q, 0.0, 100.0)
     count = jnp.sum(mask)
     ordered = jnp.sort(jnp.where(mask, values, jnp.inf))
     pos = jnp.asarray(q, jnp.float32) / 100.0 * (count - 1).astype(jnp.float32)
@@ -126,11 +126,11 @@ def dbscan(points, mask, eps, min_samples) -> jax.Array:
         (eager) NaN/inf in a valid point.
     """
     # The same ranges as PlannerConfig.dbscan_eps / dbscan_min_samples.
-    _checks.check_range("eps", eps, 0.0, low_open=True)
-    _checks.check_range("min_samples", min_samples, 1)
-    points = _checks.check_points("points", points)
-    mask = _checks.check_mask("mask", mask, points.shape[0], min_valid=0)
-    _checks.check_finite("points", points, mask)
+    validation.check_range("eps", eps, 0.0, low_open=True)
+    validation.check_range("min_samples", min_samples, 1)
+    points = validation.check_points("points", points)
+    mask = validation.check_mask("mask", mask, points.shape[0], min_valid=0)
+    validation.check_finite("points", points, mask)
     return dbscan_unchecked(points, mask, eps, min_samples)
 
 

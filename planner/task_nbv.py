@@ -39,8 +39,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp import _checks
-from jaxgrasp._checks import check_range
+from jaxgrasp import validation
+from jaxgrasp.validation import check_range
 from planner import sharding, voxels
 from planner.config import COMPILER_OPTIONS
 
@@ -204,14 +204,14 @@ def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
       ValueError: naming `points`, `affordance`, `mask` or `positions` when a shape is wrong, a
         valid entry is NaN or inf, or every point is masked (value checks on eager calls).
     """
-    points = _checks.check_points("points", points)
+    points = validation.check_points("points", points)
     n = points.shape[0]
-    affordance = _checks.check_array("affordance", affordance, (n,))
-    mask = _checks.check_mask("mask", mask, n, points_name="points")
-    _checks.check_finite("points", points, mask)
-    _checks.check_finite("affordance", affordance, mask)
-    positions = _checks.check_points("positions", positions)
-    _checks.check_finite("positions", positions)
+    affordance = validation.check_array("affordance", affordance, (n,))
+    mask = validation.check_mask("mask", mask, n, points_name="points")
+    validation.check_finite("points", points, mask)
+    validation.check_finite("affordance", affordance, mask)
+    positions = validation.check_points("positions", positions)
+    validation.check_finite("positions", positions)
     if unknown_term is None:
         unknown_term = config.w_unknown > 0
     f32 = lambda x: jnp.asarray(x, jnp.float32)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxgrasp import chunking
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.geometry import look_at_rotation
 from planner import sharding
 from planner.config import COMPILER_OPTIONS

@@ -6,7 +6,7 @@ as `arg` (a variant of the file's config). A config file is code, run as it is l
 config files from a trusted source. `--set train.steps=100 --set model.num_points=512`
 overrides nested fields (values parsed as Python literals, checked against the field's type); an
 unknown key is an error that names it. Every section checks its ranges when it is built (also after
-an override) with the one range rule, `jaxgrasp._checks.check_range`, naming the field.
+an override) with the one range rule, `jaxgrasp.validation.check_range`, naming the field.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.models import ModelConfig
 from jaxgrasp.models.config import MAX_POINTS
 from jaxgrasp.models.loading import model_section

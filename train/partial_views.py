@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 
 EVAL_RADIUS = 0.55
 EVAL_ELEVATION_DEG = (20.0, 70.0)

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.files import write_atomic
 from jaxgrasp.models.proposer import CONTACT_DEPTH
 from jaxgrasp.world import catalog, grasps, proposals, shapes

@@ -27,7 +27,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.files import write_text_atomic
 from jaxgrasp.models.proposer import ProposalConfig, ProposalNet
 from jaxgrasp.models.loading import read_json

@@ -19,7 +19,7 @@ import networkx as nx
 import numpy as np
 from tqdm import tqdm
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 from jaxgrasp.data import DEFAULT_GRASPS_PER_OBJECT, DEFAULT_INSTANCES_PER_CLASS
 from jaxgrasp.data.taskgrasp import SPLIT_MODES, SPLIT_PARTS, parse_task1_line, parse_task2_line
 from jaxgrasp.world import camera, catalog, grasps, scene, shapes
@@ -51,8 +51,8 @@ def make_dataset(out_dir: str, instances_per_class: int = DEFAULT_INSTANCES_PER_
     for name, value, least in (("instances_per_class", instances_per_class, 1),
                                ("views", views, 1), ("grasps_per_object", grasps_per_object, 1),
                                ("max_points", max_points, 20)):
-        _checks.check_range(name, value, least, integer=True)
-    _checks.check_range("voxel", voxel, 0.0, low_open=True)
+        validation.check_range(name, value, least, integer=True)
+    validation.check_range("voxel", voxel, 0.0, low_open=True)
     names = list(classes) if classes is not None else [c.name for c in catalog.CLASSES]
     cls = [catalog.get_class(n) for n in names]
     tg = os.path.join(out_dir, "taskgrasp")

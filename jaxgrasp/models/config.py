@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 
 ARCHS = ("v2", "v1")
 MAX_POINTS = 2**19

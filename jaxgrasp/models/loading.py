@@ -18,7 +18,7 @@ from typing import Any
 
 import jax
 
-from jaxgrasp._checks import check_finite
+from jaxgrasp.validation import check_finite
 from jaxgrasp.graph import KnowledgeGraph
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.types import dummy_input

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks, gripper, modules
+from jaxgrasp import gripper, modules, validation
 from jaxgrasp.models.config import SAConfig, _check_keys, _check_sa, _check_widths, _tuple, _tuples
 
 __all__ = [
@@ -70,7 +70,7 @@ class ProposalConfig:
     max_width: float = float(gripper.MAX_OPENING)
 
     def __post_init__(self):
-        _checks.check_range("proposals.num_points", self.num_points, 16, 2**16, integer=True)
+        validation.check_range("proposals.num_points", self.num_points, 16, 2**16, integer=True)
         if len(self.sa) < 2 or self.sa[-1].npoint is not None:
             raise ValueError("proposals.sa: expected >= 2 levels, the last one group-all")
         count = self.num_points
@@ -82,8 +82,8 @@ class ProposalConfig:
         for i, mlp in enumerate(self.fp_mlps):
             _check_widths(f"proposals.fp_mlps[{i}]", mlp, empty_ok=False)
         _check_widths("proposals.head_mlp", self.head_mlp, empty_ok=False)
-        _checks.check_range("proposals.width_bins", self.width_bins, 2, 256, integer=True)
-        _checks.check_range("proposals.max_width", self.max_width, 0.0, 1.0, low_open=True)
+        validation.check_range("proposals.width_bins", self.width_bins, 2, 256, integer=True)
+        validation.check_range("proposals.max_width", self.max_width, 0.0, 1.0, low_open=True)
 
     @property
     def num_predictions(self) -> int:

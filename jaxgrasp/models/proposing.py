@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks, gripper, ops
+from jaxgrasp import gripper, ops, validation
 from jaxgrasp.models.proposer import CONTACT_DEPTH, ProposalConfig, ProposalNet, grasp_poses
 
 __all__ = [
@@ -182,9 +182,9 @@ def check_cloud(name: str, cloud, mask=None) -> np.ndarray:
       ValueError naming `name`: not [P, 3], NaN/inf, fewer than `MIN_CLOUD_POINTS` points, or an
       extent over `MAX_CLOUD_EXTENT` (a cloud in millimetres).
     """
-    cloud = np.asarray(_checks.check_array(name, cloud, (None, 3)))
+    cloud = np.asarray(validation.check_array(name, cloud, (None, 3)))
     if mask is not None:
-        mask = np.asarray(_checks.check_array("mask", mask, (cloud.shape[0],), kind="bool"))
+        mask = np.asarray(validation.check_array("mask", mask, (cloud.shape[0],), kind="bool"))
         cloud = cloud[mask]
     bad = ~np.isfinite(cloud).all(1)
     if bad.any():
@@ -224,13 +224,13 @@ def propose_grasps(model: ProposalNet, variables, cloud, mask=None, *, count: in
       ValueError: naming the argument (see `check_cloud`; `count` out of range).
     """
     config: ProposalConfig = model.config
-    count = _checks.check_positive_int("count", count, config.num_predictions)
-    _checks.check_range("min_score", min_score, 0.0, 1.0)
+    count = validation.check_positive_int("count", count, config.num_predictions)
+    validation.check_range("min_score", min_score, 0.0, 1.0)
     if table_z is not None:
-        _checks.check_range("table_z", table_z, -MAX_CLOUD_EXTENT, MAX_CLOUD_EXTENT)
+        validation.check_range("table_z", table_z, -MAX_CLOUD_EXTENT, MAX_CLOUD_EXTENT)
     points = check_cloud("cloud", cloud, mask)
     cut, cut_mask = cut_cloud(points, config.num_points, key)
-    _checks.check_range("depth", depth, -0.03, 0.03)
+    validation.check_range("depth", depth, -0.03, 0.03)
     return _propose(model, variables, cut, cut_mask, count, jnp.float32(min_score),
                     jnp.float32(0.0 if table_z is None else table_z), table_z is not None,
                     jnp.float32(depth))

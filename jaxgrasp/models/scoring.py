@@ -21,7 +21,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from jaxgrasp import _checks, chunking
+from jaxgrasp import chunking, validation
 from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.graph import KnowledgeGraph
 from jaxgrasp.models.types import ModelInput, ModelOutput
@@ -67,8 +67,8 @@ def score_batch(model, variables, batch: ModelInput, *, cloud_chunk: int = 8,
     Returns:
       `GraspScores` with logits [C, G], affordance_points [C, N'', 3], affordance [C, N''].
     """
-    cloud_chunk = _checks.check_positive_int("cloud_chunk", cloud_chunk)
-    grasp_chunk = _checks.check_positive_int("grasp_chunk", grasp_chunk)
+    cloud_chunk = validation.check_positive_int("cloud_chunk", cloud_chunk)
+    grasp_chunk = validation.check_positive_int("grasp_chunk", grasp_chunk)
     points = np.asarray(batch.points, np.float32)
     point_mask = np.asarray(batch.point_mask, bool)
     classes, tasks = np.asarray(batch.class_index), np.asarray(batch.task_index)
@@ -139,8 +139,8 @@ def score_grasps(model, variables, graph: KnowledgeGraph, clouds: Sequence, gras
     c, n = len(clouds), model.config.num_points
     points, point_mask = np.zeros((c, n, 3), np.float32), np.zeros((c, n), bool)
     for i, cloud in enumerate(clouds):
-        cloud = np.asarray(_checks.check_points(f"clouds[{i}]", cloud))
-        _checks.check_finite(f"clouds[{i}]", cloud)
+        cloud = np.asarray(validation.check_points(f"clouds[{i}]", cloud))
+        validation.check_finite(f"clouds[{i}]", cloud)
         if not len(cloud):
             raise ValueError(f"clouds[{i}]: expected at least one point, got shape [0, 3]")
         if seed is None:
@@ -148,10 +148,10 @@ def score_grasps(model, variables, graph: KnowledgeGraph, clouds: Sequence, gras
             points[i, :k], point_mask[i, :k] = cloud[:k], True
         else:
             points[i], point_mask[i] = subsample_and_pad(cloud, n, (seed, i))
-    sets = [np.asarray(_checks.check_array(f"grasps[{i}]", p, (None, 4, 4)))
+    sets = [np.asarray(validation.check_array(f"grasps[{i}]", p, (None, 4, 4)))
             for i, p in enumerate(grasps)]
     for i, p in enumerate(sets):
-        _checks.check_finite(f"grasps[{i}]", p)
+        validation.check_finite(f"grasps[{i}]", p)
     g = max(len(p) for p in sets)
     poses, grasp_mask = np.zeros((c, g, 4, 4), np.float32), np.zeros((c, g), bool)
     for i, p in enumerate(sets):

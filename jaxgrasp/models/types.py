@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 
 
 @flax.struct.dataclass
@@ -65,19 +65,19 @@ def check_input(batch: ModelInput, num_nodes: int, min_points: int) -> ModelInpu
     """
     if not isinstance(batch, ModelInput):
         raise ValueError(f"batch: expected a ModelInput, got {type(batch).__name__}")
-    points = _checks.check_array("points", batch.points, (None, None, 3))
+    points = validation.check_array("points", batch.points, (None, None, 3))
     bt, n = points.shape[:2]
     if n < min_points:
         raise ValueError(f"points: expected at least {min_points} points per cloud, got shape {list(points.shape)}")
-    point_mask = _checks.check_array("point_mask", batch.point_mask, (bt, n), kind="bool")
-    class_index = _checks.check_array("class_index", batch.class_index, (bt,), kind="int")
-    task_index = _checks.check_array("task_index", batch.task_index, (bt,), kind="int")
-    grasp_poses = _checks.check_array("grasp_poses", batch.grasp_poses, (bt, None, 4, 4))
-    grasp_mask = _checks.check_array("grasp_mask", batch.grasp_mask, (bt, grasp_poses.shape[1]), kind="bool")
-    adjacency = _checks.check_array("adjacency", batch.adjacency, (num_nodes, num_nodes))
-    _checks.check_finite("points", points, point_mask)
-    _checks.check_finite("grasp_poses", grasp_poses, grasp_mask)
-    if _checks.is_concrete(point_mask):
+    point_mask = validation.check_array("point_mask", batch.point_mask, (bt, n), kind="bool")
+    class_index = validation.check_array("class_index", batch.class_index, (bt,), kind="int")
+    task_index = validation.check_array("task_index", batch.task_index, (bt,), kind="int")
+    grasp_poses = validation.check_array("grasp_poses", batch.grasp_poses, (bt, None, 4, 4))
+    grasp_mask = validation.check_array("grasp_mask", batch.grasp_mask, (bt, grasp_poses.shape[1]), kind="bool")
+    adjacency = validation.check_array("adjacency", batch.adjacency, (num_nodes, num_nodes))
+    validation.check_finite("points", points, point_mask)
+    validation.check_finite("grasp_poses", grasp_poses, grasp_mask)
+    if validation.is_concrete(point_mask):
         counts = np.asarray(point_mask).sum(axis=1)
         if counts.min() < min_points:
             row = int(counts.argmin())
@@ -85,7 +85,7 @@ def check_input(batch: ModelInput, num_nodes: int, min_points: int) -> ModelInpu
                 f"point_mask: cloud {row} has {int(counts[row])} valid points; need at least {min_points}"
             )
     for name, idx in (("class_index", class_index), ("task_index", task_index)):
-        if _checks.is_concrete(idx) and idx.size and not (0 <= int(idx.min()) and int(idx.max()) < num_nodes):
+        if validation.is_concrete(idx) and idx.size and not (0 <= int(idx.min()) and int(idx.max()) < num_nodes):
             raise ValueError(f"{name}: expected node indices in [0, {num_nodes}), got {np.asarray(idx).tolist()}")
     return ModelInput(points, point_mask, class_index, task_index, grasp_poses, grasp_mask, adjacency)
 

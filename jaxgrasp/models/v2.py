@@ -25,7 +25,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp import _checks, chunking, gripper, modules, ops
+from jaxgrasp import chunking, gripper, modules, ops, validation
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.encoders import KnowledgeGCN, PointNetEncoder, normalize_cloud
 from jaxgrasp.models.types import ModelInput, ModelOutput, check_input
@@ -159,11 +159,11 @@ class GCNGraspV2(nn.Module):
           [Bt, B] float32 logits.
         """
         bt = encoding.xyz.shape[0]
-        grasp_poses = _checks.check_array("grasp_poses", grasp_poses, (bt, None, 4, 4))
+        grasp_poses = validation.check_array("grasp_poses", grasp_poses, (bt, None, 4, 4))
         b = grasp_poses.shape[1]
         if grasp_mask is None:
             grasp_mask = jnp.ones((bt, b), bool)
-        grasp_mask = _checks.check_array("grasp_mask", grasp_mask, (bt, b), kind="bool")
+        grasp_mask = validation.check_array("grasp_mask", grasp_mask, (bt, b), kind="bool")
         control = gripper.control_points(grasp_poses)  # [Bt, B, 6, 3]
         control = (control - encoding.centre[:, None, None]) * encoding.scale[:, None, None, None]
         cloud = (encoding.xyz, encoding.features, encoding.mask)

@@ -34,7 +34,7 @@ import dataclasses
 
 import numpy as np
 
-from jaxgrasp import _checks
+from jaxgrasp import validation
 from jaxgrasp.world import camera, catalog, grasps, shapes
 from jaxgrasp.world import scene as world_scene
 
@@ -137,7 +137,7 @@ def recorded_poses(centre, count: int, radius: float = 0.6,
     Raises:
       ValueError: count < 2 (a planner needs at least two views to choose from).
     """
-    _checks.check_range("views", count, 2, integer=True)
+    validation.check_range("views", count, 2, integer=True)
     elevations_rad = np.radians(np.asarray(elevations_deg[:count - 1], np.float64))
     weights = np.cos(elevations_rad)
     per_ring = np.maximum(1, np.floor(weights / weights.sum() * (count - 1))).astype(int)
@@ -198,8 +198,8 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
     """
     check_pair(class_name, task)
     check_protocol(protocol)
-    _checks.check_range("views", num_views, 2, integer=True)
-    _checks.check_range("noise", noise, 0)
+    validation.check_range("views", num_views, 2, integer=True)
+    validation.check_range("noise", noise, 0)
     pixels = min_target_pixels * intr.width * intr.height / (640 * 480)
     for attempt in range(max_attempts):
         rng = np.random.default_rng([seed, attempt])
@@ -249,8 +249,8 @@ def redraw_view(episode: Episode, index: int, stream: int) -> world_scene.View:
     """Recorded view `index` of `episode` rendered again with new sensor noise, drawn from
     `(seed, attempt, index, stream)` (`stream` >= 1; the recorded draw is the stream-free one), so
     the same arguments give the same view and any other stream an independent draw."""
-    _checks.check_range("index", index, 0, len(episode.poses) - 1, integer=True)
-    _checks.check_range("stream", stream, 1, integer=True)
+    validation.check_range("index", index, 0, len(episode.poses) - 1, integer=True)
+    validation.check_range("stream", stream, 1, integer=True)
     rng = np.random.default_rng([episode.seed, episode.attempt, index, stream]) \
         if episode.noise > 0 else None
     return world_scene.observe(episode.scene, episode.poses[index], episode.intrinsics,

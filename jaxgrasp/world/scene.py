@@ -23,7 +23,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from jaxgrasp import _checks, geometry
+from jaxgrasp import geometry, validation
 from jaxgrasp.world import camera, catalog, render, shapes
 from jaxgrasp.world.render import TABLE
 
@@ -93,7 +93,7 @@ def make_scene(target: shapes.PartMesh, rng: np.random.Generator, num_occluders:
                occluder_classes=None, ring=(0.05, 0.12), table_half_extent: float = 0.5) -> Scene:
     """The target at the origin (random yaw) and `num_occluders` (0-4) random other objects
     (`add_occluders`)."""
-    _checks.check_range("num_occluders", num_occluders, 0, 4, integer=True)
+    validation.check_range("num_occluders", num_occluders, 0, 4, integer=True)
     alone = Scene((place(target, rng.uniform(0, 2 * np.pi)),), 0.0, table_half_extent)
     return add_occluders(alone, rng, num_occluders, occluder_classes, ring)
 
@@ -112,7 +112,7 @@ def add_occluders(scene: Scene, rng: np.random.Generator, count: int, occluder_c
     another. An occluder lower than `min_height` (m) is scaled up to it (by at most 2x), so that
     it can hide a raised part.
     """
-    _checks.check_range("count", count, 0, 4, integer=True)
+    validation.check_range("count", count, 0, 4, integer=True)
     if (toward is None) != (near is None):
         raise ValueError("toward and near: give both (occluders between them) or neither")
     names = occluder_classes or [c.name for c in catalog.CLASSES]

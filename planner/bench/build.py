@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.files import (
     check_writable,
     folder_lock,

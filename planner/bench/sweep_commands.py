@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.files import folder_lock, write_atomic
 from planner.bench import outcomes as folder
 from planner.bench import sweep, tune

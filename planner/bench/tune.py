@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 from jaxgrasp.files import write_atomic
 from planner.bench import sweep
 

@@ -1,4 +1,4 @@
-"""Input validation shared by every public entry point.
+"""Input validation: the checks every public entry point runs, public for users' own entry points.
 
 Shape and dtype checks use static shapes, so they run at trace time inside `jit` too. Value checks
 (NaN, all-masked, too few valid points) need concrete values: they run only when the array is not a
@@ -13,6 +13,9 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+__all__ = ["check_array", "check_finite", "check_mask", "check_points", "check_positive_int",
+           "check_range", "is_concrete"]
 
 
 def is_concrete(x) -> bool:

@@ -1,4 +1,4 @@
-"""`jaxgrasp._checks.check_range`, the one range rule of every config: each interval kind against
+"""`jaxgrasp.validation.check_range`, the one range rule of every config: each interval kind against
 values inside, on and outside its bounds, NaN, inf, bools and arrays."""
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from jaxgrasp._checks import check_range
+from jaxgrasp.validation import check_range
 
 
 @pytest.mark.parametrize("value, low, high, kw", [
