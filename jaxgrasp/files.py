@@ -7,6 +7,8 @@
     with folder_lock(folder, shared=True):                # no exclusive writer meanwhile
         ...
     remove_own_file(folder / 'meta.json')                 # a file or a link, never followed
+    read_json(folder / 'meta.json')                       # a JSON object, or a ValueError
+    read_config_file(folder, ModelConfig.from_dict, 'model config')   # folder/config.json
 
 Each write goes to a fresh temp file in the target's folder, created with O_EXCL under a random
 name (`tempfile.mkstemp`), so a planted symlink or a user's file of a fixed name (`.write_test`,
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import os
 import shlex
 import shutil
@@ -35,7 +38,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 
 def _umask() -> int:
@@ -274,3 +277,44 @@ def remove_own_file(path: str | os.PathLike) -> bool:
         return False
     return True
 
+
+
+def read_json(path: str | os.PathLike) -> dict:
+    """The JSON object in the file `path` (a config.json, graph.json, meta.json...).
+
+    Raises:
+      ValueError: naming `path`, when it is not UTF-8 text, not JSON, nested too deeply for the
+        parser, or holds something other than an object.
+    """
+    path = Path(path)
+    try:
+        value = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON: {err.msg} at line {err.lineno} "
+                         f"column {err.colno}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: JSON nested too deeply to read") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: expected a JSON object {{...}}, got {type(value).__name__}")
+    return value
+
+
+def read_config_file(directory: str | os.PathLike, parse: Callable[[dict], Any],
+                     what: str = "config") -> Any:
+    """`parse` of the JSON object in `directory`/config.json (a model folder's or a workdir's).
+
+    Raises:
+      FileNotFoundError: no config.json, naming `directory`.
+      ValueError: the file does not read (`read_json`), or `parse` refuses it: naming the file
+        and `what` it should hold.
+    """
+    path = Path(directory) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
+    config = read_json(path)
+    try:
+        return parse(config)
+    except ValueError as err:
+        raise ValueError(f"{path}: not a readable {what}: {err}") from None

@@ -30,7 +30,7 @@ import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocm
 
 from jaxgrasp.files import process_alive as _alive  # patched by the lock tests
-from jaxgrasp.files import replace_folder, write_text_atomic
+from jaxgrasp.files import read_config_file, read_json, replace_folder, write_text_atomic
 from jaxgrasp.models.loading import (
     CHECKPOINTS,
     VARIABLES,
@@ -41,7 +41,6 @@ from jaxgrasp.models.loading import (
     chosen_step,
     graph_to_dict,
     load_model,
-    read_json,
 )
 from train.config import ExperimentConfig
 
@@ -82,14 +81,7 @@ def write_metadata(directory: str | Path, config: ExperimentConfig, graph) -> No
 
 def read_config(directory: str | Path) -> ExperimentConfig:
     """The ExperimentConfig of a workdir or model folder (configs written with `train.model` too)."""
-    path = Path(directory) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
-    config = read_json(path)
-    try:
-        return ExperimentConfig.from_dict(config)
-    except ValueError as err:
-        raise ValueError(f"{path}: not a readable config: {err}") from None
+    return read_config_file(directory, ExperimentConfig.from_dict)
 
 
 def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:

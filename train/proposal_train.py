@@ -27,18 +27,22 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from jaxgrasp.validation import check_range
-from jaxgrasp.files import write_text_atomic
+from jaxgrasp.files import read_json, write_text_atomic
 from jaxgrasp.models.proposer import ProposalConfig, ProposalNet
-from jaxgrasp.models.loading import read_json
 from jaxgrasp.models.proposing import save_proposal_model
+from jaxgrasp.validation import check_range
 from train import proposal_data
 from train.checkpoint import Checkpoints, ConfigChangedError, WorkdirLock, _config_diff
 from train.config import _from_dict
 from train.loop import METRICS, truncate_metrics
 from train.proposal_data import ProposalDataConfig
-from train.proposal_losses import (GraspLabels, LossWeights, batch_loss, control_distances,
-                                   point_labels)
+from train.proposal_losses import (
+    GraspLabels,
+    LossWeights,
+    batch_loss,
+    control_distances,
+    point_labels,
+)
 
 
 @dataclasses.dataclass(frozen=True)

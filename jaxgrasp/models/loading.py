@@ -1,4 +1,5 @@
-"""Model construction and inference loading: a model folder or training workdir -> (model, variables).
+"""Model construction and inference loading: a model folder or training workdir ->
+(model, variables).
 
 A model folder (`train.checkpoint.export_model`, e.g. the shipped `jaxgrasp/assets/models/small/`)
 holds config.json (the experiment config; only its `model` section matters here), graph.json (the
@@ -12,18 +13,18 @@ only when a folder is read, so that `jaxgrasp.models` works without it.
 from __future__ import annotations
 
 import functools
-import json
 from pathlib import Path
 from typing import Any
 
 import jax
 
-from jaxgrasp.validation import check_finite
+from jaxgrasp.files import read_config_file, read_json
 from jaxgrasp.graph import KnowledgeGraph
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.types import dummy_input
 from jaxgrasp.models.v1 import GCNGraspV1
 from jaxgrasp.models.v2 import GCNGraspV2
+from jaxgrasp.validation import check_finite
 
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "assets" / "models" / "small"
 CHECKPOINTS = "checkpoints"
@@ -36,27 +37,6 @@ class CheckpointMismatchError(ValueError):
 
 class CorruptCheckpointError(ValueError):
     """Weights on disk that do not read (truncated, missing or damaged files) or are not finite."""
-
-
-def read_json(path: Path) -> dict:
-    """The JSON object in the file `path` (a config.json, graph.json, export.json...).
-
-    Raises:
-      ValueError: naming `path`, when it is not UTF-8 text, not JSON, nested too deeply for the
-        parser, or holds something other than an object.
-    """
-    try:
-        value = json.loads(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as err:
-        raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from None
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON: {err.msg} at line {err.lineno} "
-                         f"column {err.colno}") from None
-    except RecursionError:
-        raise ValueError(f"{path}: JSON nested too deeply to read") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"{path}: expected a JSON object {{...}}, got {type(value).__name__}")
-    return value
 
 
 def build_model(config: ModelConfig, num_nodes: int):
@@ -96,15 +76,9 @@ def model_section(config: dict) -> dict:
 
 
 def read_model_config(directory: str | Path) -> ModelConfig:
-    """The `ModelConfig` of a model folder or workdir (its config.json)."""
-    path = Path(directory) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
-    config = read_json(path)
-    try:
-        return ModelConfig.from_dict(model_section(config))
-    except ValueError as err:
-        raise ValueError(f"{path}: not a readable model config: {err}") from None
+    """The `ModelConfig` of a model folder or workdir (the `model` section of its config.json)."""
+    return read_config_file(directory, lambda c: ModelConfig.from_dict(model_section(c)),
+                            "model config")
 
 
 def graph_to_dict(graph: KnowledgeGraph) -> dict:
@@ -248,7 +222,8 @@ def _workdir_variables(directory: Path, template: dict) -> dict:
     return check_variables(dict(restored), template, where)
 
 
-def load_model(directory: str | Path | None = None) -> tuple[Any, dict, ModelConfig, KnowledgeGraph]:
+def load_model(
+        directory: str | Path | None = None) -> tuple[Any, dict, ModelConfig, KnowledgeGraph]:
     """Loads a model folder (or a training workdir) for inference.
 
     Args:
@@ -256,9 +231,9 @@ def load_model(directory: str | Path | None = None) -> tuple[Any, dict, ModelCon
         workdir (its best checkpoint, else the latest). Default: the shipped `small` model.
 
     Returns:
-      (model, variables, config, graph): call `model.apply(variables, ModelInput(...), train=False)`;
-      `config` is the `ModelConfig` (`config.arch` says v1 / v2); node indices come from
-      `graph.index(name)`.
+      (model, variables, config, graph): call
+      `model.apply(variables, ModelInput(...), train=False)`; `config` is the `ModelConfig`
+      (`config.arch` says v1 / v2); node indices come from `graph.index(name)`.
 
     Raises:
       FileNotFoundError: the folder is not a model folder; ValueError: a JSON file of it that does

@@ -100,7 +100,8 @@ def cloud_collisions(poses: jax.Array, points: jax.Array, mask: jax.Array,
     ay, az = jnp.abs(y), jnp.abs(z)
     finger = (jnp.abs(x) <= 0.03 + c) & (az <= 0.01 + c) & (ay >= half - c) \
         & (ay <= half + FINGER_THICKNESS + c)
-    palm = (x >= -0.04 - c) & (x <= -0.03 + c) & (ay <= half + FINGER_THICKNESS + c) & (az <= 0.01 + c)
+    palm = ((x >= -0.04 - c) & (x <= -0.03 + c) & (ay <= half + FINGER_THICKNESS + c)
+            & (az <= 0.01 + c))
     wrist = (x >= -0.10) & (x < -0.04) & (ay <= 0.01 + c) & (az <= 0.01 + c)
     between = (jnp.abs(x) <= 0.03) & (az <= 0.01) & (ay < half - c)
     hits = jnp.sum((finger | palm | wrist) & mask[None], axis=1)
@@ -245,7 +246,8 @@ def _template(model: ProposalNet):
                           jax.random.PRNGKey(0))
 
 
-def load_proposal_model(directory: str | Path | None = None) -> tuple[ProposalNet, dict, ProposalConfig]:
+def load_proposal_model(
+        directory: str | Path | None = None) -> tuple[ProposalNet, dict, ProposalConfig]:
     """Loads a proposal model folder (default: the shipped one) -> (model, variables, config).
 
     A folder holds config.json (`{"kind": "proposals", "model": ProposalConfig}`) and
@@ -256,7 +258,8 @@ def load_proposal_model(directory: str | Path | None = None) -> tuple[ProposalNe
       proposal model (naming the file); CheckpointMismatchError / CorruptCheckpointError: the
       weights do not fit the config or do not read.
     """
-    from jaxgrasp.models.loading import VARIABLES, _folder_variables, read_json
+    from jaxgrasp.files import read_json
+    from jaxgrasp.models.loading import VARIABLES, _folder_variables
 
     directory = Path(directory) if directory is not None else DEFAULT_PROPOSAL_DIR
     if not (directory / "config.json").is_file() or not (directory / VARIABLES).is_dir():

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import multiprocessing
 import os
@@ -37,20 +38,20 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from jaxgrasp.validation import check_range
 from jaxgrasp.files import (
     check_writable,
     folder_lock,
     is_lock_note,
+    read_json,
     remove_own_file,
     remove_stale_temps,
     write_atomic,
     write_text_atomic,
 )
-from jaxgrasp.models.loading import read_json
+from jaxgrasp.validation import check_range
 from jaxgrasp.world import catalog
 from jaxgrasp.world import episode as world_episode
-from planner.bench import instrument, outcomes, policies, rows
+from planner.bench import cluster, instrument, outcomes, policies, rows
 from planner.bench.frontend import NetworkFrontend
 from planner.bench.scoring import ModelScorer, OracleScorer
 
@@ -589,27 +590,35 @@ _TEMPS = OWN_FILES
 
 
 def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bool = True,
-                    workers: int = 1, shard: tuple[int, int] | None = None,
-                    wait: bool = False) -> Benchmark:
+                    workers: int | None = None, shard: tuple[int, int] | None = None,
+                    wait: bool = False, ray: str | None = None) -> Benchmark:
     """Builds (or resumes) the benchmark folder `out`. See the module docstring.
 
     Args:
       workers: processes that build episodes (each loads the model and compiles once), at most
-        `max_workers()`.
+        `max_workers()` (None: 1); with `ray`, the Ray workers (None: the cluster's CPUs).
       shard: (k, n): build only the k-th of n disjoint parts of the episodes (`merge_shards`).
       wait: wait for another process that writes `out` instead of refusing.
+      ray: build on Ray workers instead: 'local', 'auto' or a cluster's HOST:PORT
+        (`planner.bench.cluster`); None: on this machine's processes.
 
     Raises:
       ValueError: bad settings, pairs, workers or shard, or `out` holds another benchmark and
         not `overwrite`.
       FolderInUseError: another process writes `out` (and not `wait`).
-      WorkerLostError: a worker process died.
+      WorkerLostError: a worker process died (with `ray`: one episode's, `cluster.MAX_TRIES`
+        times).
       ModelNotFoundError: no model folder (and not `s.oracle`).
     """
     out = Path(out)
     check_settings(s)
     check_shard(shard)
-    check_range("--workers", workers, 1, max_workers(), integer=True)
+    if ray is not None:
+        cluster.check_address(ray)
+    if workers is not None or ray is None:
+        workers = 1 if workers is None else workers
+        check_range("--workers", workers, 1, max_workers() if ray in (None, "local") else None,
+                    integer=True)
     scorer = make_scorer(s)
     model = _model_meta(s, scorer)
     jobs = episode_jobs(s, shard)
@@ -620,7 +629,10 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
                 and not _episode_done(_episode_path(out, pair, k), meta, pair, k)]
         bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="benchmark build",
                    disable=not progress)
-        if workers == 1 or len(todo) <= 1:
+        if ray is not None and todo:
+            cluster.build_with_ray(todo, functools.partial(_worker_start, s, build=_build_episode),
+                                   _build_job, ray, bar, workers, WorkerLostError)
+        elif workers == 1 or len(todo) <= 1:
             _worker_start(s, scorer, build=_build_episode)
             for job in todo:
                 _build_job(job)
