@@ -85,7 +85,8 @@ def main() -> None:
     for stage, (where, name) in STAGES.items():
         seconds = sum(v[3] for (path, _, func), v in stats.items()
                       if func == name and path.endswith(where))
-        print(f"  {stage:<42} {seconds / args.episodes:6.2f} s  {100 * seconds / args.episodes / wall:5.1f} %")
+        print(f"  {stage:<42} {seconds / args.episodes:6.2f} s  "
+              f"{100 * seconds / args.episodes / wall:5.1f} %")
 
 
 if __name__ == "__main__":

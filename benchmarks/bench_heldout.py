@@ -106,7 +106,8 @@ def main() -> None:
                     s, lab = pooled.setdefault((setting, f"{cls}/{task}"), ([], []))
                     s += scored[k].logits.tolist()
                     lab += y.tolist()
-                    u, has = representative_point(gripper.grasp_centres(poses), y.astype(np.float32), np.ones(len(y), bool))
+                    u, has = representative_point(gripper.grasp_centres(poses),
+                                                  y.astype(np.float32), np.ones(len(y), bool))
                     if bool(has):
                         peaks[setting].append(float(metrics.peak_errors(
                             scored[k].affordance[None], scored[k].affordance_points[None],
@@ -117,15 +118,18 @@ def main() -> None:
         scores = np.concatenate([pooled[(setting, k)][0] for k in keys])
         labels = np.concatenate([pooled[(setting, k)][1] for k in keys])
         names = np.concatenate([[k] * len(pooled[(setting, k)][0]) for k in keys])
-        table = metrics.pair_table(scores, labels, [k.split("/")[0] for k in names], [k.split("/")[1] for k in names])
+        table = metrics.pair_table(scores, labels, [k.split("/")[0] for k in names],
+                                   [k.split("/")[1] for k in names])
         low, untestable = metrics.low_lift_pairs(table, 0.3)
         testable = [v["AP"] for k, v in table.items() if k not in untestable]
         summary = {"mean_AP": float(np.mean([v["AP"] for v in table.values()])),
-                   "mean_AP_testable": float(np.mean(testable)), "E_peak": float(np.mean(peaks[setting])),
+                   "mean_AP_testable": float(np.mean(testable)),
+                   "E_peak": float(np.mean(peaks[setting])),
                    "pairs": len(table), "low_lift": low, "all_positive": untestable, "table": table}
         report["settings"][setting] = summary
-        print(f"\n{setting}: mean AP over {len(table)} (class, task) pairs {summary['mean_AP']:.3f} "
-              f"({summary['mean_AP_testable']:.3f} over the {len(testable)} with a negative grasp), "
+        print(f"\n{setting}: mean AP over {len(table)} (class, task) pairs "
+              f"{summary['mean_AP']:.3f} ({summary['mean_AP_testable']:.3f} over the "
+              f"{len(testable)} with a negative grasp), "
               f"E_peak {summary['E_peak']:.3f}, {len(low)} pairs with lift < 0.3 {low}; "
               f"every grasp positive: {untestable}")
         print("| class/task | AP | base | lift |\n|---|---|---|---|")

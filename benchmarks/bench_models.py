@@ -52,7 +52,8 @@ def main(argv=None) -> int:
     print(machine_line())
     print(f"config: {args.config}, {config.num_points} points, K = {NUM_NODES} graph nodes, Bt = 1")
     init_batch = dummy_input(config.num_points, NUM_NODES, grasps=2)
-    models = {name: cls(config, NUM_NODES) for name, cls in (("v2", GCNGraspV2), ("v1", GCNGraspV1))}
+    models = {name: cls(config, NUM_NODES)
+              for name, cls in (("v2", GCNGraspV2), ("v1", GCNGraspV1))}
     variables = {name: jax.jit(m.init)(jax.random.key(0), init_batch) for name, m in models.items()}
 
     results = {}
@@ -60,7 +61,8 @@ def main(argv=None) -> int:
         batch = dummy_input(config.num_points, NUM_NODES, grasps=b, seed=b)
         results["v2", b] = measure(models["v2"], variables["v2"], batch, args.repeats)
         if b <= args.max_v1_grasps:
-            results["v1", b] = measure(models["v1"], variables["v1"], batch, args.repeats if b <= 16 else 0)
+            results["v1", b] = measure(models["v1"], variables["v1"], batch,
+                                       args.repeats if b <= 16 else 0)
         print(f"  B = {b}: done", flush=True)
 
     base = results.get(("v2", 16))
@@ -85,7 +87,8 @@ def main(argv=None) -> int:
         print(f"v2 memory growth 16 -> 1024: {growth:.1f} MB (target < 100)")
         print(f"v2(1024)/v2(16): {results['v2', 1024][0] / base[0]:.2f} (target <= 1.3)")
     if ("v1", 150) in results:
-        print(f"v1/v2 at B = 150: {results['v1', 150][0] / results['v2', 150][0]:.1f} (target >= 20)")
+        print(f"v1/v2 at B = 150: {results['v1', 150][0] / results['v2', 150][0]:.1f} "
+              "(target >= 20)")
     return 0
 
 

@@ -49,7 +49,8 @@ def main() -> None:
     centers = points[numpy_fps(points, 512)]
     bq = jax.jit(lambda p, c: ops.ball_query_unchecked(p, c, 0.1, 32, np.ones(4096, bool)))
     np.testing.assert_array_equal(np.asarray(fps(points)), numpy_fps(points, 512))
-    np.testing.assert_array_equal(np.asarray(bq(points, centers)), numpy_ball_query(points, centers, 0.1, 32))
+    np.testing.assert_array_equal(np.asarray(bq(points, centers)),
+                                  numpy_ball_query(points, centers, 0.1, 32))
 
     query = (rng.normal(size=(6 * 1024, 3)) * 0.1).astype(np.float32)
     knn = jax.jit(lambda q, p: ops.knn_unchecked(q, p, 16, np.ones(512, bool))[1])
@@ -58,8 +59,10 @@ def main() -> None:
     rows = []
     for name, jax_fn, np_fn in [
         ("FPS 4096 -> 512", lambda: fps(points), lambda: numpy_fps(points, 512)),
-        ("ball query 512 x 4096, k=32", lambda: bq(points, centers), lambda: numpy_ball_query(points, centers, 0.1, 32)),
-        ("kNN 6144 x 512, k=16", lambda: knn(query, centers), lambda: numpy_knn(query, centers, 16)),
+        ("ball query 512 x 4096, k=32", lambda: bq(points, centers),
+         lambda: numpy_ball_query(points, centers, 0.1, 32)),
+        ("kNN 6144 x 512, k=16", lambda: knn(query, centers),
+         lambda: numpy_knn(query, centers, 16)),
     ]:
         t_jax = time_call(jax_fn, repeats=7)
         t_np = time_call(np_fn, repeats=3)

@@ -203,7 +203,8 @@ def main():
     for rows, checks in results:
         b = rows["brute"]
         print(f"{b['name']}: numpy float64 vectorised (one T x M block per view, best of "
-              f"{b['vec_reps']} on {b['vec_views']} views, scaled) {b['vec_s']:.2f} s; jax brute {b['jax_s']:.3f} s "
+              f"{b['vec_reps']} on {b['vec_views']} views, scaled) {b['vec_s']:.2f} s; "
+              f"jax brute {b['jax_s']:.3f} s "
               f"= {b['vec_speedup']:.1f}x; max |occ_jax - occ_numpy64| {b['err'][3]:.1e}")
         for query, (d_diff, bitwise) in checks.items():
             p = rows[query]

@@ -34,7 +34,9 @@ from benchmarks.common import machine_line, print_table
 from jaxgrasp.world import camera
 from jaxgrasp.world import episode as world_episode
 from planner import voxels
-from planner.bench import build as benchmark, policies, rows as bench_rows
+from planner.bench import build as benchmark
+from planner.bench import policies
+from planner.bench import rows as bench_rows
 from planner.bench.scoring import OracleScorer, ScoringTask
 
 #: Device counts of the split rows.
@@ -103,8 +105,9 @@ def main() -> None:
         start = time.perf_counter()
         jax.block_until_ready(voxels.integrate_depth(obs.grid, depth, pose, cam))
         times.append(time.perf_counter() - start)
-    rows.append(["(grid update from one depth image)", f"{1e3 * sorted(times)[len(times) // 2]:.2f}",
-                 f"{1e3 * compile_s:.0f}"] + ["-", "-"] * (len(counts) - 1))
+    rows.append(["(grid update from one depth image)",
+                 f"{1e3 * sorted(times)[len(times) // 2]:.2f}", f"{1e3 * compile_s:.0f}"]
+                + ["-", "-"] * (len(counts) - 1))
     affordance_vp = float(rows[list(policies.POLICIES).index("affordance_vp")][1])
     print(f"\nN = {s.cloud_points}, M = {s.obstacle_points}, grid {s.grid_size}^3, "
           f"{args.repeats} repeats; ratio = median at R = {counts[0]} / Affordance-VP's")

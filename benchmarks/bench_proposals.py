@@ -1,16 +1,18 @@
-"""Quality and speed of the grasp-proposal network, beside the benchmark's two mesh rules.
+r"""Quality and speed of the grasp-proposal network, beside the benchmark's two mesh rules.
 
-    python -m benchmarks.bench_proposals [--model DIR] [--instances 3] [--draws 2] [--out results/proposals]
+    python -m benchmarks.bench_proposals [--model DIR] [--instances 3] [--draws 2] \
+        [--out results/proposals]
     python -m benchmarks.bench_proposals --noise 0 --no-timing --out results/proposals/noise0
-    python -m benchmarks.bench_proposals --table-scale --no-timing --out results/proposals/table_scale
+    python -m benchmarks.bench_proposals --table-scale --no-timing \
+        --out results/proposals/table_scale
 
 Objects: held-out generator shapes (`HELD_OUT_SHAPE_SEEDS`, never trained on; every class) and
 the foreign shapes (`benchmarks/foreign_shapes.py`: other primitives and proportions), each alone
 on the table at a random yaw. Settings: one noisy view, and two fused noisy views (the
 benchmark's depth noise; views from the planner's band, 0.6 m away). Per cloud:
 
-- network: `propose_grasps` (128 proposals, best first), each executed from the full opening (`EXECUTION_OPENING`),
-  with the table at z = 0 given (`table_z`);
+- network: `propose_grasps` (128 proposals, best first), each executed from the full opening
+  (`EXECUTION_OPENING`), with the table at z = 0 given (`table_z`);
 - mesh (one contact): the pool's grasps with one contact observed (the benchmark's rule);
 - mesh (both contacts): the pool's grasps with both contacts observed.
 
@@ -52,7 +54,8 @@ def objects(instances: int):
     """(set name, PartMesh) of every object measured."""
     for c in catalog.CLASSES:
         for k in range(instances):
-            yield "held-out", shapes.make_object(c.name, shape_seed(c.name, k, HELD_OUT_SHAPE_SEEDS))
+            yield "held-out", shapes.make_object(c.name,
+                                                 shape_seed(c.name, k, HELD_OUT_SHAPE_SEEDS))
     for name in sorted(FOREIGN):
         for k in range(instances):
             yield "foreign", make_foreign(name, np.random.default_rng([77, k]))
@@ -82,7 +85,8 @@ def coverage(pool_centres, centres) -> float:
 def measure_cloud(net, variables, target, cloud, rng, key) -> dict:
     pool = proposals.make_pool(target, rng, contacts=4000)
     pool_centres = pool.poses[:, :3, 3]
-    props = propose_grasps(net, variables, cloud.points, count=max(COVERAGE_K), key=key, table_z=0.0)
+    props = propose_grasps(net, variables, cloud.points, count=max(COVERAGE_K), key=key,
+                           table_z=0.0)
     keep = np.asarray(props.mask)
     poses = np.asarray(props.poses)[keep].astype(np.float64)
     widths = np.full(len(poses), EXECUTION_OPENING)
@@ -117,7 +121,8 @@ def summarise(records: list[dict]) -> dict:
         for f in FRONTENDS:
             per = [r[f] for r in rows]
             entry = {f"top{n}": float(np.nanmean([p[f"top{n}"] for p in per])) for n in TOPS}
-            entry["coverage"] = {k: float(np.mean([p["coverage"][k] for p in per])) for k in COVERAGE_K}
+            entry["coverage"] = {k: float(np.mean([p["coverage"][k] for p in per]))
+                                 for k in COVERAGE_K}
             entry["success_at"] = {k: float(np.nanmean([p["success_at"][k] for p in per]))
                                    for k in COVERAGE_K}
             entry["empty"] = int(sum(p["count"] == 0 for p in per))
@@ -139,8 +144,10 @@ def timings(net, variables) -> dict:
     from planner.task_grasps import grasps_for_task
 
     rng = np.random.default_rng(0)
-    target, cloud = observe(shapes.make_object("mug", shape_seed("mug", 0, HELD_OUT_SHAPE_SEEDS)), 2, rng)
-    big = cloud.points[rng.integers(len(cloud.points), size=16384)] + rng.normal(0, 5e-4, (16384, 3))
+    target, cloud = observe(shapes.make_object("mug", shape_seed("mug", 0, HELD_OUT_SHAPE_SEEDS)),
+                            2, rng)
+    big = (cloud.points[rng.integers(len(cloud.points), size=16384)]
+           + rng.normal(0, 5e-4, (16384, 3)))
     big = big.astype(np.float32)
     key = jax.random.PRNGKey(0)
     propose_grasps(net, variables, big, count=128, key=key)
@@ -160,15 +167,19 @@ def timings(net, variables) -> dict:
 
 def markdown(table: dict, tasks: dict, times: dict, machine: str) -> str:
     lines = [f"# Grasp proposals ({machine})", "",
-             "| objects / views / frontend | top-1 | top-10 | top-50 | coverage@50 | no candidate |",
+             "| objects / views / frontend | top-1 | top-10 | top-50 | coverage@50 "
+             "| no candidate |",
              "|---|---|---|---|---|---|"]
     for name, e in table.items():
         lines.append(f"| {name} | {e['top1']:.3f} | {e['top10']:.3f} | {e['top50']:.3f} | "
                      f"{e['coverage'][50]:.3f} | {e['empty']} |")
-    lines += ["", "Share of the top 50 that are valid and on the task part (TaskGrasp label 1):", "",
-              "| class:task | " + " | ".join(FRONTENDS) + " |", "|---|" + "---|" * len(FRONTENDS)]
+    lines += ["", "Share of the top 50 that are valid and on the task part (TaskGrasp label 1):",
+              "",
+              "| class:task | " + " | ".join(FRONTENDS) + " |",
+              "|---|" + "---|" * len(FRONTENDS)]
     for pair, d in tasks.items():
-        lines.append(f"| {pair} | " + " | ".join(f"{d.get(f, float('nan')):.3f}" for f in FRONTENDS) + " |")
+        lines.append(f"| {pair} | "
+                     + " | ".join(f"{d.get(f, float('nan')):.3f}" for f in FRONTENDS) + " |")
     if times:
         lines += ["", "Timing (s): " + ", ".join(f"{k} {v:.4f}" for k, v in times.items())]
     return "\n".join(lines) + "\n"
@@ -233,7 +244,8 @@ def main(argv=None) -> int:
                                                   "table_scale": args.table_scale,
                                                   "instances": args.instances, "draws": args.draws,
                                                   "table": table, "tasks": tasks,
-                                                  "timings": times, "clouds": len(records)}, indent=1))
+                                                  "timings": times, "clouds": len(records)},
+                                                 indent=1))
     text = markdown(table, tasks, times, machine)
     (out / "tables.md").write_text(text)
     figure(table, out / "coverage.png")

@@ -44,7 +44,8 @@ def run_config(name: str, args, total: int, grasps: int, pairs: int) -> tuple:
     steps = max(1, total // per_step)
     # Warm up over a tenth of the run (at most the config's), so a short budget still anneals.
     warmup = max(1, min(cfg.train.warmup_steps, steps // 10))
-    return apply_overrides(cfg, overrides + [f"train.steps={steps}", f"train.warmup_steps={warmup}"]), per_step
+    return apply_overrides(cfg, overrides + [f"train.steps={steps}",
+                                             f"train.warmup_steps={warmup}"]), per_step
 
 
 def score_state(cfg, state, data, graph, test) -> dict:
@@ -61,15 +62,18 @@ def curve(name: str, label: str, total: int, layout: tuple[int, int], args, data
     """One run (`layout` = (pairs, grasps per pair) a step) whose cosine schedule ends at `total`
     samples, scored at `--points` marks; `on_row` gets each row as soon as it is measured."""
     cfg, per_step = run_config(name, args, total, layout[1], layout[0])
-    marks = sorted(set(np.geomspace(max(1, cfg.train.steps // 8), cfg.train.steps, args.points).astype(int).tolist()))
-    loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=1)  # compile, untimed
+    marks = sorted(set(np.geomspace(max(1, cfg.train.steps // 8), cfg.train.steps,
+                                    args.points).astype(int).tolist()))
+    # compile, untimed
+    loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=1)
     rows, seconds = [], 0.0
     for step in marks:
         out = loop.train(cfg, workdir, data=data, graph=graph, progress=False, stop_after=step)
         seconds += out["seconds"]
-        rows.append({"model": label, "arch": name, "step": step, "samples": step * per_step, "train_s": seconds,
-                     **score_state(cfg, out["state"], data, graph, test)})
-        print(f"{label}: {rows[-1]['samples']} samples, {seconds:.0f} s, mAP_ins {rows[-1]['mAP_ins']:.3f}", flush=True)
+        rows.append({"model": label, "arch": name, "step": step, "samples": step * per_step,
+                     "train_s": seconds, **score_state(cfg, out["state"], data, graph, test)})
+        print(f"{label}: {rows[-1]['samples']} samples, {seconds:.0f} s, "
+              f"mAP_ins {rows[-1]['mAP_ins']:.3f}", flush=True)
         on_row(rows[-1])
     return rows
 
@@ -94,8 +98,10 @@ def figure(rows: list[dict], out: Path, shared: int) -> None:
     axes[0].set(xscale="log", xlabel="grasp samples seen", ylabel="test mAP (mean of ins/cls/task)")
     axes[1].set(xscale="log", xlabel="training wall-clock (s, 2-core CPU)", ylabel="test mAP")
     for ax in axes:
-        plain = matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x >= 1000 else f"{x:g}")
-        ax.xaxis.set_minor_locator(matplotlib.ticker.LogLocator(subs=(2.0, 5.0)))  # 2, 5, 10, 20, ...
+        plain = matplotlib.ticker.FuncFormatter(
+            lambda x, _: f"{x / 1000:g}k" if x >= 1000 else f"{x:g}")
+        # 2, 5, 10, 20, ...
+        ax.xaxis.set_minor_locator(matplotlib.ticker.LogLocator(subs=(2.0, 5.0)))
         ax.xaxis.set_major_formatter(plain)
         ax.xaxis.set_minor_formatter(plain)
         ax.grid(alpha=0.3)
@@ -113,10 +119,13 @@ def main() -> None:
     p.add_argument("--fold", type=int, default=0)
     p.add_argument("--samples", type=int, default=8000, help="shared budget of grasp samples")
     p.add_argument("--v2-samples", type=int, default=256000, help="v2 continues alone to this many")
-    p.add_argument("--shared-grasps", type=int, default=8, help="grasps per pair a step, both models")
-    p.add_argument("--shared-pairs", type=int, default=4, help="pairs a step in the shared budget, both models")
+    p.add_argument("--shared-grasps", type=int, default=8,
+                   help="grasps per pair a step, both models")
+    p.add_argument("--shared-pairs", type=int, default=4,
+                   help="pairs a step in the shared budget, both models")
     p.add_argument("--skip-long", action="store_true", help="only the two shared-budget runs")
-    p.add_argument("--long-grasps", type=int, default=64, help="grasps per pair a step, long v2 run")
+    p.add_argument("--long-grasps", type=int, default=64,
+                   help="grasps per pair a step, long v2 run")
     p.add_argument("--points", type=int, default=6, help="evaluations within the shared budget")
     p.add_argument("--out", default="results/sample_budget")
     args = p.parse_args()
@@ -127,7 +136,8 @@ def main() -> None:
     t0 = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples, "data": args.data,
+    meta = {"split": args.split, "fold": args.fold, "shared_samples": args.samples,
+            "data": args.data,
             "shared_pairs": args.shared_pairs, "shared_grasps": args.shared_grasps,
             "long_grasps": args.long_grasps, "machine": machine_line()}
 
@@ -147,9 +157,11 @@ def main() -> None:
         for k, (name, label, total, layout) in enumerate(runs):
             curve(name, label, total, layout, args, data, graph, test, Path(tmp) / str(k), save)
     figure(rows, out / "curves.png", args.samples)
-    print_table(["model", "samples", "train s", "mAP_ins", "mAP_cls", "mAP_task", "mAP_pair", "E_peak"],
-                [[r["model"], r["samples"], f"{r['train_s']:.0f}", f"{r['mAP_ins'] * 100:.1f}", f"{r['mAP_cls'] * 100:.1f}",
-                  f"{r['mAP_task'] * 100:.1f}", f"{r['mAP_pair'] * 100:.1f}",
+    print_table(["model", "samples", "train s", "mAP_ins", "mAP_cls", "mAP_task", "mAP_pair",
+                 "E_peak"],
+                [[r["model"], r["samples"], f"{r['train_s']:.0f}", f"{r['mAP_ins'] * 100:.1f}",
+                  f"{r['mAP_cls'] * 100:.1f}", f"{r['mAP_task'] * 100:.1f}",
+                  f"{r['mAP_pair'] * 100:.1f}",
                   "-" if not np.isfinite(r["E_peak"]) else f"{r['E_peak']:.3f}"] for r in rows])
     print(f"wrote {out / 'curves.json'} and {out / 'curves.png'}")
 

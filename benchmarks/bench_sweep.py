@@ -33,8 +33,8 @@ from outcome_tables import make_outcome_folder  # noqa: E402
 
 from benchmarks.common import machine_line  # noqa: E402
 from planner import PlannerConfig, pipeline
-from planner.config import COMPILER_OPTIONS
 from planner.bench import sweep, tune  # noqa: E402
+from planner.config import COMPILER_OPTIONS
 
 PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
 
@@ -51,7 +51,8 @@ def temp_mb(lowered):
 
 def occlusion_sweep(outcomes, episodes):
     """Loss settings that change L_occ: the brute-force against the pruned query, same sweep."""
-    grids = [sweep.parse_grid("percentile=80:95:4"), sweep.parse_grid("cylinder_radius=0.01:0.05:5")]
+    grids = [sweep.parse_grid("percentile=80:95:4"),
+             sweep.parse_grid("cylinder_radius=0.01:0.05:5")]
     fields, settings = sweep.grid_settings(grids)
     capacity = sweep.default_target_capacity(fields, settings, 2048)
     best, seconds = {}, {}

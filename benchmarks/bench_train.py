@@ -22,11 +22,12 @@ from train.state import init_state
 
 
 def samples_per_s(config, data, graph, steps: int) -> tuple[float, float]:
-    """(train samples/s, first-step seconds incl. compile) of `loop.step_once` (batch draw + step)."""
+    """(train samples/s, first-step seconds incl. compile) of `loop.step_once` (batch draw +
+    step)."""
     train_split, _ = split_arrays(data, graph, config)
     state = init_state(build_model(config.model, graph.num_nodes), config.train)
-    run = loop.Run(config, None, data, train_split, None, jax.numpy.asarray(graph.adjacency()), state,
-                   None, None, (None, -1.0))
+    run = loop.Run(config, None, data, train_split, None, jax.numpy.asarray(graph.adjacency()),
+                   state, None, None, (None, -1.0))
     t0 = time.perf_counter()
     run.state, stats, _ = loop.step_once(run)
     jax.block_until_ready(stats["loss"])
@@ -51,11 +52,13 @@ def main() -> None:
     base = apply_overrides(load_config(args.config), [f"data.root={args.data}"])
     data, graph = load_data(args.data)
     rows = []
-    for name, sets in (("v1", ["model.arch=v1", f"train.grasps_per_pair={args.v1_grasps}"]), ("v2", ["model.arch=v2"])):
+    for name, sets in (("v1", ["model.arch=v1", f"train.grasps_per_pair={args.v1_grasps}"]),
+                       ("v2", ["model.arch=v2"])):
         cfg = apply_overrides(base, sets)
         rate, compile_s = samples_per_s(cfg, data, graph, args.steps)
         rows.append((name, cfg.train.pairs_per_batch, cfg.train.grasps_per_pair, rate, compile_s))
-    print(f"device: {jax.devices()[0].platform}, config {args.config}, {args.steps} timed steps each")
+    print(f"device: {jax.devices()[0].platform}, config {args.config}, {args.steps} timed steps "
+          "each")
     print("| model | pairs/step | grasps/pair | train samples/s | compile s |")
     print("|---|---|---|---|---|")
     for name, bt, b, rate, c in rows:

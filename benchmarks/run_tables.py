@@ -1,7 +1,8 @@
 """Our Tables I and II: GCNGrasp-v2 + affordance on every split (i, o, t) and fold (0-3), complete
 shapes and partial views, mean +- std over folds, with the random baseline.
 
-    python -m benchmarks.run_tables [--config configs/small.py] [--steps 1000] [--out results/tables] [--report-only]
+    python -m benchmarks.run_tables [--config configs/small.py] [--steps 1000]
+        [--out results/tables] [--report-only]
 
 Each run trains `configs/small.py` with `--steps` steps (a per-run budget that fits all twelve runs
 in about an hour on 2 CPU cores) in `runs/tables/<split><fold>`; a finished run is skipped and an
@@ -31,7 +32,8 @@ def main() -> None:
     p.add_argument("--folds", default="0,1,2,3")
     p.add_argument("--runs", default="runs/tables")
     p.add_argument("--out", default="results/tables")
-    p.add_argument("--report-only", action="store_true", help="only render <out>/results.json again")
+    p.add_argument("--report-only", action="store_true",
+                   help="only render <out>/results.json again")
     args = p.parse_args()
     out = Path(args.out)
     if args.report_only:
@@ -43,17 +45,21 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     for split in args.splits.split(","):
         for fold in map(int, args.folds.split(",")):
-            cfg = apply_overrides(base, [f"data.split={split!r}", f"data.fold={fold}", f"train.steps={args.steps}",
+            cfg = apply_overrides(base, [f"data.split={split!r}", f"data.fold={fold}",
+                                         f"train.steps={args.steps}",
                                          f"train.eval_every={max(args.steps // 2, 1)}"])
             workdir = Path(args.runs) / f"{split}{fold}"
             t0 = time.perf_counter()
             result = loop.train(cfg, workdir, data=data, graph=graph, progress=False)
             seconds[f"{split}{fold}"] = time.perf_counter() - t0
-            print(f"{split}{fold}: {result['step']} steps, best val mAP {result['best_val_mAP']:.4f} "
-                  f"at step {result['best_step']} ({seconds[f'{split}{fold}']:.0f} s)", flush=True)
+            print(f"{split}{fold}: {result['step']} steps, best val mAP "
+                  f"{result['best_val_mAP']:.4f} at step {result['best_step']} "
+                  f"({seconds[f'{split}{fold}']:.0f} s)", flush=True)
             for setting in evaluate.SETTINGS:
-                records.append(evaluate.evaluate_model(workdir, data, split, fold, setting, cache=cache))
-                records.append(evaluate.evaluate_random(data, graph, split, fold, setting, cache=cache))
+                records.append(evaluate.evaluate_model(workdir, data, split, fold, setting,
+                                                       cache=cache))
+                records.append(evaluate.evaluate_random(data, graph, split, fold, setting,
+                                                        cache=cache))
             (out / "results.json").write_text(json.dumps(records, indent=1))
     (out / "runs.json").write_text(json.dumps({"steps": args.steps, "seconds": seconds}, indent=1))
     print(report(records, out))

@@ -12,7 +12,8 @@ from train.augment import AugmentConfig
 def get_config(arg: str | None = None):
     return experiment(
         tiny_config(), arch_of(arg),
-        train_config(steps=30, grasps_per_pair=8, lr=3e-3, eval_every=30, checkpoint_every=10, log_every=5),
+        train_config(steps=30, grasps_per_pair=8, lr=3e-3, eval_every=30, checkpoint_every=10,
+                     log_every=5),
         data_config(cloud_points=256),
         augment=AugmentConfig(),
     )

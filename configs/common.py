@@ -22,7 +22,8 @@ def arch_of(arg: str | None) -> str:
 
 
 def train_config(**changes) -> TrainConfig:
-    """GCNGrasp-v1's optimisation (Adam 1e-3, x0.7 every 2e4 grasp samples, floor 1e-5), 4 pairs a step."""
+    """GCNGrasp-v1's optimisation (Adam 1e-3, x0.7 every 2e4 grasp samples, floor 1e-5), 4 pairs
+    a step."""
     return TrainConfig(**{"pairs_per_batch": 4, "lr": 1e-3, "schedule": "v1", **changes})
 
 

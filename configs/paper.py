@@ -16,7 +16,8 @@ from train.augment import AugmentConfig
 def get_config(arg: str | None = None):
     return experiment(
         paper_config(), arch_of(arg),
-        train_config(steps=50000, grasps_per_pair=25, omega=0.1, eval_every=2000, checkpoint_every=500, log_every=50),
+        train_config(steps=50000, grasps_per_pair=25, omega=0.1, eval_every=2000,
+                     checkpoint_every=500, log_every=50),
         data_config(cloud_points=8192),
         augment=AugmentConfig(),
     )

@@ -1,6 +1,7 @@
-"""proposals: the grasp-proposal network (Contact-GraspNet style) on the synthetic world.
+r"""proposals: the grasp-proposal network (Contact-GraspNet style) on the synthetic world.
 
-    jaxgrasp train-proposals --config configs/proposals.py --export jaxgrasp/assets/models/proposals
+    jaxgrasp train-proposals --config configs/proposals.py \
+        --export jaxgrasp/assets/models/proposals
     jaxgrasp train-proposals --config configs/proposals.py:tiny --workdir runs/proposals_tiny
 
 The default is the shipped model (`proposal_small_config`, trained on the 2-core CPU: see
@@ -15,7 +16,8 @@ from train.proposal_train import ProposalExperiment, ProposalTrainConfig
 
 def get_config(arg: str | None = None) -> ProposalExperiment:
     if arg is None:
-        return ProposalExperiment(proposal_small_config(), ProposalTrainConfig(), ProposalDataConfig())
+        return ProposalExperiment(proposal_small_config(), ProposalTrainConfig(),
+                                  ProposalDataConfig())
     if arg == "tiny":
         return ProposalExperiment(
             proposal_tiny_config(),

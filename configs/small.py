@@ -1,7 +1,9 @@
-"""small: the shipped model (`jaxgrasp/assets/models/small/`): 1024 points, single-scale SA, sized for CPUs.
+r"""small: the shipped model (`jaxgrasp/assets/models/small/`): 1024 points, single-scale SA,
+sized for CPUs.
 
     jaxgrasp make-dataset --out data/world
-    jaxgrasp train --config configs/small.py --workdir runs/small_v2_i0 --export jaxgrasp/assets/models/small
+    jaxgrasp train --config configs/small.py --workdir runs/small_v2_i0 \
+        --export jaxgrasp/assets/models/small
     jaxgrasp train --config configs/small.py:v1 --workdir runs/small_v1_i0
 
 SPEC §4's augmentation in the model's unit frame (z rotation; `train.augment`) plus a proportion
@@ -22,15 +24,18 @@ def get_config(arg: str | None = None):
     common = {"schedule": "cosine", "warmup_steps": 100, "omega": 1.0}
     if arch == "v1":
         # v1 pays one encoder pass per grasp (v2 one per pair): 8 grasp slots per pair.
-        train = train_config(steps=400, grasps_per_pair=8, eval_every=200, checkpoint_every=100, log_every=20, **common)
+        train = train_config(steps=400, grasps_per_pair=8, eval_every=200, checkpoint_every=100,
+                             log_every=20, **common)
     else:
         # Every grasp of a pair a step (the default world labels 64 per object): v2 encodes the
         # pair once for all of them.
-        train = train_config(steps=8000, grasps_per_pair=64, eval_every=500, checkpoint_every=250, log_every=50, **common)
+        train = train_config(steps=8000, grasps_per_pair=64, eval_every=500,
+                             checkpoint_every=250, log_every=50, **common)
     return experiment(
         small_config(), arch, train,
         # Task1 synthetic negatives are never evaluated: the steps go to the Stage-2 pairs.
-        data_config(cloud_points=2048, synthetic_negatives=False, partial_views=6, partial_prob=0.4),
+        data_config(cloud_points=2048, synthetic_negatives=False, partial_views=6,
+                    partial_prob=0.4),
         # The proportion warp (train.augment, a departure from SPEC 4): the generator draws each
         # class from one family of proportions; warped training reaches shapes outside it.
         augment=AugmentConfig(warp=1.5),

@@ -14,8 +14,9 @@ and the representative point alike, so labels stay valid:
   N(0, perturb_sigma) clipped at perturb_clip on every axis. Our world is gravity-aligned (objects
   rest on a table, the planner's frame has z up), so the default rotates about z only, a departure
   from SPEC §4's x, y, z; `rotate_axes=(0, 1, 2)` restores it;
-- translation `t`: one scalar U(-translate, translate) on all axes (pointnet2's PointcloudTranslate).
-  The model re-centres its input, so this moves nothing the model sees; it is kept for fidelity.
+- translation `t`: one scalar U(-translate, translate) on all axes (pointnet2's
+  PointcloudTranslate). The model re-centres its input, so this moves nothing the model sees; it
+  is kept for fidelity.
 Grasp rotations stay rigid. Before the similarity, an optional proportion warp (`warp` > 1, a
 departure from SPEC §4, off by default): a monotone piecewise-linear map of the height and of one
 random horizontal coordinate, `warp_segments` equal segments of [-1, 1] each stretched by a
@@ -38,8 +39,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxgrasp.validation import check_range
 from jaxgrasp.models.encoders import normalize_cloud
+from jaxgrasp.validation import check_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,7 +98,8 @@ def random_similarity(key: jax.Array, cfg: AugmentConfig):
     s = jax.random.uniform(k_scale, (), minval=cfg.scale_lo, maxval=cfg.scale_hi)
     angles = jax.random.uniform(k_rot, (3,), maxval=2 * jnp.pi)
     angles = angles * jnp.array([a in cfg.rotate_axes for a in range(3)], jnp.float32)
-    pert = jnp.clip(cfg.perturb_sigma * jax.random.normal(k_pert, (3,)), -cfg.perturb_clip, cfg.perturb_clip)
+    pert = jnp.clip(cfg.perturb_sigma * jax.random.normal(k_pert, (3,)), -cfg.perturb_clip,
+                    cfg.perturb_clip)
     angles = angles + pert
     rot = axis_rotation(2, angles[2]) @ axis_rotation(1, angles[1]) @ axis_rotation(0, angles[0])
     t = jnp.full((3,), jax.random.uniform(k_trans, (), minval=-cfg.translate, maxval=cfg.translate))
@@ -105,7 +107,8 @@ def random_similarity(key: jax.Array, cfg: AugmentConfig):
 
 
 def apply_similarity(s, rot, t, points, poses, rep_point):
-    """Applies `x -> s R x + t` to points [N,3], poses [B,4,4] (rotation stays rigid), rep_point [3]."""
+    """Applies `x -> s R x + t` to points [N,3], poses [B,4,4] (rotation stays rigid), rep_point
+    [3]."""
     points = s * points @ rot.T + t
     rep_point = s * rot @ rep_point + t
     new_rot = jnp.einsum("ij,bjk->bik", rot, poses[:, :3, :3])
@@ -183,7 +186,8 @@ def augment(key: jax.Array, points, mask, poses, rep_point, cfg: AugmentConfig):
     to_unit = lambda x: warp((x - centre) / radius)
     unit_poses = poses.at[:, :3, 3].set(to_unit(poses[:, :3, 3]))
     s, rot, t = random_similarity(k_sim, cfg)
-    pts, unit_poses, rep = apply_similarity(s, rot, t, to_unit(points), unit_poses, to_unit(rep_point))
+    pts, unit_poses, rep = apply_similarity(s, rot, t, to_unit(points), unit_poses,
+                                            to_unit(rep_point))
     jitter = jax.random.normal(k_jit, pts.shape) * cfg.jitter_sigma
     pts = pts + jnp.clip(jitter, -cfg.jitter_clip, cfg.jitter_clip)
 

@@ -1,13 +1,13 @@
 """TaskGrasp lines -> fixed-shape per-(object, task) arrays, and on-device batch sampling.
 
-One training example is an object-task *pair* with all its labelled grasps, so that one encoder pass
-of GCNGrasp-v2 scores them all. Everything is padded to fixed shapes (masks mark real entries), so the
-jitted train step compiles once:
+One training example is an object-task *pair* with all its labelled grasps, so that one encoder
+pass of GCNGrasp-v2 scores them all. Everything is padded to fixed shapes (masks mark real
+entries), so the jitted train step compiles once:
 
 - `clouds [O, C, 3]`, `cloud_mask [O, C]`: each object's centred cloud, a fixed random subset of at
   most C points (valid points first);
-- `views [O, V, C, 3]`, `view_mask [O, V, C]`: V partial views of each object (rendered single views,
-  in the frame of its cloud; V = 0 when training on complete shapes only);
+- `views [O, V, C, 3]`, `view_mask [O, V, C]`: V partial views of each object (rendered single
+  views, in the frame of its cloud; V = 0 when training on complete shapes only);
 - per pair p: `obj [P]`, `class_node [P]`, `task_node [P]`, `grasps [P, G, 4, 4]`, `grasp_mask`,
   `labels [P, G]`, `rep_point [P, 3]`, `has_rep [P]` (SPEC §5, from the grasp centres of all the
   pair's grasps), `weight [P]` (sampling probability, class-balanced or uniform).
@@ -137,9 +137,11 @@ def build_pairs(
     view_mask = np.zeros((len(objects), num_views, cloud_points), bool)
     for i, o in enumerate(objects):
         if num_views and len(views.get(o, ())) != num_views:
-            raise ValueError(f"views: object {o!r} has {len(views.get(o, ()))} partial views, expected {num_views}")
+            raise ValueError(f"views: object {o!r} has {len(views.get(o, ()))} partial views, "
+                             f"expected {num_views}")
         for v in range(num_views):
-            view_arr[i, v], view_mask[i, v] = subsample_and_pad(views[o][v][:, :3], cloud_points, seed + 7919 * (v + 1) + i)
+            view_arr[i, v], view_mask[i, v] = subsample_and_pad(
+                views[o][v][:, :3], cloud_points, seed + 7919 * (v + 1) + i)
 
     n = len(pairs)
     grasps = np.tile(np.eye(4, dtype=np.float32), (n, g, 1, 1))
@@ -250,7 +252,8 @@ def sample_batch(
     gidx = jax.vmap(_top_k_valid, in_axes=(0, 0, None))(
         jax.random.split(k_grasp, pairs_per_batch), gmask_all, grasps_per_pair
     )
-    take = lambda a: jnp.take_along_axis(a[pair], gidx.reshape(gidx.shape + (1,) * (a.ndim - 2)), axis=1)
+    take = lambda a: jnp.take_along_axis(a[pair], gidx.reshape(gidx.shape + (1,) * (a.ndim - 2)),
+                                         axis=1)
     poses = take(arrays.grasps)
     gmask = take(arrays.grasp_mask)
     labels = take(arrays.labels)
@@ -264,7 +267,8 @@ def sample_batch(
     pmask = jnp.take_along_axis(cmask, pidx, axis=1)
 
     points, pmask, poses, rep = jax.vmap(augment, in_axes=(0, 0, 0, 0, 0, None))(
-        jax.random.split(k_aug, pairs_per_batch), points, pmask, poses, arrays.rep_point[pair], augment_cfg
+        jax.random.split(k_aug, pairs_per_batch), points, pmask, poses, arrays.rep_point[pair],
+        augment_cfg
     )
     frame_scale = normalize_cloud(points, pmask)[1]
     inputs = ModelInput(

@@ -80,7 +80,8 @@ def write_metadata(directory: str | Path, config: ExperimentConfig, graph) -> No
 
 
 def read_config(directory: str | Path) -> ExperimentConfig:
-    """The ExperimentConfig of a workdir or model folder (configs written with `train.model` too)."""
+    """The ExperimentConfig of a workdir or model folder (configs written with `train.model`
+    too)."""
     return read_config_file(directory, ExperimentConfig.from_dict)
 
 
@@ -95,7 +96,8 @@ def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def check_resume(workdir: str | Path, config: ExperimentConfig, graph, allow_config_change: bool = False) -> None:
+def check_resume(workdir: str | Path, config: ExperimentConfig, graph,
+                 allow_config_change: bool = False) -> None:
     """Checks `config` and `graph` against what `workdir` recorded, before anything is written.
 
     Raises:
@@ -110,15 +112,20 @@ def check_resume(workdir: str | Path, config: ExperimentConfig, graph, allow_con
     diff = _config_diff({"model": saved["model"]}, {"model": ours["model"]})
     if diff:
         raise CheckpointMismatchError(
-            f"{workdir}: the checkpoint was written by a different model config:\n  " + "\n  ".join(diff))
+            f"{workdir}: the checkpoint was written by a different model config:\n  "
+            + "\n  ".join(diff))
     graph_path = workdir / "graph.json"
-    if graph_path.is_file() and read_json(graph_path) != json.loads(json.dumps(graph_to_dict(graph))):
-        raise CheckpointMismatchError(f"{graph_path}: the checkpoint was written with another knowledge graph")
-    rest = [d for k in ("train", "data", "augment") for d in _config_diff({k: saved[k]}, {k: ours[k]})]
+    if (graph_path.is_file()
+            and read_json(graph_path) != json.loads(json.dumps(graph_to_dict(graph)))):
+        raise CheckpointMismatchError(
+            f"{graph_path}: the checkpoint was written with another knowledge graph")
+    rest = [d for k in ("train", "data", "augment")
+            for d in _config_diff({k: saved[k]}, {k: ours[k]})]
     if rest and not allow_config_change:
         raise ConfigChangedError(
             f"{workdir} was trained with another config (resume would not be exact):\n  "
-            + "\n  ".join(rest) + "\nuse another --workdir, or pass --allow-config-change to resume anyway")
+            + "\n  ".join(rest)
+            + "\nuse another --workdir, or pass --allow-config-change to resume anyway")
 
 
 def has_checkpoints(workdir: str | Path) -> bool:
@@ -151,8 +158,8 @@ class WorkdirLock:
             os.close(fd)
             raise self._in_use(owner)
         if owner is not None and owner != os.getpid():
-            warnings.warn(f"{self.path}: taking over the stale lock of process {owner} (not running)",
-                          stacklevel=2)
+            warnings.warn(f"{self.path}: taking over the stale lock of process {owner} "
+                          "(not running)", stacklevel=2)
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd
@@ -162,7 +169,8 @@ class WorkdirLock:
         """A descriptor of the lock file, flocked; the file it locks is still the one at `path`
         (a releasing owner unlinks the file it held, so a flock on it would lock nothing)."""
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)  # never a planted link
+            # O_NOFOLLOW: never a planted link.
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -212,7 +220,8 @@ class Checkpoints:
 
     def _open(self) -> ocp.CheckpointManager:
         policy = ocm.AnyPreservationPolicy(
-            [ocm.LatestN(n=1), ocm.BestN(get_metric_fn=lambda m: m["val_mAP"], n=1, keep_checkpoints_without_metrics=False)]
+            [ocm.LatestN(n=1), ocm.BestN(get_metric_fn=lambda m: m["val_mAP"], n=1,
+                                         keep_checkpoints_without_metrics=False)]
         )
         # best_fn only makes orbax write the metrics to disk (so that BestN survives a restart);
         # what is kept is the preservation policy's business.
@@ -285,8 +294,8 @@ class Checkpoints:
             dest = self.workdir / CORRUPT / str(step)
             shutil.rmtree(dest, ignore_errors=True)
             (self.workdir / CHECKPOINTS / str(step)).rename(dest)
-            warnings.warn(f"checkpoint step {step} is unreadable ({err}); resuming from step {good}, "
-                          f"the bad step is moved to {dest}", stacklevel=3)
+            warnings.warn(f"checkpoint step {step} is unreadable ({err}); resuming from step "
+                          f"{good}, the bad step is moved to {dest}", stacklevel=3)
         self.manager = self._open()
 
     def close(self) -> None:
@@ -304,7 +313,8 @@ def load_run(directory: str | Path):
 
 def is_model_folder(directory: str | Path) -> bool:
     d = Path(directory)
-    return (d / "config.json").is_file() and (d / "graph.json").is_file() and (d / VARIABLES).is_dir()
+    return ((d / "config.json").is_file() and (d / "graph.json").is_file()
+            and (d / VARIABLES).is_dir())
 
 
 def check_export_target(out_dir: str | Path) -> Path:

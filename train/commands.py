@@ -11,23 +11,26 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="train GCNGrasp-v2 / v1 (SPEC 4-5)")
     p.add_argument("--config", required=True, metavar="FILE[:ARG]",
                    help="configs/<name>.py with get_config(arg=None); ':ARG' picks a variant, e.g. "
-                        "configs/small.py:v1. The file is Python and runs as it is loaded: use only "
-                        "config files from a trusted source")
+                        "configs/small.py:v1. The file is Python and runs as it is loaded: use "
+                        "only config files from a trusted source")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.steps=100 (repeatable)")
     p.add_argument("--workdir", default=None,
-                   help="run folder (default runs/<config name>[_<arg>]); resumes if it holds checkpoints")
+                   help="run folder (default runs/<config name>[_<arg>]); resumes if it holds "
+                        "checkpoints")
     p.add_argument("--export", default=None, metavar="DIR",
-                   help="after training, write the best weights + config + graph here (a model folder)")
+                   help="after training, write the best weights + config + graph here (a model "
+                        "folder)")
     p.add_argument("--allow-config-change", action="store_true",
-                   help="resume a workdir although its recorded train / data / augment config differs")
+                   help="resume a workdir although its recorded train / data / augment config "
+                        "differs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
     e = subparsers.add_parser("evaluate", help="TaskGrasp-protocol mAP / E_peak (SPEC 6)")
     e.add_argument("--checkpoint", action="append", default=[], metavar="DIR",
-                   help="model folder or training workdir (repeatable); each is evaluated on its own "
-                        "training split and fold unless --split / --fold are given")
+                   help="model folder or training workdir (repeatable); each is evaluated on its "
+                        "own training split and fold unless --split / --fold are given")
     e.add_argument("--split", choices=("i", "o", "t"), default=None)
     e.add_argument("--fold", type=int, choices=(0, 1, 2, 3), default=None)
     e.add_argument("--setting", nargs="+", choices=("complete", "partial"), default=["complete"])
@@ -36,7 +39,8 @@ def register(subparsers) -> None:
     e.add_argument("--out", default=None, help="write results.json and tables.md here")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--merge", nargs="+", default=None, metavar="RESULTS_JSON",
-                   help="only join earlier results.json files into one set of tables (with --out: write them)")
+                   help="only join earlier results.json files into one set of tables (with "
+                        "--out: write them)")
     e.set_defaults(func=_evaluate)
 
 
@@ -50,7 +54,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.export:
         check_export_target(args.export)
     file, _, variant = args.config.partition(":")
-    workdir = Path(args.workdir or Path("runs") / "_".join(filter(None, (Path(file).stem, variant))))
+    workdir = Path(args.workdir
+                   or Path("runs") / "_".join(filter(None, (Path(file).stem, variant))))
     data, graph = load_data(config.data.root)
     result = train(config, workdir, data=data, graph=graph, progress=not args.no_progress,
                    allow_config_change=args.allow_config_change)
@@ -82,7 +87,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if not args.checkpoint and args.no_random:
         raise SystemExit("evaluate: nothing to evaluate (give --checkpoint or drop --no-random)")
     _, md = run_evaluation(args.checkpoint, data_root=args.data, split=args.split, fold=args.fold,
-                           settings=args.setting, random=not args.no_random, out_dir=args.out, seed=args.seed)
+                           settings=args.setting, random=not args.no_random, out_dir=args.out,
+                           seed=args.seed)
     print(md)
     return 0
 
@@ -97,5 +103,7 @@ def _check_results_file(path: str) -> None:
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"--merge {path}: not JSON ({err})") from None
     need = {"method", "split", "fold", "setting"}
-    if not isinstance(records, list) or not all(isinstance(r, dict) and need <= set(r) for r in records):
-        raise ValueError(f"--merge {path}: expected a results.json list of records with {sorted(need)}")
+    if not isinstance(records, list) or not all(isinstance(r, dict) and need <= set(r)
+                                                for r in records):
+        raise ValueError(f"--merge {path}: expected a results.json list of records with "
+                         f"{sorted(need)}")

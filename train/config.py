@@ -24,10 +24,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from jaxgrasp.validation import check_range
 from jaxgrasp.models import ModelConfig
 from jaxgrasp.models.config import MAX_POINTS
 from jaxgrasp.models.loading import model_section
+from jaxgrasp.validation import check_range
 from train.augment import AugmentConfig
 
 SCHEDULES = ("v1", "cosine")
@@ -43,8 +43,8 @@ class TrainConfig:
       grasps_per_pair: B, grasp slots per pair; a pair with more grasps gets a random subset each
         step, one with fewer is padded (grasp_mask).
       lr: peak learning rate of Adam.
-      schedule: 'v1' (lr x lr_decay every lr_decay_samples grasp samples, floor lr_floor) or 'cosine'
-        (warmup_steps linear warmup, then cosine to lr_floor).
+      schedule: 'v1' (lr x lr_decay every lr_decay_samples grasp samples, floor lr_floor) or
+        'cosine' (warmup_steps linear warmup, then cosine to lr_floor).
       clip_norm: global gradient-norm clip.
       omega: weight of the affordance loss (v2 only).
       balance_classes: class-balanced pair sampling (each object class equally likely).
@@ -75,8 +75,8 @@ class TrainConfig:
     val_pairs: int = 0
 
     def __post_init__(self):
-        for name in ("steps", "pairs_per_batch", "grasps_per_pair", "lr_decay_samples", "eval_every",
-                     "checkpoint_every", "log_every"):
+        for name in ("steps", "pairs_per_batch", "grasps_per_pair", "lr_decay_samples",
+                     "eval_every", "checkpoint_every", "log_every"):
             check_range(f"train.{name}", getattr(self, name), 1, integer=True)
         for name in ("warmup_steps", "seed", "val_pairs"):
             check_range(f"train.{name}", getattr(self, name), 0, integer=True)
@@ -96,11 +96,11 @@ class DataConfig:
     Attributes:
       root: data folder (the one holding `taskgrasp/` and `knowledge_graph/`).
       split: 'i', 'o' or 't'; fold: 0..3.
-      cloud_points: points stored per object on device (at most `jaxgrasp.models.config.MAX_POINTS`);
-        each step draws `model.num_points` of them.
+      cloud_points: points stored per object on device (at most
+        `jaxgrasp.models.config.MAX_POINTS`); each step draws `model.num_points` of them.
       synthetic_negatives: train on task1 False/Weak False pairs as all-negative pairs.
-      partial_views: rendered partial views per training object (`train.partial_views.training_views`);
-        0 trains on complete shapes only.
+      partial_views: rendered partial views per training object
+        (`train.partial_views.training_views`); 0 trains on complete shapes only.
       partial_prob: probability that a training sample uses one of its object's partial views.
     """
 
@@ -152,7 +152,8 @@ class ExperimentConfig:
             raise ValueError(f"config: expected an object with sections {sorted(known)}, "
                              f"got {d!r:.100}")
         if unknown := set(d) - known:
-            raise ValueError(f"unknown config section(s) {sorted(unknown)}; expected {sorted(known)}")
+            raise ValueError(f"unknown config section(s) {sorted(unknown)}; "
+                             f"expected {sorted(known)}")
         sections = {name: d.get(name, {}) for name in ("train", "data", "augment")}
         for name, section in sections.items():
             if not isinstance(section, dict):
@@ -257,7 +258,8 @@ def _set(node, path: list[str], raw: str, full_key: str):
     if name not in fields:
         raise ValueError(f"unknown config key {full_key!r} (valid here: {sorted(fields)})")
     if len(path) > 1:
-        return dataclasses.replace(node, **{name: _set(getattr(node, name), path[1:], raw, full_key)})
+        return dataclasses.replace(
+            node, **{name: _set(getattr(node, name), path[1:], raw, full_key)})
     hint = typing.get_type_hints(type(node))[name]
     return dataclasses.replace(node, **{name: _coerce(full_key, _parse(raw), hint)})
 
@@ -292,6 +294,7 @@ def _coerce(key: str, value, hint):
         except OverflowError:
             raise ValueError(f"config key {key!r}: expected a float, got an integer too large "
                              "for one") from None
-    if isinstance(hint, type) and not isinstance(value, hint) or (hint is int and isinstance(value, bool)):
+    if (isinstance(hint, type) and not isinstance(value, hint)
+            or (hint is int and isinstance(value, bool))):
         raise ValueError(f"config key {key!r}: expected {hint.__name__}, got {value!r}")
     return value

@@ -18,7 +18,8 @@ from train.partial_views import training_views
 
 @runtime_checkable
 class GraspRecord(Protocol):
-    """One labelled (object, grasp, task) line; `positive` is label == 1, `synthetic` a task1 negative."""
+    """One labelled (object, grasp, task) line; `positive` is label == 1, `synthetic` a task1
+    negative."""
 
     obj: str
     grasp_id: int
@@ -69,15 +70,18 @@ def check_data_root(root: str | Path) -> Path:
     """Fails early (before any compile) on a missing, empty or wrongly laid-out data folder."""
     root = Path(root)
     if not root.is_dir():
-        raise FileNotFoundError(f"data root {root} does not exist (make one with `jaxgrasp make-dataset`)")
+        raise FileNotFoundError(f"data root {root} does not exist (make one with "
+                                "`jaxgrasp make-dataset`)")
     needed = [
         "taskgrasp/task2_results.txt", "taskgrasp/task1_results.txt", "taskgrasp/misc.pkl",
-        "taskgrasp/scans", "taskgrasp/splits_final", "knowledge_graph/kb2_task_wn_noi/graph_data.pkl",
+        "taskgrasp/scans", "taskgrasp/splits_final",
+        "knowledge_graph/kb2_task_wn_noi/graph_data.pkl",
     ]
     missing = [p for p in needed if not (root / p).exists()]
     if missing:
         what = "is empty" if not any(root.iterdir()) else "is not a TaskGrasp-format folder"
-        raise FileNotFoundError(f"data root {root} {what}: missing {', '.join(missing)} (SPEC §6 layout)")
+        raise FileNotFoundError(f"data root {root} {what}: missing {', '.join(missing)} "
+                                "(SPEC §6 layout)")
     return root
 
 
@@ -116,14 +120,16 @@ def split_arrays(data: TaskGraspSource, graph, config, progress: bool = True):
     if d.partial_views:
         objects = dict.fromkeys(r.obj for r in train_recs)
         cache = Path(d.root) / "cache" / "partial_views"
-        views = training_views(data, objects, d.partial_views, t.seed, progress=progress, cache_dir=cache)
+        views = training_views(data, objects, d.partial_views, t.seed, progress=progress,
+                               cache_dir=cache)
     build = lambda max_grasps=None: batches.build_pairs(
         data, train_recs, graph, balance_classes=t.balance_classes,
         include_synthetic=d.synthetic_negatives, max_grasps=max_grasps, views=views, **common)
     train = build()
     if train[0].grasps.shape[1] < t.grasps_per_pair:  # pad every pair to the B slots a step draws
         train = build(t.grasps_per_pair)
-    val = batches.build_pairs(data, val_recs, graph, include_synthetic=False, **common) if val_recs else None
+    val = (batches.build_pairs(data, val_recs, graph, include_synthetic=False, **common)
+           if val_recs else None)
     check_finite(*train, f"split {d.split}/{d.fold} train")
     if val is not None:
         check_finite(*val, f"split {d.split}/{d.fold} validation")
@@ -131,7 +137,8 @@ def split_arrays(data: TaskGraspSource, graph, config, progress: bool = True):
 
 
 def check_finite(arrays, index, what: str) -> None:
-    """ValueError naming the objects / pairs of `what` whose cloud points or grasp poses are not finite."""
+    """ValueError naming the objects / pairs of `what` whose cloud points or grasp poses are not
+    finite."""
     points_ok = np.isfinite(np.asarray(arrays.clouds)).all(-1) | ~np.asarray(arrays.cloud_mask)
     bad_objects = [index.objects[i] for i in np.flatnonzero(~points_ok.all(1))]
     if bad_objects:

@@ -40,7 +40,8 @@ def method_name(config) -> str:
         return "GCNGrasp-v1" + (f" ({', '.join(extras)})" if extras else "")
     if config.train.omega <= 0:
         return "GCNGrasp-v2" + (f" ({', '.join(extras)})" if extras else "")
-    return f"GCNGrasp-v2 + affordance (omega={config.train.omega:g}{''.join(', ' + e for e in extras)})"
+    return (f"GCNGrasp-v2 + affordance (omega={config.train.omega:g}"
+            f"{''.join(', ' + e for e in extras)})")
 
 
 def test_arrays(data, graph, split: str, fold: int, setting: str, cloud_points: int, seed: int = 0):
@@ -81,7 +82,8 @@ def evaluate_model(model_dir, data, split: str, fold: int, setting: str, *, chun
     s = scoring.score_pairs(model, variables, arrays, jnp.asarray(graph.adjacency()), n, chunk)
     out = scoring.split_metrics(s.logits, arrays, index, data.object_class, data.name2wn)
     out["E_peak"] = scoring.peak_error(s, arrays, index)
-    out.update(method=method_name(config), split=split, fold=fold, setting=setting, checkpoint=str(model_dir))
+    out.update(method=method_name(config), split=split, fold=fold, setting=setting,
+               checkpoint=str(model_dir))
     return out
 
 
@@ -119,10 +121,12 @@ def markdown_table(results: Sequence[dict], setting: str) -> str:
     rows = [r for r in results if r["setting"] == setting]
     splits = list(dict.fromkeys(r["split"] for r in rows))
     order = ["Random", "GCNGrasp-v1", "GCNGrasp-v2"]
-    methods = sorted(dict.fromkeys(r["method"] for r in rows), key=lambda m: ((order + [m]).index(m), m))
+    methods = sorted(dict.fromkeys(r["method"] for r in rows),
+                     key=lambda m: ((order + [m]).index(m), m))
     folds = {s: next(r["fold"] for r in rows if r["split"] == s) for s in splits}
     caption = ", ".join(f"{s} = {SPLIT_MODE_NAMES.get(s, s)} (fold {folds[s]})" for s in splits)
-    head = "| Method | " + " | ".join(f"{s}: {c}" for s in splits for c in ("mAP_ins", "mAP_cls", "mAP_task", "E_peak")) + " |"
+    head = "| Method | " + " | ".join(
+        f"{s}: {c}" for s in splits for c in ("mAP_ins", "mAP_cls", "mAP_task", "E_peak")) + " |"
     what = "complete shape" if setting == "complete" else "partial view (one rendered view)"
     lines = [f"Task-oriented grasping, {what}; {caption}; mAP x 100.", "", head,
              "|---|" + "---|" * (4 * len(splits))]
@@ -133,7 +137,8 @@ def markdown_table(results: Sequence[dict], setting: str) -> str:
             if r is None:
                 cells += ["-"] * 4
             else:
-                cells += [_fmt(r["mAP_ins"]), _fmt(r["mAP_cls"]), _fmt(r["mAP_task"]), _fmt(r["E_peak"], 1.0, 3)]
+                cells += [_fmt(r["mAP_ins"]), _fmt(r["mAP_cls"]), _fmt(r["mAP_task"]),
+                          _fmt(r["E_peak"], 1.0, 3)]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -148,17 +153,20 @@ def fold_table(results: Sequence[dict], setting: str) -> str:
     splits = [s for s in ("i", "o", "t") if any(r["split"] == s for r in rows)]
     order = ["Random", "GCNGrasp-v1", "GCNGrasp-v2"]
     methods = sorted(dict.fromkeys(r["method"] for r in rows),
-                     key=lambda m: (next((i for i, o in enumerate(order) if m.startswith(o)), 9), m))
+                     key=lambda m: (next((i for i, o in enumerate(order) if m.startswith(o)), 9),
+                                    m))
     what = "complete shape" if setting == "complete" else "partial view (one rendered view)"
     lines = [f"Task-oriented grasping, {what}; mean +- std over folds (n = folds); mAP x 100.", "",
-             "| Method | " + " | ".join(f"{s}: {c}" for s in splits for c in METRICS + ("n",)) + " |",
+             "| Method | " + " | ".join(f"{s}: {c}" for s in splits for c in METRICS + ("n",))
+             + " |",
              "|---|" + "---|" * (5 * len(splits))]
     for m in methods:
         cells = []
         for s in splits:
             got = [r for r in rows if r["method"] == m and r["split"] == s]
             for c in METRICS:
-                vals = np.array([r[c] for r in got if r.get(c) is not None and np.isfinite(r[c])], float)
+                vals = np.array([r[c] for r in got if r.get(c) is not None and np.isfinite(r[c])],
+                                float)
                 scale, digits = (1.0, 3) if c == "E_peak" else (100.0, 1)
                 cells.append("-" if not len(vals) else
                              f"{vals.mean() * scale:.{digits}f} +- {vals.std() * scale:.{digits}f}")
@@ -177,19 +185,23 @@ def pair_markdown(results: Sequence[dict], min_lift: float = 0.3) -> str:
         if not pairs or r["method"] == "Random":
             continue
         low, untestable = metrics.low_lift_pairs(pairs, min_lift)
-        lines = [f"Per (class, task): {r['method']}, split {r['split']} fold {r['fold']}, {r['setting']}; "
-                 f"mean AP {_fmt(r['mAP_pair'])}, {len(low)} of {len(pairs)} pairs with lift < {min_lift:g}"
+        lines = [f"Per (class, task): {r['method']}, split {r['split']} fold {r['fold']}, "
+                 f"{r['setting']}; mean AP {_fmt(r['mAP_pair'])}, {len(low)} of {len(pairs)} "
+                 f"pairs with lift < {min_lift:g}"
                  + (f" ({', '.join(low)})" if low else "")
-                 + (f"; every grasp positive (no ranking to test): {', '.join(untestable)}" if untestable else ""), "",
+                 + (f"; every grasp positive (no ranking to test): {', '.join(untestable)}"
+                    if untestable else ""), "",
                  "| class/task | AP | base rate | lift | samples |", "|---|---|---|---|---|"]
         for k, v in pairs.items():
             flag = " **(low)**" if k in low else ""
-            lines.append(f"| {k}{flag} | {_fmt(v['AP'])} | {_fmt(v['base'])} | {_fmt(v['lift'], 1.0, 2)} | {v['samples']} |")
+            lines.append(f"| {k}{flag} | {_fmt(v['AP'])} | {_fmt(v['base'])} | "
+                         f"{_fmt(v['lift'], 1.0, 2)} | {v['samples']} |")
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)
 
 
-def merge_results(paths: Sequence[str], settings: Sequence[str] = SETTINGS) -> tuple[list[dict], str]:
+def merge_results(paths: Sequence[str],
+                  settings: Sequence[str] = SETTINGS) -> tuple[list[dict], str]:
     """Joins results.json files (a later record replaces an earlier one of the same method, split,
     fold and setting) and renders their tables."""
     merged: dict = {}
@@ -204,8 +216,9 @@ def merge_results(paths: Sequence[str], settings: Sequence[str] = SETTINGS) -> t
     return records, md
 
 
-def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None, split: str | None = None,
-                   fold: int | None = None, settings: Sequence[str] = ("complete",), random: bool = True,
+def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None,
+                   split: str | None = None, fold: int | None = None,
+                   settings: Sequence[str] = ("complete",), random: bool = True,
                    out_dir: str | None = None, seed: int = 0) -> tuple[list[dict], str]:
     """Evaluates model folders (each on its own training split/fold unless `split`/`fold` are given)
     and, per split, the random baseline; writes results.json and tables.md into `out_dir`.
@@ -233,7 +246,8 @@ def run_evaluation(checkpoints: Iterable[str], *, data_root: str | None = None, 
                 results.append(evaluate_random(data, graph, sp, fo, setting, seed, cache=cache))
     if not checkpoints and random:
         for setting in settings:
-            results.append(evaluate_random(data, graph, split or "i", fold or 0, setting, seed, cache=cache))
+            results.append(evaluate_random(data, graph, split or "i", fold or 0, setting, seed,
+                                           cache=cache))
     md = "\n\n".join(markdown_table(results, s) for s in settings)
     if pairs_md := pair_markdown(results):
         md += "\n\n" + pairs_md

@@ -53,7 +53,8 @@ class NonFiniteScoresError(RuntimeError):
 
 
 draw_batch = jax.jit(batches.sample_batch,
-                     static_argnames=("pairs_per_batch", "grasps_per_pair", "num_points", "augment_cfg", "partial_prob"))
+                     static_argnames=("pairs_per_batch", "grasps_per_pair", "num_points",
+                                      "augment_cfg", "partial_prob"))
 
 
 @dataclasses.dataclass
@@ -92,7 +93,8 @@ def setup(config: ExperimentConfig, workdir: Path, data, graph, allow_config_cha
     if (b := ckpts.best_step()) is not None:
         best = (b, ckpts.manager.metrics(b)["val_mAP"])
     log = (workdir / METRICS).open("a")
-    return Run(config, workdir, data, train_split, val, jnp.asarray(graph.adjacency()), state, ckpts, log, best)
+    return Run(config, workdir, data, train_split, val, jnp.asarray(graph.adjacency()), state,
+               ckpts, log, best)
 
 
 def truncate_metrics(path: Path, step: int) -> None:
@@ -137,7 +139,8 @@ def step_once(run: Run) -> tuple[TrainState, dict, jax.Array]:
     """(new state, stats, batch pairs) of one step from `run.state` (not applied to `run`)."""
     c = run.config
     k_batch, k_drop = jax.random.split(_step_key(c.train.seed, run.state.step))
-    batch = draw_batch(k_batch, run.train[0], run.adjacency, pairs_per_batch=c.train.pairs_per_batch,
+    batch = draw_batch(k_batch, run.train[0], run.adjacency,
+                       pairs_per_batch=c.train.pairs_per_batch,
                        grasps_per_pair=c.train.grasps_per_pair, num_points=c.model.num_points,
                        augment_cfg=c.augment, partial_prob=c.data.partial_prob)
     state, stats = train_step(run.state, batch, k_drop)
@@ -153,7 +156,8 @@ def validate(run: Run, done: int) -> dict | None:
     if run.val is None:
         return None
     arrays, index = run.val
-    s = scoring.score_pairs(run.state.model, run.state.variables, arrays, run.adjacency, run.config.model.num_points)
+    s = scoring.score_pairs(run.state.model, run.state.variables, arrays, run.adjacency,
+                            run.config.model.num_points)
     bad = ~np.isfinite(s.logits) & np.asarray(arrays.grasp_mask)
     if bad.any():
         raise NonFiniteScoresError(done, [index.pairs[p] for p in np.flatnonzero(bad.any(1))])
@@ -192,8 +196,8 @@ def loop(run: Run, end: int, progress: bool) -> dict:
     """Steps `run` to `end`; returns {'loss' (last), 'seconds', 'samples_per_s'}."""
     t = run.config.train
     start = int(run.state.step)
-    bar = tqdm(total=t.steps, initial=start, disable=not progress, desc=f"train {run.config.model.arch}",
-               dynamic_ncols=True)
+    bar = tqdm(total=t.steps, initial=start, disable=not progress,
+               desc=f"train {run.config.model.arch}", dynamic_ncols=True)
     t0, seen, last_loss = time.perf_counter(), 0, float("nan")
     tick, tick_seen = t0, 0
     try:
@@ -204,7 +208,8 @@ def loop(run: Run, end: int, progress: bool) -> dict:
                 names = [run.train[1].pairs[int(p)] for p in np.asarray(pairs)]
                 if run.ckpts.latest_step() != step:
                     run.ckpts.save(step, run.state)
-                write_record(run, {"event": "non_finite_loss", "step": step, "loss": loss, "pairs": names})
+                write_record(run, {"event": "non_finite_loss", "step": step, "loss": loss,
+                                   "pairs": names})
                 raise NonFiniteLossError(step, names, loss)
             run.state, last_loss = new_state, loss
             n = int(stats["grasps"])
@@ -223,8 +228,9 @@ def loop(run: Run, end: int, progress: bool) -> dict:
     return {"loss": last_loss, "seconds": seconds, "samples_per_s": seen / max(seconds, 1e-9)}
 
 
-def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=None, progress: bool = True,
-          stop_after: int | None = None, allow_config_change: bool = False) -> dict:
+def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=None,
+          progress: bool = True, stop_after: int | None = None,
+          allow_config_change: bool = False) -> dict:
     """Trains (or resumes) a run in `workdir`.
 
     Args:

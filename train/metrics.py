@@ -4,8 +4,8 @@ mAP: `sklearn.metrics.average_precision_score` per group (instance, class, task)
 positive skipped (AP is undefined there), plain mean over the remaining groups.
 
 E_peak: distance between the affordance field's weighted centroid and the representative point,
-relative to the diagonal of the object's bounding box; averaged over pairs that have a representative
-point.
+relative to the diagonal of the object's bounding box; averaged over pairs that have a
+representative point.
 """
 
 from __future__ import annotations
@@ -94,7 +94,8 @@ def taskgrasp_map(scores, labels, instances, classes, tasks) -> dict[str, float]
 
     Args:
       scores, labels: [S].
-      instances, classes, tasks: [S] the object id, its class (`name2wn`) and the task of each sample.
+      instances, classes, tasks: [S] the object id, its class (`name2wn`) and the task of each
+        sample.
 
     Returns:
       {'mAP_ins', 'mAP_cls', 'mAP_task'} and the number of groups each mean is over.

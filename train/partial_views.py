@@ -37,7 +37,8 @@ def _render_object(data, obj: str, eyes: np.ndarray) -> list[np.ndarray]:
         view = scene.observe(sc, camera.look_at_pose(sc.centre + eye, sc.centre))
         points = view.points[view.object_index == 0]
         if len(points) == 0:
-            raise ValueError(f"{obj}: the partial view from offset {np.round(eye, 3).tolist()} saw no point of the object")
+            raise ValueError(f"{obj}: the partial view from offset {np.round(eye, 3).tolist()} "
+                             "saw no point of the object")
         out.append((points - offset).astype(np.float32))
     return out
 
@@ -100,7 +101,8 @@ def _write_cached(path: Path, views: list[np.ndarray]) -> None:
         np.savez(tmp, *views)
         os.replace(tmp, path)
     except OSError as err:
-        warnings.warn(f"partial-view cache {path} not written ({err}); views are rendered again next run")
+        warnings.warn(f"partial-view cache {path} not written ({err}); views are rendered again "
+                      "next run")
 
 
 def _read_cached(path: Path, count: int) -> list[np.ndarray] | None:

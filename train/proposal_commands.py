@@ -9,15 +9,17 @@ from pathlib import Path
 def register(subparsers) -> None:
     p = subparsers.add_parser("train-proposals", help="train the grasp-proposal network (SPEC 11)")
     p.add_argument("--config", required=True, metavar="FILE[:ARG]",
-                   help="configs/proposals.py (get_config(arg=None) returning a ProposalExperiment; "
-                        "':tiny' picks the tiny variant). The file is Python and runs as it is "
-                        "loaded: use only config files from a trusted source")
+                   help="configs/proposals.py (get_config(arg=None) returning a "
+                        "ProposalExperiment; ':tiny' picks the tiny variant). The file is Python "
+                        "and runs as it is loaded: use only config files from a trusted source")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.steps=100 (repeatable)")
     p.add_argument("--workdir", default=None,
-                   help="run folder (default runs/<config name>[_<arg>]); resumes if it holds checkpoints")
+                   help="run folder (default runs/<config name>[_<arg>]); resumes if it holds "
+                        "checkpoints")
     p.add_argument("--export", default=None, metavar="DIR",
-                   help="after training, write the best weights + config here (a proposal model folder)")
+                   help="after training, write the best weights + config here (a proposal model "
+                        "folder)")
     p.add_argument("--allow-config-change", action="store_true",
                    help="resume a workdir although its recorded config differs")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -32,7 +34,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.export:
         _check_export(Path(args.export))
     file, _, variant = args.config.partition(":")
-    workdir = Path(args.workdir or Path("runs") / "_".join(filter(None, (Path(file).stem, variant))))
+    workdir = Path(args.workdir
+                   or Path("runs") / "_".join(filter(None, (Path(file).stem, variant))))
     result = train(config, workdir, progress=not args.no_progress,
                    allow_config_change=args.allow_config_change)
     print(f"trained {result['step']} steps in {result['seconds']:.0f} s; best validation top-10 "

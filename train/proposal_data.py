@@ -6,7 +6,8 @@ one file `<root>/<class>-<k>.npz`:
     clouds    [C, P, 3] float32   segmented target points of C observations (world frame: the
                                   table is z = 0), zero-padded to P; counts [C] int32
     poses     [G, 4, 4] float32   the object's valid mesh grasps (its pool, contacts at the
-                                  builder's `CONTACT_DEPTH`), spread over the object, G <= max_grasps
+                                  builder's `CONTACT_DEPTH`), spread over the object,
+                                  G <= max_grasps
     contacts  [G, 2, 3] float32   finger +y, finger -y;  widths [G] float32
     visible   [C, G, 2] bool      contact seen in cloud c (the visibility rule below)
 
@@ -29,9 +30,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from jaxgrasp.validation import check_range
 from jaxgrasp.files import write_atomic
 from jaxgrasp.models.proposer import CONTACT_DEPTH
+from jaxgrasp.validation import check_range
 from jaxgrasp.world import catalog, grasps, proposals, shapes
 from jaxgrasp.world import scene as world_scene
 
@@ -80,7 +81,8 @@ class ProposalDataConfig:
         for name in ("single_views", "fused_views", "val_instances"):
             check_range(f"data.{name}", getattr(self, name), 0, integer=True)
         if self.single_views + self.fused_views < 1:
-            raise ValueError("data.single_views, data.fused_views: expected at least one observation")
+            raise ValueError("data.single_views, data.fused_views: expected at least one "
+                             "observation")
         check_range("data.occluder_share", self.occluder_share, 0.0, 1.0)
         check_range("data.label_radius", self.label_radius, 0.0, 0.05, low_open=True)
         check_range("data.val_instances", self.val_instances, 0, self.instances_per_class - 1,

@@ -59,7 +59,8 @@ def _unit(v):
     return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
 
-def point_labels(points: jax.Array, mask: jax.Array, grasps: GraspLabels, radius: float) -> PointLabels:
+def point_labels(points: jax.Array, mask: jax.Array, grasps: GraspLabels,
+                 radius: float) -> PointLabels:
     """Labels of predicted points [S, 3] (mask [S]) from the seen contacts of `grasps`."""
     c0, c1 = grasps.contacts[:, 0], grasps.contacts[:, 1]
     contacts = jnp.concatenate([c0, c1])                                  # [2G, 3]
@@ -107,7 +108,8 @@ def cloud_losses(out: ProposalOutput, grasps: GraspLabels, radius: float, width_
     success = jnp.sum(jnp.maximum(top, 0.0)) / jnp.maximum(jnp.sum(top >= 0), 1)
     n_pos = jnp.maximum(jnp.sum(pos), 1.0)
     bins = jnp.clip(jnp.floor(labels.width / max_width * width_bins), 0, width_bins - 1)
-    width_ce = optax.softmax_cross_entropy_with_integer_labels(out.width_logits, bins.astype(jnp.int32))
+    width_ce = optax.softmax_cross_entropy_with_integer_labels(out.width_logits,
+                                                               bins.astype(jnp.int32))
     width = jnp.sum(width_ce * pos) / n_pos
     centre = jnp.sum(out.points * out.mask[:, None], 0) / jnp.maximum(jnp.sum(out.mask), 1)
     dist = control_distances(out.points, out.baseline, out.approach, labels.width, grasps, centre)
@@ -115,7 +117,8 @@ def cloud_losses(out: ProposalOutput, grasps: GraspLabels, radius: float, width_
     control = jnp.sum(jnp.where(pos > 0, dist, 0.0) * conf) / jnp.maximum(jnp.sum(conf), 1e-6)
     baseline = jnp.sum((1.0 - jnp.sum(out.baseline * labels.baseline, -1)) * pos) / n_pos
     return {"success": success, "width": width, "control": control, "baseline": baseline,
-            "positives": jnp.sum(pos), "control_mean": jnp.sum(jnp.where(pos > 0, dist, 0.0)) / n_pos}
+            "positives": jnp.sum(pos),
+            "control_mean": jnp.sum(jnp.where(pos > 0, dist, 0.0)) / n_pos}
 
 
 def batch_loss(out: ProposalOutput, grasps: GraspLabels, radius: float, width_bins: int,

@@ -102,7 +102,8 @@ class ProposalExperiment:
 
     @classmethod
     def from_dict(cls, d: dict) -> ProposalExperiment:
-        return cls(ProposalConfig.from_dict(d["model"]), _from_dict(ProposalTrainConfig, d["train"], "train"),
+        return cls(ProposalConfig.from_dict(d["model"]),
+                   _from_dict(ProposalTrainConfig, d["train"], "train"),
                    _from_dict(ProposalDataConfig, d["data"], "data"))
 
     def to_json(self) -> str:
@@ -130,7 +131,8 @@ def load_arrays(paths, val_instances: int, max_grasps: int) -> tuple[Arrays, Arr
         if a is None:
             raise ValueError(f"{path}: missing or damaged; run the data build again")
         parts["val" if int(k) >= per_class[c] - val_instances else "train"].append(a)
-    return _stack(parts["train"], max_grasps), (_stack(parts["val"], max_grasps) if parts["val"] else None)
+    return (_stack(parts["train"], max_grasps),
+            _stack(parts["val"], max_grasps) if parts["val"] else None)
 
 
 def _stack(instances, g: int) -> Arrays:
@@ -144,10 +146,12 @@ def _stack(instances, g: int) -> Arrays:
             poses.append(pad(a["poses"][:g]))
             contacts.append(pad(a["contacts"][:g]))
             widths.append(pad(a["widths"][:g]))
-            visible.append(np.concatenate([a["visible"][i, :g], np.zeros((max(g - n, 0), 2), bool)]))
+            visible.append(np.concatenate([a["visible"][i, :g],
+                                           np.zeros((max(g - n, 0), 2), bool)]))
             mask.append(np.arange(g) < n)
     j = lambda x: jnp.asarray(np.stack(x))
-    return Arrays(j(clouds), j(counts), GraspLabels(j(poses), j(contacts), j(widths), j(visible), j(mask)))
+    return Arrays(j(clouds), j(counts),
+                  GraspLabels(j(poses), j(contacts), j(widths), j(visible), j(mask)))
 
 
 def _yaw(theta):
@@ -210,7 +214,8 @@ def init_state(experiment: ProposalExperiment) -> ProposalState:
     key = jax.random.split(jax.random.PRNGKey(experiment.train.seed))[0]
     variables = model.init(key, jnp.zeros((1, n, 3)), jnp.ones((1, n), bool))
     return ProposalState(jnp.asarray(0, jnp.int32), variables["params"], variables["batch_stats"],
-                         make_optimizer(experiment.train).init(variables["params"]), model, experiment)
+                         make_optimizer(experiment.train).init(variables["params"]), model,
+                         experiment)
 
 
 def _loss(params, state: ProposalState, points, mask, grasps):
@@ -226,7 +231,8 @@ def _loss(params, state: ProposalState, points, mask, grasps):
 def train_step(state: ProposalState, arrays: Arrays, key: jax.Array):
     """One optimiser step on the batch that `key` draws from `arrays`."""
     e = state.experiment
-    points, mask, grasps = draw_batch(key, arrays, e.train.batch, e.model.num_points, e.train.jitter)
+    points, mask, grasps = draw_batch(key, arrays, e.train.batch, e.model.num_points,
+                                      e.train.jitter)
     (loss, (batch_stats, terms)), grads = jax.value_and_grad(_loss, has_aux=True)(
         state.params, state, points, mask, grasps)
     updates, opt_state = make_optimizer(e.train).update(grads, state.opt_state, state.params)
@@ -279,7 +285,8 @@ def validate(state: ProposalState, arrays: Arrays | None, chunk: int = 16) -> di
         probs.append(p), pos.append(y), dist.append(d)
     probs, pos, dist = np.concatenate(probs), np.concatenate(pos), np.concatenate(dist)
     valid = probs >= 0
-    ap = float(average_precision_score(pos[valid], probs[valid])) if pos[valid].any() else float("nan")
+    ap = (float(average_precision_score(pos[valid], probs[valid])) if pos[valid].any()
+          else float("nan"))
     top = np.argsort(-probs, axis=1, kind="stable")[:, :10]
     hit = np.take_along_axis(pos & (dist <= HIT_DISTANCE), top, 1)
     return {"val_ap": ap, "val_top10": float(hit.mean())}
@@ -364,7 +371,8 @@ def _loop(state, e, workdir, ckpts, train_arrays, val_arrays, progress, stop_aft
                 m = validate(state, val_arrays)
                 if m is not None:
                     log.write(json.dumps({"step": done, "event": "val", **m}) + "\n"), log.flush()
-                    bar.write(f"step {done}: val AP {m['val_ap']:.3f} top-10 hits {m['val_top10']:.3f}")
+                    bar.write(f"step {done}: val AP {m['val_ap']:.3f} "
+                              f"top-10 hits {m['val_top10']:.3f}")
                     if m["val_top10"] > best_val:
                         best, best_val = done, m["val_top10"]
                     ckpts.save(done, state, val_map=m["val_top10"])
@@ -393,4 +401,5 @@ def export(workdir: str | Path, out_dir: str | Path) -> Path:
     finally:
         ckpts.close()
     return save_proposal_model(out_dir, e.model, state.variables,
-                               {"source": str(workdir), "step": int(step), "experiment": e.to_dict()})
+                               {"source": str(workdir), "step": int(step),
+                                "experiment": e.to_dict()})

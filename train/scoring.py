@@ -28,7 +28,8 @@ def score_pairs(model, variables, arrays: PairArrays, adjacency, num_points: int
 MIN_SELECTION_GROUPS = 3
 
 
-def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, object_class: dict, name2wn: dict | None = None) -> dict:
+def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, object_class: dict,
+                  name2wn: dict | None = None) -> dict:
     """SPEC §6 metrics of per-grasp scores [P, G] over the Stage-2 pairs of a split, the
     per-(class, task) table (`metrics.pair_table`, classes by `object_class`) and its mean
     `mAP_pair`, and `mAP`, the checkpoint-selection score.
@@ -51,12 +52,14 @@ def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, obje
     kinds = kinds or ["ins", "cls", "task"]
     out["mAP"] = float(np.mean([out[f"mAP_{k}"] for k in kinds]))
     out["pairs"] = metrics.pair_table(s, y, [object_class[o] for o in objs], tasks)
-    out["mAP_pair"] = float(np.mean([v["AP"] for v in out["pairs"].values()])) if out["pairs"] else float("nan")
+    out["mAP_pair"] = (float(np.mean([v["AP"] for v in out["pairs"].values()])) if out["pairs"]
+                       else float("nan"))
     return out
 
 
 def peak_error(pair_scores: GraspScores, arrays: PairArrays, index: PairIndex) -> float:
-    """E_peak over the Stage-2 pairs with a representative point; NaN for a model without affordance.
+    """E_peak over the Stage-2 pairs with a representative point; NaN for a model without
+    affordance.
 
     The bounding box is that of the stored object cloud (all C points), the X the model observed.
     """
@@ -67,5 +70,6 @@ def peak_error(pair_scores: GraspScores, arrays: PairArrays, index: PairIndex) -
     mask = np.asarray(arrays.cloud_mask)[obj]
     has = np.asarray(arrays.has_rep) & index.stage2
     return metrics.e_peak(
-        pair_scores.affordance, pair_scores.affordance_points, np.asarray(arrays.rep_point), has, points, mask
+        pair_scores.affordance, pair_scores.affordance_points, np.asarray(arrays.rep_point), has,
+        points, mask
     )

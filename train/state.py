@@ -46,7 +46,8 @@ def lr_schedule(t: TrainConfig) -> optax.Schedule:
     'cosine': linear warmup, cosine decay to lr_floor over `steps`."""
     if t.schedule == "v1":
         every = max(1, math.ceil(t.lr_decay_samples / (t.pairs_per_batch * t.grasps_per_pair)))
-        return optax.exponential_decay(t.lr, every, t.lr_decay, staircase=True, end_value=t.lr_floor)
+        return optax.exponential_decay(t.lr, every, t.lr_decay, staircase=True,
+                                       end_value=t.lr_floor)
     return optax.warmup_cosine_decay_schedule(
         0.0, t.lr, max(t.warmup_steps, 1), max(t.steps, t.warmup_steps + 1), t.lr_floor
     )

@@ -25,7 +25,8 @@ _ALLOWED = {
     ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
     ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
 }
-#: networkx modules whose classes (graphs and the cached views a pickled graph carries) are admitted.
+#: networkx modules whose classes (graphs and the cached views a pickled graph carries) are
+#: admitted.
 _NETWORKX = ("networkx.classes.graph", "networkx.classes.digraph", "networkx.classes.multigraph",
              "networkx.classes.multidigraph", "networkx.classes.reportviews",
              "networkx.classes.coreviews")

@@ -296,7 +296,8 @@ class TaskGraspData:
         if not len(gids):
             return None
         centres = np.stack([self.grasp_pose(obj, int(g))[:3, 3] for g in gids]).astype(np.float32)
-        u, has_rep = representative_point(centres, (labels == 1).astype(np.float32), np.ones(len(gids), bool))
+        u, has_rep = representative_point(centres, (labels == 1).astype(np.float32),
+                                          np.ones(len(gids), bool))
         return np.asarray(u) if bool(has_rep) else None
 
     def split(self, mode: str, fold: int):

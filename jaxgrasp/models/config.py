@@ -92,7 +92,8 @@ def _check_sa(name: str, sa: SAConfig, count: int, *, group_all_ok: bool = True)
         if not isinstance(getattr(sa, field), tuple):
             raise ValueError(f"{name}.{field}: expected a tuple, got {getattr(sa, field)!r}")
     if sa.npoint is None and not group_all_ok:
-        raise ValueError(f"{name}.npoint: expected an integer in [1, {count}], got None (group-all)")
+        raise ValueError(f"{name}.npoint: expected an integer in [1, {count}], got None "
+                         "(group-all)")
     scales = 1 if sa.npoint is None else len(sa.radii)
     if (scales == 0 or len(sa.mlps) != scales
             or len(sa.nsamples) != (0 if sa.npoint is None else scales)
@@ -167,7 +168,8 @@ class ModelConfig:
             raise ValueError(f"model.arch: expected one of {ARCHS}, got {self.arch!r}")
         check_range("model.num_points", self.num_points, 1, MAX_POINTS, integer=True)
         if not isinstance(self.sa, tuple) or not self.sa:
-            raise ValueError(f"model.sa: expected a tuple of at least one SAConfig, got {self.sa!r}")
+            raise ValueError(f"model.sa: expected a tuple of at least one SAConfig, "
+                             f"got {self.sa!r}")
         count = _check_sa("model.sa[0]", self.sa[0], self.num_points, group_all_ok=False)
         for i, sa in enumerate(self.sa[1:], start=1):
             count = _check_sa(f"model.sa[{i}]", sa, count)
@@ -269,8 +271,10 @@ def paper_config() -> ModelConfig:
     return ModelConfig(
         num_points=4096,
         sa=(
-            SAConfig(512, (0.1, 0.2, 0.4), (16, 32, 128), ((32, 32, 64), (64, 64, 128), (64, 96, 128))),
-            SAConfig(128, (0.2, 0.4, 0.8), (32, 64, 128), ((64, 64, 128), (128, 128, 256), (128, 128, 256))),
+            SAConfig(512, (0.1, 0.2, 0.4), (16, 32, 128),
+                     ((32, 32, 64), (64, 64, 128), (64, 96, 128))),
+            SAConfig(128, (0.2, 0.4, 0.8), (32, 64, 128),
+                     ((64, 64, 128), (128, 128, 256), (128, 128, 256))),
             group_all(256, 512, 1024),
         ),
         embed_mlp=(512,),

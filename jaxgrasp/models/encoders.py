@@ -59,11 +59,13 @@ class PointNetEncoder(nn.Module):
             levels.append((xyz, features, mask))
         pooled = jnp.max(jnp.where(mask[..., None], features, 0.0), axis=1)  # [Bt, C], >= 0
         sample_mask = jnp.any(mask, axis=1)
-        embedding = modules.MLPHead(self.config.embed_mlp, self.config.embedding_dim)(pooled, sample_mask, train)
+        embedding = modules.MLPHead(self.config.embed_mlp, self.config.embedding_dim)(
+            pooled, sample_mask, train)
         return levels, embedding
 
 
-def latent_adjacency(adjacency: jax.Array, class_index: jax.Array, task_index: jax.Array) -> jax.Array:
+def latent_adjacency(adjacency: jax.Array, class_index: jax.Array,
+                     task_index: jax.Array) -> jax.Array:
     """Appends the latent shape node (index K) linked to each sample's class and task node.
 
     Args:
@@ -74,7 +76,8 @@ def latent_adjacency(adjacency: jax.Array, class_index: jax.Array, task_index: j
     """
     k = adjacency.shape[0]
     link = jnp.maximum(jax.nn.one_hot(class_index, k), jax.nn.one_hot(task_index, k))  # [G, K]
-    top = jnp.concatenate([jnp.broadcast_to(adjacency, link.shape[:1] + adjacency.shape), link[:, :, None]], 2)
+    top = jnp.concatenate([jnp.broadcast_to(adjacency, link.shape[:1] + adjacency.shape),
+                           link[:, :, None]], 2)
     bottom = jnp.concatenate([link, jnp.zeros_like(link[:, :1])], axis=1)[:, None, :]
     return jnp.concatenate([top, bottom], axis=1)
 
@@ -99,7 +102,8 @@ class KnowledgeGCN(nn.Module):
     node_embeddings: Any = None
 
     @nn.compact
-    def __call__(self, latent, class_index, task_index, adjacency, graph_mask=None, train: bool = False):
+    def __call__(self, latent, class_index, task_index, adjacency, graph_mask=None,
+                 train: bool = False):
         """Runs the GCN and returns the latent node's output.
 
         Args:
@@ -115,11 +119,13 @@ class KnowledgeGCN(nn.Module):
         else:
             table = jax.lax.stop_gradient(jnp.asarray(self.node_embeddings, jnp.float32))
             if table.shape != (self.num_nodes, e):
-                raise ValueError(f"node_embeddings: expected shape [{self.num_nodes}, {e}], got {list(table.shape)}")
+                raise ValueError(f"node_embeddings: expected shape [{self.num_nodes}, {e}], "
+                                 f"got {list(table.shape)}")
         g = latent.shape[0]
         nodes = jnp.concatenate([table, jnp.zeros((self.num_nodes, 1))], axis=1)
         shape_node = jnp.concatenate([latent, jnp.ones((g, 1))], axis=1)[:, None, :]
         x = jnp.concatenate([jnp.broadcast_to(nodes, (g,) + nodes.shape), shape_node], axis=1)
         adj = normalized_adjacency(latent_adjacency(adjacency, class_index, task_index))
-        out = modules.GCN(self.config.gcn_layers, self.config.gcn_dropout)(x, adj, graph_mask, train)
+        out = modules.GCN(self.config.gcn_layers, self.config.gcn_dropout)(x, adj, graph_mask,
+                                                                           train)
         return out[:, -1]

@@ -75,7 +75,8 @@ class ProposalConfig:
             raise ValueError("proposals.sa: expected >= 2 levels, the last one group-all")
         count = self.num_points
         for i, level in enumerate(self.sa):
-            count = _check_sa(f"proposals.sa[{i}]", level, count, group_all_ok=i == len(self.sa) - 1)
+            count = _check_sa(f"proposals.sa[{i}]", level, count,
+                              group_all_ok=i == len(self.sa) - 1)
         if len(self.fp_mlps) != len(self.sa) - 1:
             raise ValueError(f"proposals.fp_mlps: expected {len(self.sa) - 1} MLPs (one per level "
                              f"above the first), got {len(self.fp_mlps)}")
@@ -129,7 +130,8 @@ def proposal_tiny_config() -> ProposalConfig:
     """128 points and tiny widths, for tests and CI."""
     return ProposalConfig(
         num_points=128,
-        sa=(SAConfig(32, (0.02, 0.05), (8, 8), ((8,), (8, 16))), SAConfig(None, (), (), ((16, 32),))),
+        sa=(SAConfig(32, (0.02, 0.05), (8, 8), ((8,), (8, 16))),
+            SAConfig(None, (), (), ((16, 32),))),
         fp_mlps=((16,),),
         head_mlp=(16,),
         width_bins=4,
@@ -157,7 +159,8 @@ def orthonormal_heads(raw_baseline: jax.Array, raw_approach: jax.Array):
     vertical = jnp.abs(baseline[..., 2:3]) > 0.9
     axis = jnp.where(vertical, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0]))
     fallback = _unit(jnp.cross(baseline, axis))
-    degenerate = norm <= 1e-6 * jnp.maximum(jnp.linalg.norm(raw_approach, axis=-1, keepdims=True), 1e-30)
+    degenerate = norm <= 1e-6 * jnp.maximum(
+        jnp.linalg.norm(raw_approach, axis=-1, keepdims=True), 1e-30)
     return baseline, jnp.where(degenerate, fallback, approach / jnp.maximum(norm, 1e-30))
 
 
@@ -175,7 +178,8 @@ def grasp_poses(contacts: jax.Array, baseline: jax.Array, approach: jax.Array,
     rot = jnp.stack([approach, y, z], axis=-1)
     origin = contacts + widths[..., None] / 2 * baseline - depth * approach
     top = jnp.concatenate([rot, origin[..., None]], axis=-1)
-    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], contacts.dtype), top.shape[:-2] + (1, 4))
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], contacts.dtype),
+                              top.shape[:-2] + (1, 4))
     return jnp.concatenate([top, bottom], axis=-2)
 
 
@@ -215,8 +219,8 @@ class ProposalNet(nn.Module):
         xyz, features, level_mask = points - centre[:, None], None, mask
         levels = []
         for sa in c.sa:
-            xyz, features, level_mask = modules.SetAbstraction(sa.npoint, sa.radii, sa.nsamples,
-                                                               sa.mlps)(xyz, features, level_mask, train)
+            xyz, features, level_mask = modules.SetAbstraction(
+                sa.npoint, sa.radii, sa.nsamples, sa.mlps)(xyz, features, level_mask, train)
             levels.append((xyz, features, level_mask))
         coarse = levels[-1]
         for fine, mlp in zip(reversed(levels[:-1]), c.fp_mlps, strict=True):

@@ -68,12 +68,14 @@ def check_input(batch: ModelInput, num_nodes: int, min_points: int) -> ModelInpu
     points = validation.check_array("points", batch.points, (None, None, 3))
     bt, n = points.shape[:2]
     if n < min_points:
-        raise ValueError(f"points: expected at least {min_points} points per cloud, got shape {list(points.shape)}")
+        raise ValueError(f"points: expected at least {min_points} points per cloud, got shape "
+                         f"{list(points.shape)}")
     point_mask = validation.check_array("point_mask", batch.point_mask, (bt, n), kind="bool")
     class_index = validation.check_array("class_index", batch.class_index, (bt,), kind="int")
     task_index = validation.check_array("task_index", batch.task_index, (bt,), kind="int")
     grasp_poses = validation.check_array("grasp_poses", batch.grasp_poses, (bt, None, 4, 4))
-    grasp_mask = validation.check_array("grasp_mask", batch.grasp_mask, (bt, grasp_poses.shape[1]), kind="bool")
+    grasp_mask = validation.check_array("grasp_mask", batch.grasp_mask, (bt, grasp_poses.shape[1]),
+                                        kind="bool")
     adjacency = validation.check_array("adjacency", batch.adjacency, (num_nodes, num_nodes))
     validation.check_finite("points", points, point_mask)
     validation.check_finite("grasp_poses", grasp_poses, grasp_mask)
@@ -82,15 +84,20 @@ def check_input(batch: ModelInput, num_nodes: int, min_points: int) -> ModelInpu
         if counts.min() < min_points:
             row = int(counts.argmin())
             raise ValueError(
-                f"point_mask: cloud {row} has {int(counts[row])} valid points; need at least {min_points}"
+                f"point_mask: cloud {row} has {int(counts[row])} valid points; "
+                f"need at least {min_points}"
             )
     for name, idx in (("class_index", class_index), ("task_index", task_index)):
-        if validation.is_concrete(idx) and idx.size and not (0 <= int(idx.min()) and int(idx.max()) < num_nodes):
-            raise ValueError(f"{name}: expected node indices in [0, {num_nodes}), got {np.asarray(idx).tolist()}")
-    return ModelInput(points, point_mask, class_index, task_index, grasp_poses, grasp_mask, adjacency)
+        if (validation.is_concrete(idx) and idx.size
+                and not (0 <= int(idx.min()) and int(idx.max()) < num_nodes)):
+            raise ValueError(f"{name}: expected node indices in [0, {num_nodes}), "
+                             f"got {np.asarray(idx).tolist()}")
+    return ModelInput(points, point_mask, class_index, task_index, grasp_poses, grasp_mask,
+                      adjacency)
 
 
-def dummy_input(num_points: int, num_nodes: int, batch: int = 1, grasps: int = 2, seed: int = 0) -> ModelInput:
+def dummy_input(num_points: int, num_nodes: int, batch: int = 1, grasps: int = 2,
+                seed: int = 0) -> ModelInput:
     """A random valid input (for `model.init`, tests and benchmarks): a unit-scale blob, grasps
     near its surface, a path graph over the K nodes, class node 0 and task node K - 1."""
     rng = np.random.default_rng(seed)

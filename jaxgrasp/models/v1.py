@@ -91,7 +91,8 @@ class GCNGraspV1(nn.Module):
             jnp.repeat(jnp.arange(bt, dtype=jnp.int32), b),
             batch.grasp_mask.reshape(g),
         )
-        scene = (batch.points, batch.point_mask, batch.class_index, batch.task_index, batch.adjacency)
+        scene = (batch.points, batch.point_mask, batch.class_index, batch.task_index,
+                 batch.adjacency)
         chunk = c.v1_chunk
         if train or g <= chunk:
             net = _GraspChunk(c, self.num_nodes, self.node_embeddings, train, name="grasp_net")

@@ -54,7 +54,8 @@ class Encoding:
 
 
 class _HeadChunk(nn.Module):
-    """`ContactGraspHead` in `nn.scan`'s (carry, xs) form, so chunked and direct calls share params."""
+    """`ContactGraspHead` in `nn.scan`'s (carry, xs) form, so chunked and direct calls share
+    params."""
 
     config: ModelConfig
     train: bool
@@ -81,7 +82,8 @@ class GraspScorer(nn.Module):
         b = grasp_mask.shape[1]
         chunk = self.config.score_chunk
         if train or b <= chunk:
-            return _HeadChunk(self.config, train, name="head")(None, (control, grasp_mask), cloud)[1]
+            return _HeadChunk(self.config, train, name="head")(None, (control, grasp_mask),
+                                                               cloud)[1]
         # Grasp axis first, chunked, then back behind Bt: [n_chunks, Bt, chunk, ...].
         xs, _ = chunking.to_chunks((control.swapaxes(0, 1), grasp_mask.swapaxes(0, 1)), chunk)
         xs = jax.tree.map(lambda x: x.swapaxes(1, 2), xs)
@@ -115,7 +117,8 @@ class GCNGraspV2(nn.Module):
         self.decoder = [modules.FeaturePropagation(m) for m in c.fp_mlps]
         self.scorer = GraspScorer(c)
         a = c.affordance_sa
-        self.affordance_head = modules.AffordanceHead(a.npoint, a.radii, a.nsamples, a.mlps, c.affordance_mlp)
+        self.affordance_head = modules.AffordanceHead(a.npoint, a.radii, a.nsamples, a.mlps,
+                                                      c.affordance_mlp)
 
     def encode(self, batch: ModelInput, train: bool = False) -> Encoding:
         """Encodes each (object, task) pair once; `batch.grasp_poses` is only shape-checked.
@@ -129,15 +132,19 @@ class GCNGraspV2(nn.Module):
         xyz = (batch.points - centre[:, None]) * scale[:, None, None]
         mask = batch.point_mask
         levels, embedding = self.encoder(xyz, None, mask, train)
-        h2 = self.knowledge(embedding, batch.class_index, batch.task_index, batch.adjacency, None, train)
+        h2 = self.knowledge(embedding, batch.class_index, batch.task_index, batch.adjacency, None,
+                            train)
 
-        dense_idx = jax.vmap(lambda p, m: ops.farthest_point_sampling_unchecked(p, c.dense_points, m))(xyz, mask)
+        dense_idx = jax.vmap(
+            lambda p, m: ops.farthest_point_sampling_unchecked(p, c.dense_points, m))(xyz, mask)
         dense = (ops.batched_gather(xyz, dense_idx), None, ops.batched_gather(mask, dense_idx))
         fine_levels = [dense] + levels[:-1]
         coarse_xyz, features, coarse_mask = levels[-1]
-        for fp, (fine_xyz, fine_features, fine_mask) in reversed(list(zip(self.decoder, fine_levels))):
+        for fp, (fine_xyz, fine_features, fine_mask) in reversed(list(zip(self.decoder,
+                                                                          fine_levels))):
             glob = jnp.broadcast_to(h2[:, None, :], fine_xyz.shape[:2] + h2.shape[-1:])
-            skip = glob if fine_features is None else jnp.concatenate([fine_features, glob], axis=-1)
+            skip = (glob if fine_features is None
+                    else jnp.concatenate([fine_features, glob], axis=-1))
             features = fp(fine_xyz, coarse_xyz, skip, features, fine_mask, coarse_mask, train)
             coarse_xyz, coarse_mask = fine_xyz, fine_mask
 
@@ -145,7 +152,8 @@ class GCNGraspV2(nn.Module):
         aff_points = aff_xyz / scale[:, None, None] + centre[:, None]
         return Encoding(dense[0], features, dense[2], centre, scale, aff_points, affordance)
 
-    def score(self, encoding: Encoding, grasp_poses, grasp_mask=None, train: bool = False) -> jax.Array:
+    def score(self, encoding: Encoding, grasp_poses, grasp_mask=None,
+              train: bool = False) -> jax.Array:
         """Logits of any number of grasps against an encoding.
 
         Args:

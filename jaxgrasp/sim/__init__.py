@@ -13,8 +13,16 @@ outcomes, `execution` the batched rollouts. Needs the `[sim]` extra (mujoco, coa
 
 from jaxgrasp.sim.execution import Outcomes, Scene, build_scene, execute
 from jaxgrasp.sim.objects import DENSITY, Decomposition, SimObject, sim_object, world_object
-from jaxgrasp.sim.protocol import (COLLISION, DROPPED, HELD, OUTCOME_NAMES, SLIPPED, UNSTABLE,
-                                   Physics, Protocol)
+from jaxgrasp.sim.protocol import (
+    COLLISION,
+    DROPPED,
+    HELD,
+    OUTCOME_NAMES,
+    SLIPPED,
+    UNSTABLE,
+    Physics,
+    Protocol,
+)
 
 __all__ = [
     "COLLISION",

@@ -6,9 +6,10 @@ part of the solid it comes from and a contact names its part:
 
 - a convex solid (box, rod, prism, ellipsoid, a straight tube) is one piece, as it is;
 - a solid of revolution about z (the lathed vessels, bottles, kettles, ladle bowls) is cut along
-  its own profile: its (r, z) profile, read from a section through the axis, is split into trapezoids between the
-  profile's vertex heights (merged upward while their union stays convex); a trapezoid on the axis
-  revolves into one convex piece, any other into `sectors` angular pieces;
+  its own profile: its (r, z) profile, read from a section through the axis, is split into
+  trapezoids between the profile's vertex heights (merged upward while their union stays
+  convex); a trapezoid on the axis revolves into one convex piece, any other into `sectors`
+  angular pieces;
 - anything else (the tubes swept along curves) goes to CoACD (`coacd` on PyPI), whose pieces are
   cached on disk by the solid's hash and the settings.
 

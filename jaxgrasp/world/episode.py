@@ -240,9 +240,10 @@ def make_episode(class_name: str, task: str, seed: int, *, protocol: str = "pape
         initial = int(rng.choice(candidates))
         return Episode(class_name, task, seed, attempt, protocol, float(noise), shape_seed, sc,
                        region, poses, views, seen, occluded, initial, intr)
-    raise NoQualifyingDraw(f"{max_attempts} scene draws of {class_name} (seed {seed}) had no recorded "
-                     f"view that qualifies as the {protocol!r} protocol's initial view of the "
-                     f"{task!r} region with >= {min_target_pixels} target pixels")
+    raise NoQualifyingDraw(f"{max_attempts} scene draws of {class_name} (seed {seed}) had no "
+                           f"recorded view that qualifies as the {protocol!r} protocol's initial "
+                           f"view of the {task!r} region with >= {min_target_pixels} target "
+                           "pixels")
 
 
 def redraw_view(episode: Episode, index: int, stream: int) -> world_scene.View:

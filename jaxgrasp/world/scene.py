@@ -313,7 +313,8 @@ def visible_mask(scene: Scene, pose: np.ndarray, points: np.ndarray,
 def visible_masks(scene: Scene, poses: np.ndarray, points: np.ndarray,
                   intr: camera.Intrinsics = camera.Intrinsics(), tol: float = 0.003,
                   use_embree: bool | None = None) -> np.ndarray:
-    """[V, P] bool: `visible_mask` of the points [P, 3] from each pose [V, 4, 4], in one ray cast."""
+    """[V, P] bool: `visible_mask` of the points [P, 3] from each pose [V, 4, 4], in one ray
+    cast."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
     poses = np.stack([camera.check_pose(p) for p in np.asarray(poses)])
     inside = []
