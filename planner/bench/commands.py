@@ -63,9 +63,15 @@ def register_benchmark(subparsers) -> None:
     b.add_argument("--quick", action="store_true", help="2 episodes per pair, 12 views")
     b.add_argument("--overwrite", action="store_true",
                    help="replace a benchmark of other settings in --out")
-    b.add_argument("--workers", type=int, default=1,
+    b.add_argument("--workers", type=int, default=None,
                    help="processes building episodes (each loads the model once), at most the "
-                        "CPU count")
+                        "CPU count (default 1); with --ray, the Ray workers (default: the "
+                        "cluster's CPUs)")
+    b.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="build on Ray workers (the [cluster] extra): local (the default: a Ray "
+                        "on this machine), auto (the cluster `ray start` joined this machine "
+                        "to) or a cluster head's HOST:PORT; a cluster of several machines needs "
+                        "--out on a filesystem they share (docs/cluster.md)")
     b.add_argument("--shard", default=None, metavar="K/N",
                    help="build only the K-th of N disjoint parts into --out (join the parts with "
                         "`jaxgrasp benchmark merge`), e.g. one part per job of an array")
@@ -155,7 +161,7 @@ def _benchmark_build(args: argparse.Namespace) -> int:
     settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
     benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite,
                                 workers=args.workers, shard=parse_shard(args.shard),
-                                wait=args.wait)
+                                wait=args.wait, ray=args.ray)
     from planner.bench.instrument import INSTRUMENT_FILE
 
     instrument = benchmark.folder / INSTRUMENT_FILE
