@@ -322,21 +322,34 @@ def per_view(one, positions, *args, chunk: int):
     return chunking.from_chunks(out, positions.shape[0])
 
 
-def _gains_of_views(positions, grid, target, box_lo, box_hi, cam, table) -> ViewGains:
-    """`ViewGains` of positions [V, 3] from the stacked voxel table (prob, box, box * weight,
-    log-odds) [4, S^3]."""
+#: The voxel tables each gain samples along the rays (`_voxel_tables` builds them).
+GAIN_TABLES = {"entropy": ("prob", "box"), "weighted_entropy": ("prob", "weighted"),
+               "rear_side": ("log_odds", "box")}
+
+
+def _gains_of_views(positions, grid, target, box_lo, box_hi, cam, tables: dict,
+                    which: tuple) -> ViewGains:
+    """`ViewGains` of positions [V, 3] (the gains in `which`, None for the others) from the voxel
+    tables name -> [S^3] (`GAIN_TABLES`), stacked so that one gather samples them all."""
+    names = sorted({n for g in which for n in GAIN_TABLES[g]})
+    table = [tables[n] for n in names]
+
     def one(position):
         rays = view_rays(position, target, box_lo, box_hi, grid, cam)
-        prob, box, weighted, log_odds = samples(rays, *table)
-        return (_entropy_sum(prob, box), _entropy_sum(prob, weighted),
-                _rear_count(rays, log_odds, box))
+        at = dict(zip(names, samples(rays, *table)))
+        out = {"entropy": lambda: _entropy_sum(at["prob"], at["box"]),
+               "weighted_entropy": lambda: _entropy_sum(at["prob"], at["weighted"]),
+               "rear_side": lambda: _rear_count(rays, at["log_odds"], at["box"])}
+        return tuple(out[g]() for g in which)
 
-    return ViewGains(*per_view(one, positions, chunk=VIEWS_PER_STEP))
+    values = dict(zip(which, per_view(one, positions, chunk=VIEWS_PER_STEP)))
+    return ViewGains(*(values.get(g) for g in ViewGains._fields))
 
 
-@functools.partial(jax.jit, static_argnames=("devices",), compiler_options=COMPILER_OPTIONS)
+@functools.partial(jax.jit, static_argnames=("devices", "which"),
+                   compiler_options=COMPILER_OPTIONS)
 def view_gains(grid: OccupancyGrid, positions, target, box_lo, box_hi, cam: DepthCamera,
-               weight_flat, devices: int = 1) -> ViewGains:
+               weight_flat, devices: int = 1, which: tuple = ViewGains._fields) -> ViewGains:
     """Entropy, weighted-entropy and rear-side gains of every candidate position [R, 3].
 
     Args:
@@ -347,16 +360,25 @@ def view_gains(grid: OccupancyGrid, positions, target, box_lo, box_hi, cam: Dept
       weight_flat: [S^3] affordance weights for the weighted gain (`affordance_weights`).
       devices: static, the number of local devices the views are split over
         (`planner.sharding.split_views`; the gains are bitwise unchanged), >= 1.
+      which: static, the `ViewGains` fields to compute (the others are None): a policy that
+        needs one gain samples only its tables (the rear-side gain alone costs about 40 % of
+        all three); each gain is bitwise the same whatever else is computed.
 
     Returns:
       `ViewGains`.
 
     Raises:
-      ValueError: `devices` below 1 or above the local device count (named `view_gains.devices`).
+      ValueError: `devices` below 1 or above the local device count (named `view_gains.devices`),
+        or `which` empty or naming no gain (named `view_gains.which`).
     """
     check_range("view_gains.devices", devices, 1, integer=True)
+    if not which or not set(which) <= set(ViewGains._fields) or len(set(which)) != len(which):
+        raise ValueError(f"view_gains.which: expected distinct names among {ViewGains._fields}, "
+                         f"got {which!r}")
     prob = probability(grid).reshape(-1)
     box = in_box(grid, box_lo, box_hi)
-    table = jnp.stack([prob, box, box * weight_flat, grid.log_odds.reshape(-1)])
-    return sharding.split_views(_gains_of_views, positions, grid, target, box_lo, box_hi, cam,
-                                table, devices=devices, setting="view_gains.devices")
+    tables = {"prob": prob, "box": box, "weighted": box * weight_flat,
+              "log_odds": grid.log_odds.reshape(-1)}
+    query = functools.partial(_gains_of_views, which=tuple(which))
+    return sharding.split_views(query, positions, grid, target, box_lo, box_hi, cam, tables,
+                                devices=devices, setting="view_gains.devices")

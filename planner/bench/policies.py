@@ -30,6 +30,7 @@ import numpy as np
 import planner
 from planner import voxels
 from planner.config import PlannerConfig
+from planner.scene import Scene, Views
 from planner.task_nbv import TaskNBVConfig, task_gains, task_nbv_scores
 
 
@@ -64,6 +65,16 @@ class Observation:
     box_hi: np.ndarray
     camera: voxels.DepthCamera
     view_outcomes: np.ndarray | None = None
+
+    @property
+    def scene(self) -> Scene:
+        """The observed `planner.Scene` (what `planner.plan` and `planner.task_gains` read)."""
+        return Scene(self.points, self.affordance, self.mask, self.obstacles, self.obstacle_mask)
+
+    @property
+    def views(self) -> Views:
+        """The recorded views as `planner.Views` (what `planner.task_gains` scores)."""
+        return Views(self.view_positions, self.look_target, self.box_lo, self.box_hi, self.camera)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,26 +144,28 @@ def top_view(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
 
 def affordance_vp(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Affordance-VP: `planner.plan` over the recorded views, score -L_nbv."""
-    result = planner.plan(obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
-                          obs.view_positions, config.planner)
+    result = planner.plan(obs.scene, obs.view_positions, config.planner)
     return _pick(key, obs, -result.losses.total)
 
 
-def _gains(obs: Observation, config: PolicyConfig, weights=None):
+def _gains(obs: Observation, config: PolicyConfig, which: str, weights=None):
+    """The `voxels.ViewGains` field `which` [R] of the observation's recorded views."""
     if weights is None:
         weights = np.zeros(obs.grid.log_odds.size, np.float32)
-    return voxels.view_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
-                             obs.box_hi, obs.camera, weights, devices=config.view_devices)
+    gains = voxels.view_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo,
+                              obs.box_hi, obs.camera, weights, devices=config.view_devices,
+                              which=(which,))
+    return getattr(gains, which)
 
 
 def entropy_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Occupancy-entropy information gain (Isler et al. 2016), target box only."""
-    return _pick(key, obs, _gains(obs, config)[0])
+    return _pick(key, obs, _gains(obs, config, "entropy"))
 
 
 def rear_side_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     """Rear-side voxel information gain (`voxels.rear_side_gain`)."""
-    return _pick(key, obs, _gains(obs, config)[2])
+    return _pick(key, obs, _gains(obs, config, "rear_side"))
 
 
 def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
@@ -160,15 +173,13 @@ def affordance_ig(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
     field says where the task is, the grid what is still unseen there)."""
     weights = voxels.affordance_weights(obs.grid, obs.points, obs.affordance, obs.mask,
                                         config.affordance_sigma)
-    return _pick(key, obs, _gains(obs, config, weights)[1])
+    return _pick(key, obs, _gains(obs, config, "weighted_entropy", weights))
 
 
 def observation_task_gains(obs: Observation, config: PolicyConfig, unknown_term=None):
     """`planner.task_nbv.TaskGains` [R] of the observation's recorded views (`unknown_term` as
     `planner.task_gains` takes it)."""
-    return task_gains(obs.grid, obs.view_positions, obs.look_target, obs.box_lo, obs.box_hi,
-                      obs.camera, obs.points, obs.affordance, obs.mask, config.task_nbv,
-                      unknown_term)
+    return task_gains(obs.scene, obs.grid, obs.views, config.task_nbv, unknown_term)
 
 
 def task_nbv(key, obs: Observation, config: PolicyConfig) -> ViewChoice:
