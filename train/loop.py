@@ -14,7 +14,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +24,7 @@ from tqdm import tqdm
 from jaxgrasp.files import write_text_atomic
 from jaxgrasp.models import build_model
 from train import batches, scoring
+from train.batches import PairArrays, PairIndex
 from train.checkpoint import Checkpoints, WorkdirLock, check_resume, write_metadata
 from train.config import ExperimentConfig
 from train.data import TaskGraspSource, load_data, split_arrays
@@ -57,20 +58,35 @@ draw_batch = jax.jit(batches.sample_batch,
                                       "augment_cfg", "partial_prob"))
 
 
+class Split(NamedTuple):
+    """One split on device: its arrays, and the index that names their pairs."""
+
+    arrays: PairArrays
+    index: PairIndex
+
+
+class Best(NamedTuple):
+    """The best validation so far: its step (None before any) and its mAP (-1 before any)."""
+
+    step: int | None
+    val_map: float
+
+
 @dataclasses.dataclass
 class Run:
-    """What `setup` prepares: the data on device, the state, the checkpoints, the metrics file."""
+    """What `setup` prepares: the data on device, the state, the checkpoints, the metrics file.
+    `state` and `best` change as the loop goes; the rest stays."""
 
     config: ExperimentConfig
     workdir: Path
     data: TaskGraspSource
-    train: tuple  # (PairArrays, PairIndex)
-    val: tuple | None
+    train: Split
+    val: Split | None
     adjacency: jax.Array
     state: TrainState
     ckpts: Checkpoints
     log: Any
-    best: tuple  # (step or None, val mAP)
+    best: Best
 
 
 def setup(config: ExperimentConfig, workdir: Path, data, graph, allow_config_change: bool = False,
@@ -89,12 +105,12 @@ def setup(config: ExperimentConfig, workdir: Path, data, graph, allow_config_cha
         ckpts.close()
         raise
     truncate_metrics(workdir / METRICS, int(state.step))
-    best = (None, -1.0)
+    best = Best(None, -1.0)
     if (b := ckpts.best_step()) is not None:
-        best = (b, ckpts.manager.metrics(b)["val_mAP"])
+        best = Best(b, ckpts.manager.metrics(b)["val_mAP"])
     log = (workdir / METRICS).open("a")
-    return Run(config, workdir, data, train_split, val, jnp.asarray(graph.adjacency()), state,
-               ckpts, log, best)
+    return Run(config, workdir, data, Split(*train_split), None if val is None else Split(*val),
+               jnp.asarray(graph.adjacency()), state, ckpts, log, best)
 
 
 def truncate_metrics(path: Path, step: int) -> None:
@@ -139,7 +155,7 @@ def step_once(run: Run) -> tuple[TrainState, dict, jax.Array]:
     """(new state, stats, batch pairs) of one step from `run.state` (not applied to `run`)."""
     c = run.config
     k_batch, k_drop = jax.random.split(_step_key(c.train.seed, run.state.step))
-    batch = draw_batch(k_batch, run.train[0], run.adjacency,
+    batch = draw_batch(k_batch, run.train.arrays, run.adjacency,
                        pairs_per_batch=c.train.pairs_per_batch,
                        grasps_per_pair=c.train.grasps_per_pair, num_points=c.model.num_points,
                        augment_cfg=c.augment, partial_prob=c.data.partial_prob)
@@ -182,8 +198,8 @@ def periodic(run: Run, done: int, end: int, stats: dict, rate: float | None, bar
     m = validate(run, done) if is_eval else None
     if m is not None:
         write_record(run, {"step": done, "event": "val", **m})
-        if m["mAP"] > run.best[1]:
-            run.best = (done, m["mAP"])
+        if m["mAP"] > run.best.val_map:
+            run.best = Best(done, m["mAP"])
         run.ckpts.save(done, run.state, val_map=m["mAP"])
         bar.write(f"step {done}: val mAP_ins {m['mAP_ins']:.4f} cls {m['mAP_cls']:.4f} "
                   f"task {m['mAP_task']:.4f} E_peak {m['E_peak']:.4f}")
@@ -205,7 +221,7 @@ def loop(run: Run, end: int, progress: bool) -> dict:
             new_state, stats, pairs = step_once(run)
             loss = float(stats["loss"])
             if not math.isfinite(loss):
-                names = [run.train[1].pairs[int(p)] for p in np.asarray(pairs)]
+                names = [run.train.index.pairs[int(p)] for p in np.asarray(pairs)]
                 if run.ckpts.latest_step() != step:
                     run.ckpts.save(step, run.state)
                 write_record(run, {"event": "non_finite_loss", "step": step, "loss": loss,
@@ -226,6 +242,21 @@ def loop(run: Run, end: int, progress: bool) -> dict:
         bar.close()
     seconds = time.perf_counter() - t0
     return {"loss": last_loss, "seconds": seconds, "samples_per_s": seen / max(seconds, 1e-9)}
+
+
+def check_train_arguments(config, workdir, data, graph) -> None:
+    """ValueError naming the first of `train`'s arguments that is missing or of the wrong kind:
+    `config` an ExperimentConfig, `workdir` a path, `data` and `graph` both given or neither."""
+    if not isinstance(config, ExperimentConfig):
+        raise ValueError(f"train: config: expected an ExperimentConfig (train.config), got "
+                         f"{type(config).__name__}")
+    if not isinstance(workdir, (str, Path)) or not str(workdir):
+        raise ValueError(f"train: workdir: expected a folder path, got {workdir!r}")
+    if (data is None) != (graph is None):
+        given, missing = ("data", "graph") if graph is None else ("graph", "data")
+        raise ValueError(f"train: {given} was given without {missing}: pass both (a preloaded "
+                         "TaskGraspSource and its KnowledgeGraph) or neither (read from "
+                         "config.data.root)")
 
 
 def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=None,
@@ -250,7 +281,9 @@ def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=Non
       NonFiniteLossError: with the step and pairs of the first non-finite loss.
       WorkdirLockedError: another live process trains in `workdir`.
       ConfigChangedError, CheckpointMismatchError: the workdir was trained with another config.
+      ValueError: an argument missing or of the wrong kind (`check_train_arguments`).
     """
+    check_train_arguments(config, workdir, data, graph)
     workdir = Path(workdir)
     if data is None:
         data, graph = load_data(config.data.root)
@@ -262,5 +295,5 @@ def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=Non
         finally:
             run.log.close()
             run.ckpts.close()
-    return {"step": int(run.state.step), "best_step": run.best[0], "best_val_mAP": run.best[1],
+    return {"step": int(run.state.step), "best_step": run.best.step, "best_val_mAP": run.best.val_map,
             "state": run.state, **result}
