@@ -1,5 +1,5 @@
-"""Test support: a TaskGrasp data folder written by hand, file by file, for the reader tests
-(tests/test_data.py) and the bad-input tests (tests/test_bad_input_base.py).
+"""Test support: a TaskGrasp data folder written by hand, file by file, for the reader tests and
+their bad-input cases (tests/test_data.py).
 
 `write_taskgrasp_folder(root)` writes two objects: 039_brush (per-grasp pose files, a cloud
 centred away from the origin) and 007_mug (only the fused pose array), six stage-2 labels, the

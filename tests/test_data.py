@@ -3,6 +3,7 @@
 import argparse
 import itertools
 import os
+import pickle
 
 import networkx as nx
 import numpy as np
@@ -199,10 +200,12 @@ def test_make_dataset_command_parses():
 
 def test_make_dataset_command_passes_the_grasp_count(tmp_path, monkeypatch):
     seen = {}
-    monkeypatch.setattr(writer, "make_dataset", lambda out, *a, **kw: seen.update(kw) or {"objects": 0})
+    monkeypatch.setattr(writer, "make_dataset",
+                        lambda out, *a, **kw: seen.update(kw) or {"objects": 0})
     parser = argparse.ArgumentParser()
     commands.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["make-dataset", "--out", str(tmp_path), "--grasps-per-object", "7", "--no-progress"])
+    args = parser.parse_args(["make-dataset", "--out", str(tmp_path), "--grasps-per-object", "7",
+                              "--no-progress"])
     assert args.func(args) == 0 and seen["grasps_per_object"] == 7
 
 
@@ -227,7 +230,8 @@ def test_grasp_labels_written_match_the_part_table(tiny):
             per = labels.get((obj, g), {})
             explaining = [set(touched) for size in (1, 2, 3)
                           for touched in itertools.combinations(range(len(parts)), size)
-                          if all(_table_label(name, parts, touched, t) == y for t, y in per.items())]
+                          if all(_table_label(name, parts, touched, t) == y
+                                 for t, y in per.items())]
             assert any(int(centre_part[g]) in t for t in explaining), (obj, g, per)
 
 
@@ -251,3 +255,183 @@ def test_subsample_and_pad(n, size):
     assert out.dtype == np.float32 and len({tuple(r) for r in out[:keep]}) == keep
     with pytest.raises(ValueError, match="size"):
         subsample_and_pad(pts, 0, 7)
+
+
+# ----------------------------------------------------------------- bad TaskGrasp folders
+# Each case damages the hand-written folder (tests/taskgrasp_files.py) and reads it: the error
+# names the file (and the line), and a pickle never runs code on the machine that loads it.
+
+
+@pytest.fixture
+def folder(tmp_path):
+    """The hand-written TaskGrasp folder (tests/taskgrasp_files.py), written in `tmp_path`."""
+    return write_taskgrasp_folder(str(tmp_path), trailing="\n")
+
+
+def _tg(root, rel):
+    return os.path.join(root, "taskgrasp", *rel.split("/"))
+
+
+MUG_CLOUD = "scans/007_mug/fused_pc_clean.npy"
+MUG_GRASPS = "scans/007_mug/fused_grasps_clean.npy"
+
+
+def _edit(rel, index, value):
+    """A damage: taskgrasp/`rel`'s array with `value` at `index`."""
+    def damage(root):
+        array = np.load(_tg(root, rel))
+        array[index] = value
+        np.save(_tg(root, rel), array)
+    return damage
+
+
+def _save(rel, array, **kwargs):
+    return lambda root: np.save(_tg(root, rel), array, **kwargs)
+
+
+def _truncate(rel):
+    def damage(root):
+        with open(_tg(root, rel), "rb") as f:
+            data = f.read()
+        with open(_tg(root, rel), "wb") as f:
+            f.write(data[: len(data) // 2])
+    return damage
+
+
+def _append(rel, text: bytes):
+    def damage(root):
+        with open(_tg(root, rel), "ab") as f:
+            f.write(text)
+    return damage
+
+
+def _prepend(rel, line: str):
+    def damage(root):
+        with open(_tg(root, rel)) as f:
+            lines = f.readlines()
+        with open(_tg(root, rel), "w") as f:
+            f.writelines([line] + lines)
+    return damage
+
+
+def _pan_without_a_class(root):
+    """A scanned object '050_pan' in split i/0 that misc.pkl gives no class."""
+    os.makedirs(_tg(root, "scans/050_pan"))
+    np.save(_tg(root, "scans/050_pan/fused_pc_clean.npy"), np.zeros((5, 6)))
+    _append("splits_final/i/0/val_split.txt", b"050_pan-0-pour:1\n")(root)
+
+
+def _load(root):
+    return load_taskgrasp(root)
+
+
+def _cloud(obj):
+    return lambda root: load_taskgrasp(root).cloud(obj)
+
+
+def _pose(obj, grasp):
+    return lambda root: load_taskgrasp(root).grasp_pose(obj, grasp)
+
+
+STRETCHED = np.diag([1.5, 1.5, 1.5, 1.0])  # a grasp rotation that is not orthonormal
+
+BAD_FOLDERS = [
+    pytest.param(_edit(MUG_CLOUD, (3, 1), np.nan), _cloud("007_mug"),
+                 r"007_mug/fused_pc_clean.npy: cloud contains NaN or inf", id="nan-cloud"),
+    pytest.param(_edit(MUG_CLOUD, (3, 1), np.inf), _cloud("007_mug"),
+                 r"007_mug/fused_pc_clean.npy: cloud contains NaN or inf", id="inf-cloud"),
+    pytest.param(_edit("scans/039_brush/grasps/1/grasp.npy", (0, 3), np.nan),
+                 _pose("039_brush", 1), r"039_brush/grasps/1/grasp.npy: pose contains NaN",
+                 id="nan-pose"),
+    pytest.param(_append("task1_results.txt", b"007_mug-pour-\xff\xfeTrue\n"), _load,
+                 r"task1_results.txt:6: not UTF-8", id="non-utf8-line"),
+    pytest.param(_truncate(MUG_CLOUD), _cloud("007_mug"),
+                 r"007_mug/fused_pc_clean.npy: cannot read cloud", id="truncated-npy"),
+    pytest.param(_save(MUG_GRASPS, np.array([object(), object()], dtype=object),
+                       allow_pickle=True), _pose("007_mug", 0),
+                 r"007_mug/fused_grasps_clean.npy: cannot read poses", id="object-dtype-npy"),
+    pytest.param(_pan_without_a_class, lambda root: load_taskgrasp(root).split("i", 0),
+                 r"val_split.txt:2: object '050_pan' has no class in .*misc",
+                 id="split-object-missing-from-misc"),
+    pytest.param(_prepend("task2_results.txt", "../../etc-0-pick up:1\n"), _load,
+                 "task2_results.txt:1: object id .* is not a plain folder name",
+                 id="object-id-with-dots"),
+    pytest.param(_prepend("task1_results.txt", "a/b-pick up-True\n"), _load,
+                 "task1_results.txt:1: object id .* is not a plain folder name",
+                 id="object-id-with-slash"),
+    pytest.param(_prepend("task1_results.txt", "007_mug-pour:1-True\n"), _load,
+                 "task1_results.txt:1: task 'pour:1'", id="colon-in-task1-task"),
+    pytest.param(_prepend("task2_results.txt", "007_mug-0-pour:1:1\n"), _load,
+                 "task2_results.txt:1: task 'pour:1'", id="colon-in-task2-task"),
+    pytest.param(_append("task1_results.txt", b"007_mug-pick up-True\n007_mug-drink-False\n"),
+                 _load, r"task1_results.txt:7: \('007_mug', 'drink'\) labelled 'False', but "
+                        r"'True' on line 4", id="contradicting-task1-lines"),
+    pytest.param(_save(MUG_CLOUD, np.zeros((10, 7))), _cloud("007_mug"),
+                 r"fused_pc_clean.npy: expected an \(N, 6\) cloud", id="seven-column-cloud"),
+    pytest.param(_save(MUG_GRASPS, np.stack([STRETCHED, np.eye(4)])), _pose("007_mug", 0),
+                 r"fused_grasps_clean.npy\[0\]: grasp rotation is not orthonormal",
+                 id="stretched-fused-grasp"),
+    pytest.param(_save("scans/039_brush/grasps/0/grasp.npy", STRETCHED), _pose("039_brush", 0),
+                 r"grasps/0/grasp.npy: grasp rotation is not orthonormal",
+                 id="stretched-grasp-file"),
+]
+
+
+@pytest.mark.parametrize("damage, read, message", BAD_FOLDERS)
+def test_a_damaged_folder_is_refused_naming_the_file(folder, damage, read, message):
+    damage(folder)
+    with pytest.raises(ValueError, match=message):
+        read(folder)
+
+
+def test_identical_duplicate_task1_lines_are_fine(folder):
+    _append("task1_results.txt", b"007_mug-drink-True\n")(folder)
+    assert load_taskgrasp(folder).task1[("007_mug", "drink")] == "True"
+
+
+class _Payload:
+    """Unpickling this calls os.mkdir(marker): what a `__reduce__` payload would do."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.mkdir, (self.marker,)
+
+
+@pytest.mark.parametrize("rel", ["class_list.pkl", "taskgrasp/misc.pkl",
+                                 "knowledge_graph/kb2_task_wn_noi/graph_data.pkl"])
+def test_pickled_payload_does_not_run(folder, tmp_path, rel):
+    marker = str(tmp_path / "payload_ran")
+    with open(os.path.join(folder, rel), "wb") as f:
+        pickle.dump([_Payload(marker)], f)
+    with pytest.raises(ValueError, match=f"{os.path.basename(rel)}.*refused global posix.mkdir"):
+        load_taskgrasp(folder)
+    assert not os.path.exists(marker)
+
+
+def test_pickles_with_numpy_and_networkx_views_still_load(folder):
+    g = nx.DiGraph()
+    g.add_edge("scrub_brush.n.01", "pick up", relation="UsedForTask")
+    _ = g.nodes, g.adj, g.succ, g.pred, g.edges  # cached views that pickles carry
+    write_file(os.path.join(folder, "knowledge_graph", "kb2_task_wn_noi", "graph_data.pkl"),
+               [g, [("039_brush", "scrub_brush.n.01", np.array([1.0, 2.0]))]])
+    d = load_taskgrasp(folder)
+    assert list(d.graph.edges) == [("scrub_brush.n.01", "pick up")]
+    np.testing.assert_array_equal(d.seeds[0][2], [1.0, 2.0])
+
+
+@pytest.mark.parametrize("arg, value", [("views", 0), ("grasps_per_object", 0),
+                                        ("instances_per_class", 0), ("voxel", 0.0)])
+def test_make_dataset_validates_sizes_before_writing(tmp_path, arg, value):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=f"^{arg}: expected"):
+        make_dataset(str(out), progress=False, classes=["mug"], **{arg: value})
+    assert not out.exists()
+
+
+def test_make_dataset_command_reports_bad_views(tmp_path, capsys):
+    from jaxgrasp import cli
+
+    assert cli.main(["make-dataset", "--out", str(tmp_path / "x"), "--views", "0"]) == 1
+    assert "views: expected an integer >= 1, got 0" in capsys.readouterr().err

@@ -1,7 +1,7 @@
 """The evaluation behind Tables I / II (train/evaluate.py) against an independent computation:
 a model trained on the fake data set is scored pair by pair with `model.apply` (no chunking, no
 padding), and mAP per instance / task and the per-(class, task) table are recomputed with a NumPy
-average precision."""
+average precision; and the command line's bad arguments and files, each named on one line."""
 
 import json
 
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from np_reference import np_average_precision
 
+from jaxgrasp import cli
 from jaxgrasp.models import ModelInput, load_model
 from train import evaluate
 
@@ -33,9 +34,12 @@ def test_evaluate_model_matches_pairwise_scoring_and_numpy_ap(trained):
         row = int(arrays.obj[p])
         valid = np.asarray(arrays.grasp_mask[p])
         batch = ModelInput(
-            points=np.asarray(arrays.clouds[row, :n])[None], point_mask=np.asarray(arrays.cloud_mask[row, :n])[None],
-            class_index=np.asarray(arrays.class_node[p : p + 1]), task_index=np.asarray(arrays.task_node[p : p + 1]),
-            grasp_poses=np.asarray(arrays.grasps[p])[valid][None], grasp_mask=np.ones((1, valid.sum()), bool),
+            points=np.asarray(arrays.clouds[row, :n])[None],
+            point_mask=np.asarray(arrays.cloud_mask[row, :n])[None],
+            class_index=np.asarray(arrays.class_node[p : p + 1]),
+            task_index=np.asarray(arrays.task_node[p : p + 1]),
+            grasp_poses=np.asarray(arrays.grasps[p])[valid][None],
+            grasp_mask=np.ones((1, valid.sum()), bool),
             adjacency=adjacency)
         logits = np.asarray(apply(variables, batch).logits[0])
         scores += logits.tolist()
@@ -92,3 +96,17 @@ def test_tables_and_merge_keep_every_record(trained, tmp_path):
     (tmp_path / "r2.json").write_text(json.dumps(a[1:]))
     records, merged = evaluate.merge_results([str(tmp_path / "r1.json"), str(tmp_path / "r2.json")])
     assert len(records) == 2 and "Random" in merged and a[0]["method"] in merged
+
+
+@pytest.mark.parametrize("content", ["{not json", '{"a": 1}', "[1, 2]"])
+def test_evaluate_merge_of_a_wrong_json_names_the_file(tmp_path, capsys, content):
+    path = tmp_path / "results.json"
+    path.write_text(content)
+    assert cli.main(["evaluate", "--merge", str(path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert f"--merge {path}" in err and len(err.splitlines()) == 1
+
+
+def test_a_negative_seed_names_the_argument(capsys):
+    assert cli.main(["evaluate", "--seed", "-1", "--merge", "x.json"]) == 1
+    assert "--seed: expected an integer >= 0, got -1" in capsys.readouterr().err

@@ -31,7 +31,8 @@ def test_fps_matches_numpy(masked):
 
 
 def test_fps_ties_pick_lowest_index_and_duplicates_are_not_resampled():
-    # A 3x3x3 integer grid has many exact distance ties; duplicates have distance 0 to a chosen point.
+    # A 3x3x3 integer grid has many exact distance ties; duplicates have distance 0 to a chosen
+    # point.
     grid = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
     pts = np.concatenate([grid, grid[:5]]).astype(np.float32)
     got = np.asarray(ops.farthest_point_sampling(pts, 27))
@@ -112,10 +113,12 @@ def test_three_nn_matches_numpy_and_masks():
     values = np.random.default_rng(8).normal(size=(80, 5)).astype(np.float32)
     mask = np.random.default_rng(9).random(80) > 0.5
     got = ops.three_nn_interpolate(query, pts, values, mask)
-    np.testing.assert_allclose(np.asarray(got), np_three_nn(query, pts, values, mask), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got), np_three_nn(query, pts, values, mask), rtol=1e-4,
+                               atol=1e-5)
     # Garbage in padded rows must not leak into the result.
     values2 = np.where(mask[:, None], values, 1e6).astype(np.float32)
-    np.testing.assert_allclose(np.asarray(ops.three_nn_interpolate(query, pts, values2, mask)), np.asarray(got))
+    np.testing.assert_allclose(np.asarray(ops.three_nn_interpolate(query, pts, values2, mask)),
+                               np.asarray(got))
 
 
 def test_three_nn_exact_hit_and_fewer_than_three_sources_and_grad():
@@ -124,9 +127,9 @@ def test_three_nn_exact_hit_and_fewer_than_three_sources_and_grad():
     mask = np.array([True, True, False])
     out = ops.three_nn_interpolate(np.array([[0, 0, 0], [0.5, 0, 0]], np.float32), pts, vals, mask)
     np.testing.assert_allclose(np.asarray(out), [2.0, 3.0], atol=1e-5)
-    g = jax.grad(lambda q: ops.three_nn_interpolate_unchecked(q, jnp.asarray(pts), jnp.asarray(vals)[:, None], jnp.asarray(mask)).sum())(
-        jnp.zeros((1, 3))
-    )
+    g = jax.grad(lambda q: ops.three_nn_interpolate_unchecked(
+        q, jnp.asarray(pts), jnp.asarray(vals)[:, None], jnp.asarray(mask)).sum())(
+        jnp.zeros((1, 3)))
     assert np.isfinite(np.asarray(g)).all()
 
 
@@ -194,20 +197,37 @@ def test_ball_query_property_against_numpy(seed, radius):
 # --------------------------------------------------------------------------- bad input
 
 
-@pytest.mark.parametrize(
-    "call, message",
-    [
-        (lambda: ops.knn(np.zeros((2, 3)), np.zeros((5, 2)), 1), r"points: expected shape \[\*, 3\], got \[5, 2\]"),
-        (lambda: ops.knn(np.zeros((2, 3)), np.zeros((5, 3)), 6), "k: 6 is larger than the 5"),
-        (lambda: ops.knn(np.zeros((2, 3)), np.zeros((5, 3)), 3, np.array([1, 1, 0, 0, 0], bool)), "only 2 valid"),
-        (lambda: ops.knn(np.zeros((2, 3)), np.full((5, 3), np.nan), 1), "points: contains NaN"),
-        (lambda: ops.farthest_point_sampling(np.zeros((4, 3)), 2, np.zeros(4, bool)), "all entries are masked"),
-        (lambda: ops.farthest_point_sampling(np.zeros((4, 3), np.int32), 2), "floating dtype"),
-        (lambda: ops.farthest_point_sampling(np.zeros((4, 3)), 2, np.ones(4)), "mask: expected dtype bool"),
-        (lambda: ops.ball_query(np.zeros((4, 3)), np.zeros((1, 3)), -1.0, 2), "radius: expected a positive"),
-        (lambda: ops.three_nn_interpolate(np.zeros((1, 3)), np.zeros((4, 3)), np.zeros((3, 2))), r"values: expected shape \[4, \*\]"),
-    ],
-)
+_EMPTY = np.zeros((0, 3), np.float32)
+_TWO = np.zeros((2, 3), np.float32)
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda: ops.knn(np.zeros((2, 3)), np.zeros((5, 2)), 1),
+     r"points: expected shape \[\*, 3\], got \[5, 2\]"),
+    (lambda: ops.knn(np.zeros((2, 3)), np.zeros((5, 3)), 6), "k: 6 is larger than the 5"),
+    (lambda: ops.knn(np.zeros((2, 3)), np.zeros((5, 3)), 3, np.array([1, 1, 0, 0, 0], bool)),
+     "only 2 valid"),
+    (lambda: ops.knn(np.zeros((2, 3)), np.full((5, 3), np.nan), 1), "points: contains NaN"),
+    (lambda: ops.farthest_point_sampling(np.zeros((4, 3)), 2, np.zeros(4, bool)),
+     "all entries are masked"),
+    (lambda: ops.farthest_point_sampling(np.zeros((4, 3), np.int32), 2), "floating dtype"),
+    (lambda: ops.farthest_point_sampling(np.zeros((4, 3)), 2, np.ones(4)),
+     "mask: expected dtype bool"),
+    (lambda: ops.ball_query(np.zeros((4, 3)), np.zeros((1, 3)), -1.0, 2),
+     "radius: expected a positive"),
+    (lambda: ops.three_nn_interpolate(np.zeros((1, 3)), np.zeros((4, 3)), np.zeros((3, 2))),
+     r"values: expected shape \[4, \*\]"),
+    # FPS without a mask checks the count.
+    (lambda: ops.farthest_point_sampling(
+        np.random.default_rng(0).normal(size=(64, 3)).astype(np.float32), 100),
+     r"points: holds 64 point\(s\); need at least 100"),
+    # An empty cloud.
+    (lambda: ops.farthest_point_sampling(_EMPTY, 1), r"^points: holds 0 point\(s\)"),
+    (lambda: ops.ball_query(_EMPTY, _TWO, 0.1, 4), r"^points: holds 0 point\(s\)"),
+    (lambda: ops.knn(_TWO, _EMPTY, 1), r"^k: 1 is larger than the 0 available"),
+    (lambda: ops.three_nn_interpolate(_TWO, _EMPTY, np.zeros((0, 2))),
+     r"^points: holds 0 point\(s\)"),
+])
 def test_bad_input_names_the_argument(call, message):
     with pytest.raises(ValueError, match=message):
         call()

@@ -1,9 +1,13 @@
-"""Training on a fixed tiny data set: the loss falls, resume is exact, bad input fails clearly.
+"""Training on a fixed tiny data set: the loss falls, resume is exact (and cuts the metrics back
+to the restored step), bad input fails clearly, the metrics are strict JSON.
 
 All tests share `fakes.tiny_config()`, so the train step compiles once per process.
 """
 
 import dataclasses
+import io
+import json
+import types
 
 import jax
 import numpy as np
@@ -13,7 +17,7 @@ from fakes import TINY_STEPS, FakeTaskGrasp, tiny_config
 from jaxgrasp.models import build_model
 from train import data as train_data
 from train import loop, scoring
-from train.checkpoint import Checkpoints
+from train.checkpoint import CHECKPOINTS, Checkpoints
 from train.losses import masked_bce
 from train.state import init_state, lr_schedule
 
@@ -38,7 +42,8 @@ def _train_bce(state, data, graph, cfg):
 
 def test_ci_tiny_lowers_the_loss(run):
     data, graph, cfg, workdir, result = run
-    before = _train_bce(init_state(build_model(cfg.model, graph.num_nodes), cfg.train), data, graph, cfg)
+    before = _train_bce(init_state(build_model(cfg.model, graph.num_nodes), cfg.train), data,
+                        graph, cfg)
     after = _train_bce(result["state"], data, graph, cfg)
     assert result["step"] == STEPS
     assert after < before - 0.02, (before, after)
@@ -55,7 +60,37 @@ def test_interrupted_and_resumed_run_matches_uninterrupted(run, tiny_run, tiny_w
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_nan_loss_stops_with_step_and_batch_and_keeps_last_good_checkpoint(tiny_run, tiny_workdir):
+def test_resume_cuts_metrics_back_to_the_restored_step(tiny_run, tiny_workdir):
+    path = tiny_workdir / "metrics.jsonl"
+    logged = path.read_text()
+    with path.open("a") as f:  # a run killed after step 20's checkpoint had logged further
+        f.write(json.dumps({"step": 30, "loss": 0.1}) + "\n" + '{"step": 40, "lo')
+    loop.train(tiny_run.config, tiny_workdir, data=tiny_run.data, graph=tiny_run.graph,
+               progress=False, stop_after=20)
+    assert path.read_text() == logged
+    assert all(json.loads(line)["step"] <= 20 for line in logged.splitlines())
+
+
+def test_nan_in_a_validation_cloud_is_named_before_training(tiny_run, tmp_path):
+    data = FakeTaskGrasp()
+    _, val, _ = data.split("i", 0)
+    bad = val[0].obj
+    data._clouds[bad][5, 1] = np.nan
+    with pytest.raises(ValueError, match=f"validation: the cloud of object.*{bad}"):
+        loop.train(tiny_run.config, tmp_path, data=data, graph=tiny_run.graph, progress=False)
+    assert not (tmp_path / CHECKPOINTS).exists()
+
+
+def test_metrics_records_are_strict_json():
+    fake_run = types.SimpleNamespace(log=io.StringIO())
+    loop.write_record(fake_run, {"step": 3, "event": "val", "E_peak": float("nan"),
+                                 "mAP": np.float32(0.5)})
+    rec = json.loads(fake_run.log.getvalue(), parse_constant=lambda c: pytest.fail(f"bare {c}"))
+    assert rec == {"step": 3, "event": "val", "E_peak": None, "mAP": 0.5}
+
+
+def test_nan_loss_stops_with_step_and_batch_and_keeps_last_good_checkpoint(tiny_run,
+                                                                          tiny_workdir):
     bad = FakeTaskGrasp()
     for obj in bad.objects:  # finite, but their squares overflow float32: the loss is not finite
         bad._clouds[obj][:, :3] *= 1e30
@@ -76,7 +111,8 @@ def test_bad_data_folder_fails_clearly_before_compiling(tmp_path, layout):
     if layout == "wrong":
         (root / "taskgrasp").mkdir()
         (root / "taskgrasp" / "task2_results.txt").write_text("")
-    words = {"missing": "does not exist", "empty": "is empty", "wrong": "missing .*splits_final"}[layout]
+    words = {"missing": "does not exist", "empty": "is empty",
+             "wrong": "missing .*splits_final"}[layout]
     with pytest.raises(FileNotFoundError, match=words):
         train_data.load_data(root)
 
