@@ -1,8 +1,8 @@
 """Table IV in simulation (`planner.bench.execution`, `planner.bench.executed`) on a tiny build:
 the network's executed grasp is the top-scored proposal of the policy's recomputed cloud, n = 3
-fuses the policy's three views, the oracle executes on its redrawn view, the mesh frontend executes the build's stored candidates, reruns
-and resumes are identical, the tables count the files, the report colours the outcomes, and bad
-options are named."""
+fuses the policy's three views, the oracle executes on its redrawn view, the mesh frontend
+executes the build's stored candidates, reruns and resumes are identical, the tables count the
+files, the report colours the outcomes, and bad options are named."""
 
 import numpy as np
 import pytest
@@ -130,7 +130,8 @@ def test_mesh_executes_the_stored_candidates_then_a_fresh_draw_at_n3(folder):
     sets = [{tuple(v[v >= 0].tolist()) for v in record["views"][0, :, n] if (v >= 0).any()}
             for n in range(3)]
     keys = sorted(sets[2] - sets[0] - sets[1])        # the others are the build's stored ones
-    candidates = rows.episode_candidates(ep, s, np.random.default_rng([seed, 1]))
+    candidates = rows.episode_candidates(ep, s,
+                                         np.random.default_rng([seed, rows.CANDIDATE_STREAM]))
     scored = rows.score_views(ep, OracleScorer(), candidates,
                               [[ep.views[i] for i in v] for v in keys], s,
                               np.random.default_rng([seed, execution.MESH_STREAM]), seed)

@@ -67,7 +67,8 @@ __all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "Redra
 #: The offset of the network's proposal and scoring seed from the episode's (the build's own
 #: seeds are the episode's and the oracle's redraw, `rows.REDRAW_SEED_OFFSET`, above it).
 PROPOSAL_SEED_OFFSET = 1 << 29
-#: The random stream of the mesh frontend's n = 3 candidates (the build's rows use 1 to 4).
+#: The random stream of the mesh frontend's n = 3 candidates (a build's rows use 1 to 4:
+#: `rows.CANDIDATE_STREAM` to `rows.REDRAW_CANDIDATE_STREAM`).
 MESH_STREAM = 5
 
 
@@ -138,7 +139,8 @@ def mesh_top(ep, keys, ex: Executor, seed: int, top: int) -> dict:
     `rows.episode_candidates` on the stream the build draws it from)."""
     if not keys:
         return {}
-    candidates = rows.episode_candidates(ep, ex.settings, np.random.default_rng([seed, 1]))
+    candidates = rows.episode_candidates(ep, ex.settings,
+                                         np.random.default_rng([seed, rows.CANDIDATE_STREAM]))
     scored = rows.score_views(ep, ex.scorer, candidates,
                               [key_views(ep, v, ex.settings) for v in keys], ex.settings,
                               np.random.default_rng([seed, MESH_STREAM]), seed)
@@ -223,7 +225,8 @@ def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: 
               "task_success": np.zeros(shape, bool),
               **{n: np.full(shape, np.nan, np.float32)
                  for n in ("slip", "slip_angle", "force", "score")},
-              "poses": np.zeros(shape + (3, 4), np.float32), "views": views_array(policy_views(tables, e)),
+              "poses": np.zeros(shape + (3, 4), np.float32),
+              "views": views_array(policy_views(tables, e)),
               "episode_seed": np.int64(tables["episode_seed"][e]),
               "outcome_names": np.array(sim.OUTCOME_NAMES)}
     origin = ep.fused([ep.initial]).target().points.mean(0)

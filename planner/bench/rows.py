@@ -7,8 +7,10 @@ are the pool's grasps anchored at a contact that those views really observed, as
 proposes grasps at observed points (`BuildSettings.both_contacts` asks for both contacts, the
 benchmark's first rule). They are labelled from the mesh parts and scored by the model on the
 noisy fused cloud, and each cloud's AP is taken twice: over its own candidates and against the
-episode's ground-truth task grasps (`scoring.ground_truth_ap`, the headline); a fixed spread subset of the pool is scored on every cloud too (the fixed-grasp
-protocol, which isolates scoring from what a view reveals). Then every policy
+episode's ground-truth task grasps (`scoring.ground_truth_ap`); a fixed spread subset of the
+pool is scored on every cloud too (the fixed-grasp protocol, which isolates scoring from what a
+view reveals). With the network frontend the proposals of each cloud are judged and scored too
+(`ap_net`, the headline). Then every policy
 (`planner.bench.policies`) chooses a first view from the initial observation (n = 2, looked up in
 the table) and a second one after fusing it (n = 3, rendered and scored here); the harness times
 each decision.
@@ -47,6 +49,20 @@ CHOSEN_GRASPS = 32
 #: its scoring and proposal seed from the episode's (episode seeds of one build stay far below).
 REDRAW_STREAM = 1
 REDRAW_SEED_OFFSET = 1 << 30
+
+#: The random streams of a row: `np.random.default_rng([seed, stream])`. Each array draws from
+#: a named stream, so that a new array leaves the others as they were.
+#: The grasp pool, then every cloud's anchored candidates and the first observation, in order.
+CANDIDATE_STREAM = 1
+#: The observations after each policy's first view.
+SECOND_OBSERVATION_STREAM = 2
+#: The task region's display subset (`region_arrays`).
+REGION_STREAM = 3
+#: The anchored candidates of the oracle's redrawn cloud (`redrawn_outcome`).
+REDRAW_CANDIDATE_STREAM = 4
+#: The key of policy p's second decision is `fold_in(PRNGKey(seed), SECOND_DECISION_KEY + p)`
+#: (its first: `fold_in(PRNGKey(seed), p)`).
+SECOND_DECISION_KEY = 100
 
 
 class CloudOutcome(NamedTuple):
@@ -233,7 +249,7 @@ def region_arrays(ep: world_episode.Episode, origin, seed: int) -> dict:
     a random subset where the region has more than Q = `REGION_POINTS` points."""
     seen = ep.region_seen[ep.initial].astype(np.float32)[:, None]
     both, mask = subsample_and_pad(np.concatenate([ep.region - origin, seen], 1), REGION_POINTS,
-                                   np.random.default_rng([seed, 3]))
+                                   np.random.default_rng([seed, REGION_STREAM]))
     return {"region_points": both[:, :3], "region_mask": mask,
             "region_seen_initial": (both[:, 3] > 0.5) & mask}
 
@@ -248,8 +264,10 @@ def chosen_grasps(outcome: CloudOutcome, candidates: Candidates, origin) -> dict
     poses = np.zeros((CHOSEN_GRASPS, 3, 4), np.float32)
     poses[:k] = candidates.pool.poses[index, :3]
     poses[:k, :, 3] -= origin
-    pad = lambda values, dtype, fill=0: np.concatenate(
-        [np.asarray(values, dtype), np.full(CHOSEN_GRASPS - k, fill, dtype)])
+
+    def pad(values, dtype, fill=0):
+        return np.concatenate([np.asarray(values, dtype), np.full(CHOSEN_GRASPS - k, fill, dtype)])
+
     return {"chosen_grasp_poses": poses,
             "chosen_grasp_widths": pad(candidates.pool.widths[index], np.float32),
             "chosen_grasp_scores": pad(np.asarray(outcome.scores)[top], np.float32),
@@ -285,41 +303,56 @@ def redrawn_outcome(ep, scorer, candidates: Candidates, view: int, s, seed: int,
     """The outcome of recorded view `view` drawn again (`REDRAW_STREAM`: new depth noise; new
     candidates and proposals from their own streams), fused with the recorded initial view."""
     again = calibrate_view(ep, world_episode.redraw_view(ep, view, REDRAW_STREAM), s)
-    rng = np.random.default_rng([seed, 4])
+    rng = np.random.default_rng([seed, REDRAW_CANDIDATE_STREAM])
     return score_views(ep, scorer, candidates, [[ep.views[ep.initial], again]], s, rng,
                        seed + REDRAW_SEED_OFFSET, frontend)[0]
 
 
-def _net_arrays(first: CloudOutcome, table: list[CloudOutcome]) -> dict:
-    """The network frontend's arrays of a row (`outcomes.ARRAYS`' ap_net, net_* and
-    num_proposals), initial view and each recorded view."""
-    out = {}
-    for name, dtype in (("ap_net", np.float32), ("net_valid", np.float32),
-                        ("net_task", np.float32), ("num_proposals", np.int32)):
-        out[name] = np.array([getattr(r, name) for r in table], dtype)
-        out[f"{name}_initial"] = dtype(getattr(first, name))
-    return out
+#: `CloudOutcome` field -> dtype of the arrays stacked from it: `NAME` [R] over the recorded
+#: views (each fused with the initial one) and `NAME_initial` of the initial view alone.
+CLOUD_ARRAYS = {"ap": np.float32, "top_correct": np.bool_, "ap_gt": np.float32,
+                "ap_gt_both": np.float32, "ap_fixed": np.float32,
+                "top_correct_fixed": np.bool_, "num_candidates": np.int32,
+                "num_positive": np.int32, "ap_net": np.float32, "net_valid": np.float32,
+                "net_task": np.float32, "num_proposals": np.int32}
+#: field -> fill of `NAME_step3` [P], each policy's three views (the fill where it took no
+#: second view).
+STEP3_ARRAYS = {"ap": np.float32(np.nan), "top_correct": np.False_,
+                "ap_gt": np.float32(np.nan), "ap_gt_both": np.float32(np.nan),
+                "ap_net": np.float32(np.nan), "num_positive": np.int32(-1)}
+#: The fields of `NAME_redraw`, the oracle's view drawn again.
+REDRAW_ARRAYS = ("ap", "ap_gt", "ap_gt_both", "ap_net")
 
 
-def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig,
-              frontend=None) -> dict:
-    """The outcome row of one episode: name -> array (as `outcomes.ARRAYS`, without the E axis;
-    `pair` is left to the caller, which knows the pair's column). `frontend`: the
-    `frontend.NetworkFrontend` of `s.proposals == 'network'` (None: no network arrays)."""
-    ep = make_episode(pair, seed, s)
-    rng = np.random.default_rng([seed, 1])
+class Recorded(NamedTuple):
+    """The scored clouds of the recorded views: `first` of the initial view alone, `table` [R] of
+    each recorded view fused with it, and the candidates they were drawn from."""
+
+    candidates: Candidates
+    first: CloudOutcome
+    table: list
+
+
+class Decisions(NamedTuple):
+    """Every policy's choices: choice [P, 2] int32 (its first and second view, -1 where it took
+    none) and seconds [P, 2] float32 (NaN where none)."""
+
+    choice: np.ndarray
+    seconds: np.ndarray
+
+
+def score_recorded(ep, s, scorer, frontend, seed: int, rng) -> Recorded:
+    """Draws the episode's candidates and scores the initial view and every recorded view fused
+    with it (from `rng`, the `CANDIDATE_STREAM`)."""
     candidates = episode_candidates(ep, s, rng)
-    views = range(s.views)
-    rows = score_view_sets(ep, scorer, candidates,
-                           [[ep.initial]] + [[ep.initial, r] for r in views], s, rng, seed,
-                           frontend)
-    first, table = rows[0], rows[1:]
-    origin = ep.fused([ep.initial]).target().points.mean(0)
-    ap = np.array([r.ap for r in table], np.float32)
-    ap_gt = np.array([r.ap_gt for r in table], np.float32)
-    headline = outcomes.HEADLINES[s.proposals]
-    head = np.array([getattr(r, headline) for r in table], np.float32)
-    obs = observation(ep, [ep.initial], origin, first.affordance_at, s, rng, view_outcomes=head)
+    outcomes_ = score_view_sets(ep, scorer, candidates,
+                                [[ep.initial]] + [[ep.initial, r] for r in range(s.views)], s,
+                                rng, seed, frontend)
+    return Recorded(candidates, outcomes_[0], outcomes_[1:])
+
+
+def first_decisions(obs, seed: int, config: policies.PolicyConfig) -> Decisions:
+    """Every policy's first view from the initial observation, timed; no second view yet."""
     registry = list(policies.POLICIES.values())
     choice = np.full((len(registry), 2), -1, np.int32)
     seconds = np.full((len(registry), 2), np.nan, np.float32)
@@ -327,69 +360,117 @@ def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig,
     for p, policy in enumerate(registry):
         d = decide(policy, jax.random.fold_in(key, p), obs, config)
         choice[p, 0], seconds[p, 0] = d.choice.index, d.seconds
-    # The oracle's pick on this draw, drawn again: it is scored on the second draw.
-    oracle_view = int(choice[list(policies.POLICIES).index("oracle"), 0])
-    redraw = redrawn_outcome(ep, scorer, candidates, oracle_view, s, seed, frontend)
-    # Task-NBV's terms of every view, so that its weights are swept by lookup.
-    gains = policies.observation_task_gains(obs, config, unknown_term=True)
-    # Step 2: each policy chooses again after fusing its first view, but those that read the
-    # tabulated outcomes (the n = 3 table would need R^2 renders).
-    step3 = {}
-    for p, policy in enumerate(registry):
+    return Decisions(choice, seconds)
+
+
+def second_decisions(ep, recorded: Recorded, first: Decisions, origin, s, seed: int,
+                     config: policies.PolicyConfig) -> Decisions:
+    """`first` with each policy's second view after fusing its first, but for those that read
+    the tabulated outcomes (the n = 3 table would need R^2 renders)."""
+    choice, seconds = first.choice.copy(), first.seconds.copy()
+    key = jax.random.PRNGKey(seed)
+    for p, policy in enumerate(policies.POLICIES.values()):
         if policy.needs_view_outcomes:
             continue
         c1 = int(choice[p, 0])
-        visited = sorted({ep.initial, c1})
-        obs2 = observation(ep, visited, origin, table[c1].affordance_at, s,
-                           np.random.default_rng([seed, 2]))
-        d = decide(policy, jax.random.fold_in(key, 100 + p), obs2, config)
+        obs = observation(ep, sorted({ep.initial, c1}), origin,
+                          recorded.table[c1].affordance_at, s,
+                          np.random.default_rng([seed, SECOND_OBSERVATION_STREAM]))
+        d = decide(policy, jax.random.fold_in(key, SECOND_DECISION_KEY + p), obs, config)
         choice[p, 1], seconds[p, 1] = d.choice.index, d.seconds
-        step3.setdefault(tuple(sorted({ep.initial, c1, int(choice[p, 1])})), []).append(p)
-    grasps_of = [chosen_grasps(table[int(c)], candidates, origin) for c in choice[:, 0]]
-    keys = list(step3)
-    scored3 = score_view_sets(ep, scorer, candidates, [list(v) for v in keys], s, rng, seed,
-                              frontend)
-    ap3 = np.full(len(registry), np.nan, np.float32)
-    gt3, both3, net3, vis3 = (np.full(len(registry), np.nan, np.float32) for _ in range(4))
-    top3 = np.zeros(len(registry), bool)
-    positive3 = np.full(len(registry), -1, np.int32)
-    for v, row in zip(keys, scored3):
-        for p in step3[v]:
-            ap3[p], top3[p], vis3[p], gt3[p] = row.ap, row.top_correct, ep.visible(v), row.ap_gt
-            both3[p], net3[p] = row.ap_gt_both, row.ap_net
-            positive3[p] = row.num_positive
+    return Decisions(choice, seconds)
+
+
+def three_view_sets(ep, decisions: Decisions) -> dict:
+    """sorted view set -> the policies whose three views it is, in first-seen order."""
+    sets = {}
+    for p, (c1, c2) in enumerate(decisions.choice.tolist()):
+        if c2 >= 0:
+            sets.setdefault(tuple(sorted({ep.initial, c1, c2})), []).append(p)
+    return sets
+
+
+def step3_arrays(ep, sets: dict, scored: list, num_policies: int) -> dict:
+    """`NAME_step3` [P] (`STEP3_ARRAYS`) and `visible_step3` of the scored three-view clouds."""
+    out = {f"{name}_step3": np.full(num_policies, fill) for name, fill in STEP3_ARRAYS.items()}
+    out["visible_step3"] = np.full(num_policies, np.nan, np.float32)
+    for views, outcome in zip(sets, scored):
+        for p in sets[views]:
+            for name in STEP3_ARRAYS:
+                out[f"{name}_step3"][p] = getattr(outcome, name)
+            out["visible_step3"][p] = ep.visible(views)
+    return out
+
+
+def cloud_arrays(recorded: Recorded) -> dict:
+    """`NAME` [R] and `NAME_initial` of every `CLOUD_ARRAYS` field."""
+    out = {}
+    for name, dtype in CLOUD_ARRAYS.items():
+        out[name] = np.array([getattr(r, name) for r in recorded.table], dtype)
+        out[f"{name}_initial"] = dtype(getattr(recorded.first, name))
+    return out
+
+
+def redraw_arrays(view: int, redraw: CloudOutcome) -> dict:
+    """`redraw_view` and `NAME_redraw` (`REDRAW_ARRAYS`) of the oracle's redrawn cloud."""
+    return {"redraw_view": np.int32(view),
+            **{f"{name}_redraw": np.float32(getattr(redraw, name)) for name in REDRAW_ARRAYS}}
+
+
+def scene_arrays(ep, obs, origin, seed: int) -> dict:
+    """The episode's own arrays: its views' visibility and occlusion, its seed and initial
+    view, the initial observation (object frame at `origin`) and the task region."""
     return {
-        "ap": ap, "ap_gt": ap_gt, "ap_gt_initial": np.float32(first.ap_gt), "ap_gt_step3": gt3,
-        "ap_gt_both": np.array([r.ap_gt_both for r in table], np.float32),
-        "ap_gt_both_initial": np.float32(first.ap_gt_both), "ap_gt_both_step3": both3,
-        "num_truth": np.int32(len(candidates.truth)),
-        **_net_arrays(first, table), "ap_net_step3": net3,
-        "redraw_view": np.int32(oracle_view), "ap_redraw": np.float32(redraw.ap),
-        "ap_gt_redraw": np.float32(redraw.ap_gt),
-        "ap_gt_both_redraw": np.float32(redraw.ap_gt_both),
-        "ap_net_redraw": np.float32(redraw.ap_net),
-        "task_gains": np.stack([np.asarray(gains.rear), np.asarray(gains.unknown)]).astype(
-            np.float32), "top_correct": np.array([r.top_correct for r in table]),        "ap_fixed": np.array([r.ap_fixed for r in table], np.float32),
-        "top_correct_fixed": np.array([r.top_correct_fixed for r in table]),
-        "ap_initial": np.float32(first.ap), "top_correct_initial": np.bool_(first.top_correct),
-        "ap_fixed_initial": np.float32(first.ap_fixed),
-        "top_correct_fixed_initial": np.bool_(first.top_correct_fixed),
-        "visible": np.array([ep.visible([ep.initial, r]) for r in views], np.float32),
+        "visible": np.array([ep.visible([ep.initial, r]) for r in range(len(ep.views))],
+                            np.float32),
         "visible_initial": np.float32(ep.visible([ep.initial])),
         "initial_index": np.int32(ep.initial), "episode_seed": np.int64(seed),
         "view_positions": obs.view_positions,
         "points": obs.points, "affordance": obs.affordance, "mask": obs.mask,
         "obstacles": obs.obstacles, "obstacle_mask": obs.obstacle_mask,
-        "policy_choice": choice, "policy_seconds": seconds,
-        "ap_step3": ap3, "top_correct_step3": top3, "visible_step3": vis3,
-        "num_candidates": np.array([r.num_candidates for r in table], np.int32),
-        "num_positive": np.array([r.num_positive for r in table], np.int32),
-        "num_candidates_initial": np.int32(first.num_candidates),
-        "num_positive_initial": np.int32(first.num_positive),
-        "num_positive_step3": positive3,
         "num_occluders": np.int32(len(ep.scene.objects) - 1),
         "occluded_initial": np.float32(ep.occluded[ep.initial]),
         "occluded": ep.occluded.astype(np.float32),
         **region_arrays(ep, origin, seed),
+    }
+
+
+def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig,
+              frontend=None) -> dict:
+    """The outcome row of one episode: name -> array (as `outcomes.ARRAYS`, without the E axis;
+    `pair` is left to the caller, which knows the pair's column). `frontend`: the
+    `frontend.NetworkFrontend` of `s.proposals == 'network'` (None: no network arrays).
+
+    Render the episode, score its recorded views, observe the initial view, let every policy
+    choose its first view, draw the oracle's view again, let every policy choose its second
+    view, score each policy's three views, and record."""
+    ep = make_episode(pair, seed, s)
+    rng = np.random.default_rng([seed, CANDIDATE_STREAM])
+    recorded = score_recorded(ep, s, scorer, frontend, seed, rng)
+    origin = ep.fused([ep.initial]).target().points.mean(0)
+    head = np.array([getattr(r, outcomes.HEADLINES[s.proposals]) for r in recorded.table],
+                    np.float32)
+    obs = observation(ep, [ep.initial], origin, recorded.first.affordance_at, s, rng,
+                      view_outcomes=head)
+    first = first_decisions(obs, seed, config)
+    # The oracle's pick on this draw, drawn again: it is scored on the second draw.
+    oracle_view = int(first.choice[list(policies.POLICIES).index("oracle"), 0])
+    redraw = redrawn_outcome(ep, scorer, recorded.candidates, oracle_view, s, seed, frontend)
+    # Task-NBV's terms of every view, so that its weights are swept by lookup.
+    gains = policies.observation_task_gains(obs, config, unknown_term=True)
+    decisions = second_decisions(ep, recorded, first, origin, s, seed, config)
+    grasps_of = [chosen_grasps(recorded.table[int(c)], recorded.candidates, origin)
+                 for c in decisions.choice[:, 0]]
+    sets = three_view_sets(ep, decisions)
+    scored3 = score_view_sets(ep, scorer, recorded.candidates, [list(v) for v in sets], s, rng,
+                              seed, frontend)
+    return {
+        **cloud_arrays(recorded), **redraw_arrays(oracle_view, redraw),
+        **step3_arrays(ep, sets, scored3, len(decisions.choice)),
+        **scene_arrays(ep, obs, origin, seed),
+        "num_truth": np.int32(len(recorded.candidates.truth)),
+        "task_gains": np.stack([np.asarray(gains.rear),
+                                np.asarray(gains.unknown)]).astype(np.float32),
+        "policy_choice": decisions.choice, "policy_seconds": decisions.seconds,
         **{name: np.stack([g[name] for g in grasps_of]) for name in grasps_of[0]},
     }
