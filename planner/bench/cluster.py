@@ -5,8 +5,10 @@
 
 `ADDRESS` is 'local' (start a Ray on this machine, its servers on loopback only, no dashboard,
 `workers` CPUs), 'auto' (the running cluster that `ray start` made on this machine's node) or
-HOST:PORT of a cluster's head. A Ray that this process has already initialized (a notebook, a
-test) is used as it is, whatever the address.
+HOST:PORT of a cluster's head (ray://HOST:PORT: through Ray Client). An address is checked
+before any work (`check_address`: a TCP connection within `CONNECT_SECONDS`), and Ray's own
+connection is given up on after as long. A Ray that this process has already initialized (a
+notebook, a test) is used as it is, whatever the address.
 
 One actor per worker (`EpisodeBuilder`), one CPU each: an actor is one process that loads the
 model and compiles the episode once, in its constructor (the build's `start`:
@@ -42,6 +44,7 @@ import os
 import re
 import socket
 import threading
+import warnings
 from pathlib import Path
 
 #: Builds of one episode (an actor that died while building it, then the next) before giving up.
@@ -89,9 +92,6 @@ class EpisodeBuilder:
         start()
         self._run = run
 
-    def pid(self) -> int:
-        return os.getpid()
-
     def build(self, job) -> None:
         """Builds and saves the episode `job` = (OUT, pair, k)."""
         self._run(job)
@@ -136,7 +136,9 @@ def _connect(ray, address: str, workers: int | None) -> bool:
     if ray.is_initialized():
         return False
     if address == "local":
-        with _loopback(ray):
+        with _loopback(ray), warnings.catch_warnings():
+            # JAX warns of every fork; Ray's fork execs its servers at once.
+            warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
             ray.init(address="local", num_cpus=workers or os.cpu_count() or 1,
                      include_dashboard=False)
         return True
@@ -229,7 +231,8 @@ def _build_on_actors(ray, todo, start, run, count: int, bar, flag: str, lost) ->
             give(actor)
     finally:
         for actor in actors:
-            ray.kill(actor)
+            with contextlib.suppress(Exception):   # a lost node's actors are gone already
+                ray.kill(actor)
 
 
 def _lost_message(job, err, saved: int, total: int, flag: str) -> str:
