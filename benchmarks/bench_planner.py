@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from planner import PlannerConfig, candidate_views, reference
+from planner import PlannerConfig, Scene, candidate_views, reference
 from planner.config import COMPILER_OPTIONS
 from planner.losses import view_losses_unchecked
 from planner.occlusion import brute_min_perp_distance, min_perp_distance
@@ -90,9 +90,16 @@ def matmul_flops(n=2048, reps=5):
     return 2 * n**3 * reps / (time.perf_counter() - start)
 
 
+def kernel_args(args):
+    """`view_losses_unchecked`'s (targets, centroid, views) of `make_scene`'s arrays."""
+    pos, x, z, tmask, obs, omask, c = args
+    return Scene(x, z, tmask, obs, omask), c, pos
+
+
 def compiled(args, cfg, options=COMPILER_OPTIONS):
     start = time.perf_counter()
-    exe = jax.jit(view_losses_unchecked, compiler_options=options).lower(*args, cfg).compile()
+    exe = jax.jit(view_losses_unchecked, compiler_options=options).lower(
+        *kernel_args(args), cfg).compile()
     seconds = time.perf_counter() - start
     mem = exe.memory_analysis()
     peak = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
@@ -101,12 +108,12 @@ def compiled(args, cfg, options=COMPILER_OPTIONS):
 
 def timed_planner(args, cfg, reps, options):
     exe, compile_s, peak = compiled(args, cfg, options)
-    out = exe(*args, cfg)
+    out = exe(*kernel_args(args), cfg)
     jax.block_until_ready(out)
     times = []
     for _ in range(reps):
         start = time.perf_counter()
-        jax.block_until_ready(exe(*args, cfg))
+        jax.block_until_ready(exe(*kernel_args(args), cfg))
         times.append(time.perf_counter() - start)
     return out, dict(compile_s=compile_s, jax_s=min(times), peak_mb=peak / 2**20)
 

@@ -36,8 +36,7 @@ def _refined_outcomes(pair: str, seed: int, s, scorer) -> dict:
     origin = ep.fused([ep.initial]).target().points.mean(0)
     obs = rows.observation(ep, [ep.initial], origin, first.affordance_at, s, rng)
     config = policies.PolicyConfig().planner
-    args = (obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
-            obs.view_positions, config)
+    args = (obs.scene, obs.view_positions, config)
     result = planner.plan(*args)
     chosen = int(result.best_index)
     ref = planner.refine(result, *args)

@@ -105,10 +105,13 @@ def main():
 
     # Memory: one sweep chunk (8 episodes) at 1,024 weight settings, and plan_batch on scenes.
     a = outcomes.arrays
-    inputs = [jnp.asarray(a[n][:8]) for n in sweep._INPUTS]
-    weights = jnp.zeros((1024, 2), jnp.float32)
-    lowered = sweep._sweep_chunk.lower(*inputs, config, jnp.zeros((1, 0)), weights,
-                                       jnp.zeros(1024, jnp.int32), loss_fields=())
+    episodes = sweep.episode_scenes(a, slice(0, 8))
+    r = a["view_positions"].shape[1]
+    weights_only = sweep.VPSettings(config, {}, jnp.zeros((1024, 2), jnp.float32),
+                                    jnp.zeros(1024, jnp.int32))
+    lowered = sweep._sweep_chunk.lower(episodes, a["initial_index"][:8].astype(np.int32),
+                                       np.tile(np.arange(r, dtype=np.int32), (8, 1)),
+                                       weights_only, scores=sweep.vp_scores)
     print(f"sweep chunk (8 episodes x 1024 settings x 48 views): XLA temp {temp_mb(lowered):.0f}"
           f" MB; 1000 episodes run as 125 such calls (outputs [1024, 1000] int32: 4 MB)")
     views = jnp.asarray(np.tile(a["view_positions"][:1, :1], (1, 1024, 1))
@@ -116,10 +119,11 @@ def main():
     plan_batch = jax.jit(pipeline.plan_batch_unchecked, static_argnames=("sweep",),
                          compiler_options=COMPILER_OPTIONS)    # plan_batch's own program
     for b in (1, 8):
-        scenes = [jnp.asarray(np.repeat(a[n][:1], b, 0)) for n in sweep._INPUTS[:5]]
+        scenes = jax.tree.map(lambda x: jnp.asarray(np.repeat(x, b, 0)),
+                              sweep.episode_scenes(a, slice(0, 1))[0])
         row = []
         for chunk in (b, 1):
-            low = plan_batch.lower(*scenes, jnp.repeat(views, b, 0),
+            low = plan_batch.lower(scenes, jnp.repeat(views, b, 0),
                                    PlannerConfig(scene_chunk=chunk))
             row.append(temp_mb(low))
         print(f"plan_batch {b} scenes x 1024 views x 2048 points: XLA temp {row[0]:.0f} MB "

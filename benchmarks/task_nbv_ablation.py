@@ -21,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from benchmarks.common import machine_line
-from planner import voxels
+from planner import Scene, Views, voxels
 from planner.bench import build, outcomes, rows
 from planner.task_nbv import TaskNBVConfig, task_gains
 
@@ -60,10 +60,10 @@ def terms(folder: Path) -> dict:
         if ep.initial != tables["initial_index"][e]:
             raise ValueError(f"{folder}: episode {e} does not re-render as built")
         grid, lo, hi, cam, look = _initial_grid(tables, e, ep, s)
-        args = (grid, tables["view_positions"][e], look, lo, hi, cam, tables["points"][e],
-                tables["affordance"][e], tables["mask"][e])
+        scene = Scene(tables["points"][e], tables["affordance"][e], tables["mask"][e])
+        views = Views(tables["view_positions"][e], look, lo, hi, cam)
         for name, config in VARIANTS.items():
-            g = task_gains(*args, config, unknown_term=True)
+            g = task_gains(scene, grid, views, config, unknown_term=True)
             out[f"rear_{name}"].append(np.asarray(g.rear))
             out[f"unknown_{name}"].append(np.asarray(g.unknown))
         plain = voxels.view_gains(grid, tables["view_positions"][e], look, lo, hi, cam,

@@ -4,14 +4,17 @@
 new weights, percentile, DBSCAN radius or cylinder radius reuses its compiled code, and
 `jax.vmap` can sweep them (`sweep_axes`). Only the chunk sizes, the target capacity, the query and
 the device count, which set array shapes or the program, are static (`pytree_node=False`):
-changing them recompiles.
+changing them recompiles. Task-NBV's `planner.task_nbv.TaskNBVConfig` is a pytree of the same
+kind (`flax.struct.dataclass`): `traced_fields` and `sweep_axes` serve both.
 
 Values are range-checked (`jaxgrasp.validation.check_range`) when a config is built, naming the
-field; traced values (inside `jit`/`vmap`, where JAX rebuilds the config from tracers) cannot be
-checked and are skipped.
+field (`check_ranges`); traced values (inside `jit`/`vmap`, where JAX rebuilds the config from
+tracers) cannot be checked and are skipped.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import numpy as np
@@ -20,11 +23,11 @@ from flax import struct
 from jaxgrasp import validation
 
 # Traced fields by the stage of `plan` they enter: the target region, the occlusion query, the
-# final weighted sum, and the candidate generator / refinement (not used by `plan` itself).
+# final weighted sum (the other traced fields, the view radius and the elevation band, serve the
+# candidate generator and refinement, not `plan` itself; `traced_fields` lists them all).
 TARGET_FIELDS = ("percentile", "dbscan_eps", "dbscan_min_samples")
 OCCLUSION_FIELDS = ("cylinder_radius", "occlusion_scale")
 WEIGHT_FIELDS = ("w1", "w2")
-VIEW_FIELDS = ("view_radius", "min_elevation_deg", "max_elevation_deg")
 STATIC_FIELDS = (
     "view_chunk", "obstacle_chunk", "target_capacity", "scene_chunk", "view_devices")
 OCCLUSION_QUERIES = ("pruned", "brute")
@@ -123,6 +126,21 @@ _RANGES = {
 }
 
 
+def check_ranges(config, ranges: dict) -> None:
+    """Range checks of a config's numeric fields, naming `<Class>.<field>`.
+
+    Args:
+      config: a config dataclass (`PlannerConfig`, `TaskNBVConfig`).
+      ranges: field -> (low, high, low_open), `validation.check_range`'s interval. Tracers and
+        the placeholders that are not numbers (JAX rebuilds configs from both) are skipped.
+    """
+    for name, (low, high, low_open) in ranges.items():
+        value = getattr(config, name)
+        if _concrete_scalars(value) is not None:
+            validation.check_range(f"{type(config).__name__}.{name}", value, low, high,
+                                   low_open=low_open)
+
+
 def check_config(config: PlannerConfig) -> None:
     """Raises ValueError naming the first out-of-range field; traced values are skipped."""
     for name in STATIC_FIELDS:
@@ -132,23 +150,21 @@ def check_config(config: PlannerConfig) -> None:
     if config.occlusion_query not in OCCLUSION_QUERIES:
         raise ValueError(f"PlannerConfig.occlusion_query: expected one of {OCCLUSION_QUERIES}, "
                          f"got {config.occlusion_query!r}")
-    for name, (low, high, low_open) in _RANGES.items():
-        value = getattr(config, name)
-        # JAX rebuilds configs from tracers and from placeholders that are not numbers.
-        if _concrete_scalars(value) is not None:
-            validation.check_range(f"PlannerConfig.{name}", value, low, high, low_open=low_open)
+    check_ranges(config, _RANGES)
     lo = _concrete_scalars(config.min_elevation_deg)
     hi = _concrete_scalars(config.max_elevation_deg)
     if lo is not None and hi is not None and lo.size == hi.size and (lo > hi).any():
         raise ValueError("PlannerConfig.min_elevation_deg: must not exceed max_elevation_deg")
 
 
-def traced_fields() -> tuple[str, ...]:
-    """Names of the traced (sweepable) fields."""
-    return TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + VIEW_FIELDS
+def traced_fields(config_type: type = PlannerConfig) -> tuple[str, ...]:
+    """Names of the traced (sweepable) fields of a config class (`PlannerConfig`,
+    `TaskNBVConfig`), in declaration order."""
+    return tuple(f.name for f in dataclasses.fields(config_type)
+                 if f.metadata.get("pytree_node", True))
 
 
-def sweep_axes(config: PlannerConfig, *fields: str) -> PlannerConfig:
+def sweep_axes(config, *fields: str):
     """`in_axes` for `jax.vmap` over settings: axis 0 on the named fields, unmapped elsewhere.
 
     Computations that do not depend on a swept field are not batched by `vmap`, so sweeping only
@@ -156,20 +172,22 @@ def sweep_axes(config: PlannerConfig, *fields: str) -> PlannerConfig:
 
     Example:
       configs = PlannerConfig(w1=jnp.linspace(0, 1, K), w2=jnp.full(K, 0.2))
-      jax.vmap(plan, in_axes=(None,) * 6 + (sweep_axes(configs, 'w1', 'w2'),))(..., configs)
+      jax.vmap(plan, in_axes=(None, None, sweep_axes(configs, 'w1', 'w2')))(
+          scene, candidates, configs)
 
     Args:
-      config: the (batched) config; its static fields must match, so they are copied from it.
+      config: the (batched) config, a `PlannerConfig` or `TaskNBVConfig`; its static fields must
+        match, so they are copied from it.
       *fields: names of the traced fields that carry a leading settings axis.
     """
-    unknown = set(fields) - set(traced_fields())
+    traced = traced_fields(type(config))
+    unknown = set(fields) - set(traced)
     if unknown:
         raise ValueError(f"sweep_axes: unknown or static fields {sorted(unknown)}; traced fields "
-                         f"are {', '.join(traced_fields())}")
+                         f"are {', '.join(traced)}")
     # An in_axes marker holds 0/None, not settings: build it without the range checks.
-    axes = object.__new__(PlannerConfig)
-    for name in traced_fields():
-        object.__setattr__(axes, name, 0 if name in fields else None)
-    for name in STATIC_FIELDS + ("occlusion_query",):
-        object.__setattr__(axes, name, getattr(config, name))
+    axes = object.__new__(type(config))
+    for f in dataclasses.fields(config):
+        value = (0 if f.name in fields else None) if f.name in traced else getattr(config, f.name)
+        object.__setattr__(axes, f.name, value)
     return axes

@@ -1,7 +1,9 @@
 """View losses of Affordance-VP (SPEC 7.3-7.6), every term for every candidate view.
 
-`view_losses` checks its arguments and calls `view_losses_unchecked`, its traceable kernel, which
-`plan` and `refine` call inside their jits (a documented internal API). The occlusion term is the
+`view_losses(targets, centroid, views, config)` scores candidate views of a target `Scene` (its
+points the target cluster, its obstacles whatever may hide them). It checks its arguments and
+calls `view_losses_unchecked`, its traceable kernel, which `plan` and `refine` call inside their
+jits (a documented internal API). The occlusion term is the
 cylinder query of SPEC 7.4 (`planner.occlusion`), pruned by default (`config.occlusion_query`),
 its views split over `config.view_devices` local devices. Neither query's working set grows with
 V: the brute force's grows with `view_chunk * T * obstacle_chunk`, the pruned query's with
@@ -21,6 +23,7 @@ from jaxgrasp import validation
 from jaxgrasp.geometry import safe_normalize
 from planner import occlusion, sharding
 from planner.config import COMPILER_OPTIONS
+from planner.scene import Scene, check_scene
 
 
 class ViewLosses(NamedTuple):
@@ -74,70 +77,62 @@ def combine(orient, occ, elev, w1, w2) -> jax.Array:
     return orient + w1 * occ + jnp.where(w2 != 0, w2 * elev, 0.0)
 
 
-def view_losses_unchecked(positions, target_points, target_weights, target_mask, obstacles,
-                          obstacle_mask, centroid, config) -> ViewLosses:
-    """`view_losses` without checks, traceable (same arguments)."""
-    w = normalized_weights(target_weights, target_mask)
-    orient = orientation_loss(positions, target_points, w, centroid)
+def view_losses_unchecked(targets: Scene, centroid, views, config) -> ViewLosses:
+    """`view_losses` without checks, traceable (same arguments, the obstacles given)."""
+    w = normalized_weights(targets.affordance, targets.mask)
+    orient = orientation_loss(views, targets.points, w, centroid)
     if config.occlusion_query == "brute":
         query = functools.partial(occlusion.brute_min_perp_distance,
                                   view_chunk=config.view_chunk,
                                   obstacle_chunk=config.obstacle_chunk)
     else:
         query = occlusion.min_perp_distance
-    d = sharding.split_views(query, positions, target_points, obstacles, obstacle_mask,
-                             config.cylinder_radius, devices=config.view_devices)
+    d = sharding.split_views(query, views, targets.points, targets.obstacles,
+                             targets.obstacle_mask, config.cylinder_radius,
+                             devices=config.view_devices)
     # d is materialised, so the weighted sum below compiles the same whichever query made it.
     d = jax.lax.optimization_barrier(d)
     occ = (1.0 / (1.0 + config.occlusion_scale * d)) @ w
-    elev = elevation_loss(positions, centroid)
+    elev = elevation_loss(views, centroid)
     return ViewLosses(orient, occ, elev, combine(orient, occ, elev, config.w1, config.w2))
 
 
-def view_losses(positions, target_points, target_weights, target_mask, obstacles, obstacle_mask,
-                centroid, config) -> ViewLosses:
+def view_losses(targets: Scene, centroid, views, config) -> ViewLosses:
     """Every loss term of SPEC 7 for every candidate view.
 
     Args:
-      positions: [V, 3] camera centres, V >= 1.
-      target_points: [T, 3] the target cluster C* (padded, see target_mask).
-      target_weights: [T] affordance z_i of the target points, >= 0. When their sum over the mask
-        is 0 the weights fall back to uniform (documented fallback, never a NaN).
-      target_mask: [T] bool.
-      obstacles: [M, 3] obstacle points O (M may be 0).
-      obstacle_mask: [M] bool.
+      targets: `planner.Scene` of what the views should see and what may hide it: points [T, 3]
+        the target cluster C* (padded, see mask), affordance [T] their weights z_i >= 0 (when
+        their sum over the mask is 0 the weights fall back to uniform: a documented fallback,
+        never a NaN), mask [T] bool, obstacles [M, 3] the obstacle points O (M may be 0, or None:
+        none), obstacle_mask [M] bool (or None: all valid). `plan` scores C* against
+        O = (X minus C*) and the scene's obstacles (`planner.pipeline.loss_inputs`).
       centroid: [3] the object centroid c (origin of the object frame).
+      views: [V, 3] camera centres, V >= 1.
       config: `PlannerConfig` (w1, w2, cylinder_radius, occlusion_scale, chunk sizes).
 
     Returns:
       `ViewLosses`, each [V] float32.
 
     Raises:
-      ValueError: bad shapes or dtypes, V = 0, or (eager) non-finite inputs or a negative
-        valid target weight.
+      ValueError: bad shapes or dtypes (named `targets.<field>`), V = 0, or (eager) non-finite
+        inputs or a negative valid target weight.
     """
-    positions = validation.check_points("positions", positions)
-    if positions.shape[0] == 0:
-        raise ValueError("positions: got 0 candidate views; need at least 1")
-    target_points = validation.check_points("target_points", target_points)
-    t = target_points.shape[0]
-    target_weights = validation.check_array("target_weights", target_weights, (t,))
-    target_mask = validation.check_mask("target_mask", target_mask, t, min_valid=0)
-    obstacles = validation.check_points("obstacles", obstacles)
-    obstacle_mask = validation.check_mask("obstacle_mask", obstacle_mask, obstacles.shape[0],
-                                       min_valid=0)
+    views = validation.check_points("views", views)
+    if views.shape[0] == 0:
+        raise ValueError("views: got 0 candidate views; need at least 1")
+    targets = check_scene(targets, "targets")
     centroid = validation.check_array("centroid", centroid, (3,))
-    validation.check_finite("positions", positions)
-    validation.check_finite("target_points", target_points, target_mask)
-    validation.check_finite("target_weights", target_weights, target_mask)
-    if validation.is_concrete(target_weights) and validation.is_concrete(target_mask):
+    validation.check_finite("views", views)
+    validation.check_finite("targets.points", targets.points, targets.mask)
+    validation.check_finite("targets.affordance", targets.affordance, targets.mask)
+    if validation.is_concrete(targets.affordance) and validation.is_concrete(targets.mask):
         # Padding (masked-out entries) may hold anything.
-        validation.check_range("target_weights", np.asarray(target_weights)[np.asarray(target_mask)],
-                            0.0)
-    validation.check_finite("obstacles", obstacles, obstacle_mask)
+        validation.check_range("targets.affordance",
+                               np.asarray(targets.affordance)[np.asarray(targets.mask)], 0.0)
+    validation.check_finite("targets.obstacles", targets.obstacles, targets.obstacle_mask)
     validation.check_finite("centroid", centroid)
-    return _view_losses_jit(positions, target_points, target_weights, target_mask, obstacles,
-                            obstacle_mask, centroid, config)
+    return _view_losses_jit(targets, centroid, views, config)
 
 
 _view_losses_jit = jax.jit(view_losses_unchecked, compiler_options=COMPILER_OPTIONS)

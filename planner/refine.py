@@ -31,6 +31,7 @@ from planner.losses import (
     view_losses_unchecked,
 )
 from planner.pipeline import PlanResult, loss_inputs
+from planner.scene import Scene, check_scene
 
 
 class RefineResult(NamedTuple):
@@ -104,22 +105,20 @@ def _radians(degrees):
     return jnp.radians(degrees)
 
 
-def _refine(result: PlanResult, points, affordance, mask, obstacles, obstacle_mask, candidates,
-            config: PlannerConfig, band_rad, k: int, steps: int, step_size, sharpness):
-    inputs = loss_inputs(points, affordance, mask, obstacles, obstacle_mask, result.target_mask,
-                         config.target_capacity)
-    weights = normalized_weights(inputs.target_weights, inputs.target_mask)
-    c = inputs.centroid
-    chunk = max(1, min(config.obstacle_chunk, inputs.obstacles.shape[0]))
-    (obs, valid), pad = chunking.to_chunks((inputs.obstacles, inputs.obstacle_mask), chunk)
+def _refine(result: PlanResult, scene: Scene, candidates, config: PlannerConfig, band_rad,
+            k: int, steps: int, step_size, sharpness):
+    inputs = loss_inputs(scene, result.target_mask, config.target_capacity)
+    targets, c = inputs.targets, inputs.centroid
+    weights = normalized_weights(targets.affordance, targets.mask)
+    chunk = max(1, min(config.obstacle_chunk, targets.obstacles.shape[0]))
+    (obs, valid), pad = chunking.to_chunks((targets.obstacles, targets.obstacle_mask), chunk)
     valid = valid & pad
 
     def smooth_loss(angles, radius):
         p = _point(angles[0], angles[1], radius, c)[None]
-        orient = orientation_loss(p, inputs.target_points, weights, c)[0]
+        orient = orientation_loss(p, targets.points, weights, c)[0]
         elev = elevation_loss(p, c)[0]
-        occ = _smooth_occlusion(p[0], inputs.target_points, weights, obs, valid, config,
-                                sharpness)
+        occ = _smooth_occlusion(p[0], targets.points, weights, obs, valid, config, sharpness)
         return combine(orient, occ, elev, config.w1, config.w2)
 
     value_and_grad = jax.value_and_grad(smooth_loss)
@@ -146,9 +145,7 @@ def _refine(result: PlanResult, points, affordance, mask, obstacles, obstacle_ma
     order = jnp.argsort(jnp.where(jnp.isnan(result.losses.total), jnp.inf, result.losses.total))
     starts = order[:k].astype(jnp.int32)
     refined, smooth = jax.vmap(descend)(candidates[starts])
-    exact = view_losses_unchecked(refined, inputs.target_points, inputs.target_weights,
-                                  inputs.target_mask, inputs.obstacles, inputs.obstacle_mask, c,
-                                  config).total
+    exact = view_losses_unchecked(targets, c, refined, config).total
     exact = jnp.where(jnp.isnan(exact), jnp.inf, exact)
     best = jnp.argmin(exact)
     discrete_total = result.losses.total[result.best_index]
@@ -161,16 +158,15 @@ _refine_jit = jax.jit(_refine, static_argnames=("k", "steps"),
                       compiler_options=COMPILER_OPTIONS)
 
 
-def refine(result: PlanResult, points, affordance, mask, obstacles, obstacle_mask, candidates,
-           config: PlannerConfig = PlannerConfig(), k: int = 4, steps: int = 16,
-           step_size: float = 0.1, sharpness: float = 8.0) -> RefineResult:
+def refine(result: PlanResult, scene: Scene, candidates, config: PlannerConfig = PlannerConfig(),
+           k: int = 4, steps: int = 16, step_size: float = 0.1,
+           sharpness: float = 8.0) -> RefineResult:
     """Refines `plan`'s choice by projected gradient descent of a smoothed L_nbv.
 
     Args:
       result: the `PlanResult` of `plan` on the same inputs (its target cluster and losses are
         reused).
-      points, affordance, mask, obstacles, obstacle_mask, candidates, config: as for `plan`
-        (obstacles/obstacle_mask may be None).
+      scene, candidates, config: as for `plan` (the scene's obstacles may be None).
       k: number of best candidates to start from (static, <= V).
       steps: gradient steps per start (static).
       step_size: initial arc step in radians; it decays linearly to 0 over the steps.
@@ -178,15 +174,12 @@ def refine(result: PlanResult, points, affordance, mask, obstacles, obstacle_mas
 
     Returns:
       `RefineResult`; `improved` says whether the exact L_nbv went down.
+
+    Raises:
+      ValueError: a shape or dtype of `scene` that does not fit, naming the field.
     """
     candidates = jnp.asarray(candidates, jnp.float32)
     k = min(int(k), candidates.shape[0])
-    if obstacles is None:
-        obstacles, obstacle_mask = jnp.zeros((0, 3)), jnp.zeros((0,), bool)
-    elif obstacle_mask is None:
-        obstacle_mask = jnp.ones(jnp.shape(obstacles)[0], bool)
     band_rad = (_radians(config.min_elevation_deg), _radians(config.max_elevation_deg))
-    return _refine_jit(result, jnp.asarray(points, jnp.float32),
-                       jnp.asarray(affordance, jnp.float32), jnp.asarray(mask),
-                       jnp.asarray(obstacles, jnp.float32), jnp.asarray(obstacle_mask),
-                       candidates, config, band_rad, k, steps, step_size, sharpness)
+    return _refine_jit(result, check_scene(scene), candidates, config, band_rad, k, steps,
+                       step_size, sharpness)

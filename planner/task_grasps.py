@@ -28,6 +28,7 @@ from jaxgrasp.world import catalog
 from planner.candidates import candidate_views
 from planner.config import PlannerConfig
 from planner.pipeline import plan
+from planner.scene import Scene
 from planner.target import upsample_affordance
 
 __all__ = ["NextView", "TaskGrasps", "grasps_for_task", "resolve_class"]
@@ -163,7 +164,6 @@ def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) ->
                                      np.asarray(scored.affordance))
     views = np.asarray(candidate_views(num_views, config.view_radius, config.min_elevation_deg,
                                        config.max_elevation_deg)) + centre
-    mask = np.ones(len(points), bool)
-    result = plan(points, affordance, mask, None, None, views, config)
+    result = plan(Scene(points, affordance, np.ones(len(points), bool)), views, config)
     return NextView(np.asarray(result.position), np.asarray(result.rotation), int(result.best_index),
                     views, np.asarray(result.losses.total))

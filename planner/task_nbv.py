@@ -22,42 +22,55 @@ baselines build, `planner.voxels`), with the affordance field extrapolated into 
 
 (a term that is 0 for every view adds 0). No elevation term: a high view is as welcome as a low
 one when it shows the hidden task side. Both terms come from one ray march per view, vmapped over
-views; the weights are traced, so a sweep never recompiles, and `task_gains` returns the terms so
-that weight settings are scored by lookup (`planner.bench.sweep`).
+views. `TaskNBVConfig` is a pytree like `PlannerConfig`: its weights and sigma are traced, so new
+values never recompile and `jax.vmap` sweeps them (`planner.config.sweep_axes`); `task_gains`
+returns the terms so that weight settings are scored by lookup (`planner.bench.sweep`).
 
-    gains = task_gains(grid, view_positions, look_target, box_lo, box_hi, cam, points,
-                       affordance, mask, TaskNBVConfig())
-    best = task_nbv_scores(gains, TaskNBVConfig()).argmax()
+    gains = task_gains(Scene(points, affordance, mask), grid,
+                       Views(view_positions, look_target, box_lo, box_hi, camera), config)
+    best = task_nbv_scores(gains, config).argmax()
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from flax import struct
 
 from jaxgrasp import validation
 from jaxgrasp.validation import check_range
 from planner import sharding, voxels
-from planner.config import COMPILER_OPTIONS
+from planner.config import COMPILER_OPTIONS, check_ranges
+from planner.scene import Scene, Views, check_scene
 
 #: Views vmapped together (`voxels.per_view`): Task-NBV's default 16 x 12 rays are a quarter of
 #: the information-gain planners' 32 x 24, so four times their `voxels.VIEWS_PER_STEP`.
 VIEWS_PER_STEP = 32
 
-__all__ = ["TaskGains", "TaskNBVConfig", "task_gains", "task_nbv_scores", "weighted_scores"]
+#: The weights of the terms: `TaskGains` do not depend on them, so their settings are scored by
+#: lookup of the terms (`planner.bench.sweep`).
+WEIGHT_FIELDS = ("w_rear", "w_unknown")
+
+__all__ = ["TaskGains", "TaskNBVConfig", "task_gains", "task_nbv_scores"]
+
+# (low, high, low_open) of each traced field: `validation.check_range`'s interval.
+_RANGES = {"w_rear": (0.0, None, False), "w_unknown": (0.0, None, False),
+           "sigma": (0.0, None, True)}
 
 
-@dataclasses.dataclass(frozen=True)
+@struct.dataclass
 class TaskNBVConfig:
-    """Task-NBV's settings.
+    """Task-NBV's settings, a pytree: `w_rear`, `w_unknown` and `sigma` are traced (any value,
+    one compile; [K] arrays under `jax.vmap` with `planner.config.sweep_axes`), the others static
+    (`pytree_node=False`: a new value recompiles).
 
     Attributes:
-      w_unknown: weight of the visible-unknown term against the rear-side term (>= 0).
       w_rear: weight of the rear-side term (>= 0; 0 with w_unknown > 0 measures the other alone).
+      w_unknown: weight of the visible-unknown term against the rear-side term (>= 0).
       sigma: length scale (m) of the field's extrapolation into unknown space (> 0).
       support: the high-affordance points that span the field (static).
       rays: (columns, rows) of each candidate camera's ray grid over the target box (static).
@@ -73,21 +86,24 @@ class TaskNBVConfig:
     w_rear: float = 1.0
     w_unknown: float = 0.0
     sigma: float = 0.03
-    support: int = 256
-    rays: tuple = (16, 12)
-    target_surface_only: bool = True
-    view_devices: int = 1
+    support: int = struct.field(pytree_node=False, default=256)
+    rays: tuple = struct.field(pytree_node=False, default=(16, 12))
+    target_surface_only: bool = struct.field(pytree_node=False, default=True)
+    view_devices: int = struct.field(pytree_node=False, default=1)
 
     def __post_init__(self):
-        check_range("TaskNBVConfig.w_rear", self.w_rear, 0)
-        check_range("TaskNBVConfig.w_unknown", self.w_unknown, 0)
-        check_range("TaskNBVConfig.sigma", self.sigma, 0, low_open=True)
+        check_ranges(self, _RANGES)
         check_range("TaskNBVConfig.support", self.support, 1, integer=True)
         if len(self.rays) != 2:
             raise ValueError(f"TaskNBVConfig.rays: expected (columns, rows), got {self.rays!r}")
         for n in self.rays:
             check_range("TaskNBVConfig.rays", n, 1, integer=True)
         check_range("TaskNBVConfig.view_devices", self.view_devices, 1, integer=True)
+        # Static fields key the compile cache: one hashable spelling of each value.
+        object.__setattr__(self, "rays", tuple(int(n) for n in self.rays))
+        for name, kind in (("support", int), ("target_surface_only", bool),
+                           ("view_devices", int)):
+            object.__setattr__(self, name, kind(getattr(self, name)))
 
 
 class TaskGains(NamedTuple):
@@ -164,61 +180,69 @@ def _terms_of_views(positions, grid, target, box_lo, box_hi, cam, surface, weigh
     return TaskGains(*voxels.per_view(one, positions, chunk=VIEWS_PER_STEP))
 
 
-@functools.partial(jax.jit, static_argnames=("rays", "target_surface_only", "support",
-                                             "unknown_term", "devices"),
+@functools.partial(jax.jit, static_argnames=("unknown_term",),
                    compiler_options=COMPILER_OPTIONS)
-def _gains(grid, positions, target, box_lo, box_hi, cam, points, affordance, mask, sigma, rays,
-           target_surface_only, support, unknown_term, devices) -> TaskGains:
-    box = voxels.in_box(grid, box_lo, box_hi)
-    surface = target_voxels(grid, points, mask) if target_surface_only else None
+def _gains(grid, views: Views, points, affordance, mask, config: TaskNBVConfig,
+           unknown_term: bool) -> TaskGains:
+    box = voxels.in_box(grid, views.box_lo, views.box_hi)
+    surface = target_voxels(grid, points, mask) if config.target_surface_only else None
     if unknown_term:      # A at every voxel centre: the unknown term needs it along every ray
-        weight = voxels.affordance_weights(grid, points, affordance, mask, sigma,
-                                           support=support) * box
+        weight = voxels.affordance_weights(grid, points, affordance, mask, config.sigma,
+                                           support=config.support) * box
         field = None
     else:                 # A only where the rear term marks a voxel: one per ray
         weight = None
-        field = (*voxels.field_support(points, affordance, mask, support), sigma, box)
-    return sharding.split_views(functools.partial(_terms_of_views, rays=rays), positions, grid,
-                                target, box_lo, box_hi, cam, surface, weight, field,
-                                devices=devices, setting="TaskNBVConfig.view_devices")
+        field = (*voxels.field_support(points, affordance, mask, config.support), config.sigma,
+                 box)
+    return sharding.split_views(functools.partial(_terms_of_views, rays=config.rays),
+                                views.positions, grid, views.target, views.box_lo, views.box_hi,
+                                views.camera, surface, weight, field,
+                                devices=config.view_devices, setting="TaskNBVConfig.view_devices")
 
 
-def task_gains(grid: voxels.OccupancyGrid, positions, target, box_lo, box_hi,
-               cam: voxels.DepthCamera, points, affordance, mask,
+def task_gains(scene: Scene, grid: voxels.OccupancyGrid, views: Views,
                config: TaskNBVConfig = TaskNBVConfig(), unknown_term: bool | None = None
                ) -> TaskGains:
-    """Task-NBV's terms of every candidate camera position [R, 3] (one jitted, vmapped call).
+    """Task-NBV's terms of every candidate view (one jitted, vmapped call).
 
     Args:
-      grid: the `OccupancyGrid` of the depth views so far; positions [R, 3] camera centres
-        looking at `target` [3]; box_lo, box_hi [3] the target box (only voxels inside count).
-      cam: the candidate cameras' `DepthCamera`.
-      points [N, 3], affordance [N], mask [N] bool: the observed target cloud and its field (as
-        `planner.plan` takes them), in the grid's frame.
+      scene: `planner.Scene`, the observed target cloud and its field (as `planner.plan` takes
+        it), in the grid's frame: points [N, 3], affordance [N], mask [N] bool. Its obstacles
+        are not read: other objects block the rays where the grid holds them.
+      grid: the `OccupancyGrid` of the depth views so far.
+      views: `planner.Views`, the candidate cameras: positions [R, 3] looking at target [3], the
+        target box box_lo, box_hi [3] (only voxels inside count), their `DepthCamera`.
       config: `TaskNBVConfig` (its sigma, support, rays and target rule are read here).
       unknown_term: compute the unknown term (it needs A at every voxel, the costly part: over
-        10x the ray march at 48 views); None: only when `config.w_unknown` > 0. Without it the
-        term is 0 and A is evaluated only at the voxels the rear term marks (the same values).
+        10x the ray march at 48 views); None: only when `config.w_unknown` > 0 (which must then
+        be concrete). Without it the term is 0 and A is evaluated only at the voxels the rear
+        term marks (the same values).
+
+    Returns:
+      `TaskGains`, each [R].
 
     Raises:
-      ValueError: naming `points`, `affordance`, `mask` or `positions` when a shape is wrong, a
-        valid entry is NaN or inf, or every point is masked (value checks on eager calls).
+      ValueError: naming the field (`scene.points`, `scene.affordance`, `scene.mask`,
+        `views.positions`) when a shape is wrong, a valid entry is NaN or inf, or every point is
+        masked (value checks on eager calls).
     """
-    points = validation.check_points("points", points)
-    n = points.shape[0]
-    affordance = validation.check_array("affordance", affordance, (n,))
-    mask = validation.check_mask("mask", mask, n, points_name="points")
-    validation.check_finite("points", points, mask)
-    validation.check_finite("affordance", affordance, mask)
-    positions = validation.check_points("positions", positions)
-    validation.check_finite("positions", positions)
+    scene = check_scene(scene)
+    validation.check_mask("scene.mask", scene.mask, scene.points.shape[0],
+                          points_name="scene.points")
+    validation.check_finite("scene.points", scene.points, scene.mask)
+    validation.check_finite("scene.affordance", scene.affordance, scene.mask)
+    positions = validation.check_points("views.positions", views.positions)
+    validation.check_finite("views.positions", positions)
     if unknown_term is None:
-        unknown_term = config.w_unknown > 0
+        if not validation.is_concrete(config.w_unknown):
+            raise ValueError("unknown_term: pass it when TaskNBVConfig.w_unknown is traced")
+        unknown_term = bool(np.any(np.asarray(config.w_unknown) > 0))
     f32 = lambda x: jnp.asarray(x, jnp.float32)
-    return _gains(grid, f32(positions), f32(target), f32(box_lo), f32(box_hi), cam, f32(points),
-                  f32(affordance), jnp.asarray(mask, bool), jnp.float32(config.sigma),
-                  tuple(int(n) for n in config.rays), bool(config.target_surface_only),
-                  int(config.support), bool(unknown_term), int(config.view_devices))
+    views = Views(positions, f32(views.target), f32(views.box_lo), f32(views.box_hi),
+                  views.camera)
+    # float32 settings, however given: a Python float and a NumPy one share a compile.
+    return _gains(grid, views, scene.points, scene.affordance, scene.mask,
+                  jax.tree.map(f32, config), bool(unknown_term))
 
 
 def _scaled(term):
@@ -228,14 +252,10 @@ def _scaled(term):
 
 
 @jax.jit
-def weighted_scores(rear, unknown, w_rear, w_unknown):
-    """[..., R] w_rear * rear / max + w_unknown * unknown / max (maxima over the last axis; the
-    weights traced scalars, so any setting shares one compile and vmaps over settings)."""
-    return w_rear * _scaled(rear) + w_unknown * _scaled(unknown)
-
-
 def task_nbv_scores(gains: TaskGains, config: TaskNBVConfig = TaskNBVConfig()) -> jax.Array:
     """[..., R] view scores (higher is better) from `TaskGains` of shape [..., R]: each term scaled
-    to max 1 over the views, then weighted. Weights are traced: any setting, one compile."""
-    return weighted_scores(gains.rear, gains.unknown, jnp.float32(config.w_rear),
-                    jnp.float32(config.w_unknown))
+    to max 1 over the views (the last axis), then weighted. The weights are traced: any setting
+    shares one compile, and `jax.vmap` with `planner.config.sweep_axes` scores many."""
+    w_rear = jnp.asarray(config.w_rear, jnp.float32)
+    w_unknown = jnp.asarray(config.w_unknown, jnp.float32)
+    return w_rear * _scaled(gains.rear) + w_unknown * _scaled(gains.unknown)

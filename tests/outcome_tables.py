@@ -42,8 +42,9 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
     inputs = dict(points=f32(points), affordance=f32(affordance), mask=mask,
                   obstacles=f32(obstacles), obstacle_mask=obstacle_mask,
                   view_positions=f32(view_positions))
-    truth = planner.plan_batch(inputs["points"], inputs["affordance"], mask, inputs["obstacles"],
-                               obstacle_mask, inputs["view_positions"],
+    scenes = planner.Scene(inputs["points"], inputs["affordance"], mask, inputs["obstacles"],
+                           obstacle_mask)
+    truth = planner.plan_batch(scenes, inputs["view_positions"],
                                cfg.replace(w1=true_w1, w2=true_w2))
     total = np.asarray(truth.losses.total, np.float64)
     quality = np.exp(-6.0 * (total - total.min(axis=1, keepdims=True)))

@@ -49,9 +49,10 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
     # Seeing more never shows less of the task region.
     assert np.all(tables["visible"] >= tables["visible_initial"][:, None] - 1e-6)
     # The contract: plan_batch on the stored inputs, then a lookup.
-    best = np.asarray(planner.plan_batch(
-        tables["points"], tables["affordance"], tables["mask"], tables["obstacles"],
-        tables["obstacle_mask"], tables["view_positions"], planner.PlannerConfig()).best_index)
+    scenes = planner.Scene(tables["points"], tables["affordance"], tables["mask"],
+                           tables["obstacles"], tables["obstacle_mask"])
+    best = np.asarray(planner.plan_batch(scenes, tables["view_positions"],
+                                         planner.PlannerConfig()).best_index)
     assert best.shape == (e,) and np.all((best >= 0) & (best < r))
     # The policies' recorded choices: the oracle takes the best unvisited view by the headline
     # AP (against the ground-truth grasps).

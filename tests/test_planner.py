@@ -1,4 +1,5 @@
-"""Views, losses, plan, sweeps and refinement against the NumPy float64 reference (SPEC 7)."""
+"""Views, losses, plan (one `Scene`, a batch of them, vmapped), sweeps and refinement against
+the NumPy float64 reference (SPEC 7)."""
 
 import math
 import re
@@ -12,11 +13,16 @@ from hypothesis import strategies as st
 
 import planner
 from jaxgrasp.geometry import TOP_DOWN_TOLERANCE, look_at_rotation
-from planner import reference
+from planner import Scene, reference
 
 V, T, M, N = 10, 40, 60, 160
 CFG = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)  # exercises chunk padding
-_losses = jax.jit(planner.losses.view_losses_unchecked)
+_kernel = jax.jit(planner.losses.view_losses_unchecked)
+
+
+def _losses(pos, x, z, tmask, o, omask, c, config):
+    """`view_losses_unchecked` of `_scene`'s arrays (reference.view_losses' argument order)."""
+    return _kernel(Scene(x, z, tmask, o, omask), c, pos, config)
 
 
 def _scene(seed, top_down=False, obstacles=True):
@@ -60,13 +66,12 @@ def test_view_losses_match_float64(seed, top_down, obstacles):
 
 def test_view_losses_public_entry_and_no_obstacles():
     pos, x, z, tmask, o, omask, c = _scene(3)
-    got = planner.view_losses(pos, x, z, tmask, np.zeros((0, 3), np.float32),
-                              np.zeros(0, bool), c, CFG)
+    got = planner.view_losses(Scene(x, z, tmask), c, pos, CFG)
     np.testing.assert_array_equal(got.occ, 0.0)
     with pytest.raises(ValueError, match="0 candidate views"):
-        planner.view_losses(pos[:0], x, z, tmask, o, omask, c, CFG)
-    with pytest.raises(ValueError, match="target_weights"):
-        planner.view_losses(pos, x, z[:-1], tmask, o, omask, c, CFG)
+        planner.view_losses(Scene(x, z, tmask, o, omask), c, pos[:0], CFG)
+    with pytest.raises(ValueError, match=r"^targets.affordance: expected shape \[40\]"):
+        planner.view_losses(Scene(x, z[:-1], tmask, o, omask), c, pos, CFG)
 
 
 @settings(deadline=None, max_examples=20)
@@ -155,13 +160,19 @@ def _object(seed):
     c = pts[mask].mean(0)
     cand = np.asarray(planner.candidate_views(V, 0.5, CFG.min_elevation_deg,
                                               CFG.max_elevation_deg)) + c
-    return [np.asarray(a, np.float32) if a.dtype.kind == "f" else a
-            for a in (pts, aff, mask, obs, omask, cand)]
+    f32 = lambda a: np.asarray(a, np.float32)
+    return Scene(f32(pts), f32(aff), mask, f32(obs), omask), f32(cand)
+
+
+def _stack(scenes):
+    """A batch of `_object`s: (`Scene` with [B] leading axes, candidates [B, V, 3])."""
+    return jax.tree.map(lambda *xs: np.stack(xs), *scenes)
 
 
 def test_plan_matches_reference_pipeline():
-    pts, aff, mask, obs, omask, cand = _object(0)
-    res = planner.plan(pts, aff, mask, obs, omask, cand, CFG)
+    scene, cand = _object(0)
+    pts, aff, mask, obs, omask = scene
+    res = planner.plan(scene, cand, CFG)
     _, target = reference.target_region(pts, aff, mask)
     np.testing.assert_array_equal(res.target_mask, target)
     c = pts[mask].astype(np.float64).mean(0)
@@ -174,98 +185,136 @@ def test_plan_matches_reference_pipeline():
     np.testing.assert_allclose(res.rotation, look_at_rotation(res.position, res.centroid),
                                atol=1e-6)
     # A capacity that holds C* gives the same answer, faster.
-    small = planner.plan(pts, aff, mask, obs, omask, cand, CFG.replace(target_capacity=48))
+    small = planner.plan(scene, cand, CFG.replace(target_capacity=48))
     assert not small.target_overflow and int(small.best_index) == int(res.best_index)
     np.testing.assert_allclose(small.losses.total, res.losses.total, atol=1e-5)
 
 
 def test_plan_batch_equals_loop_and_sweep_equals_configs():
-    scenes = [_object(s) for s in (1, 2, 3)]
-    stacked = [np.stack(a) for a in zip(*scenes)]
-    batch = planner.plan_batch(*stacked[:5], stacked[5][0], CFG)
-    for b, scene in enumerate(scenes):
-        one = planner.plan(*scene[:5], stacked[5][0], CFG)  # shared candidates
+    objects = [_object(s) for s in (1, 2, 3)]
+    scenes, cands = _stack(objects)
+    batch = planner.plan_batch(scenes, cands[0], CFG)
+    for b, (scene, _) in enumerate(objects):
+        one = planner.plan(scene, cands[0], CFG)  # shared candidates
         assert int(batch.best_index[b]) == int(one.best_index)
         np.testing.assert_allclose(batch.losses.total[b], one.losses.total, atol=1e-6)
         np.testing.assert_array_equal(batch.target_mask[b], one.target_mask)
     w1, w2 = np.array([0.0, 0.6, 3.0], np.float32), np.array([0.0, 0.2, 1.0], np.float32)
-    swept = planner.plan_batch(*stacked, CFG.replace(w1=w1, w2=w2),
-                               sweep=("w1", "w2"))
+    swept = planner.plan_batch(scenes, cands, CFG.replace(w1=w1, w2=w2), sweep=("w1", "w2"))
     assert swept.best_index.shape == (3, 3)
     for k in range(3):
-        one = planner.plan(*scenes[1], CFG.replace(w1=float(w1[k]), w2=float(w2[k])))
+        one = planner.plan(*objects[1], CFG.replace(w1=float(w1[k]), w2=float(w2[k])))
         assert int(swept.best_index[1, k]) == int(one.best_index)
         np.testing.assert_allclose(swept.losses.total[1, k], one.losses.total, atol=1e-6)
+
+
+def test_vmap_of_plan_over_scenes_equals_a_loop_of_plans():
+    # Scenes batched, candidates and config shared (mctx's `jax.vmap(simulate, in_axes=...)`).
+    objects = [_object(s) for s in (1, 2)]
+    scenes, cands = _stack(objects)
+    got = jax.vmap(planner.plan, in_axes=(0, None, None))(scenes, cands[0], CFG)
+    for b, (scene, _) in enumerate(objects):
+        want = planner.plan(scene, cands[0], CFG)
+        # Choices and masks exactly; losses as far as XLA's rounding of two programs allows.
+        for (path, g), w in zip(jax.tree_util.tree_leaves_with_path(got), jax.tree.leaves(want)):
+            name = jax.tree_util.keystr(path)
+            if np.asarray(w).dtype.kind == "f":
+                np.testing.assert_allclose(g[b], w, rtol=1e-6, atol=1e-6, err_msg=name)
+            else:
+                np.testing.assert_array_equal(g[b], w, err_msg=name)
 
 
 def test_new_settings_do_not_retrace():
     traces = []
 
     @jax.jit
-    def run(config, *arrays):
+    def run(config, scene, cand):
         traces.append(1)
-        return planner.pipeline.plan_unchecked(*arrays, config).best_index
+        return planner.pipeline.plan_unchecked(scene, cand, config).best_index
 
-    arrays = _object(4)
+    scene, cand = _object(4)
     for w1, w2, q, r in [(0.6, 0.2, 90.0, 0.03), (1.0, 0.0, 80.0, 0.05), (0.1, 2.0, 95.0, 0.01)]:
-        run(CFG.replace(w1=w1, w2=w2, percentile=q, cylinder_radius=r), *arrays)
+        run(CFG.replace(w1=w1, w2=w2, percentile=q, cylinder_radius=r), scene, cand)
     assert len(traces) == 1
 
 
 def test_bad_inputs():
-    pts, aff, mask, obs, omask, cand = _object(5)
+    scene, cand = _object(5)
+    pts, aff, mask = scene.points, scene.affordance, scene.mask
     with pytest.raises(ValueError, match="empty"):
-        planner.plan(pts[:0], aff[:0], mask[:0], obs, omask, cand, CFG)
-    with pytest.raises(ValueError, match="mask"):
-        planner.plan(pts, aff, np.zeros(N, bool), obs, omask, cand, CFG)
-    with pytest.raises(ValueError, match="affordance.*NaN"):
-        planner.plan(pts, np.where(mask, np.nan, aff).astype(np.float32), mask, obs, omask,
+        planner.plan(scene._replace(points=pts[:0], affordance=aff[:0], mask=mask[:0]), cand, CFG)
+    with pytest.raises(ValueError, match="scene.mask"):
+        planner.plan(scene._replace(mask=np.zeros(N, bool)), cand, CFG)
+    with pytest.raises(ValueError, match="scene.affordance.*NaN"):
+        planner.plan(scene._replace(affordance=np.where(mask, np.nan, aff).astype(np.float32)),
                      cand, CFG)
-    with pytest.raises(ValueError, match="affordance.*0"):
-        planner.plan(pts, np.zeros(N, np.float32), mask, obs, omask, cand, CFG)
+    with pytest.raises(ValueError, match="scene.affordance.*0"):
+        planner.plan(scene._replace(affordance=np.zeros(N, np.float32)), cand, CFG)
     with pytest.raises(ValueError, match="inside the object"):
-        planner.plan(pts, aff, mask, obs, omask, cand * 0.01, CFG)
+        planner.plan(scene, cand * 0.01, CFG)
     with pytest.raises(ValueError, match="V = 0"):
-        planner.plan(pts, aff, mask, obs, omask, cand[:0], CFG)
-    with pytest.raises(ValueError, match="affordance"):
-        planner.plan(pts, aff[:-1], mask, obs, omask, cand, CFG)
+        planner.plan(scene, cand[:0], CFG)
     # Under jit (the kernel, as in a caller's jit) the checks cannot raise: finite losses, and
     # the scene is flagged invalid with index -1 rather than a plausible-looking view.
-    jitted = jax.jit(lambda *a: planner.pipeline.plan_unchecked(*a, CFG))
+    jitted = jax.jit(lambda scene, cand: planner.pipeline.plan_unchecked(scene, cand, CFG))
     for bad in (np.zeros(N, np.float32), np.full(N, np.nan, np.float32)):
-        res = jitted(pts, bad, mask, obs, omask, cand)
+        res = jitted(scene._replace(affordance=bad), cand)
         assert np.isfinite(res.losses.total).all()
         assert not bool(res.valid) and int(res.best_index) == -1
-    good = jitted(pts, aff, mask, obs, omask, cand)
+    good = jitted(scene, cand)
     assert bool(good.valid) and 0 <= int(good.best_index) < V
 
 
+def test_a_bad_scene_field_is_named():
+    scene, cand = _object(5)
+    for field, value, message in [
+            ("points", np.zeros((N, 2), np.float32),
+             r"scene.points: expected shape \[\*, 3\], got \[160, 2\]"),
+            ("affordance", np.ones(N - 1, np.float32),
+             r"scene.affordance: expected shape \[160\], got \[159\]"),
+            ("mask", np.ones(N, np.float32), "scene.mask: expected dtype bool"),
+            ("obstacles", np.zeros((24, 2), np.float32),
+             r"scene.obstacles: expected shape \[\*, 3\]"),
+            ("obstacle_mask", np.ones(23, bool), r"scene.obstacle_mask: expected shape \[24\]")]:
+        with pytest.raises(ValueError, match="^" + message):
+            planner.plan(scene._replace(**{field: value}), cand, CFG)
+    scenes, cands = _stack([_object(5)] * 2)
+    with pytest.raises(ValueError, match=r"^scenes.affordance: expected shape \[2, 160\], got "
+                                         r"\[2, 159\]"):
+        planner.plan_batch(scenes._replace(affordance=scenes.affordance[:, 1:]), cands, CFG)
+    with pytest.raises(ValueError, match="^scene: expected a planner.Scene"):
+        planner.plan(tuple(scene), cand, CFG)
+
+
 def test_each_input_condition_is_both_the_eager_error_and_the_traced_flag():
-    pts, aff, mask, obs, omask, cand = _object(12)
+    scene, cand = _object(12)
+    pts, aff, mask, obs, omask = scene
     i, j = int(np.argmax(mask)), int(np.argmax(omask))
     nan_at = lambda a, k: np.where(np.arange(len(a)).reshape((-1,) + (1,) * (a.ndim - 1)) == k,
                                    np.nan, a).astype(a.dtype)
     negative = aff.copy()
     negative[i] = -1.0
-    good = (pts, aff, mask, obs, omask, cand)
-    swap = lambda k, value: good[:k] + (value,) + good[k + 1:]
     # One scene per condition, in `INPUT_CONDITIONS` order, failing that condition first.
-    cases = [swap(2, np.zeros(N, bool)), swap(0, nan_at(pts, i)), swap(1, nan_at(aff, i)),
-             swap(3, nan_at(obs, j)), swap(5, nan_at(cand, 3)), swap(1, negative),
-             swap(1, np.zeros(N, np.float32)), swap(5, cand * 0.01)]
-    kernel = jax.jit(lambda *a: planner.pipeline.plan_unchecked(*a, CFG))
+    cases = [(scene._replace(mask=np.zeros(N, bool)), cand),
+             (scene._replace(points=nan_at(pts, i)), cand),
+             (scene._replace(affordance=nan_at(aff, i)), cand),
+             (scene._replace(obstacles=nan_at(obs, j)), cand), (scene, nan_at(cand, 3)),
+             (scene._replace(affordance=negative), cand),
+             (scene._replace(affordance=np.zeros(N, np.float32)), cand), (scene, cand * 0.01)]
+    kernel = jax.jit(lambda scene, cand: planner.pipeline.plan_unchecked(scene, cand, CFG))
     assert len(cases) == len(planner.pipeline.INPUT_CONDITIONS)
     for args, (name, problem) in zip(cases, planner.pipeline.INPUT_CONDITIONS):
         with pytest.raises(ValueError, match=re.escape(f"{name}: {problem}")):
             planner.plan(*args, CFG)
         assert not bool(kernel(*args).valid), (name, problem)
-    assert bool(kernel(*good).valid)
+    assert bool(kernel(scene, cand).valid)
 
 
 def test_refine_descends_its_smoothed_loss_and_reports_the_numpy_exact_loss():
-    pts, aff, mask, obs, omask, cand = _object(6)
-    res = planner.plan(pts, aff, mask, obs, omask, cand, CFG)
-    ref = planner.refine(res, pts, aff, mask, obs, omask, cand, CFG, k=2, steps=4)
+    scene, cand = _object(6)
+    pts, aff, mask, obs, omask = scene
+    res = planner.plan(scene, cand, CFG)
+    ref = planner.refine(res, scene, cand, CFG, k=2, steps=4)
     # The exact loss of the returned pose, recomputed independently in float64 NumPy.
     target = np.asarray(res.target_mask)
     c = np.asarray(res.centroid, np.float64)
@@ -312,34 +361,33 @@ def test_plan_config_range_checks_name_the_field():
 
 
 def test_plan_batch_checks_each_scene_and_flags_bad_scenes_under_jit():
-    scenes = [_object(s) for s in (7, 8)]
-    stacked = [np.stack(a) for a in zip(*scenes)]
-    bad = [a.copy() for a in stacked]
-    bad[0][1, 3] = np.nan
-    bad[2][1, 3] = True
-    with pytest.raises(ValueError, match="scene 1: points.*NaN"):
-        planner.plan_batch(*bad, CFG)
-    bad_aff = [a.copy() for a in stacked]
-    bad_aff[1][0] = -1.0
-    with pytest.raises(ValueError, match="scene 0: affordance"):
-        planner.plan_batch(*bad_aff, CFG)
-    res = jax.jit(lambda *a: planner.pipeline.plan_batch_unchecked(*a, CFG))(*bad)
+    scenes, cands = _stack([_object(s) for s in (7, 8)])
+    points, mask = scenes.points.copy(), scenes.mask.copy()
+    points[1, 3] = np.nan
+    mask[1, 3] = True
+    bad = scenes._replace(points=points, mask=mask)
+    with pytest.raises(ValueError, match="scene 1: scene.points.*NaN"):
+        planner.plan_batch(bad, cands, CFG)
+    negative = scenes.affordance.copy()
+    negative[0] = -1.0
+    with pytest.raises(ValueError, match="scene 0: scene.affordance"):
+        planner.plan_batch(scenes._replace(affordance=negative), cands, CFG)
+    res = jax.jit(lambda s, c: planner.pipeline.plan_batch_unchecked(s, c, CFG))(bad, cands)
     assert bool(res.valid[0]) and not bool(res.valid[1]) and int(res.best_index[1]) == -1
 
 
 def test_plan_batch_chunked_over_scenes_equals_unchunked_and_bounds_memory():
-    scenes = [_object(s) for s in (9, 10, 11)]
-    stacked = [np.stack(a) for a in zip(*scenes)]
-    full = planner.plan_batch(*stacked, CFG.replace(scene_chunk=3))
-    two = planner.plan_batch(*stacked, CFG.replace(scene_chunk=2))  # padded last chunk
+    scenes, cands = _stack([_object(s) for s in (9, 10, 11)])
+    full = planner.plan_batch(scenes, cands, CFG.replace(scene_chunk=3))
+    two = planner.plan_batch(scenes, cands, CFG.replace(scene_chunk=2))  # padded last chunk
     np.testing.assert_array_equal(two.best_index, full.best_index)
     np.testing.assert_allclose(two.losses.total, full.losses.total, rtol=1e-6)
     np.testing.assert_array_equal(two.target_mask, full.target_mask)
 
     def temp_bytes(chunk):
-        args = [np.concatenate([a] * 4) for a in stacked]  # 12 scenes
+        twelve = jax.tree.map(lambda a: np.concatenate([a] * 4), (scenes, cands))
         lowered = jax.jit(planner.pipeline.plan_batch_unchecked).lower(
-            *args, CFG.replace(scene_chunk=chunk))
+            *twelve, CFG.replace(scene_chunk=chunk))
         return lowered.compile().memory_analysis().temp_size_in_bytes
 
     # 12 scenes one at a time need a fraction of the working memory of 12 together.

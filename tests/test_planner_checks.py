@@ -56,15 +56,15 @@ def test_config_rejects_infinite_weights(field):
 
 
 def _losses_args(weights, mask=MASK):
+    """`view_losses`' (targets, centroid, views) of the 8 points, no obstacles."""
     views = np.array([[0.5, 0.0, 0.2], [0.0, 0.5, 0.2]], np.float32)
-    return (views, POINTS, np.asarray(weights, np.float32), mask, np.zeros((0, 3), np.float32),
-            np.zeros(0, bool), np.zeros(3, np.float32))
+    return planner.Scene(POINTS, np.asarray(weights, np.float32), mask), np.zeros(3), views
 
 
 def test_view_losses_rejects_negative_valid_target_weights():
     weights = np.ones(8)
     weights[3] = -0.5
-    with pytest.raises(ValueError, match="^target_weights: expected a number >= 0, got -0.5"):
+    with pytest.raises(ValueError, match="^targets.affordance: expected a number >= 0, got -0.5"):
         planner.view_losses(*_losses_args(weights), planner.PlannerConfig())
     # Padding is not checked: a masked-out entry may hold anything.
     mask = MASK.copy()

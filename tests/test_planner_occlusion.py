@@ -149,7 +149,7 @@ def test_pruned_query_traced_radius_and_vmap_over_scenes():
 def test_view_losses_unchanged_by_the_pruned_query():
     pos, x, o, omask = hard_scene(7)
     z = np.random.default_rng(0).random(len(x)).astype(np.float32)
-    args = (pos, x, z, np.ones(len(x), bool), o, omask, np.zeros(3, np.float32))
+    args = (planner.Scene(x, z, np.ones(len(x), bool), o, omask), np.zeros(3, np.float32), pos)
     base = planner.PlannerConfig(view_chunk=4, obstacle_chunk=16)
     pruned = planner.view_losses(*args, base)
     brute = planner.view_losses(*args, base.replace(occlusion_query="brute"))

@@ -32,12 +32,12 @@ SCRIPT = textwrap.dedent(
     config = planner.PlannerConfig(dbscan_eps=0.05)
     candidates = planner.candidate_views(32, config.view_radius, config.min_elevation_deg,
                                          config.max_elevation_deg)
-    args = (points, affordance, mask, obstacles, obstacle_mask)
+    scenes = planner.Scene(points, affordance, mask, obstacles, obstacle_mask)
 
-    expected = planner.plan_batch(*args, candidates, config)
+    expected = planner.plan_batch(scenes, candidates, config)
     mesh = Mesh(np.array(jax.devices()), ("scenes",))
     by_scene = NamedSharding(mesh, P("scenes"))
-    sharded = planner.plan_batch(*(jax.device_put(a, by_scene) for a in args), candidates, config)
+    sharded = planner.plan_batch(jax.device_put(scenes, by_scene), candidates, config)
     assert len(sharded.best_index.sharding.device_set) == 4, sharded.best_index.sharding
     np.testing.assert_array_equal(np.asarray(sharded.best_index), np.asarray(expected.best_index))
     np.testing.assert_allclose(np.asarray(sharded.losses.total), np.asarray(expected.losses.total), rtol=1e-5, atol=1e-6)
@@ -73,7 +73,8 @@ SPLIT_VIEWS = textwrap.dedent(
     rng = np.random.default_rng(0)
     cloud = (rng.normal(size=(2, 60, 3)) * 0.03).astype(np.float32)
     z = rng.random((2, 60)).astype(np.float32)
-    args = (cloud, z, np.ones((2, 60), bool), np.stack([o, o]), np.stack([omask, omask]), pos)
+    args = (planner.Scene(cloud, z, np.ones((2, 60), bool), np.stack([o, o]),
+                          np.stack([omask, omask])), pos)
     config = planner.PlannerConfig(percentile=50.0, dbscan_eps=0.1)
     one = planner.plan_batch(*args, config)
     two = planner.plan_batch(*args, config.replace(view_devices=2))
@@ -109,7 +110,7 @@ VOXEL_SPLIT = textwrap.dedent(
     lo, hi = np.full(3, -0.1, np.float32), np.full(3, 0.1, np.float32)
     points = rng.uniform(-0.1, 0.1, (400, 3)).astype(np.float32)
     z = rng.random(400).astype(np.float32)
-    mask = np.ones(400, bool)
+    scene = planner.Scene(points, z, np.ones(400, bool))
     settings = dict(rays=(6, 5), sigma=0.1)
     gains = jax.jit(voxels.view_gains, static_argnames="devices")
     # 1 view; 5 and 19 (a view copied to fill the last block of 2 and 3 devices; 19 over a chunk
@@ -119,8 +120,8 @@ VOXEL_SPLIT = textwrap.dedent(
         positions = (0.6 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)).astype(np.float32)
         weight = rng.random(12 ** 3).astype(np.float32)
         want = voxels.view_gains(grid, positions, np.zeros(3), lo, hi, cam, weight)
-        terms = [planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points, z, mask,
-                                    planner.TaskNBVConfig(**settings), unknown)
+        views = planner.Views(positions, np.zeros(3), lo, hi, cam)
+        terms = [planner.task_gains(scene, grid, views, planner.TaskNBVConfig(**settings), unknown)
                  for unknown in (False, True)]
         assert all(np.asarray(t.rear).any() for t in terms) and np.asarray(terms[1].unknown).all()
         assert np.asarray(want.rear_side).all() and np.asarray(want.weighted_entropy).all()
@@ -131,8 +132,7 @@ VOXEL_SPLIT = textwrap.dedent(
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
             config = planner.TaskNBVConfig(**settings, view_devices=devices)
             for unknown, t in zip((False, True), terms):
-                got = planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points, z,
-                                         mask, config, unknown)
+                got = planner.task_gains(scene, grid, views, config, unknown)
                 for a, b in zip(got, t):
                     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # New grids, weights and fields reuse the split programs: nothing is compiled per call.
@@ -140,7 +140,7 @@ VOXEL_SPLIT = textwrap.dedent(
     grid = grid._replace(log_odds=grid.log_odds[::-1])
     voxels.view_gains(grid, positions, np.ones(3, np.float32) * 0.01, lo, hi, cam, weight[::-1],
                       devices=3)
-    planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points[::-1], z[::-1], mask,
+    planner.task_gains(planner.Scene(points[::-1], z[::-1], scene.mask), grid, views,
                        planner.TaskNBVConfig(rays=(6, 5), view_devices=3, sigma=0.05), True)
     assert (voxels.view_gains._cache_size(), task_nbv._gains._cache_size()) == sizes
     print("ok")

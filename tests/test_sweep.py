@@ -15,13 +15,14 @@ def _plan_each(outcomes, fields, settings):
     """best_index [K, E] with one plain plan_batch call per setting (no re-weighting shortcut):
     the argmin of its L_nbv over the views but the episode's initial one."""
     a = outcomes.arrays
-    inputs = [a[k] for k in ("points", "affordance", "mask", "obstacles", "obstacle_mask",
-                             "view_positions")]
+    scenes = planner.Scene(a["points"], a["affordance"], a["mask"], a["obstacles"],
+                           a["obstacle_mask"])
     e = np.arange(len(a["pair"]))
     out = []
     for row in settings:
         cfg = planner.PlannerConfig(**{f: float(v) for f, v in zip(fields, row)})
-        total = np.array(planner.plan_batch(*inputs, cfg).losses.total, np.float64)
+        total = np.array(planner.plan_batch(scenes, a["view_positions"], cfg).losses.total,
+                         np.float64)
         total[e, a["initial_index"]] = np.inf
         out.append(np.argmin(np.where(np.isnan(total), np.inf, total), axis=1))
     return np.stack(out)

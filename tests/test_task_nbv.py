@@ -8,7 +8,8 @@ import pytest
 
 import planner
 from jaxgrasp.world import camera
-from planner import task_nbv, voxels
+from planner import Scene, Views, task_nbv, voxels
+from planner.config import sweep_axes
 
 
 def _logit(p):
@@ -74,9 +75,9 @@ def test_empty_grid_has_no_rear_and_scores_of_zero_terms_are_zero():
     cam = voxels.depth_camera(camera.Intrinsics().scaled(0.1))
     positions = np.array([[0.5, 0, 0.2], [0, 0.5, 0.2], [0, 0, 0.6]], np.float32)
     points = np.zeros((4, 3), np.float32)
-    gains = planner.task_gains(grid, positions, np.zeros(3), -0.1 * np.ones(3), 0.1 * np.ones(3),
-                               cam, points, np.ones(4, np.float32), np.ones(4, bool),
-                               unknown_term=True)
+    gains = planner.task_gains(Scene(points, np.ones(4, np.float32), np.ones(4, bool)), grid,
+                               Views(positions, np.zeros(3), -0.1 * np.ones(3), 0.1 * np.ones(3),
+                                     cam), unknown_term=True)
     assert np.all(np.asarray(gains.rear) == 0) and np.all(np.asarray(gains.unknown) > 0)
     scores = np.asarray(planner.task_nbv_scores(gains, planner.TaskNBVConfig(w_unknown=0.0)))
     np.testing.assert_array_equal(scores, 0.0)
@@ -100,8 +101,9 @@ def test_after_one_depth_view_the_far_side_of_the_task_part_wins():
     # Affordance 1 everywhere: the rear term is the rear-side IG weighted by a field that is ~1
     # near the cloud; it is 0 from the first view and largest from the far side.
     as_plain = planner.TaskNBVConfig(rays=(32, 24), target_surface_only=False)
-    gains = planner.task_gains(grid, positions, sc.centre.astype(np.float32), lo, hi, cam, pts,
-                               np.ones(len(pts), np.float32), np.ones(len(pts), bool), as_plain)
+    views = Views(positions, sc.centre.astype(np.float32), lo, hi, cam)
+    everywhere = Scene(pts, np.ones(len(pts), np.float32), np.ones(len(pts), bool))
+    gains = planner.task_gains(everywhere, grid, views, as_plain)
     rear = np.asarray(gains.rear)
     assert rear[first] == 0 and (rear > 0).sum() >= 3
     plain = np.asarray(voxels.view_gains(grid, positions, sc.centre.astype(np.float32), lo, hi,
@@ -110,20 +112,16 @@ def test_after_one_depth_view_the_far_side_of_the_task_part_wins():
     assert np.all(rear <= plain + 1e-4)             # weights <= 1 on the same marked voxels
     # Weighting by a field on one half of the cloud moves the gain to that half's rear.
     half = (pts[:, 0] > np.median(pts[:, 0])).astype(np.float32)
-    weighted = planner.task_gains(grid, positions, sc.centre.astype(np.float32), lo, hi, cam,
-                                  pts, half, np.ones(len(pts), bool), as_plain)
+    weighted = planner.task_gains(everywhere._replace(affordance=half), grid, views, as_plain)
     assert np.asarray(weighted.rear).sum() < rear.sum()
     # Only rays that stop on the target's own surface: never more, and the first view still 0.
-    own = np.asarray(planner.task_gains(grid, positions, sc.centre.astype(np.float32), lo, hi,
-                                        cam, pts, np.ones(len(pts), np.float32),
-                                        np.ones(len(pts), bool),
+    own = np.asarray(planner.task_gains(everywhere, grid, views,
                                         planner.TaskNBVConfig(rays=(32, 24))).rear)
     assert np.all(own <= rear + 1e-4) and own[first] == 0 and np.argmax(own) == np.argmax(rear)
     # The rear term is the same whether A is evaluated at every voxel (with the unknown term) or
     # only at the voxels it marks (without).
     config = planner.TaskNBVConfig(rays=(32, 24))
-    args = (grid, positions, sc.centre.astype(np.float32), lo, hi, cam, pts, half,
-            np.ones(len(pts), bool), config)
+    args = (everywhere._replace(affordance=half), grid, views, config)
     full, lean = planner.task_gains(*args, unknown_term=True), planner.task_gains(*args)
     np.testing.assert_allclose(np.asarray(lean.rear), np.asarray(full.rear), rtol=1e-5, atol=1e-6)
     assert np.all(np.asarray(lean.unknown) == 0) and np.asarray(full.unknown).max() > 0
@@ -131,11 +129,18 @@ def test_after_one_depth_view_the_far_side_of_the_task_part_wins():
 
 def test_weights_are_traced_and_scores_scale_each_term_to_one():
     gains = planner.TaskGains(jnp.array([[0.0, 2.0, 4.0]]), jnp.array([[3.0, 0.0, 1.5]]))
-    before = task_nbv.weighted_scores._cache_size()
-    for w in (0.0, 0.3, 1.0):
+    before = planner.task_nbv_scores._cache_size()
+    ws = (0.0, 0.3, 1.0)
+    for w in ws:
         got = np.asarray(planner.task_nbv_scores(gains, planner.TaskNBVConfig(w_unknown=w)))
         np.testing.assert_allclose(got, [[w * 1.0, 0.5, 1.0 + 0.5 * w]], rtol=1e-6)
-    assert task_nbv.weighted_scores._cache_size() <= before + 1
+    assert planner.task_nbv_scores._cache_size() <= before + 1
+    # A pytree like PlannerConfig: settings of a weight vmap as PlannerConfig's do.
+    configs = planner.TaskNBVConfig(w_unknown=np.array(ws, np.float32))
+    swept = jax.vmap(planner.task_nbv_scores, in_axes=(None, sweep_axes(configs, "w_unknown")))(
+        gains, configs)
+    np.testing.assert_allclose(swept[:, 0], [[w * 1.0, 0.5, 1.0 + 0.5 * w] for w in ws],
+                               rtol=1e-6)
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -182,17 +187,17 @@ def test_bad_inputs_are_named():
     pos = np.array([[0.5, 0, 0.2]], np.float32)
     pts = np.zeros((4, 3), np.float32)
     ok = (np.ones(4, np.float32), np.ones(4, bool))
-    args = lambda **kw: {**dict(grid=grid, positions=pos, target=np.zeros(3),
-                                box_lo=-np.ones(3) * 0.1, box_hi=np.ones(3) * 0.1, cam=cam,
-                                points=pts, affordance=ok[0], mask=ok[1]), **kw}
-    with pytest.raises(ValueError, match="affordance: expected shape"):
-        planner.task_gains(**args(affordance=np.ones(3, np.float32)))
-    with pytest.raises(ValueError, match="points: contains NaN"):
-        planner.task_gains(**args(points=np.full((4, 3), np.nan, np.float32)))
-    with pytest.raises(ValueError, match="mask: all entries are masked"):
-        planner.task_gains(**args(mask=np.zeros(4, bool)))
-    with pytest.raises(ValueError, match="positions: expected shape"):
-        planner.task_gains(**args(positions=np.zeros((2, 2), np.float32)))
+    scene = Scene(pts, *ok)
+    views = Views(pos, np.zeros(3), -np.ones(3) * 0.1, np.ones(3) * 0.1, cam)
+    with pytest.raises(ValueError, match=r"^scene.affordance: expected shape \[4\]"):
+        planner.task_gains(scene._replace(affordance=np.ones(3, np.float32)), grid, views)
+    with pytest.raises(ValueError, match="^scene.points: contains NaN"):
+        planner.task_gains(scene._replace(points=np.full((4, 3), np.nan, np.float32)), grid,
+                           views)
+    with pytest.raises(ValueError, match="^scene.mask: all entries are masked"):
+        planner.task_gains(scene._replace(mask=np.zeros(4, bool)), grid, views)
+    with pytest.raises(ValueError, match="^views.positions: expected shape"):
+        planner.task_gains(scene, grid, views._replace(positions=np.zeros((2, 2), np.float32)))
 
 
 def test_more_view_devices_than_the_host_has_are_named():
@@ -205,7 +210,8 @@ def test_more_view_devices_than_the_host_has_are_named():
     points, z = np.zeros((3, 3), np.float32), np.ones(3, np.float32)
     too_many = len(jax.local_devices()) + 1
     with pytest.raises(ValueError, match="TaskNBVConfig.view_devices.*jax_num_cpu_devices"):
-        planner.task_gains(grid, positions, np.zeros(3), lo, hi, cam, points, z, np.ones(3, bool),
+        planner.task_gains(Scene(points, z, np.ones(3, bool)), grid,
+                           Views(positions, np.zeros(3), lo, hi, cam),
                            planner.TaskNBVConfig(view_devices=too_many))
     with pytest.raises(ValueError, match="view_gains.devices.*jax_num_cpu_devices"):
         planner.view_gains(grid, positions, np.zeros(3), lo, hi, cam, np.zeros(64), devices=too_many)

@@ -219,8 +219,7 @@ def run_demo(opts: DemoOptions = DemoOptions(), scorer=None) -> DemoResult:
                                                   jax.random.PRNGKey(p), obs, config)
         latency[f"{name} first call (compile)"] = first.seconds
         latency[f"{name} decision"] = seconds[name]
-    plan_args = (obs.points, obs.affordance, obs.mask, obs.obstacles, obs.obstacle_mask,
-                 obs.view_positions, config.planner)
+    plan_args = (obs.scene, obs.view_positions, config.planner)
     result = planner.plan(*plan_args)
     refined = None
     if opts.refine:

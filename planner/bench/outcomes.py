@@ -4,9 +4,9 @@
 or weight setting is scored by lookup:
 
     tables, meta = load_outcomes(DIR)
-    best = planner.plan_batch(tables['points'], tables['affordance'], tables['mask'],
-                              tables['obstacles'], tables['obstacle_mask'],
-                              tables['view_positions'], config).best_index
+    scenes = planner.Scene(tables['points'], tables['affordance'], tables['mask'],
+                           tables['obstacles'], tables['obstacle_mask'])
+    best = planner.plan_batch(scenes, tables['view_positions'], config).best_index
     ap = tables['ap'][np.arange(len(best)), best]
 
 `DIR/meta.json` names the pairs (`pair [E]` indexes `meta['pairs']`), the policies (the columns P

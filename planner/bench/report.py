@@ -200,8 +200,8 @@ def executed_records(folder, tables: dict) -> list[dict | None]:
 
 def _plan(points, affordance, mask, obstacles, obstacle_mask, views):
     """(target_mask [E, N], `LOSS_TERMS` -> [E, R]) of the planner on E stored scenes."""
-    plan = planner.plan_batch(points, affordance, mask, obstacles, obstacle_mask, views,
-                              policies.PolicyConfig().planner)
+    plan = planner.plan_batch(planner.Scene(points, affordance, mask, obstacles, obstacle_mask),
+                              views, policies.PolicyConfig().planner)
     return (np.asarray(plan.target_mask),
             {k: np.asarray(getattr(plan.losses, k)) for k in LOSS_TERMS})
 

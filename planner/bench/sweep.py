@@ -3,23 +3,26 @@
 The outcome folder (`DIR/outcomes.npz`, `DIR/meta.json`, `planner.bench.outcomes`) holds, per
 episode e, the planner's inputs from the initial view and the outcome of every recorded view r
 (`ap[e, r]`, `top_correct[e, r]`, ...). A setting k is scored by
-`best_index[k, e] = plan(inputs_e, views_e, setting_k).best_index` (over the views but the
+`best_index[k, e] = plan(scene_e, views_e, setting_k).best_index` (over the views but the
 initial one, as the policies choose) and
 `per_episode[k, e] = table[e, best_index[k, e]]`.
 
-Task-NBV's weights (`TASK_FIELDS`: task_w_rear, task_w_unknown) are swept on the terms that the
-build stored per view (`task_gains [E, 2, R]`): a setting costs a weighted sum and an argmax over
-the views but the initial one (ties at random, seeded), in one jitted call vmapped over settings.
-A sweep varies either planner's fields, not both.
+A sweep varies one planner's config, a traced pytree (`PlannerConfig` or `TaskNBVConfig`): its K
+settings are one config with [K] arrays in the swept fields (`setting_configs`), vmapped over
+(`planner.config.sweep_axes`), and every setting's view scores [K, R] of an episode give its
+best view (`choose`). Affordance-VP's fields are named as in `PlannerConfig`; its scores are
+-L_nbv, ties to the lowest view index. Settings are split into loss settings (the fields that
+change the target region or the occlusion query) and weights (w1, w2): the view losses are
+computed once per episode and loss setting, and every weight setting costs only a weighted sum.
+Task-NBV's weights are `task_<field>` (`TASK_PREFIX`: task_w_rear, task_w_unknown); its scores
+are `task_nbv_scores` of the terms that the build stored per view (`task_gains [E, 2, R]`), so
+a setting costs a weighted sum, ties broken at random (seeded, `tie_priority`).
 
-Settings are split into loss settings (the fields that change the target region or the occlusion
-query) and weights (w1, w2): the view losses are computed once per episode and loss setting, and
-every weight setting costs only a weighted sum and an argmin. Episodes run `chunk` at a time in
-one jitted call, sharded over the local devices (`jax.sharding`; under `jax.distributed` the same
-code sees every process's devices). The chunk is capped at the table's episodes and so that one
-call's estimated memory (`episode_bytes`) stays under `CALL_BYTES`; a chunk changes no result.
-A sweep whose one episode is estimated above the device's memory (`memory_bytes`) is refused
-before any work.
+Episodes run `chunk` at a time in one jitted call, sharded over the local devices
+(`jax.sharding`; under `jax.distributed` the same code sees every process's devices). The chunk
+is capped at the table's episodes and so that one call's estimated memory (`episode_bytes`)
+stays under `CALL_BYTES`; a chunk changes no result. A sweep whose one episode is estimated
+above the device's memory (`memory_bytes`) is refused before any work.
 """
 
 from __future__ import annotations
@@ -28,8 +31,9 @@ import functools
 import itertools
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +41,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxgrasp.files import write_atomic
-from planner import pipeline
+from planner import pipeline, task_nbv
 from planner.bench import outcomes
 from planner.bench.outcomes import headline_table
 from planner.bench.results import bootstrap_interval
@@ -50,16 +54,17 @@ from planner.config import (
     sweep_axes,
 )
 from planner.losses import combine
-from planner.task_nbv import TaskNBVConfig, weighted_scores
+from planner.scene import Scene
+from planner.task_nbv import TaskGains, TaskNBVConfig, task_nbv_scores
 
 #: The tables a sweep may score by; the default (None) is the folder's headline
 #: (`outcomes.headline_table`: the network frontend's `ap_net` unless built with a mesh rule).
 OBJECTIVES = ("ap_net", "ap_gt_both", "ap_gt", "ap", "top_correct", "ap_fixed",
               "top_correct_fixed")
-#: Task-NBV's weights as sweep fields -> the `TaskNBVConfig` field each sets.
-TASK_FIELDS = {"task_w_rear": "w_rear", "task_w_unknown": "w_unknown"}
-SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(TASK_FIELDS)
-_INPUTS = ("points", "affordance", "mask", "obstacles", "obstacle_mask", "view_positions")
+#: A sweep field `task_<field>` sets `TaskNBVConfig.<field>`; the others name `PlannerConfig`'s.
+TASK_PREFIX = "task_"
+SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(
+    TASK_PREFIX + f for f in task_nbv.WEIGHT_FIELDS)
 #: Settings a grid may hold, over all its fields (`grid_settings`): its arrays and each episode's
 #: [K, R] losses grow with it.
 MAX_GRID_SETTINGS = 1_000_000
@@ -122,20 +127,42 @@ def parse_grid(spec: str) -> tuple[str, np.ndarray]:
     return field, values
 
 
+def config_field(field: str) -> tuple[type, str]:
+    """(the config class, its field) that a sweep field sets: `task_<field>` Task-NBV's, the
+    others Affordance-VP's."""
+    if field.startswith(TASK_PREFIX):
+        return TaskNBVConfig, field[len(TASK_PREFIX):]
+    return PlannerConfig, field
+
+
+def setting_configs(fields, settings) -> PlannerConfig | TaskNBVConfig:
+    """The settings [K, F] of `fields` as one config with [K] arrays in those fields (the others
+    at their defaults), range-checked, naming the field (`TaskNBVConfig.w_rear: ...`).
+
+    Raises:
+      ValueError: a value out of range, or fields of both planners (a sweep varies one).
+    """
+    kinds = {config_field(f)[0] for f in fields}
+    if len(kinds) > 1:
+        task = ", ".join(TASK_PREFIX + f for f in task_nbv.WEIGHT_FIELDS)
+        raise ValueError(f"fields {list(fields)}: a sweep varies Task-NBV's weights ({task}) or "
+                         "Affordance-VP's fields, not both")
+    kind = kinds.pop() if kinds else PlannerConfig
+    settings = np.asarray(settings, np.float64).reshape(len(settings), len(fields))
+    return kind(**{config_field(f)[1]: settings[:, i] for i, f in enumerate(fields)})
+
+
 def check_values(field: str, values) -> None:
     """Range checks of a sweep field's values, naming the field."""
-    if field in TASK_FIELDS:
-        for v in np.atleast_1d(values):
-            TaskNBVConfig(**{TASK_FIELDS[field]: float(v)})
-    else:
-        PlannerConfig(**{field: values})
+    setting_configs([field], np.reshape(values, (-1, 1)))
 
 
 def check_fields(fields) -> None:
     """Raises ValueError for a field a sweep cannot vary (unknown, static or unused by `plan`)."""
     for field in fields:
         if field not in SWEEP_FIELDS:
-            known = set(PlannerConfig.__dataclass_fields__)
+            known = set(PlannerConfig.__dataclass_fields__) | {
+                TASK_PREFIX + f for f in TaskNBVConfig.__dataclass_fields__}
             why = "not a traced field that changes plan's choice" if field in known else "unknown"
             raise ValueError(f"field {field!r}: {why}; sweepable fields: "
                              f"{', '.join(SWEEP_FIELDS)}")
@@ -154,6 +181,12 @@ def grid_settings(grids: list[tuple[str, np.ndarray]]) -> tuple[list[str], np.nd
     return fields, settings.reshape(-1, len(fields))
 
 
+def episode_scenes(arrays: dict, rows) -> tuple[Scene, np.ndarray]:
+    """(the `Scene` of the episodes `rows`, their recorded views [..., R, 3]) from the outcome
+    tables (`outcomes.ARRAYS` names the scene's arrays by its fields)."""
+    return Scene(**{f: arrays[f][rows] for f in Scene._fields}), arrays["view_positions"][rows]
+
+
 def _split_settings(fields, settings):
     """Loss settings [L, Fl] (unique), their field names, weights [K, 2] and loss index [K]."""
     loss_fields = tuple(f for f in fields if f not in WEIGHT_FIELDS)
@@ -166,28 +199,78 @@ def _split_settings(fields, settings):
     return loss_fields, loss_values, weights, loss_index.reshape(-1)
 
 
-@functools.partial(jax.jit, static_argnames=("loss_fields",),
-                   compiler_options=COMPILER_OPTIONS)
-def _sweep_chunk(points, affordance, mask, obstacles, obstacle_mask, views, initial, config,
-                 loss_values, weights, loss_index, loss_fields):
-    """best_index [B, K], overflow [B] (H exceeded the target capacity) for B episodes; the
-    initial view [B] is never chosen (as the policies choose among the views not taken)."""
-    configs = config.replace(**{f: loss_values[:, i] for i, f in enumerate(loss_fields)})
+class VPSettings(NamedTuple):
+    """Affordance-VP's K settings in a sweep, a pytree.
+
+    Attributes:
+      config: the planner's config (its target capacity widened on an overflow).
+      loss_values: loss field -> its [L] values (the unique loss settings).
+      weights: [K, 2] (w1, w2) of each setting.
+      loss_index: [K] int32, each setting's loss setting.
+    """
+
+    config: PlannerConfig
+    loss_values: dict
+    weights: jax.Array
+    loss_index: jax.Array
+
+
+def vp_scores(episode, settings: VPSettings):
+    """(scores [K, R] = -L_nbv of one episode's views at every setting, whether H overflowed
+    the target capacity): the losses once per loss setting, then a weighted sum per setting.
+
+    Args:
+      episode: (`Scene`, views [R, 3]).
+    """
+    scene, views = episode
+    configs = settings.config.replace(**settings.loss_values)
     plan = pipeline.plan_unchecked
-    if loss_fields:
-        plan = jax.vmap(plan, in_axes=(None,) * 6 + (sweep_axes(configs, *loss_fields),))
+    if settings.loss_values:
+        plan = jax.vmap(plan, in_axes=(None, None, sweep_axes(configs, *settings.loss_values)))
+    res = plan(scene, views, configs)
+    losses = jax.tree.map(lambda x: x if settings.loss_values else x[None], res.losses)
+    i, w = settings.loss_index, settings.weights
+    total = combine(losses.orient[i], losses.occ[i], losses.elev[i], w[:, :1], w[:, 1:])
+    return -total, jnp.any(res.target_overflow)
 
-    def episode(p, a, m, o, om, v, first):
-        res = plan(p, a, m, o, om, v, configs)
-        losses = jax.tree.map(lambda x: x if loss_fields else x[None], res.losses)
-        overflow = jnp.any(res.target_overflow)
-        total = combine(losses.orient[loss_index], losses.occ[loss_index],
-                        losses.elev[loss_index], weights[:, :1], weights[:, 1:])   # [K, R]
-        taken = jnp.arange(total.shape[1]) == first
-        best = jnp.argmin(jnp.where(jnp.isnan(total) | taken, jnp.inf, total), axis=1)
-        return best.astype(jnp.int32), overflow
 
-    return jax.vmap(episode)(points, affordance, mask, obstacles, obstacle_mask, views, initial)
+def task_scores(gains, configs: TaskNBVConfig):
+    """(scores [K, R] of one episode's views at every setting, False): `task_nbv_scores` of the
+    terms the build stored (`gains` [2, R]: rear, unknown), vmapped over `configs`, whose
+    weights are [K]. Nothing is recomputed, so nothing overflows."""
+    terms = TaskGains(rear=gains[0], unknown=gains[1])
+    score = jax.vmap(task_nbv_scores, in_axes=(None, sweep_axes(configs, *task_nbv.WEIGHT_FIELDS)))
+    return score(terms, configs), jnp.bool_(False)
+
+
+def choose(scores, first, priority):
+    """best [K] int32: per setting, the view of the highest score (`scores` [K, R]) among the
+    eligible ones (not the initial view `first` [], not NaN), ties to the lowest `priority` [R]
+    (a permutation of the views)."""
+    r = jnp.arange(scores.shape[-1])
+    scores = jnp.where(jnp.isnan(scores) | (r == first), -jnp.inf, scores)
+    top = scores == jnp.max(scores, axis=-1, keepdims=True)
+    return jnp.argmin(jnp.where(top, priority, r.size), axis=-1).astype(jnp.int32)
+
+
+def tie_priority(seed: int, episodes: int, views: int) -> np.ndarray:
+    """[E, R] int32: the views in the order that breaks ties between the best (`choose`), drawn
+    uniformly at random from `seed`: a uniform draw per view, the highest first."""
+    draw = np.random.default_rng(seed).random((episodes, views))
+    return np.argsort(np.argsort(-draw, axis=-1, kind="stable"), axis=-1,
+                      kind="stable").astype(np.int32)
+
+
+@functools.partial(jax.jit, static_argnames=("scores",), compiler_options=COMPILER_OPTIONS)
+def _sweep_chunk(episodes, initial, priority, settings, scores):
+    """best_index [B, K], overflow [B] (H exceeded the target capacity) of B episodes, each
+    episode's views scored by `scores(episode, settings)` (`vp_scores`, `task_scores`); the
+    initial view [B] is never chosen (as the policies choose among the views not taken)."""
+    def one(episode, first, order):
+        values, overflow = scores(episode, settings)
+        return choose(values, first, order), overflow
+
+    return jax.vmap(one)(episodes, initial, priority)
 
 
 def episode_bytes(n: int, m: int, r: int, capacity: int | None, loss_settings: int,
@@ -219,101 +302,124 @@ def chunk_size(chunk: int, episodes: int, devices: int, bytes_per_episode: int) 
     return -(-cap // devices) * devices
 
 
-def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = PlannerConfig(),
-                 chunk: int = 8, episodes=None, progress: bool = False) -> np.ndarray:
-    """best_index [K, E] of every setting on every episode (or the listed episode indices).
+class _Sweep(NamedTuple):
+    """What `best_indices` runs for one planner.
 
-    Affordance-VP's fields run the planner; Task-NBV's (`TASK_FIELDS`) look its stored terms up
-    (`task_best_indices`). Exact: a chunk whose high-affordance set H overflows
-    `config.target_capacity` is rerun with twice the capacity (or none). `chunk` is capped
-    (`chunk_size`) at the table's episodes, not the listed ones, so that calls on parts of one
-    table share a compile.
+    Attributes:
+      scores: `vp_scores` or `task_scores`: (episode, settings) -> (scores [K, R], overflow []).
+      settings: the pytree of the K settings, shared by every episode.
+      episodes: rows [B] of the tables -> the pytree of those episodes' inputs.
+      priority: [E, R] int32, the order that breaks ties between each listed episode's views.
+      bytes: estimated memory of one episode (`episode_bytes`); `what`: its settings, in words.
+    """
+
+    scores: Callable
+    settings: Any
+    episodes: Callable
+    priority: np.ndarray
+    bytes: int
+    what: str
+
+
+def _vp_sweep(outcomes: Outcomes, fields, settings, config: PlannerConfig,
+              count: int) -> _Sweep:
+    """Affordance-VP's part: the planner on each of `count` stored scenes, ties to the lowest
+    view."""
+    a = outcomes.arrays
+    n, m, r = a["points"].shape[1], a["obstacles"].shape[1], a["view_positions"].shape[1]
+    loss_fields, loss_values, weights, loss_index = _split_settings(list(fields), settings)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    shared = VPSettings(
+        config.replace(view_devices=1),   # the episodes are already spread over the devices
+        {f: f32(loss_values[:, i]) for i, f in enumerate(loss_fields)}, f32(weights),
+        jnp.asarray(loss_index, jnp.int32))
+    return _Sweep(vp_scores, shared, lambda rows: episode_scenes(a, rows),
+                  np.broadcast_to(np.arange(r, dtype=np.int32), (count, r)),
+                  episode_bytes(n, m, r, config.target_capacity, len(loss_values), len(settings)),
+                  f"{len(loss_values)} settings of {', '.join(loss_fields)} x {len(settings)} "
+                  "settings")
+
+
+def _task_sweep(outcomes: Outcomes, configs: TaskNBVConfig, k: int, count: int,
+                seed: int) -> _Sweep:
+    """Task-NBV's part: its stored terms looked up, ties at random (`tie_priority`); `configs`
+    holds K settings."""
+    a = outcomes.arrays
+    if "task_gains" not in a:
+        raise ValueError("outcomes.npz: no 'task_gains' array (built before Task-NBV: rebuild it "
+                         "with `jaxgrasp benchmark build`)")
+    r = a["view_positions"].shape[1]
+    weights = {f: jnp.asarray(np.broadcast_to(getattr(configs, f), (k,)), jnp.float32)
+               for f in task_nbv.WEIGHT_FIELDS}
+    return _Sweep(task_scores, configs.replace(**weights), lambda rows: a["task_gains"][rows],
+                  tie_priority(seed, count, r), episode_bytes(0, 0, r, None, 0, k),
+                  f"{k} settings")
+
+
+def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = PlannerConfig(),
+                 chunk: int = 8, episodes=None, progress: bool = False,
+                 seed: int = 0) -> np.ndarray:
+    """best_index [K, E] of every setting [K, F] on every episode (or the listed episode indices).
+
+    One path for both planners (the module docstring): the settings are one config
+    (`setting_configs`), each episode's views are scored at every setting (Affordance-VP's
+    planner run on the stored scene, or Task-NBV's stored terms looked up) and `choose` takes
+    the best (Task-NBV's ties by a draw of `seed`). Exact: a chunk whose high-affordance set H
+    overflows `config.target_capacity` is rerun with twice the capacity (or none). `chunk` is
+    capped (`chunk_size`) at the table's episodes, not the listed ones, so that calls on parts
+    of one table share a compile.
     """
     check_fields(fields)
-    task = [f in TASK_FIELDS for f in fields]
-    if any(task):
-        if not all(task):
-            raise ValueError(f"fields {list(fields)}: a sweep varies Task-NBV's weights "
-                             f"({', '.join(TASK_FIELDS)}) or Affordance-VP's fields, not both")
-        return task_best_indices(outcomes, fields, settings, episodes)
+    configs = setting_configs(fields, settings)
     a = outcomes.arrays
     index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
-    loss_fields, loss_values, weights, loss_index = _split_settings(list(fields), settings)
-    PlannerConfig(**{f: settings[:, i] for i, f in enumerate(fields)})  # range checks
-    n, m, r = a["points"].shape[1], a["obstacles"].shape[1], a["view_positions"].shape[1]
-    need = episode_bytes(n, m, r, config.target_capacity, len(loss_values), len(settings))
+    if isinstance(configs, TaskNBVConfig):
+        run = _task_sweep(outcomes, configs, len(settings), len(index), seed)
+    else:
+        run = _vp_sweep(outcomes, fields, settings, config, len(index))
     have = memory_bytes()
-    if need > have:
-        raise ValueError(f"--grid: one episode of this sweep needs an estimated {need >> 20} MiB "
-                         f"({len(loss_values)} settings of {', '.join(loss_fields)} x "
-                         f"{len(settings)} settings), more than the {have >> 20} MiB of "
-                         "memory; sweep fewer values of those fields per run")
-    check_episodes(outcomes, index)
+    if run.bytes > have:
+        raise ValueError(f"--grid: one episode of this sweep needs an estimated "
+                         f"{run.bytes >> 20} MiB ({run.what}), more than the {have >> 20} MiB "
+                         "of memory; sweep fewer values of those fields per run")
+    if isinstance(configs, PlannerConfig):
+        check_episodes(outcomes, index)
     devices = jax.local_devices()
     mesh = Mesh(np.array(devices), ("episodes",))
-    config = config.replace(view_devices=1)   # the episodes are already spread over the devices
-    chunk = chunk_size(chunk, len(a["ap"]), len(devices), need)
+    chunk = chunk_size(chunk, len(a["ap"]), len(devices), run.bytes)
     by_episode = NamedSharding(mesh, PartitionSpec("episodes"))
-    replicated = NamedSharding(mesh, PartitionSpec())
-    f32 = lambda x: jnp.asarray(x, jnp.float32)
-    shared = [jax.device_put(x, replicated) for x in
-              (f32(loss_values), f32(weights), jnp.asarray(loss_index, jnp.int32))]
+    shared = jax.device_put(run.settings, NamedSharding(mesh, PartitionSpec()))
     out = np.zeros((len(settings), len(index)), np.int32)
     starts = range(0, len(index), chunk)
     if progress:
         from tqdm import tqdm
         starts = tqdm(starts, desc="sweep", unit="chunk")
     for start in starts:
-        rows = index[start:start + chunk]
-        padded = np.concatenate([rows, np.full(chunk - len(rows), rows[0])])
-        inputs = [jax.device_put(np.asarray(a[name][padded]), by_episode) for name in _INPUTS]
-        inputs.append(jax.device_put(np.asarray(a["initial_index"][padded], np.int32),
-                                     by_episode))
-        cfg = config
+        count = min(chunk, len(index) - start)
+        listed = np.concatenate([np.arange(start, start + count),
+                                 np.full(chunk - count, start)])    # padded to the chunk
+        rows = index[listed]
+        inputs = jax.device_put((run.episodes(rows), np.asarray(a["initial_index"][rows],
+                                                                np.int32), run.priority[listed]),
+                                by_episode)
+        now = shared
         while True:
-            best, overflow = _sweep_chunk(*inputs, cfg, *shared, loss_fields=loss_fields)
+            best, overflow = _sweep_chunk(*inputs, now, scores=run.scores)
             if not bool(jnp.any(overflow)):
                 break
-            doubled = 2 * cfg.target_capacity
-            cfg = cfg.replace(target_capacity=doubled if doubled < len(a["points"][0]) else None)
-        out[:, start:start + len(rows)] = np.asarray(best)[:len(rows)].T
+            # Only the planner (`vp_scores`) can overflow its target capacity.
+            doubled = 2 * now.config.target_capacity
+            now = now._replace(config=now.config.replace(
+                target_capacity=doubled if doubled < a["points"].shape[1] else None))
+        out[:, start:start + count] = np.asarray(best)[:count].T
     return out
-
-
-def task_best_indices(outcomes: Outcomes, fields, settings, episodes=None,
-                      seed: int = 0) -> np.ndarray:
-    """best_index [K, E] of Task-NBV weight settings [K, F] (fields of `TASK_FIELDS`, the others
-    at their defaults) by lookup of the stored `task_gains`: the argmax of the scores
-    (`planner.task_nbv.task_nbv_scores`) over the views but the initial one, ties broken at
-    random by a draw of `seed`."""
-    a = outcomes.arrays
-    if "task_gains" not in a:
-        raise ValueError("outcomes.npz: no 'task_gains' array (built before Task-NBV: rebuild it "
-                         "with `jaxgrasp benchmark build`)")
-    index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
-    settings = np.asarray(settings, np.float64).reshape(len(settings), len(fields))
-    for i, f in enumerate(fields):
-        check_values(f, settings[:, i])
-    default = TaskNBVConfig()
-    w = {name: (settings[:, list(fields).index(f)] if f in fields
-                else np.full(len(settings), getattr(default, name)))
-         for f, name in TASK_FIELDS.items()}
-    gains = jnp.asarray(a["task_gains"][index], jnp.float32)             # [E, 2, R]
-    scores = np.asarray(jax.vmap(weighted_scores, in_axes=(None, None, 0, 0))(
-        gains[:, 0], gains[:, 1], jnp.asarray(w["w_rear"], jnp.float32),
-        jnp.asarray(w["w_unknown"], jnp.float32)), np.float64)           # [K, E, R]
-    scores[:, np.arange(len(index)), a["initial_index"][index]] = -np.inf
-    tie = np.random.default_rng(seed).random(scores.shape[1:])
-    best = scores == scores.max(-1, keepdims=True)
-    return np.argmax(np.where(best, tie[None], -1.0), axis=-1).astype(np.int32)
 
 
 def check_episodes(outcomes: Outcomes, index) -> None:
     """`plan`'s value checks on each listed episode, naming the first bad one."""
-    a = outcomes.arrays
     for e in index:
         try:
-            pipeline.check_values(*(np.asarray(a[name][e]) for name in _INPUTS))
+            pipeline.check_values(*episode_scenes(outcomes.arrays, e))
         except ValueError as err:
             raise ValueError(f"outcomes.npz: episode {e}: {err}") from None
 
