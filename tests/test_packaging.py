@@ -103,7 +103,9 @@ def test_every_import_is_declared_in_the_right_extra():
     world = base | _requirement_names(extras["world"])
     layers = {"train": world | _requirement_names(extras["train"]),
               # `jaxgrasp tune` (planner/bench/tune.py) imports optuna only when it runs: its own extra.
-              "planner": world | _requirement_names(extras["plan"]) | _requirement_names(extras["tune"])}
+              # `--ray` (planner/bench/cluster.py) imports ray only when it runs: the cluster extra.
+              "planner": world | _requirement_names(extras["plan"]) | _requirement_names(extras["tune"])
+              | _requirement_names(extras["cluster"])}
     dists = packages_distributions()
     # `jaxgrasp.sim` (MuJoCo, CoACD) is its own extra, beside the layers.
     sim = world | _requirement_names(extras["sim"])
@@ -112,5 +114,5 @@ def test_every_import_is_declared_in_the_right_extra():
         for module in _third_party_imports(package):
             names = {d.lower().replace("_", "-") for d in dists.get(module, [module])}
             assert names & declared, f"{package} imports {module} ({names}), not in its extras"
-    assert set(extras["all"]) == {"jaxgrasp[world,train,plan,tune,sim]"}
+    assert set(extras["all"]) == {"jaxgrasp[world,train,plan,tune,sim,cluster]"}
     assert "jaxgrasp[all]" in extras["test"]
