@@ -10,7 +10,8 @@ surface points, the partial cloud one rendered view from a random eye (elevation
 `--grasps` antipodal grasps from `sample_grasps`, labelled for every task the class affords
 (`task_labels`; only label 1 is positive). Each (class, task) pair pools its instances' grasps:
 AP, base rate (the positive fraction, a random ranking's expected AP) and lift
-(AP - base) / (1 - base). E_peak uses the SPEC §5 representative point of each (instance, task)
+(AP - base) / (1 - base). E_peak uses the docs/spec.md#5 representative point of each
+(instance, task)
 and the bounding box of the cloud the model saw. Writes `heldout.json`, prints the tables.
 `--shapes foreign` draws the six classes of `benchmarks/foreign_shapes.py` instead (built from
 other primitives, with part shapes and proportions the generator never draws).

@@ -1,4 +1,4 @@
-"""paper: SPEC §4 sizes (v1's PointNet++ MSG encoder, 4096 points, E = 300), sized for a GPU.
+"""paper: docs/spec.md#4 sizes (v1's PointNet++ MSG encoder, 4096 points, E = 300), sized for a GPU.
 
     jaxgrasp train --config configs/paper.py --workdir runs/paper_v2_i0
     jaxgrasp train --config configs/paper.py:v1 --workdir runs/paper_v1_i0

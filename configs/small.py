@@ -6,7 +6,8 @@ sized for CPUs.
         --export jaxgrasp/assets/models/small
     jaxgrasp train --config configs/small.py:v1 --workdir runs/small_v1_i0
 
-SPEC §4's augmentation in the model's unit frame (z rotation; `train.augment`) plus a proportion
+docs/spec.md#4's augmentation in the model's unit frame (z rotation; `train.augment`) plus a
+proportion
 warp (warp=1.5: height and one horizontal axis stretched piecewise), complete shapes and
 rendered partial views (`data.partial_views`), the affordance loss in the unit frame, a cosine
 schedule over the run. Add `--set data.split=t` (or o) and `--set data.fold=1` for the other splits
@@ -36,7 +37,8 @@ def get_config(arg: str | None = None):
         # Task1 synthetic negatives are never evaluated: the steps go to the Stage-2 pairs.
         data_config(cloud_points=2048, synthetic_negatives=False, partial_views=6,
                     partial_prob=0.4),
-        # The proportion warp (train.augment, a departure from SPEC 4): the generator draws each
+        # The proportion warp (train.augment, a departure from docs/spec.md#4): the generator draws
+        # each
         # class from one family of proportions; warped training reaches shapes outside it.
         augment=AugmentConfig(warp=1.5),
     )

@@ -1,4 +1,4 @@
-"""Camera geometry shared by the synthetic world and the view planner (SPEC 7.2), in JAX.
+"""Camera geometry shared by the synthetic world and the view planner (docs/spec.md#7.2), in JAX.
 
 One implementation each of the look-at rule and of the spherical view band. Both are pure JAX, so
 the planner traces them inside its jitted code; NumPy callers (the world's renderer) pass arrays
@@ -22,7 +22,8 @@ __all__ = [
     "safe_normalize",
 ]
 
-#: SPEC 7.2's "||rx|| ~ 0" (top-down view): below this, camera x is world x projected orthogonal
+#: docs/spec.md#7.2's "||rx|| ~ 0" (top-down view): below this, camera x is world x projected
+#: orthogonal
 #: to the view direction.
 TOP_DOWN_TOLERANCE = 1e-3
 
@@ -35,7 +36,7 @@ def safe_normalize(x: jax.Array, axis: int = -1) -> jax.Array:
 
 
 def look_at_rotation(position: jax.Array, target: jax.Array) -> jax.Array:
-    """Camera rotation looking from `position` at `target` (SPEC 7.2, OpenCV axes). Unchecked.
+    """Camera rotation from `position` at `target` (docs/spec.md#7.2, OpenCV axes). Unchecked.
 
     `v = (target - p)/||target - p||`, `rx = v x [0,0,1]`, `R = [rx/|rx|, (v x rx)/|v x rx|, v]`:
     camera x is horizontal, camera y points down the image (towards -z in the world for a level

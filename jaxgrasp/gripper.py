@@ -1,4 +1,4 @@
-"""The parallel-jaw gripper of TaskGrasp (SPEC section 3).
+"""The parallel-jaw gripper of TaskGrasp (docs/spec.md#3).
 
 Gripper frame: approach axis +x, fingers along +-y, metres. A grasp is a 4x4 pose `T` mapping the
 gripper frame into the object frame; a point `P` maps to `(T @ [P, 1])[:3]`.
@@ -72,6 +72,6 @@ def v1_control_points(poses) -> jax.Array:
 def grasp_centres(poses) -> jax.Array:
     """Palm-to-fingertip midpoint of each grasp: poses [..., 4, 4] -> [..., 3].
 
-    This is the point used for the representative point of SPEC section 5.
+    This is the point used for the representative point of docs/spec.md#5.
     """
     return _check_poses(poses)[..., :3, 3]

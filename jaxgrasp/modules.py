@@ -115,7 +115,7 @@ class MLPHead(nn.Module):
 def group_points(
     xyz: jax.Array, features: jax.Array | None, centres: jax.Array, idx: jax.Array, use_xyz: bool = True
 ) -> jax.Array:
-    """Grouped features `[xyz - centre, features]` (SPEC 2) for one cloud.
+    """Grouped features `[xyz - centre, features]` (docs/spec.md#2) for one cloud.
 
     Args:
       xyz: [N, 3]; features: [N, C] or None; centres: [S, 3]; idx: [S, k] int indices into xyz.

@@ -1,4 +1,4 @@
-"""Point-cloud ops with the semantics of the reference PointNet++ CUDA kernels (SPEC section 2).
+"""Point-cloud ops with the semantics of the reference PointNet++ CUDA kernels (docs/spec.md#2).
 
 Every op works on one cloud (no batch axis) and is pure, so `jax.vmap` batches it. Padded points
 are marked by a bool `mask` (True = real point): they are never sampled, never returned as a
@@ -132,7 +132,7 @@ def farthest_point_sampling_unchecked(points: jax.Array, n: int, mask: jax.Array
 
 
 def farthest_point_sampling(points, n: int, mask=None) -> jax.Array:
-    """Farthest point sampling (SPEC 2).
+    """Farthest point sampling (docs/spec.md#2).
 
     Starts at the first valid point; each step picks the valid point farthest from the chosen set
     (ties: lowest index). Memory is O(N) per step (a `lax.fori_loop`).
@@ -178,7 +178,7 @@ def ball_query_unchecked(points, centers, radius, k: int, mask) -> jax.Array:
 
 
 def ball_query(points, centers, radius, k: int, mask=None) -> jax.Array:
-    """Ball query (SPEC 2).
+    """Ball query (docs/spec.md#2).
 
     For each centre, the first `k` point indices in index order with squared distance < r^2.
     Missing slots repeat the first hit; a centre with no hit returns its nearest valid point in
@@ -224,7 +224,7 @@ def knn_unchecked(query, points, k: int, mask):
 
 
 def knn(query, points, k: int, mask=None):
-    """k nearest valid neighbours of each query point (SPEC 2), ascending, ties by lower index.
+    """k nearest valid neighbours of each query (docs/spec.md#2), ascending, ties by lower index.
 
     Args:
       query: [Q, 3] float.
@@ -264,7 +264,7 @@ def three_nn_interpolate_unchecked(query, points, values, mask):
 
 
 def three_nn_interpolate(query, points, values, mask=None) -> jax.Array:
-    """Inverse-distance interpolation from the 3 nearest valid source points (SPEC 2).
+    """Inverse-distance interpolation from the 3 nearest valid source points (docs/spec.md#2).
 
     Weights are `1 / (d + 1e-8)` normalised to sum 1. With fewer than 3 valid source points the
     missing neighbours get weight 0. (Feature propagation concatenates the skip features itself.)

@@ -1,4 +1,4 @@
-"""Affordance supervision (SPEC §5): the representative point of an object-task pair.
+"""Affordance supervision (docs/spec.md#5): the representative point of an object-task pair.
 
 One implementation, used by training (`train.losses`, vmapped over pairs on device) and by the
 data reader (`TaskGraspData.representative_point`, one pair on the host).
@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 
 def representative_point(centres: jax.Array, labels: jax.Array, mask: jax.Array):
-    """Representative point of one object-task pair (SPEC §5).
+    """Representative point of one object-task pair (docs/spec.md#5).
 
     `j = argmin_i ||Gc_i - mean(Gc[y=1])|| - ||Gc_i - mean(Gc[y=0])||` over the valid grasps,
     `u = Gc_j`. We use the grasp centre (palm-to-tip midpoint, `jaxgrasp.gripper.grasp_centres`).

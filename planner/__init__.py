@@ -1,6 +1,6 @@
-"""Affordance-VP, the paper's affordance-guided next-best-view planner (SPEC section 7), Task-NBV
+"""Affordance-VP, the paper's affordance-guided next-best-view planner (docs/spec.md#7), Task-NBV
 (ours: the rear side of the seen task part, `planner.task_nbv`), and the voxel information-gain
-planners they are compared with (SPEC section 10).
+planners they are compared with (docs/spec.md#10).
 
 `__all__` is the user API. The planners read a `Scene` (points, affordance, mask, obstacles,
 obstacle_mask: one observation, as a pytree) and candidate views: `plan(scene, candidates,

@@ -1,4 +1,4 @@
-"""Candidate camera positions and the field-of-view test (SPEC 7.2).
+"""Candidate camera positions and the field-of-view test (docs/spec.md#7.2).
 
 Positions are in the object frame (origin at the centroid c, z up); add c for another frame.
 Camera orientation is `jaxgrasp.geometry.look_at_rotation`, the rule the world's cameras share.

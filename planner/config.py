@@ -1,4 +1,4 @@
-"""Planner settings (SPEC section 7).
+"""Planner settings (docs/spec.md#7).
 
 `PlannerConfig` is a pytree: the numeric settings are traced leaves, so a jitted planner called with
 new weights, percentile, DBSCAN radius or cylinder radius reuses its compiled code, and

@@ -1,10 +1,11 @@
-"""View losses of Affordance-VP (SPEC 7.3-7.6), every term for every candidate view.
+"""View losses of Affordance-VP (docs/spec.md#7.3-7.6), every term for every candidate view.
 
 `view_losses(targets, centroid, views, config)` scores candidate views of a target `Scene` (its
 points the target cluster, its obstacles whatever may hide them). It checks its arguments and
 calls `view_losses_unchecked`, its traceable kernel, which `plan` and `refine` call inside their
 jits (a documented internal API). The occlusion term is the
-cylinder query of SPEC 7.4 (`planner.occlusion`), pruned by default (`config.occlusion_query`),
+cylinder query of docs/spec.md#7.4 (`planner.occlusion`), pruned by default
+(`config.occlusion_query`),
 its views split over `config.view_devices` local devices. Neither query's working set grows with
 V: the brute force's grows with `view_chunk * T * obstacle_chunk`, the pruned query's with
 (T / 16) x M (the lists of one group of views); docs/occlusion.md has the compiled peaks.
@@ -27,7 +28,7 @@ from planner.scene import Scene, check_scene
 
 
 class ViewLosses(NamedTuple):
-    """Per-view loss terms (SPEC 7): every field is [V] float32 (or [..., V] when batched).
+    """Per-view loss terms (docs/spec.md#7): every field is [V] float32 (or [..., V] when batched).
 
     Attributes:
       orient: L_orient, in [0, 2].
@@ -98,7 +99,7 @@ def view_losses_unchecked(targets: Scene, centroid, views, config) -> ViewLosses
 
 
 def view_losses(targets: Scene, centroid, views, config) -> ViewLosses:
-    """Every loss term of SPEC 7 for every candidate view.
+    """Every loss term of docs/spec.md#7 for every candidate view.
 
     Args:
       targets: `planner.Scene` of what the views should see and what may hide it: points [T, 3]

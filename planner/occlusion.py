@@ -1,4 +1,4 @@
-"""SPEC 7.4's cylinder query: d_i, the min perpendicular distance of an obstacle in the cylinder.
+"""docs/spec.md#7.4's cylinder query: d_i, the min perpendicular distance of an obstacle in it.
 
 For camera p, target x and obstacle o, with `u = (x - p)/||x - p||`, `t = u.(o - p)` and
 `perp = ||(o - p) - t u||`, the obstacle is in the cylinder when `0 < t < ||x - p||` and

@@ -1,4 +1,4 @@
-"""The Affordance-VP pipeline (SPEC 7): a `Scene` (cloud, affordance, obstacles) + candidate
+"""The Affordance-VP pipeline (docs/spec.md#7): a `Scene` (cloud, affordance, obstacles) + candidate
 views -> the chosen view.
 
 `plan(scene, candidates, config)` is one jitted function of a `planner.Scene`, the candidate
@@ -206,9 +206,10 @@ def _check_candidates(candidates, lead=()):
 
 
 def plan(scene: Scene, candidates, config: PlannerConfig = PlannerConfig()) -> PlanResult:
-    """Chooses the next best view for one object (SPEC 7), jitted.
+    """Chooses the next best view for one object (docs/spec.md#7), jitted.
 
-    All inputs share one frame; SPEC's object frame (origin at the centroid, z up) is assumed for
+    All inputs share one frame; the object frame of docs/spec.md#1 (origin at the centroid, z up)
+    is assumed for
     L_elev, which is computed from `p - c`. Fallbacks when traced (`plan_unchecked` under a
     caller's `jit`/`vmap`, where the eager checks below cannot run): non-finite affordances count
     as 0, an all-zero affordance makes H every valid point and the target weights uniform, and a

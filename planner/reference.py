@@ -1,4 +1,4 @@
-"""Plain NumPy implementation of SPEC 7, the yardstick for tests and `benchmarks/bench_planner.py`.
+"""Plain NumPy docs/spec.md#7, the yardstick for tests and `benchmarks/bench_planner.py`.
 
 A loop over views, vectorised over points, in the dtype of the inputs (float64 for accuracy
 checks). Written for clarity, not speed: it is what the jitted planner is measured against.

@@ -1,4 +1,4 @@
-"""Target region (SPEC 7.1): affordance upsampling, percentile threshold, DBSCAN, largest cluster.
+"""Target region (docs/spec.md#7.1): upsampled affordance, percentile, DBSCAN, largest cluster.
 
 Everything works on fixed shapes with masks, so it jits and vmaps. DBSCAN builds the full [N, N]
 neighbour matrix: O(N^2) time and bool memory (16 MB at N = 4096), fine for object clouds; much
@@ -16,7 +16,7 @@ from jaxgrasp import ops, validation
 
 
 def upsample_affordance(points, aff_points, affordance, aff_mask=None) -> jax.Array:
-    """Three-NN interpolation of the model's affordance from X'' onto X (SPEC 7, `z = upsamp`).
+    """Three-NN interpolation of the affordance from X'' onto X (docs/spec.md#7, `z = upsamp`).
 
     Args:
       points: [N, 3] float, the cloud to score.
@@ -143,7 +143,7 @@ def largest_cluster(labels: jax.Array) -> jax.Array:
 
 
 def target_region(points, affordance, mask, config) -> tuple[jax.Array, jax.Array]:
-    """High-affordance points and the target cluster C* (SPEC 7.1).
+    """High-affordance points and the target cluster C* (docs/spec.md#7.1).
 
     H = {i valid : z_i >= percentile_q(z over valid points)}; C* is the largest DBSCAN cluster of H,
     or H itself when DBSCAN finds no cluster. Non-finite affordances count as 0 under `jit` (the

@@ -17,7 +17,7 @@ baselines build, `planner.voxels`), with the affordance field extrapolated into 
                 for the task part's);
     unknown(v)= sum over the rays of v and their samples of P_v(x) [x unknown] A(x): unknown
                 space near the task part that v sees past what is known to be occupied
-                (P_v as SPEC section 10; other objects block it where the grid holds them);
+                (P_v as docs/spec.md#10; other objects block it where the grid holds them);
     score(v)  = rear(v) / max_u rear(u) + w_unknown * unknown(v) / max_u unknown(u)
 
 (a term that is 0 for every view adds 0). No elevation term: a high view is as welcome as a low

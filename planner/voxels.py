@@ -1,4 +1,4 @@
-"""Occupancy voxel grids and the information gain of candidate views (SPEC section 10).
+"""Occupancy voxel grids and the information gain of candidate views (docs/spec.md#10).
 
 The voxel-IG planners' API (in `planner.__all__`): an `OccupancyGrid` holds log-odds over a cube
 around the target (`empty_grid`), integrated from depth images (`integrate_depth`, with the
@@ -31,7 +31,7 @@ from planner import sharding
 from planner.config import COMPILER_OPTIONS
 
 P_HIT, P_MISS, P_MIN, P_MAX = 0.7, 0.4, 0.12, 0.97
-#: OctoMap's threshold (SPEC section 10): occupied p > 0.5, free p < 0.5; unknown means never
+#: OctoMap's threshold (docs/spec.md#10): occupied p > 0.5, free p < 0.5; unknown means never
 #: updated (log-odds exactly 0, the prior), so that one depth view already makes its surface
 #: occupied and the space behind it unknown.
 OCCUPIED_P = 0.5
@@ -247,7 +247,7 @@ def _rear_count(rays: Rays, log_odds, in_box) -> jax.Array:
 
 
 def rear_side_gain(rays: Rays, log_odds_flat, in_box_flat) -> jax.Array:
-    """Rear-side voxel IG of one view (the variant of active_grasp, SPEC section 10): each ray
+    """Rear-side voxel IG of one view (the variant of active_grasp, docs/spec.md#10): each ray
     stops at its first occupied voxel; the view gains the distinct voxels inside the target box
     that are unknown (never updated) and are the ray's last sample before that voxel, the rear side
     of a surface seen before, met from behind. Rays without an occupied voxel count nothing.

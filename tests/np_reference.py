@@ -1,4 +1,4 @@
-"""NumPy brute-force references the tests check against: SPEC section 2's point ops (shared by
+"""NumPy brute-force references the tests check against: docs/spec.md#2's point ops (shared by
 the op and module tests) and average precision from its definition (the metric and evaluation
 tests)."""
 

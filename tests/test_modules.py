@@ -228,7 +228,8 @@ def np_mlp_head(params, stats, x):
 
 
 def test_contact_grasp_head_matches_numpy():
-    # Brute force of SPEC 5's head: group [x_j - c, F_j] around each control point's k nearest
+    # Brute force of docs/spec.md#5's head: group [x_j - c, F_j] around each control point's k
+    # nearest
     # valid points, shared MLP, max-pool, concatenate the 6, MLP to a logit.
     xyz, feats, mask = cloud(24, c=3, seed=11, pad=4)
     control = np.random.default_rng(12).uniform(-1, 1, (1, 5, 6, 3)).astype(np.float32)

@@ -1,4 +1,4 @@
-"""Point ops against NumPy brute-force versions of SPEC section 2."""
+"""Point ops against NumPy brute-force versions of docs/spec.md#2."""
 
 import jax
 import jax.numpy as jnp

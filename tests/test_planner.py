@@ -1,5 +1,5 @@
 """Views, losses, plan (one `Scene`, a batch of them, vmapped), sweeps and refinement against
-the NumPy float64 reference (SPEC 7)."""
+the NumPy float64 reference (docs/spec.md#7)."""
 
 import math
 import re

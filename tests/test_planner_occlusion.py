@@ -11,7 +11,7 @@ from planner.occlusion import frustum_keep
 
 
 def _numpy_d(positions, targets, obstacles, obstacle_mask, radius):
-    """d [V, T] in float64: every triple, the SPEC 7.4 conditions written out."""
+    """d [V, T] in float64: every triple, the docs/spec.md#7.4 conditions written out."""
     p = positions[:, None, None, :]
     x = targets[None, :, None, :]
     o = obstacles[obstacle_mask][None, None, :, :]

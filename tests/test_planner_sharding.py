@@ -1,4 +1,4 @@
-"""`plan_batch` over scenes sharded across devices equals the unsharded call (SPEC 9); the
+"""`plan_batch` over scenes sharded across devices equals the unsharded call (docs/spec.md#9); the
 occlusion query with one scene's views split over devices (`PlannerConfig.view_devices`) is
 bitwise the unsplit one, and so are Task-NBV's terms (`TaskNBVConfig.view_devices`) and the
 voxel information gains (`view_gains(..., devices=)`).

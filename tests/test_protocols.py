@@ -1,4 +1,4 @@
-"""The benchmark's world (SPEC section 9): grasp candidates anchored at observed contacts, the
+"""The benchmark's world (docs/spec.md#9): grasp candidates anchored at observed contacts, the
 three episode protocols, sensor noise with the true surface kept, and occluders that block."""
 
 import numpy as np

@@ -94,7 +94,7 @@ def test_default_rotation_is_about_z_only():
 
 
 def test_jitter_is_relative_to_the_unit_radius():
-    """SPEC §4's sigma 0.01 / clip 0.05 are fractions of the cloud's max radius, not metres: the
+    """docs/spec.md#4's sigma 0.01 / clip 0.05 are fractions of the max radius, not metres: the
     regression the affordance issue found (jitter 7x too large in the model's frame)."""
     rng = np.random.default_rng(0)
     for radius in (0.05, 0.3):

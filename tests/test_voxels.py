@@ -95,7 +95,7 @@ def _random_rays(rng, cells, q=6, k=9):
 
 
 def _gains_numpy(index, valid, prob, weight, in_box, updated):
-    """SPEC section 10 by loops: entropy IG, and rear-side IG with occupied p > 0.5 and unknown
+    """docs/spec.md#10 by loops: entropy IG, and rear-side IG with occupied p > 0.5 and unknown
     = never updated (`updated` [S^3] bool False)."""
     entropy, marks = 0.0, set()
     for row, ok in zip(index, valid):

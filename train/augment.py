@@ -1,6 +1,7 @@
-"""TaskGrasp training augmentation (SPEC §4) in the model's unit frame, for one object-task sample.
+"""TaskGrasp training augmentation (docs/spec.md#4) in the model's unit frame, one object-task pair.
 
-SPEC §4's sizes (translation 0.1, jitter sigma 0.01 clipped at 0.05) are in the frame the reference
+docs/spec.md#4's sizes (translation 0.1, jitter sigma 0.01 clipped at 0.05) are in the frame the
+reference
 loader augments in: the cloud centred on its mean and divided by its max radius. GCNGrasp's models
 normalise their input the same way (`jaxgrasp.models.encoders.normalize_cloud`), so this module
 maps a sample into that frame, augments there, and maps back: applied in metres, the same sizes
@@ -13,12 +14,13 @@ and the representative point alike, so labels stay valid:
 - rotation `R = Rz Ry Rx`: a uniform angle about each axis in `rotate_axes`, then a perturbation
   N(0, perturb_sigma) clipped at perturb_clip on every axis. Our world is gravity-aligned (objects
   rest on a table, the planner's frame has z up), so the default rotates about z only, a departure
-  from SPEC §4's x, y, z; `rotate_axes=(0, 1, 2)` restores it;
+  from docs/spec.md#4's x, y, z; `rotate_axes=(0, 1, 2)` restores it;
 - translation `t`: one scalar U(-translate, translate) on all axes (pointnet2's
   PointcloudTranslate). The model re-centres its input, so this moves nothing the model sees; it
   is kept for fidelity.
 Grasp rotations stay rigid. Before the similarity, an optional proportion warp (`warp` > 1, a
-departure from SPEC §4, off by default): a monotone piecewise-linear map of the height and of one
+departure from docs/spec.md#4, off by default): a monotone piecewise-linear map of the height and of
+one
 random horizontal coordinate, `warp_segments` equal segments of [-1, 1] each stretched by a
 log-uniform factor in [1/warp, warp] and renormalised so that [-1, 1] maps onto itself. It moves
 points, grasp positions and the representative point by the same map, so a neck, a head or a
@@ -45,7 +47,7 @@ from jaxgrasp.validation import check_range
 
 @dataclasses.dataclass(frozen=True)
 class AugmentConfig:
-    """Augmentation parameters: SPEC §4's, in the unit-radius frame; z rotation by default.
+    """Augmentation parameters: docs/spec.md#4's, in the unit-radius frame; z rotation by default.
 
     Raises:
       ValueError: a setting that would leave the unit frame or has no meaning (names the field).

@@ -9,12 +9,13 @@ entries), so the jitted train step compiles once:
 - `views [O, V, C, 3]`, `view_mask [O, V, C]`: V partial views of each object (rendered single
   views, in the frame of its cloud; V = 0 when training on complete shapes only);
 - per pair p: `obj [P]`, `class_node [P]`, `task_node [P]`, `grasps [P, G, 4, 4]`, `grasp_mask`,
-  `labels [P, G]`, `rep_point [P, 3]`, `has_rep [P]` (SPEC §5, from the grasp centres of all the
+  `labels [P, G]`, `rep_point [P, 3]`, `has_rep [P]` (docs/spec.md#5, from the grasp centres of all
+  the
   pair's grasps), `weight [P]` (sampling probability, class-balanced or uniform).
 
 `sample_batch(key, arrays, ...)` draws Bt pairs, B grasp slots per pair, for each pair its complete
 cloud or (with probability `partial_prob`) one of its partial views, N points of it, all on device,
-then applies the SPEC §4 augmentation in the model's unit frame (`train.augment`).
+then applies the docs/spec.md#4 augmentation in the model's unit frame (`train.augment`).
 """
 
 from __future__ import annotations
@@ -242,7 +243,7 @@ def sample_batch(
       arrays: PairArrays of the training split.
       adjacency: [K, K] knowledge-graph adjacency.
       pairs_per_batch, grasps_per_pair, num_points: Bt, B, N.
-      augment_cfg: SPEC §4 augmentation.
+      augment_cfg: docs/spec.md#4 augmentation.
       partial_prob: probability that a pair's cloud is one of its partial views instead of the
         complete cloud (ignored when `arrays` holds no views).
     """

@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train GCNGrasp-v2 / v1 (SPEC 4-5)")
+    p = subparsers.add_parser("train", help="train GCNGrasp-v2 / v1 (docs/spec.md#4-5)")
     p.add_argument("--config", required=True, metavar="FILE[:ARG]",
                    help="configs/<name>.py with get_config(arg=None); ':ARG' picks a variant, e.g. "
                         "configs/small.py:v1. The file is Python and runs as it is loaded: use "
@@ -27,7 +27,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
-    e = subparsers.add_parser("evaluate", help="TaskGrasp-protocol mAP / E_peak (SPEC 6)")
+    e = subparsers.add_parser("evaluate", help="TaskGrasp-protocol mAP / E_peak (docs/spec.md#6)")
     e.add_argument("--checkpoint", action="append", default=[], metavar="DIR",
                    help="model folder or training workdir (repeatable); each is evaluated on its "
                         "own training split and fold unless --split / --fold are given")

@@ -36,7 +36,7 @@ class TaskGraspSource(Protocol):
     Attributes:
       root: the folder it was read from (the fake's is a name).
       objects, tasks, classes: object ids, task names, class synsets.
-      name2wn: object id -> class synset as misc.pkl stores it (SPEC §6 groups by it).
+      name2wn: object id -> class synset as misc.pkl stores it (docs/spec.md#6 groups by it).
       object_class: object id -> class synset.
       stage2_pairs: the (object, task) pairs with Stage-2 labels (task1 True / Weak True).
       graph: the knowledge graph as a networkx.DiGraph.
@@ -81,7 +81,7 @@ def check_data_root(root: str | Path) -> Path:
     if missing:
         what = "is empty" if not any(root.iterdir()) else "is not a TaskGrasp-format folder"
         raise FileNotFoundError(f"data root {root} {what}: missing {', '.join(missing)} "
-                                "(SPEC §6 layout)")
+                                "(docs/spec.md#6 layout)")
     return root
 
 

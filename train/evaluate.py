@@ -1,4 +1,5 @@
-"""Evaluation on the TaskGrasp protocol (SPEC §6): splits i / o / t and folds, complete shape and
+"""Evaluation on the TaskGrasp protocol (docs/spec.md#6): splits i / o / t and folds, complete
+shape and
 partial view, models and a random-score baseline; results as JSON records and Markdown tables.
 
 Protocol: score every test line of the split whose (object, task) pair is a Stage-2 pair (task1

@@ -1,4 +1,4 @@
-"""Training losses (SPEC §5): masked BCE on grasp logits and the affordance-centroid loss."""
+"""Training losses (docs/spec.md#5): masked BCE on grasp logits and the affordance-centroid loss."""
 
 from __future__ import annotations
 

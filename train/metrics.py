@@ -1,4 +1,4 @@
-"""Evaluation metrics of the TaskGrasp protocol (SPEC §5, §6).
+"""Evaluation metrics of the TaskGrasp protocol (docs/spec.md#5, #6).
 
 mAP: `sklearn.metrics.average_precision_score` per group (instance, class, task), groups without a
 positive skipped (AP is undefined there), plain mean over the remaining groups.
@@ -90,7 +90,7 @@ def low_lift_pairs(table: dict[str, dict], min_lift: float = 0.3) -> tuple[list[
 
 
 def taskgrasp_map(scores, labels, instances, classes, tasks) -> dict[str, float]:
-    """mAP_ins, mAP_cls, mAP_task (SPEC §6) of one set of scored test samples, in [0, 1].
+    """mAP_ins, mAP_cls, mAP_task (docs/spec.md#6) of one set of scored test samples, in [0, 1].
 
     Args:
       scores, labels: [S].
@@ -137,7 +137,7 @@ def bbox_diagonal(points: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 def peak_errors(affordance, affordance_points, rep_point, points, point_mask) -> jax.Array:
-    """Relative peak error of each pair (SPEC §5), before the average.
+    """Relative peak error of each pair (docs/spec.md#5), before the average.
 
     Args:
       affordance: [P, N''] softmax scores; affordance_points: [P, N'', 3].

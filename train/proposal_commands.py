@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train-proposals", help="train the grasp-proposal network (SPEC 11)")
+    p = subparsers.add_parser("train-proposals", help="train the grasp-proposal network")
     p.add_argument("--config", required=True, metavar="FILE[:ARG]",
                    help="configs/proposals.py (get_config(arg=None) returning a "
                         "ProposalExperiment; ':tiny' picks the tiny variant). The file is Python "

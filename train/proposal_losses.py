@@ -1,4 +1,4 @@
-"""Labels and losses of the grasp-proposal network (Contact-GraspNet's, SPEC 11).
+"""Labels and losses of the grasp-proposal network (Contact-GraspNet's, docs/spec.md#11).
 
 Labels live at the network's S predicted points (its FPS points, chosen inside the network), so
 they are made in the loss: a point is positive when a seen contact of a valid grasp lies within

@@ -30,11 +30,12 @@ MIN_SELECTION_GROUPS = 3
 
 def split_metrics(scores: np.ndarray, arrays: PairArrays, index: PairIndex, object_class: dict,
                   name2wn: dict | None = None) -> dict:
-    """SPEC §6 metrics of per-grasp scores [P, G] over the Stage-2 pairs of a split, the
+    """docs/spec.md#6 metrics of per-grasp scores [P, G] over the Stage-2 pairs of a split, the
     per-(class, task) table (`metrics.pair_table`, classes by `object_class`) and its mean
     `mAP_pair`, and `mAP`, the checkpoint-selection score.
 
-    mAP_cls groups by `name2wn` when given (SPEC §6), else `object_class`. `mAP` is the mean of
+    mAP_cls groups by `name2wn` when given (docs/spec.md#6), else `object_class`. `mAP` is the mean
+    of
     those of mAP_ins / mAP_cls / mAP_task that average over at least `MIN_SELECTION_GROUPS` groups:
     the t-split's validation set holds a single task, and a one-group mAP_task would let one
     task's ranking pick the checkpoint.

@@ -1,4 +1,4 @@
-"""Reader of a TaskGrasp folder (the real data set or ours), SPEC section 6.
+"""Reader of a TaskGrasp folder (the real data set or ours), docs/spec.md#6.
 
 Quirks handled:
 - task names contain spaces ('pick up'): a task2 line `{obj}-{grasp_id}-{task}:{label}` is split at
@@ -271,7 +271,7 @@ class TaskGraspData:
         return list(range(0 if fused is None else len(fused)))
 
     def control_points(self, obj: str, grasp_id: int) -> np.ndarray:
-        """[6, 3] SPEC section 3 control points of a grasp, centred frame."""
+        """[6, 3] docs/spec.md#3 control points of a grasp, centred frame."""
         from jaxgrasp import gripper
 
         return np.asarray(gripper.control_points(self.grasp_pose(obj, grasp_id)))
@@ -288,7 +288,7 @@ class TaskGraspData:
         return np.array([g for g, _ in rows], np.int64), np.array([y for _, y in rows], np.int64)
 
     def representative_point(self, obj: str, task: str):
-        """SPEC section 5 representative point [3] (centred frame) of a pair, None without both a
+        """docs/spec.md#5 representative point [3] (centred frame) of a pair, None without both a
         positive and a negative grasp. Grasp centres are the pose origins (palm-tip midpoint)."""
         from jaxgrasp.supervision import representative_point
 

@@ -1,4 +1,4 @@
-"""Writes the synthetic world as a TaskGrasp folder (SPEC section 6), readable by `load_taskgrasp`.
+"""Writes the synthetic world as a TaskGrasp folder (docs/spec.md#6), readable by `load_taskgrasp`.
 
 Per object: a procedural instance is placed on the table at a random yaw and offset (the
 "original" scan frame, not centred), rendered from `views` cameras, fused on a voxel grid into

@@ -2,7 +2,8 @@
 
 A `ModelConfig` is saved beside every checkpoint (`to_dict` -> JSON -> `from_dict`). Radii are in
 the normalised frame: both models centre the cloud on its valid-point mean and scale it by
-1 / max radius before the encoder, as GCNGrasp-v1 does (SPEC 4). The presets here are the one
+1 / max radius before the encoder, as GCNGrasp-v1 does (docs/spec.md#4). The presets here are the
+one
 source of the model sizes; configs/*.py build experiments on them.
 
 Every size is range-checked when a `ModelConfig` is built (by `from_dict`, by `--set`, by a
@@ -121,7 +122,7 @@ class ModelConfig:
       sa: the PointNet++ down path (last layer usually group-all); each layer's npoint and group
         sizes are at most the point count of the level it samples.
       embed_mlp: hidden widths after the last SA layer (Dense no bias + BN + ReLU), then a Dense to
-        `embedding_dim` (SPEC 4: 1024 -> 512 -> E).
+        `embedding_dim` (docs/spec.md#4: 1024 -> 512 -> E).
       embedding_dim: E, the node-embedding width (300 for ConceptNet numberbatch vectors).
       gcn_layers: graph-convolution widths (input width is E + 1 for the latent flag).
       gcn_dropout: dropout between GCN layers, in [0, 1).
@@ -131,7 +132,8 @@ class ModelConfig:
         level i (level 0 = X', level i = output of sa[i-1]), applied from the coarsest level down.
       contact_k: neighbours per control point in v2's ContactQuery.
       contact_mlp: v2 SA_group shared MLP (C'' = contact_mlp[-1]).
-      head_mlp: hidden widths of the logit MLP of both models (SPEC 4: 128-128-128-1 after the GCN).
+      head_mlp: hidden widths of the logit MLP of both models (docs/spec.md#4: 128-128-128-1 after
+        the GCN).
       head_dropout: dropout of the logit MLP, in [0, 1).
       affordance_sa: v2 affordance SA layer over X' (npoint = N'' <= dense_points).
       affordance_mlp: hidden widths of the affordance score MLP.
@@ -267,7 +269,7 @@ def json_ready(value):
 
 
 def paper_config() -> ModelConfig:
-    """SPEC 4 encoder (v1's PointNet++ MSG), 4096 points, E = 300, 6 GCN layers of 128."""
+    """docs/spec.md#4 encoder (v1's PointNet++ MSG), 4096 points, E = 300, 6 GCN layers of 128."""
     return ModelConfig(
         num_points=4096,
         sa=(

@@ -34,7 +34,7 @@ Level = tuple[jax.Array, jax.Array, jax.Array]  # (xyz [Bt,S,3], features [Bt,S,
 
 
 class PointNetEncoder(nn.Module):
-    """PointNet++ down path (`config.sa`) and the embedding MLP (SPEC 4: 1024 -> 512 -> E).
+    """PointNet++ down path (`config.sa`) and the embedding MLP (docs/spec.md#4: 1024 -> 512 -> E).
 
     The embedding reads the last level, which is a group-all layer in every preset.
     """

@@ -1,4 +1,4 @@
-"""The grasp-proposal network (the paper's frontend, in the style of Contact-GraspNet; SPEC 11).
+"""The grasp-proposal network (the paper's frontend, after Contact-GraspNet; docs/spec.md#11).
 
 A PointNet++ (multi-scale set abstraction, a group-all level, feature propagation back to the
 first level's FPS points) reads the segmented object's observed points in metres and predicts,

@@ -1,4 +1,4 @@
-"""GCNGrasp-v1 (SPEC 4): the classifier-style baseline, one full encoder pass per grasp (O(B)).
+"""GCNGrasp-v1 (docs/spec.md#4): the classifier-style baseline, one encoder pass per grasp (O(B)).
 
 Per grasp: the object points plus the 7 gripper points, centred on their joint (valid-point)
 centroid and scaled by 1 / max radius, with a 4th input channel flagging gripper points; the

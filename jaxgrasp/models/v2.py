@@ -1,4 +1,4 @@
-"""GCNGrasp-v2 (SPEC 5): encode an (object, task) pair once, score any number of grasps.
+"""GCNGrasp-v2 (docs/spec.md#5): encode an (object, task) pair once, score any number of grasps.
 
     h2      = GCN(PN++_down(X), I)            the latent node's output (KnowledgeGCN)
     X', F   = PN++_up(X, h2)                  feature propagation down to N' points of X,
@@ -7,7 +7,8 @@
     X'', z''= SA(X', F) -> MLP -> softmax     the affordance field
 
 The cloud is centred on its valid-point mean and scaled by 1 / max radius before the encoder (the
-SPEC radii are in that frame); control points are mapped the same way, and `X''` is mapped back,
+docs/spec.md#5's radii are in that frame); control points are mapped the same way, and `X''` is
+mapped back,
 so every input and output is in the caller's frame.
 
 Usage (one encoder pass, many grasps):

@@ -1,4 +1,4 @@
-"""Grasp execution in MuJoCo (SPEC section 12): the physics judge of a grasp.
+"""Grasp execution in MuJoCo (docs/spec.md#12): the physics judge of a grasp.
 
     from jaxgrasp import sim
     obj, body = sim.world_object("mug", 0)            # PartMesh and its convex pieces

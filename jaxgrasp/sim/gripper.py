@@ -1,6 +1,6 @@
 """The simulated parallel-jaw gripper: TaskGrasp's size, in the project's gripper frame.
 
-Gripper frame (`jaxgrasp.gripper`, SPEC section 3): approach +x, fingers along +-y, origin midway
+Gripper frame (`jaxgrasp.gripper`, docs/spec.md#3): approach +x, fingers along +-y, origin midway
 between the palm (x = -0.03) and the fingertips (x = +0.03). The hand body's frame *is* this frame,
 so a grasp pose [4, 4] from `jaxgrasp.world.grasps` executes as it is.
 

@@ -1,4 +1,4 @@
-"""The grasp-execution protocol (SPEC section 12): open at the pose, close, lift, tug.
+"""The grasp-execution protocol (docs/spec.md#12): open at the pose, close, lift, tug.
 
 Timeline at `Physics.timestep` (defaults: 2 ms, 600 steps, 1.2 s):
 

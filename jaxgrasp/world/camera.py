@@ -63,7 +63,7 @@ def check_pose(pose, name: str = "pose") -> np.ndarray:
 
 def look_at_pose(eye, target) -> np.ndarray:
     """Camera-to-world pose [4, 4] float64 at `eye` [3] looking at `target` [3], image 'up' toward
-    world +z: SPEC 7.2's rule, `jaxgrasp.geometry.look_at_rotation` (the planner's too)."""
+    world +z: docs/spec.md#7.2's rule, `jaxgrasp.geometry.look_at_rotation` (the planner's too)."""
     eye, target = (np.asarray(a, np.float32).reshape(3) for a in (eye, target))
     pose = np.eye(4)
     pose[:3, :3] = np.asarray(_look_at_rotation(eye, target))

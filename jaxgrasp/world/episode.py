@@ -1,5 +1,5 @@
 """View-planning episodes: a scene, a task, an initial view, and a fixed set of recorded views, each
-rendered once with sensor noise (the benchmark of SPEC section 9).
+rendered once with sensor noise (the benchmark of docs/spec.md#9).
 
     ep = make_episode('pan', 'pour', seed=3, protocol='hidden', num_views=48)
     cloud = ep.fused([ep.initial, 17])                   # initial view + recorded view 17
@@ -39,7 +39,7 @@ from jaxgrasp.world import camera, catalog, grasps, shapes
 from jaxgrasp.world import scene as world_scene
 
 PROTOCOLS = ("paper", "hidden", "clutter")
-#: 'hidden': an initial view must see less than this share of the task region (SPEC section 9).
+#: 'hidden': an initial view must see less than this share of the task region (docs/spec.md#9).
 MAX_VISIBLE = 0.3
 #: 'hidden': where no view sees under MAX_VISIBLE, the share of the views (those seeing least of
 #: the task region) that the initial view is drawn from.

@@ -1,4 +1,4 @@
-"""Task-agnostic antipodal grasps for the SPEC section 3 parallel-jaw gripper, and task labels.
+"""Task-agnostic antipodal grasps for the docs/spec.md#3 parallel-jaw gripper, and task labels.
 
 Gripper frame: approach +x, fingers along +-y, origin midway between palm and fingertips (the grasp
 centre of `jaxgrasp.gripper.grasp_centres`). A sampled grasp closes on two contacts at gripper

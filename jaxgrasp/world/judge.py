@@ -1,7 +1,7 @@
 """The mesh judge: is a grasp (pose, width) on a part-labelled mesh valid, and where does it touch?
 
 One judge for every frontend (the mesh pool, cloud samplers, a proposal network): a grasp is the
-gripper pose [4, 4] (SPEC section 3 frame: approach +x, fingers +-y, origin midway between palm and
+gripper pose [4, 4] (docs/spec.md#3 frame: approach +x, fingers +-y, origin midway between palm and
 fingertips) and the opening `width` it is executed with, as a proposal network predicts it (about
 the object's width at the contacts; a pool grasp is judged at its contact distance, the width its
 collision check used).
@@ -26,7 +26,7 @@ Rules (all in the gripper frame, the object's solid from its watertight mesh):
   `centre_parts` the part nearest the pose's origin (`PartMesh.nearest_part`, as
   `grasps.sample_grasps` and the pool label it).
 
-Why lines and not a rigid pad's first touch: a grasp of the pool (and of SPEC section 11's rule:
+Why lines and not a rigid pad's first touch: a grasp of the pool (and of docs/spec.md#11's rule:
 "both closing rays meet the surface") holds along one closing line at an unknown depth s in the
 pad; the judge does not know s, so it asks whether some line across the pad holds. A rigid flat
 pad instead touches where it first meets the surface (a concave inner wall at the pad's ends); that

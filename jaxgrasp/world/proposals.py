@@ -2,7 +2,7 @@
 
 A network such as ContactGraspNet (the paper's grasp sampler) proposes grasps at points it
 observes and infers the rest of each grasp, the second finger's contact and the approach, from what
-it has learnt of shapes. The benchmark (SPEC section 9) stands in for that inference with the mesh:
+it has learnt of shapes. The benchmark (docs/spec.md#9) stands in for that inference with the mesh:
 
     pool = make_pool(scene.target, rng)                  # GraspSet, once per scene
     index = anchored(pool, cloud.points, 128, rng)      # [K] candidates of one observed cloud

@@ -11,7 +11,8 @@ Typical use (the planner demo and the view-planning benchmark):
     cloud = fuse([view, observe(scene, poses[7])])           # multi-view fusion, voxel grid
 
 Frames: the world is the table frame (z up, table at z = 0, target near the origin). Clouds are
-returned in the world frame; `Cloud.centred()` gives SPEC's object frame (centred on the mean of the
+returned in the world frame; `Cloud.centred()` gives the object frame of docs/spec.md#1 (centred
+on the mean of the
 observed target points).
 """
 
@@ -177,7 +178,7 @@ def candidate_eyes(centre, count: int, radius: float = 0.6, elevation_deg=(15.0,
                    dense: int = 4000) -> np.ndarray:
     """[count, 3] camera positions spread evenly over a spherical band around `centre`.
 
-    `jaxgrasp.geometry.band_directions` (SPEC section 7, the planner's sampler) over `dense`
+    `jaxgrasp.geometry.band_directions` (docs/spec.md#7, the planner's sampler) over `dense`
     spiral points, the band given in degrees above the table plane. Deterministic.
     """
     lo, hi = elevation_deg

@@ -56,7 +56,7 @@ PAIRED_VIEWS = (2, 3)
 #: `PairedDifference.against` of the random view's exact expectation.
 RANDOM_EXPECTATION = "random expectation"
 MEAN_OF_PAIRS = "mean of pairs"
-#: The paper's Table III (SPEC section 8): mAP x 100 of its four pairs, initial view and one
+#: The paper's Table III (docs/spec.md#8): mAP x 100 of its four pairs, initial view and one
 #: planned view.
 PAPER = {
     "initial": {"pan:pour": 39.27, "watering_can:dispense": 46.70, "brush:brush": 19.56,
