@@ -2,12 +2,15 @@
 and a compilation cache of the run.
 
 Each fixture is read-only. A test that trains on, locks, damages or rewrites one works on a copy
-in its own `tmp_path` (`tiny_workdir` is that copy for the tiny run).
+in its own `tmp_path` (`tiny_workdir` is that copy for the tiny run; a tiny benchmark's folder is
+copied with `shutil.copytree`).
 
 XLA's persistent compilation cache lives in a temporary folder of the run (removed at its end,
 so every run starts empty, as from a fresh clone): a program compiled once is loaded, not
 compiled again, when a later test builds it through another jit wrapper (a new lambda, a model
-loaded again) or in a subprocess (the environment variable carries the folder there).
+loaded again) or in a subprocess (the environment variables carry the folder there). Every
+program is kept, however quickly it compiled: a spawned build worker or command-line subprocess
+compiles hundreds of small ones.
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import pytest
-from fakes import FakeTaskGrasp, tiny_config
+from fakes import TINY_BENCHMARK, FakeTaskGrasp, tiny_config
 from outcome_tables import make_outcome_folder
 
 _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
+_MIN_TIME_ENV = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
 _cache_dir = pytest.StashKey[str]()
 
 
@@ -33,7 +37,9 @@ def pytest_configure(config):
 
     path = config.stash[_cache_dir] = tempfile.mkdtemp(prefix="jaxgrasp-tests-xla-cache-")
     os.environ[_CACHE_ENV] = path
+    os.environ[_MIN_TIME_ENV] = "0"
     jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 @pytest.fixture
@@ -51,6 +57,7 @@ def failed_restores():
 def pytest_unconfigure(config):
     shutil.rmtree(config.stash[_cache_dir], ignore_errors=True)
     os.environ.pop(_CACHE_ENV, None)
+    os.environ.pop(_MIN_TIME_ENV, None)
 
 
 class TinyRun(NamedTuple):
@@ -92,6 +99,31 @@ def tiny_workdir(tiny_run, tmp_path) -> Path:
     out = tmp_path / "work"
     shutil.copytree(tiny_run.workdir, out)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_benchmark(tmp_path_factory):
+    """`tiny_benchmark(**changes)`: `fakes.TINY_BENCHMARK` with `changes` built (a
+    `planner.bench.Benchmark`), once per run for each set of changes. The test modules differ only
+    in what they need (more episodes, more candidates, the network frontend), so every build has
+    the same array shapes and compiles nothing another one compiled.
+
+    Read-only: copy the folder before building into it or damaging it (`benchmark run` on it
+    adds only results.json and the figure, which no build reads).
+    """
+    from planner.bench import build
+
+    built = {}
+
+    def get(**changes):
+        key = tuple(sorted(changes.items()))
+        if key not in built:
+            out = tmp_path_factory.mktemp("tiny_benchmark") / "b"
+            built[key] = build.build_benchmark(
+                out, build.BuildSettings(**{**TINY_BENCHMARK, **changes}), progress=False)
+        return built[key]
+
+    return get
 
 
 @pytest.fixture(scope="session")

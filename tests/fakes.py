@@ -1,4 +1,5 @@
-"""Test support: a tiny in-memory TaskGrasp-like data set (no files) and the shared tiny config.
+"""Test support: a tiny in-memory TaskGrasp-like data set (no files), the shared tiny config and
+the settings of the tiny benchmark.
 
 `FakeTaskGrasp` implements `train.data.TaskGraspSource` in full (tests/test_train_data.py checks it
 against the real `TaskGraspData`). Objects are boxes elongated along x; the grasp at x > 0 is right
@@ -43,7 +44,8 @@ class FakeTaskGrasp:
                 self._object_class[obj] = cls
                 half = np.array([0.12, 0.03 + 0.01 * ci, 0.02])
                 pts = rng.uniform(-1, 1, size=(600, 3)) * half
-                self._clouds[obj] = np.concatenate([pts, rng.uniform(0, 255, (600, 3))], 1).astype(np.float32)
+                self._clouds[obj] = np.concatenate([pts, rng.uniform(0, 255, (600, 3))],
+                                                   1).astype(np.float32)
                 poses = np.tile(np.eye(4, dtype=np.float32), (grasps, 1, 1))
                 poses[:, 0, 3] = np.linspace(-0.1, 0.1, grasps)
                 poses[:, 2, 3] = 0.03
@@ -102,3 +104,12 @@ def tiny_config():
         [f"train.steps={TINY_STEPS}", "train.eval_every=1000", "train.checkpoint_every=10",
          "train.log_every=10", "augment.enabled=false"],
     )
+
+
+#: The tiny oracle-scored benchmark of the harness tests (`tiny_benchmark` in tests/conftest.py
+#: builds it): one pair, one episode of 3 recorded views at a quarter of the camera's size,
+#: 256-point clouds. Every tiny build of the suite shares these array shapes, so that the
+#: policies and the frontend compile once per process.
+TINY_BENCHMARK = dict(pairs=("cup:drink",), episodes=1, views=3, oracle=True, image_scale=0.25,
+                      proposals="mesh", proposal_count=16, candidates=8, pool_contacts=600,
+                      fixed_grasps=4, cloud_points=256, obstacle_points=64, grid_size=8)

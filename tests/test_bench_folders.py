@@ -8,22 +8,16 @@ import warnings
 
 import numpy as np
 import pytest
+from fakes import TINY_BENCHMARK as TINY
 
-import planner.bench
 from jaxgrasp import cli
 from planner.bench import build, outcomes, results
-from tests.outcome_tables import make_outcome_folder
-
-TINY = dict(pairs=("cup:drink",), episodes=1, views=3, oracle=True, image_scale=0.25, proposals="mesh",
-            candidates=8, pool_contacts=600, fixed_grasps=8, cloud_points=256,
-            obstacle_points=256, grid_size=8)
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench") / "b"
-    planner.bench.build_benchmark(out, planner.bench.BuildSettings(**TINY), progress=False)
-    return out
+def built(tiny_benchmark):
+    """The tiny benchmark (tests/conftest.py), one episode; read-only."""
+    return tiny_benchmark().folder
 
 
 @pytest.fixture
@@ -33,9 +27,10 @@ def copy(built, tmp_path):
     return folder
 
 
-@pytest.fixture(scope="module")
-def fake(tmp_path_factory):
-    return make_outcome_folder(tmp_path_factory.mktemp("fake") / "f", episodes=4, views=5)
+@pytest.fixture
+def fake(outcome_folder):
+    """The synthetic outcome folder (tests/conftest.py: 8 episodes, 6 views); read-only."""
+    return outcome_folder
 
 
 def _users_files(folder):
@@ -155,8 +150,9 @@ def _set(name, index, value):
 
 @pytest.mark.parametrize("change, message", [
     (_set("policy_choice", (0, 0, 0), -1), r"'policy_choice \(first view\)' holds indices -1"),
-    (_set("policy_choice", (0, 0, 1), 5), r"'policy_choice \(second view\)' holds .*expected -1..4"),
-    (_set("initial_index", 0, 9), r"'initial_index' holds indices 0..9, expected 0..4"),
+    (_set("policy_choice", (0, 0, 1), 6),
+     r"'policy_choice \(second view\)' holds .*expected -1..5"),
+    (_set("initial_index", 0, 9), r"'initial_index' holds indices 0..9, expected 0..5"),
     (_set("ap", (0, 0), 1.5), r"'ap' must hold values in \[0.0, 1.0\], got values .*1.5"),
     (_set("ap_gt_both", (1, 2), np.nan), r"'ap_gt_both' must hold .* and NaN"),
     (_set("visible", (0, 0), -0.1), r"'visible' must hold values in \[0.0, 1.0\]"),

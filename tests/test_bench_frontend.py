@@ -2,21 +2,22 @@
 verdict is `jaxgrasp.world.judge`'s, and a hidden build excludes the episodes it cannot hide,
 lists them, resumes without redrawing them and merges them."""
 
+import functools
 import json
 
 import jax
 import numpy as np
 import pytest
+from fakes import TINY_BENCHMARK
 
 from jaxgrasp.models import load_proposal_model, propose_grasps
 from jaxgrasp.world import catalog, judge
 from planner.bench import build, outcomes, rows
 from planner.bench.frontend import NetworkFrontend, judge_proposed
 
-TINY = dict(pairs=("mug:pour", "knife:cut"), episodes=1, views=3, oracle=True,
-            image_scale=0.25, candidates=8, pool_contacts=600, fixed_grasps=4, cloud_points=256,
-            obstacle_points=64, grid_size=8, protocol="hidden", hidden_draws=2,
-            proposal_count=16)
+#: The tiny benchmark (its array shapes) on two pairs of the hidden protocol, network proposals.
+TINY = {**TINY_BENCHMARK, "pairs": ("mug:pour", "knife:cut"), "protocol": "hidden",
+        "hidden_draws": 2, "proposals": "network"}
 
 
 @pytest.fixture(scope="module")
@@ -82,10 +83,15 @@ def test_a_hidden_build_lists_what_it_excludes_and_resumes_and_merges_it(tmp_pat
     np.testing.assert_array_equal(merged.tables["ap_net"], tables["ap_net"])
 
 
-def test_the_build_writes_and_prints_its_instrument_checks(tmp_path, capsys):
+def test_the_build_writes_and_prints_its_instrument_checks(tmp_path, capsys, monkeypatch):
     from jaxgrasp import cli
     from planner.bench import instrument
 
+    # The command line's build at the tiny benchmark's sizes (it has no options for them).
+    sizes = {k: TINY_BENCHMARK[k] for k in ("image_scale", "candidates", "pool_contacts",
+                                            "fixed_grasps", "cloud_points", "obstacle_points",
+                                            "grid_size")}
+    monkeypatch.setattr(build, "BuildSettings", functools.partial(build.BuildSettings, **sizes))
     out = tmp_path / "c"
     args = ["benchmark", "build", "--out", str(out), "--pairs", "mug:pour", "--episodes", "1",
             "--views", "3", "--oracle", "--proposals", "mesh"]
@@ -95,3 +101,4 @@ def test_the_build_writes_and_prints_its_instrument_checks(tmp_path, capsys):
     tables, meta = outcomes.load_outcomes(out)
     assert written == instrument.instrument_checks(tables, meta).format() + "\n"
     assert written in text and meta["settings"]["proposals"] == "mesh"
+    assert all(meta["settings"][k] == v for k, v in sizes.items())

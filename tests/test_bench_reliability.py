@@ -22,8 +22,7 @@ import pytest
 import planner
 from jaxgrasp import cli, files
 from planner.bench import build, outcomes, sweep
-from tests.outcome_tables import make_outcome_folder
-from tests.test_bench_folders import TINY
+from tests.fakes import TINY_BENCHMARK as TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, JAX_PLATFORMS="cpu",
@@ -31,10 +30,9 @@ ENV = dict(os.environ, JAX_PLATFORMS="cpu",
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench") / "b"
-    build.build_benchmark(out, build.BuildSettings(**TINY), progress=False)
-    return out
+def built(tiny_benchmark):
+    """The tiny benchmark (tests/conftest.py), one episode; read-only."""
+    return tiny_benchmark().folder
 
 
 @pytest.fixture
@@ -44,9 +42,10 @@ def copy(built, tmp_path):
     return folder
 
 
-@pytest.fixture(scope="module")
-def synthetic(tmp_path_factory):
-    return make_outcome_folder(tmp_path_factory.mktemp("fake") / "f", episodes=4, views=5)
+@pytest.fixture
+def synthetic(outcome_folder):
+    """The synthetic outcome folder (tests/conftest.py: 8 episodes, 6 views); read-only."""
+    return outcome_folder
 
 
 @pytest.fixture
@@ -238,7 +237,7 @@ _PARENT = """
 import os, sys
 import tests.test_bench_reliability as t
 from planner.bench import build
-from tests.test_bench_folders import TINY
+from tests.fakes import TINY_BENCHMARK as TINY
 build._build_episode = t._stall
 build.build_benchmark(sys.argv[1], build.BuildSettings(**{**TINY, "episodes": 2}),
                       progress=False, workers=2)

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from fakes import TINY_BENCHMARK
 
 import planner
 import planner.bench
@@ -12,15 +13,15 @@ from jaxgrasp import cli
 from planner.bench import build, outcomes, results
 from planner.bench.scoring import average_precision, top_correct
 
-TINY = dict(pairs=("cup:drink",), episodes=2, views=3, oracle=True, image_scale=0.25, proposal_count=8,
-            candidates=8, pool_contacts=600, fixed_grasps=8, cloud_points=256,
-            obstacle_points=256, grid_size=8)
+#: Two episodes with the network frontend (its AP the headline).
+TINY = {**TINY_BENCHMARK, "episodes": 2, "proposals": "network"}
 
 
 @pytest.fixture(scope="module")
-def benchmark(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench") / "b"
-    return planner.bench.build_benchmark(out, planner.bench.BuildSettings(**TINY), progress=False)
+def benchmark(tiny_benchmark):
+    """The tiny benchmark (tests/conftest.py) of `TINY`; read-only but for the results and the
+    figure `benchmark run` writes beside its tables."""
+    return tiny_benchmark(episodes=2, proposals="network")
 
 
 @pytest.fixture(scope="module")
@@ -48,12 +49,23 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
     assert np.all(tables["visible_initial"] < 0.3)
     # Seeing more never shows less of the task region.
     assert np.all(tables["visible"] >= tables["visible_initial"][:, None] - 1e-6)
-    # The contract: plan_batch on the stored inputs, then a lookup.
+    # The contract: plan_batch on the stored inputs, then a lookup. Its L_nbv over the views not
+    # taken yet (all but the initial one) picks the view Affordance-VP recorded, and that view's
+    # row of the tables is what the results give Affordance-VP.
     scenes = planner.Scene(tables["points"], tables["affordance"], tables["mask"],
                            tables["obstacles"], tables["obstacle_mask"])
-    best = np.asarray(planner.plan_batch(scenes, tables["view_positions"],
-                                         planner.PlannerConfig()).best_index)
+    plans = planner.plan_batch(scenes, tables["view_positions"], planner.PlannerConfig())
+    best = np.asarray(plans.best_index)
     assert best.shape == (e,) and np.all((best >= 0) & (best < r))
+    total = np.array(plans.losses.total, np.float64)
+    np.testing.assert_array_equal(best, total.argmin(1))
+    total[np.arange(e), tables["initial_index"]] = np.inf
+    planned = total.argmin(1)
+    vp = meta["policies"].index("affordance_vp")
+    np.testing.assert_array_equal(planned, tables["policy_choice"][:, vp, 0])
+    looked_up = tables["ap_net"][np.arange(e), planned]
+    np.testing.assert_array_equal(results.per_policy(tables, meta)["ap_net_n2"]["affordance_vp"],
+                                  looked_up)
     # The policies' recorded choices: the oracle takes the best unvisited view by the headline
     # AP (against the ground-truth grasps).
     assert np.all((tables["ap_gt"] >= 0) & (tables["ap_gt"] <= 1))
@@ -66,7 +78,9 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
         assert ap[tables["policy_choice"][k, p, 0]] == ap.max()
     # The oracle's view is the one drawn again.
     np.testing.assert_array_equal(tables["redraw_view"], tables["policy_choice"][:, p, 0])
-    assert np.all(tables["num_proposals"] <= 8) and np.all(tables["num_proposals_initial"] <= 8)
+    count = TINY["proposal_count"]
+    assert np.all(tables["num_proposals"] <= count)
+    assert np.all(tables["num_proposals_initial"] <= count)
     assert np.all(tables["net_task"] <= tables["net_valid"] + 1e-6)
     assert np.all(tables["policy_choice"][:, meta["policies"].index("initial")] ==
                   tables["initial_index"][:, None])
@@ -252,7 +266,7 @@ def test_workers_and_merged_shards_build_what_one_process_builds(benchmark, tmp_
         build.merge_shards(tmp_path / "bad", parts[:1])
     merged = build.merge_shards(tmp_path / "m", parts[::-1])
     _same_tables(benchmark.folder, merged.folder)
-    other = build.build_benchmark(tmp_path / "o", planner.bench.BuildSettings(**{**TINY, "seed": 3}),
+    other = build.build_benchmark(tmp_path / "o", build.BuildSettings(**{**TINY, "seed": 3}),
                                   progress=False, shard=(2, 2))
     with pytest.raises(ValueError, match="other settings"):
         build.merge_shards(tmp_path / "bad2", [parts[0], other.folder])

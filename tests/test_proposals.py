@@ -48,15 +48,20 @@ def test_grasp_poses_match_numpy_and_put_contacts_on_the_fingers():
     ref = np.stack([np_pose(*args) for args in zip(c, b, a, w)])
     np.testing.assert_allclose(got, ref, atol=2e-6)
     rot = got[:, :3, :3]
-    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5)
+    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape),
+                               atol=1e-5)
     np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-5)
     # In the gripper frame the contact sits on the +y finger at the contact depth, the other
     # contact (contact + width * baseline) on the -y finger.
     inv = np.linalg.inv(got)
-    local = lambda p: np.einsum("gij,gj->gi", inv, np.concatenate([p, np.ones((len(p), 1))], 1))[:, :3]
-    np.testing.assert_allclose(local(c), np.stack([np.full(50, CONTACT_DEPTH), w / 2, np.zeros(50)], 1), atol=2e-6)
+    local = lambda p: np.einsum("gij,gj->gi", inv,
+                                np.concatenate([p, np.ones((len(p), 1))], 1))[:, :3]
+    np.testing.assert_allclose(local(c),
+                               np.stack([np.full(50, CONTACT_DEPTH), w / 2, np.zeros(50)], 1),
+                               atol=2e-6)
     np.testing.assert_allclose(local(c + w[:, None] * b),
-                               np.stack([np.full(50, CONTACT_DEPTH), -w / 2, np.zeros(50)], 1), atol=2e-6)
+                               np.stack([np.full(50, CONTACT_DEPTH), -w / 2, np.zeros(50)], 1),
+                               atol=2e-6)
 
 
 def test_orthonormal_heads_gram_schmidt_and_degenerate_fallback():
@@ -79,7 +84,8 @@ def np_select(points, scores, mask, count, min_score):
     above = mask & (scores >= min_score)
     k1 = min(int(above.sum()), count)
     chosen = list(np_fps(points, count, above)[:k1]) if k1 else []
-    rest = [i for i in sorted(np.flatnonzero(mask), key=lambda i: (-scores[i], i)) if i not in chosen]
+    rest = [i for i in sorted(np.flatnonzero(mask), key=lambda i: (-scores[i], i))
+            if i not in chosen]
     picked = (chosen + rest)[:count]
     return sorted(picked, key=lambda i: -scores[i])
 
@@ -117,13 +123,15 @@ def tiny_model():
     config = proposal_tiny_config()
     model = ProposalNet(config)
     n = config.num_points
-    variables = model.init(jax.random.PRNGKey(0), jnp.zeros((1, n, 3)), jnp.ones((1, n), bool))
+    variables = jax.jit(model.init)(jax.random.PRNGKey(0), jnp.zeros((1, n, 3)),
+                                    jnp.ones((1, n), bool))
     return model, variables
 
 
 def _object_cloud(n, seed, scale=1.0):
     rng = np.random.default_rng(seed)
-    return (rng.normal(size=(n, 3)) * [0.04, 0.03, 0.05] + [0.1, -0.2, 0.05]).astype(np.float32) * scale
+    cloud = rng.normal(size=(n, 3)) * [0.04, 0.03, 0.05] + [0.1, -0.2, 0.05]
+    return cloud.astype(np.float32) * scale
 
 
 def test_propose_grasps_poses_are_rebuilt_from_the_heads(tiny_model):
@@ -135,7 +143,7 @@ def test_propose_grasps_poses_are_rebuilt_from_the_heads(tiny_model):
     assert cut_mask.all() and len({tuple(p) for p in cut}) == len(cut)   # a subset, no repeats
     assert {tuple(p) for p in cut} <= {tuple(p) for p in cloud}
     out = jax.tree.map(lambda x: np.asarray(x[0], np.float64),
-                       model.apply(variables, cut[None], cut_mask[None]))
+                       jax.jit(model.apply)(variables, cut[None], cut_mask[None]))
     heads = [np_pose(out.points[i], _unit(out.baseline[i]), out.approach[i], out.widths[i])
              for i in range(len(out.points))]
     free = np.array([not np_ruled_out(p, cut[cut_mask]) for p in heads])
@@ -145,33 +153,52 @@ def test_propose_grasps_poses_are_rebuilt_from_the_heads(tiny_model):
     # each proposal's contact is one predicted point: find it, then rebuild its pose in NumPy
     got = [int(np.argmin(np.linalg.norm(out.points - c, axis=-1))) for c in contacts]
     assert sorted(got) == sorted(ref)
-    centres = (np.arange(model.config.width_bins) + 0.5) * model.config.max_width / model.config.width_bins
+    bins = model.config.width_bins
+    centres = (np.arange(bins) + 0.5) * model.config.max_width / bins
     for slot, i in enumerate(got):
         width = centres[np.argmax(out.width_logits[i])]
         np.testing.assert_allclose(np.asarray(props.widths[slot]), width, atol=1e-7)
         np.testing.assert_allclose(np.asarray(props.scores[slot]), probs[i], atol=1e-5)
         b, a = _unit(out.baseline[i]), out.approach[i]
-        np.testing.assert_allclose(np.asarray(props.poses[slot]), np_pose(out.points[i], b, a, width), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(props.poses[slot]),
+                                   np_pose(out.points[i], b, a, width), atol=1e-5)
     assert np.all(np.diff(np.asarray(props.scores)) <= 0)
     np.testing.assert_array_equal(np.asarray(props.mask), True)
 
 
+class _Counted:
+    """A proposal model whose `apply` counts the times it runs in Python: under `jit` that is
+    once per trace, so the count is the number of compiles of the jitted call around it."""
+
+    def __init__(self, model):
+        self.model, self.config, self.traces = model, model.config, 0
+
+    def apply(self, *args, **kwargs):
+        self.traces += 1
+        return self.model.apply(*args, **kwargs)
+
+
 def test_propose_grasps_one_compile_for_every_cloud_size_and_vmaps(tiny_model):
-    model, variables = tiny_model
-    before = proposing._propose._cache_size()
+    net, variables = tiny_model
+    model = _Counted(net)  # a model no call has compiled for yet
     for n in (40, 128, 999):
         props = proposing.propose_grasps(model, variables, _object_cloud(n, n), count=8,
                                          key=jax.random.PRNGKey(n))
         assert props.mask.sum() == 8          # S = 32 predictions fill 8 slots at any size
-    assert proposing._propose._cache_size() - before <= 1
+        assert model.traces == 1              # the first cloud compiled it, no other did
     # the unchecked kernel under vmap equals one call per cloud
     clouds = np.stack([proposing.cut_cloud(_object_cloud(300, s), 128, jax.random.PRNGKey(s))[0]
                        for s in range(2)])
     masks = np.ones((2, 128), bool)
-    batched = jax.vmap(lambda p, m: proposing.propose_unchecked(model, variables, p, m, 8))(clouds, masks)
+
+    def kernel(p, m):
+        return proposing.propose_unchecked(net, variables, p, m, 8)
+
+    batched = jax.jit(jax.vmap(kernel))(clouds, masks)
+    one = jax.jit(kernel)
     for i in range(2):
-        one = proposing.propose_unchecked(model, variables, clouds[i], masks[i], 8)
-        np.testing.assert_allclose(np.asarray(batched.poses[i]), np.asarray(one.poses), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(batched.poses[i]),
+                                   np.asarray(one(clouds[i], masks[i]).poses), atol=1e-5)
 
 
 def test_opening_widths_are_the_full_opening():
@@ -182,11 +209,13 @@ def test_opening_widths_are_the_full_opening():
 def np_ruled_out(pose, points, table_z=None):
     """The observed-point check written out for one grasp, point by point, in float64."""
     inv = np.linalg.inv(pose)
-    c, half, th = proposing.CLOUD_CLEARANCE, proposing.EXECUTION_OPENING / 2, proposing.FINGER_THICKNESS
+    c, th = proposing.CLOUD_CLEARANCE, proposing.FINGER_THICKNESS
+    half = proposing.EXECUTION_OPENING / 2
     hits = inside = 0
     for p in points:
         x, y, z = (inv @ np.append(p, 1.0))[:3]
-        in_finger = abs(x) <= 0.03 + c and abs(z) <= 0.01 + c and half - c <= abs(y) <= half + th + c
+        in_finger = (abs(x) <= 0.03 + c and abs(z) <= 0.01 + c
+                     and half - c <= abs(y) <= half + th + c)
         in_palm = -0.04 - c <= x <= -0.03 + c and abs(y) <= half + th + c and abs(z) <= 0.01 + c
         in_wrist = -0.10 <= x < -0.04 and abs(y) <= 0.01 + c and abs(z) <= 0.01 + c
         hits += in_finger or in_palm or in_wrist
@@ -202,7 +231,8 @@ def np_ruled_out(pose, points, table_z=None):
 def test_cloud_collisions_match_a_point_by_point_check():
     rng = np.random.default_rng(5)
     c, b, a, w = random_heads(40, 5)
-    poses = np.asarray(grasp_poses(*(jnp.asarray(x, jnp.float32) for x in (c * 0.3, b, a, w))), np.float64)
+    poses = np.asarray(grasp_poses(*(jnp.asarray(x, jnp.float32) for x in (c * 0.3, b, a, w))),
+                       np.float64)
     points = rng.normal(size=(300, 3)) * 0.05
     # constructed cases: points between the fingers only (free), one more in a finger (ruled
     # out), two between (too few), a point on a finger's outer face plus the clearance (a tie
@@ -215,11 +245,13 @@ def test_cloud_collisions_match_a_point_by_point_check():
              (eye, between[:2], True), (eye, np.concatenate([between, edge]), True)]
     for pose, pts, expected in cases:
         got = np.asarray(proposing.cloud_collisions(jnp.asarray(pose[None], jnp.float32),
-                                                    jnp.asarray(pts, jnp.float32), jnp.ones(len(pts), bool)))
+                                                    jnp.asarray(pts, jnp.float32),
+                                                    jnp.ones(len(pts), bool)))
         assert got[0] == expected == np_ruled_out(pose, pts)
     mask = rng.random(300) < 0.7
     for table_z in (None, 0.0):
-        got = np.asarray(proposing.cloud_collisions(jnp.asarray(poses, jnp.float32), jnp.asarray(points, jnp.float32),
+        got = np.asarray(proposing.cloud_collisions(jnp.asarray(poses, jnp.float32),
+                                                    jnp.asarray(points, jnp.float32),
                                                     jnp.asarray(mask), table_z))
         ref = np.array([np_ruled_out(p, points[mask], table_z) for p in poses])
         np.testing.assert_array_equal(got, ref)
@@ -260,7 +292,8 @@ def test_the_shipped_proposal_model_loads_and_proposes_on_the_world():
                                      table_z=0.0)
     assert props.mask.all() and np.isfinite(np.asarray(props.poses)).all()
     # the proposals' contacts are observed points, and their poses rigid
-    tree_d = np.min(np.linalg.norm(cloud[None] - np.asarray(props.contacts)[:, None], axis=-1), axis=1)
+    tree_d = np.min(np.linalg.norm(cloud[None] - np.asarray(props.contacts)[:, None], axis=-1),
+                    axis=1)
     assert tree_d.max() < 1e-6
     rot = np.asarray(props.poses)[:, :3, :3].astype(np.float64)
     np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-4)

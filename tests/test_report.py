@@ -11,15 +11,13 @@ import planner.bench
 from jaxgrasp import cli
 from planner.bench import outcomes, policies, report, rows
 
-TINY = dict(pairs=("cup:drink",), episodes=2, views=4, oracle=True, image_scale=0.25, proposals="mesh",
-            candidates=40, pool_contacts=600, fixed_grasps=4, cloud_points=256,
-            obstacle_points=64, grid_size=8)
-
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report") / "b"
-    return planner.bench.build_benchmark(out, planner.bench.BuildSettings(**TINY), progress=False)
+def built(tiny_benchmark):
+    """The tiny benchmark (tests/conftest.py) with two episodes and more candidates than the
+    report keeps (`rows.CHOSEN_GRASPS`); read-only."""
+    assert rows.CHOSEN_GRASPS < 40
+    return tiny_benchmark(episodes=2, candidates=40)
 
 
 @pytest.fixture(scope="module")

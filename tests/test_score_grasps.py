@@ -5,7 +5,6 @@ number of clouds and grasps. Every call shares one block shape, so each model co
 
 import dataclasses
 import functools
-import logging
 
 import jax
 import numpy as np
@@ -28,16 +27,29 @@ WIDTH = 12  # grasp slots of the reference inputs (every set fits)
 BLOCKS = dict(cloud_chunk=2, grasp_chunk=4)  # one block shape for every call: one compile
 
 
+class _Counted:
+    """A model whose `apply` counts the times it runs in Python: under `jit` that is once per
+    trace, so the count is the number of compiles of the jitted call around it."""
+
+    def __init__(self, model):
+        self.model, self.config, self.traces = model, model.config, 0
+
+    def apply(self, *args, **kwargs):
+        self.traces += 1
+        return self.model.apply(*args, **kwargs)
+
+
 @functools.lru_cache(maxsize=2)
 def _model(arch: str):
+    """(model, variables) of `arch`, the model counting its traces (one counter per process)."""
     model = build_model(dataclasses.replace(tiny_config(), arch=arch), GRAPH.num_nodes)
-    return model, init_variables(model, jax.random.PRNGKey(0))
+    return _Counted(model), init_variables(model, jax.random.PRNGKey(0))
 
 
 @functools.lru_cache(maxsize=2)
 def _reference_apply(arch: str):
     model, variables = _model(arch)
-    return jax.jit(lambda batch: model.apply(variables, batch, train=False))
+    return jax.jit(lambda batch: model.model.apply(variables, batch, train=False))
 
 
 def _reference(arch, points, mask, poses, task):
@@ -120,15 +132,18 @@ def test_score_batch_honours_holes_in_the_masks_and_scores_v1():
                                        want.logits[:grasp_mask[c].sum()], rtol=1e-4, atol=1e-5)
 
 
-def test_one_compile_for_any_number_of_clouds_and_grasps(caplog):
+def test_one_compile_for_any_number_of_clouds_and_grasps():
     model, variables = _model("v2")
     rng = np.random.default_rng(3)
     score_grasps(model, variables, GRAPH, *_scene(rng, (70,), (2,)), "mug.n.01", "pour", **BLOCKS)
-    with caplog.at_level(logging.WARNING), jax.log_compiles():
-        for sizes, counts in (((30, 90, 200), (4, 0, 11)), ((N,) * 5, (1, 2, 3, 5, 8))):
-            score_grasps(model, variables, GRAPH, *_scene(rng, sizes, counts), "mug.n.01",
-                         "cut", **BLOCKS)
-    assert not [r for r in caplog.records if "_apply" in r.getMessage()]
+    # The counter sees the compile of the block shape (here or in an earlier test of this file:
+    # every call of the file shares it) ...
+    assert model.traces == 1
+    for sizes, counts in (((30, 90, 200), (4, 0, 11)), ((N,) * 5, (1, 2, 3, 5, 8))):
+        score_grasps(model, variables, GRAPH, *_scene(rng, sizes, counts), "mug.n.01", "cut",
+                     **BLOCKS)
+    # ... and no other, whatever the number and size of the clouds and grasp sets.
+    assert model.traces == 1
 
 
 @pytest.mark.parametrize("kwargs, message", [
