@@ -1,9 +1,12 @@
 """`jaxgrasp benchmark build --ray`: a tiny build on a real local Ray (loopback, 2 CPUs) gives the
 tables of a one-process build, also when a worker is killed mid-episode; a worker that keeps
 dying ends the build naming --ray and its episode, and the build resumes; bad addresses and a
-missing Ray are one line each, the unreachable address at once. Skipped without Ray."""
+missing Ray are one line each, the unreachable address at once. `benchmark execute --ray` on 2
+workers writes the bytes of a one-process execute, and fails as a build does. Skipped without
+Ray."""
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -139,5 +142,102 @@ def test_without_ray_the_build_names_the_extra(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)    # `import ray` fails as where it is absent
     assert cli.main(["benchmark", "build", "--out", str(tmp_path / "x"), "--oracle",
                      "--ray"]) == 1
+    err = capsys.readouterr().err
+    assert "--ray: Ray is not installed" in err and "pip install -e '.[cluster]'" in err
+
+
+@pytest.fixture(scope="module")
+def executed_here(reference, tmp_path_factory):
+    """The reference build (a copy) executed in one process by the network frontend, 2 episodes
+    (before the Ray tests' actors execute, so they load its compiled programs)."""
+    pytest.importorskip("mujoco")
+    from planner.bench import execution
+
+    out = tmp_path_factory.mktemp("executed") / "b"
+    shutil.copytree(reference, out)
+    assert execution.execute_build(out, "network", progress=False) == 2
+    return out
+
+
+def _unexecuted(reference, tmp_path) -> Path:
+    out = tmp_path / "b"
+    shutil.copytree(reference, out)
+    return out
+
+
+def _executed_files(out) -> dict:
+    return {p.name: p.read_bytes() for p in sorted((Path(out) / "executed").glob("*.npz"))}
+
+
+def test_an_execute_on_ray_writes_the_files_of_a_one_process_execute(
+        executed_here, local_ray, reference, tmp_path, capsys):
+    out = _unexecuted(reference, tmp_path)
+    assert cli.main(["benchmark", "execute", str(out), "--frontend", "network", "--ray",
+                     "--ray-workers", "2"]) == 0
+    want = _executed_files(executed_here)
+    assert len(want) == 2 and _executed_files(out) == want
+    got = capsys.readouterr()
+    assert "2/2" in got.err                             # the bar, one update per episode
+    for e in (0, 1):                                    # each episode's line, from the driver
+        assert f"network episode {e} (cup:drink): task successes" in got.out
+
+
+def _always_die_executing(job, progress=True):
+    """Episode 1 kills every worker that starts it; the others execute."""
+    from planner.bench import execution
+
+    if job[2] == 1:
+        (Path(job[0]).parent / f"tries-{os.getpid()}").touch()
+        os.kill(os.getpid(), signal.SIGKILL)
+    return execution._execute_job(job, progress)
+
+
+def test_an_execute_worker_that_keeps_dying_ends_it_naming_ray_and_a_rerun_resumes(
+        executed_here, local_ray, reference, tmp_path, monkeypatch):
+    from planner.bench import execution
+
+    out = _unexecuted(reference, tmp_path)
+    monkeypatch.setattr(execution, "_execute_job", _always_die_executing)
+    with pytest.raises(build.WorkerLostError,
+                       match=r"^benchmark execute --ray local: the Ray worker executing "
+                             r"episode 1 \(cup:drink\) died 3 times .* try fewer --ray-workers; "
+                             r"[01] of the 2 episodes to execute were saved: rerun the same"):
+        execution.execute_build(out, "mesh", progress=False, ray="local", workers=2)
+    assert len(list(tmp_path.glob("tries-*"))) == cluster.MAX_TRIES
+    monkeypatch.undo()
+    done = execution.execute_build(out, "mesh", progress=False)
+    assert done in (1, 2) and len(_executed_files(out)) == 2
+
+
+def test_an_execute_on_more_workers_than_the_cluster_has_cpus_is_refused(
+        executed_here, local_ray, reference, tmp_path):
+    from planner.bench import execution
+
+    with pytest.raises(ValueError, match=r"--ray-workers 5: the Ray cluster at --ray auto has 2"):
+        execution.execute_build(_unexecuted(reference, tmp_path), "mesh", progress=False,
+                                ray="auto", workers=5)
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--ray", "127.0.0.1:1"],
+     "--ray 127.0.0.1:1: cannot reach a Ray cluster there (Connection refused)"),
+    (["--ray", "head-node"], "--ray: expected local, auto or HOST:PORT"),
+    (["--ray-workers", "2"], "--ray-workers: the number of Ray workers, only with --ray"),
+    (["--ray", "--ray-workers", "0"], "--ray-workers: expected a positive number, got 0"),
+    (["--ray", "--ray-workers", "9999"], "--ray-workers: expected at most"),
+])
+def test_bad_execute_ray_options_are_one_line_at_once(tmp_path, capsys, flags, message):
+    pytest.importorskip("mujoco")
+    started = time.monotonic()
+    assert cli.main(["benchmark", "execute", str(tmp_path / "x"), *flags]) == 1
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+    assert time.monotonic() - started < 30
+
+
+def test_without_ray_execute_names_the_extra(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("mujoco")
+    monkeypatch.setitem(sys.modules, "ray", None)
+    assert cli.main(["benchmark", "execute", str(tmp_path / "x"), "--ray"]) == 1
     err = capsys.readouterr().err
     assert "--ray: Ray is not installed" in err and "pip install -e '.[cluster]'" in err

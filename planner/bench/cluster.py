@@ -1,7 +1,9 @@
-"""`jaxgrasp benchmark build --ray [ADDRESS]`: a build's episodes on Ray workers.
+"""`jaxgrasp benchmark build|execute --ray [ADDRESS]`: a build's episodes, or their execution in
+MuJoCo, on Ray workers.
 
     build_benchmark('runs/bench', s, ray='local', workers=4)   # a Ray on this machine
     build_benchmark('/shared/bench', s, ray='auto')             # the cluster of `ray start`
+    execute_build('/shared/bench', ray='auto')                  # Table IV, the same way
 
 `ADDRESS` is 'local' (start a Ray on this machine, its servers on loopback only, no dashboard,
 `workers` CPUs), 'auto' (the running cluster that `ray start` made on this machine's node) or
@@ -32,8 +34,12 @@ episode ends the build with that error, as the one-process build raises it. The 
 of a one-process build (but the decision times): a row depends only on its pair, seed and
 settings.
 
-The module imports nothing of the build (which imports it): what a worker runs comes in as
-functions, pickled by reference, so each actor imports `planner.bench.build` itself.
+`benchmark execute --ray` runs the same loop (`execution.execute_build`): its `start` loads the
+folder's tables and makes its executor (the models) once per actor, its `run` executes one
+episode and writes its file, as the one-process run does; the messages name it (`Work`).
+
+The module imports nothing of the build or the execution (which import it): what a worker runs
+comes in as functions, pickled by reference, so each actor imports their modules itself.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ import socket
 import threading
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 #: Builds of one episode (an actor that died while building it, then the next) before giving up.
 MAX_TRIES = 3
@@ -54,6 +61,21 @@ MAX_TRIES = 3
 CONNECT_SECONDS = 20
 _ADDRESS = re.compile(r"(ray://)?(?P<host>\[[0-9a-fA-F:.]+\]|[^\s:/]+):(?P<port>\d{1,5})")
 _INSTALL = "pip install -e '.[cluster]'"
+
+
+class Work(NamedTuple):
+    """How the messages name a command's work on Ray: `benchmark {command}`, 'the Ray worker
+    {doing} episode {episode}' (`episode` formatted with the job's `pair` and `k`), and
+    `workers`, the command's flag of the number of actors."""
+
+    command: str
+    doing: str
+    episode: str
+    workers: str
+
+
+#: `benchmark build`'s wording: its jobs are (OUT, pair, k), k the episode of the pair.
+BUILD = Work("build", "building", "{pair} #{k}", "--workers")
 
 
 def check_address(address: str) -> None:
@@ -92,23 +114,25 @@ class EpisodeBuilder:
         start()
         self._run = run
 
-    def build(self, job) -> None:
-        """Builds and saves the episode `job` = (OUT, pair, k)."""
-        self._run(job)
+    def build(self, job) -> str | None:
+        """Builds (or executes) and saves the episode `job` = (OUT, pair, k); `run`'s line."""
+        return self._run(job)
 
 
 def build_with_ray(todo, start, run, address: str, bar, workers: int | None = None,
-                   lost=ValueError) -> None:
+                   lost=ValueError, what: Work = BUILD) -> None:
     """Builds the episodes `todo` on Ray actors, one `bar` update each.
 
     Args:
       todo: the episodes, (OUT, pair, k) each.
       start: `start()` sets up an actor's process (its scorer, frontend and episode builder).
-      run: `run(job)` builds and saves the episode `job` in a started process.
+      run: `run(job)` builds and saves the episode `job` in a started process; a line it
+        returns is printed above `bar`.
       address: 'local', 'auto' or HOST:PORT (see the module docstring).
       workers: actors; None: the cluster's CPUs (with 'local': this machine's CPU count). With
         'local' it is also the local Ray's CPUs.
       lost: the error class of an episode whose actors keep dying.
+      what: the command, as the messages name it (`BUILD`: `benchmark build`).
 
     Raises:
       ValueError: Ray is not installed, the cluster cannot be reached, or it has fewer CPUs
@@ -120,11 +144,11 @@ def build_with_ray(todo, start, run, address: str, bar, workers: int | None = No
     try:
         cpus = int(ray.cluster_resources().get("CPU", 0))
         if workers is not None and workers > cpus:
-            raise ValueError(f"--workers {workers}: the Ray cluster at --ray {address} has "
-                             f"{cpus} CPUs (each worker takes one)")
+            raise ValueError(f"{what.workers} {workers}: the Ray cluster at --ray {address} "
+                             f"has {cpus} CPUs (each worker takes one)")
         count = min(workers or max(cpus, 1), len(todo))
         todo = [(Path(out).absolute(), pair, k) for out, pair, k in todo]
-        _build_on_actors(ray, todo, start, run, count, bar, f"--ray {address}", lost)
+        _build_on_actors(ray, todo, start, run, count, bar, f"--ray {address}", lost, what)
     finally:
         if started:
             ray.shutdown()
@@ -189,7 +213,8 @@ def _loopback(ray):
             constants.ENABLE_RAY_CLUSTER = old_flag
 
 
-def _build_on_actors(ray, todo, start, run, count: int, bar, flag: str, lost) -> None:
+def _build_on_actors(ray, todo, start, run, count: int, bar, flag: str, lost,
+                     what: Work) -> None:
     """`todo` on `count` actors, one episode each at a time; a dead actor is replaced and its
     episode queued again, first."""
     from ray.exceptions import RayActorError, RayTaskError
@@ -214,11 +239,11 @@ def _build_on_actors(ray, todo, start, run, count: int, bar, flag: str, lost) ->
             [ref], _ = ray.wait(list(running), num_returns=1)
             actor, job = running.pop(ref)
             try:
-                ray.get(ref)
+                line = ray.get(ref)
             except RayActorError as err:
                 tries[job] += 1
                 if tries[job] >= MAX_TRIES:
-                    raise lost(_lost_message(job, err, done, len(todo), flag)) from None
+                    raise lost(_lost_message(job, err, done, len(todo), flag, what)) from None
                 actors.remove(actor)
                 ray.kill(actor)
                 actor = new_actor()
@@ -227,6 +252,9 @@ def _build_on_actors(ray, todo, start, run, count: int, bar, flag: str, lost) ->
                 raise err.cause from err
             else:
                 done += 1
+                if line is not None:
+                    with bar.external_write_mode():
+                        print(line, flush=True)
                 bar.update()
             give(actor)
     finally:
@@ -235,10 +263,10 @@ def _build_on_actors(ray, todo, start, run, count: int, bar, flag: str, lost) ->
                 ray.kill(actor)
 
 
-def _lost_message(job, err, saved: int, total: int, flag: str) -> str:
+def _lost_message(job, err, saved: int, total: int, flag: str, what: Work) -> str:
     _, pair, k = job
     first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-    return (f"benchmark build {flag}: the Ray worker building episode {pair} #{k} died "
-            f"{MAX_TRIES} times (the last: {first}); killed, e.g. out of memory: try fewer "
-            f"--workers; {saved} of the {total} episodes to build were saved: rerun the same "
-            "command to resume")
+    return (f"benchmark {what.command} {flag}: the Ray worker {what.doing} episode "
+            f"{what.episode.format(pair=pair, k=k)} died {MAX_TRIES} times (the last: {first}); "
+            f"killed, e.g. out of memory: try fewer {what.workers}; {saved} of the {total} "
+            f"episodes to {what.command} were saved: rerun the same command to resume")

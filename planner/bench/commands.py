@@ -102,7 +102,17 @@ def register_benchmark(subparsers) -> None:
     x.add_argument("--top", type=int, default=1, help="grasps of each policy to execute")
     x.add_argument("--limit", type=int, default=None, help="episodes per pair (default all)")
     x.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="rollout threads (default: the CPU count)")
+                   help="MuJoCo rollout threads of each episode (default: the CPU count; with "
+                        "--ray, 1 per Ray worker)")
+    x.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="execute the episodes on Ray workers (the [cluster] extra), each loading "
+                        "the models once: local (the default: a Ray on this machine), auto (the "
+                        "cluster `ray start` joined this machine to) or a cluster head's "
+                        "HOST:PORT; a cluster of several machines needs DIR on a filesystem "
+                        "they share (docs/cluster.md)")
+    x.add_argument("--ray-workers", type=int, default=None, metavar="N",
+                   help="with --ray, the Ray workers, one episode at a time each (default: the "
+                        "cluster's CPUs; with --ray local, this machine's)")
     x.set_defaults(func=_benchmark_execute)
 
 
@@ -110,8 +120,9 @@ def _benchmark_execute(args: argparse.Namespace) -> int:
     from planner.bench.executed import write_table_iv
     from planner.bench.execution import check_options, execute_build
 
-    check_options(args.frontend, args.top, args.limit, args.workers)
-    execute_build(args.dir, args.frontend, args.top, args.limit, args.workers)
+    check_options(args.frontend, args.top, args.limit, args.workers, args.ray, args.ray_workers)
+    execute_build(args.dir, args.frontend, args.top, args.limit, args.workers, ray=args.ray,
+                  workers=args.ray_workers)
     path = write_table_iv(args.dir, args.top)
     print(path.read_text(), end="")
     print(f"tables: {path}")

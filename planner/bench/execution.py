@@ -1,7 +1,9 @@
 """Table IV in simulation: each policy's top-ranked grasps after n = 1, 2 and 3 views, executed in
-MuJoCo (`jaxgrasp benchmark execute DIR [--top K] [--workers N] [--frontend network|mesh]`).
+MuJoCo (`jaxgrasp benchmark execute DIR [--top K] [--workers N] [--frontend network|mesh]
+[--ray [ADDRESS] [--ray-workers N]]`).
 
     execute_build('runs/bench', frontend='network', top=1)     # DIR/executed/, resumable
+    execute_build('/shared/bench', ray='auto')                 # on the actors of a Ray cluster
     print(executed.table_iv('runs/bench'))
 
 A policy's clouds fuse the recorded views it has taken (`policy_views`): the initial view
@@ -26,16 +28,23 @@ Each grasp executes from the full opening (`EXECUTION_OPENING`, 8 cm) with `jaxg
 episode's placement is recovered from the meshes). Every seed derives from the episode's, so a
 rerun writes the same files; one file per episode (`executed.episode_file`, written
 atomically: a killed run resumes where it stopped; a shard's files merge by copying them).
+
+With `ray`, the episodes go to Ray actors (`cluster.build_with_ray`, `docs/cluster.md`): each
+loads the folder's tables and makes its `Executor` once, then executes and writes episode after
+episode (`_save_execution`, as the one-process run does), so the files are the same bytes.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import io
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from tqdm import tqdm
 
 from jaxgrasp import sim
 from jaxgrasp.files import write_atomic
@@ -43,7 +52,7 @@ from jaxgrasp.models.proposing import EXECUTION_OPENING
 from jaxgrasp.world import catalog, shapes
 from jaxgrasp.world import episode as world_episode
 from jaxgrasp.world import scene as world_scene
-from planner.bench import build, outcomes, rows
+from planner.bench import build, cluster, outcomes, rows
 from planner.bench.executed import (
     EXECUTED,
     FRONTENDS,
@@ -70,6 +79,8 @@ PROPOSAL_SEED_OFFSET = 1 << 29
 #: The random stream of the mesh frontend's n = 3 candidates (a build's rows use 1 to 4:
 #: `rows.CANDIDATE_STREAM` to `rows.REDRAW_CANDIDATE_STREAM`).
 MESH_STREAM = 5
+#: `benchmark execute --ray`'s wording of its messages (a job is (DIR, pair, e)).
+_EXECUTE = cluster.Work("execute", "executing", "{k} ({pair})", "--ray-workers")
 
 
 class TopGrasps(NamedTuple):
@@ -254,15 +265,26 @@ def _episodes(tables: dict, limit: int | None) -> list:
 
 
 def check_options(frontend: str | None, top: int, limit: int | None = None,
-                  workers: int | None = None) -> None:
-    """ValueError naming the first bad option (by its command-line flag); `frontend` None is the
-    folder's (`folder_frontend`)."""
+                  workers: int | None = None, ray: str | None = None,
+                  ray_workers: int | None = None) -> None:
+    """ValueError naming the first bad option (by its command-line flag: `workers` is
+    --workers, the rollout threads); `frontend` None is the folder's (`folder_frontend`). A
+    `ray` address is checked as build checks it (`cluster.check_address`: Ray installed, a
+    HOST:PORT reached)."""
     if frontend is not None and frontend not in FRONTENDS:
         raise ValueError(f"--frontend: expected one of {list(FRONTENDS)}, got {frontend!r}")
-    for flag, value in (("--top", top), ("--limit", limit), ("--workers", workers)):
+    for flag, value in (("--top", top), ("--limit", limit), ("--workers", workers),
+                        ("--ray-workers", ray_workers)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int)
                                   or value < 1):
             raise ValueError(f"{flag}: expected a positive number, got {value!r}")
+    if ray is None and ray_workers is not None:
+        raise ValueError("--ray-workers: the number of Ray workers, only with --ray")
+    if ray == "local" and ray_workers is not None and ray_workers > build.max_workers():
+        raise ValueError(f"--ray-workers: expected at most {build.max_workers()} (this "
+                         f"machine's CPUs) with --ray local, got {ray_workers}")
+    if ray is not None:
+        cluster.check_address(ray)
 
 
 def folder_frontend(meta: dict) -> str:
@@ -271,18 +293,67 @@ def folder_frontend(meta: dict) -> str:
     return "network" if outcomes.headline_table(meta) == "ap_net" else "mesh"
 
 
+def _save_execution(directory, tables: dict, meta: dict, e: int, ex: Executor, frontend: str,
+                    top: int, threads: int | None) -> str:
+    """Executes episode `e` (`episode_execution`) and writes its file atomically
+    (`executed.episode_file`); returns its progress line."""
+    record = episode_execution(tables, meta, e, ex, frontend, top, threads)
+
+    def write(f):
+        buffer = io.BytesIO()
+        np.savez(buffer, **record)
+        f.write(buffer.getvalue())
+
+    write_atomic(episode_file(directory, frontend, top, e), write)
+    ok = record["task_success"][:, :, 0].sum(0)
+    return (f"{frontend} episode {e} ({meta['pairs'][int(tables['pair'][e])]}): task "
+            f"successes of the policies' top grasps at n = 1, 2, 3: {ok.tolist()}")
+
+
+# Each Ray actor's tables, executor and options (its models are loaded once per actor).
+_ACTOR: dict = {}
+
+
+def _actor_start(directory: Path, frontend: str, top: int, threads: int | None) -> None:
+    """Sets up a Ray actor's process: the tables of the build in `directory` (which every node
+    sees at the same path) and the `Executor` of `frontend`."""
+    tables, meta = outcomes.load_outcomes(directory)
+    _ACTOR.update(tables=tables, meta=meta, ex=make_executor(meta, frontend), frontend=frontend,
+                  top=top, threads=threads)
+
+
+def _execute_job(job, progress: bool = True) -> str | None:
+    """Executes and saves the episode `job` = (DIR, pair, e) in a started actor
+    (`_actor_start`); its progress line when `progress`."""
+    directory, _, e = job
+    a = _ACTOR
+    line = _save_execution(directory, a["tables"], a["meta"], e, a["ex"], a["frontend"],
+                           a["top"], a["threads"])
+    return line if progress else None
+
+
 def execute_build(directory, frontend: str | None = None, top: int = 1,
                   limit: int | None = None, threads: int | None = None,
-                  progress: bool = True) -> int:
+                  progress: bool = True, ray: str | None = None,
+                  workers: int | None = None) -> int:
     """Executes every episode of the build in `directory` that has no file for `frontend` (None:
     `folder_frontend`) and `top` yet (the first `limit` per pair when given); returns how many
     it executed.
 
+    Args:
+      threads: each episode's MuJoCo rollout threads (None: the CPU count; with `ray`, 1).
+      progress: a bar and one line per episode executed.
+      ray: execute on Ray actors instead: 'local', 'auto' or a cluster's HOST:PORT
+        (`planner.bench.cluster`; `directory` on a filesystem every node sees); None: here.
+      workers: with `ray`, the actors (None: the cluster's CPUs; with 'local', this machine's).
+
     Raises:
-      ValueError: a bad option (named by its flag: `check_options`), or `top` above the grasps a
-        build stores (mesh frontend). FileNotFoundError / ValueError: no readable build.
+      ValueError: a bad option (named by its flag: `check_options`; Ray missing or an address
+        not reached, named as --ray), or `top` above the grasps a build stores (mesh
+        frontend). FileNotFoundError / ValueError: no readable build. build.WorkerLostError: the
+        actors executing one episode died `cluster.MAX_TRIES` times.
     """
-    check_options(frontend, top, limit, threads)
+    check_options(frontend, top, limit, threads, ray, workers)
     tables, meta = outcomes.load_outcomes(directory)
     frontend = frontend or folder_frontend(meta)
     k = tables["chosen_grasp_poses"].shape[2]
@@ -298,21 +369,24 @@ def execute_build(directory, frontend: str | None = None, top: int = 1,
     if not todo:
         return 0
     episode_file(directory, frontend, top, 0).parent.mkdir(exist_ok=True)
-    ex = make_executor(meta, frontend)
-    for e in todo:
-        record = episode_execution(tables, meta, e, ex, frontend, top, threads)
-
-        def write(f, record=record):
-            buffer = io.BytesIO()
-            np.savez(buffer, **record)
-            f.write(buffer.getvalue())
-
-        write_atomic(episode_file(directory, frontend, top, e), write)
-        if progress:
-            ok = record["task_success"][:, :, 0].sum(0)
-            print(f"{frontend} episode {e} ({meta['pairs'][int(tables['pair'][e])]}): task "
-                  f"successes of the policies' top grasps at n = 1, 2, 3: {ok.tolist()}",
-                  flush=True)
+    with tqdm(total=len(todo), desc=f"benchmark execute {frontend}",
+              disable=not progress) as bar:
+        if ray is not None:
+            directory = Path(directory).absolute()
+            jobs = [(directory, meta["pairs"][int(tables["pair"][e])], e) for e in todo]
+            start = functools.partial(_actor_start, directory, frontend, top,
+                                      1 if threads is None else threads)
+            cluster.build_with_ray(jobs, start,
+                                   functools.partial(_execute_job, progress=progress),
+                                   ray, bar, workers, build.WorkerLostError, _EXECUTE)
+        else:
+            ex = make_executor(meta, frontend)
+            for e in todo:
+                line = _save_execution(directory, tables, meta, e, ex, frontend, top, threads)
+                if progress:
+                    with bar.external_write_mode():
+                        print(line, flush=True)
+                bar.update()
     return len(todo)
 
 
@@ -324,8 +398,12 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=1, help="grasps of each policy to execute")
     ap.add_argument("--limit", type=int, default=None, help="episodes per pair (default all)")
     ap.add_argument("--workers", type=int, default=None, help="rollout threads")
+    ap.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                    help="on Ray workers: local, auto or HOST:PORT")
+    ap.add_argument("--ray-workers", type=int, default=None, metavar="N", help="Ray workers")
     args = ap.parse_args(argv)
-    execute_build(args.dir, args.frontend, args.top, args.limit, args.workers)
+    execute_build(args.dir, args.frontend, args.top, args.limit, args.workers,
+                  ray=args.ray, workers=args.ray_workers)
     print(write_table_iv(args.dir, args.top).read_text(), end="")
     return 0
 
