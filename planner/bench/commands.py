@@ -11,7 +11,7 @@ WAIT_HELP = ("wait for another process that writes the folder (a build or merge)
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "plan", help="Affordance-VP next-best-view planning (SPEC 7); --demo runs a world episode",
+        "plan", help="Affordance-VP next-best-view planning; --demo runs a world episode",
         description="Plans one view of a world episode whose task region is hidden, renders it "
                     "and re-scores the grasps (AP and top-grasp correctness before/after, "
                     "latencies, a PNG). Planning your own cloud is the Python API `planner.plan`.")
