@@ -8,7 +8,7 @@ random `--grasps` of the pool, executed with `jaxgrasp.sim.execute` (default pro
 2 ms). "executed/s" counts the grasps that were simulated (those the start-pose check calls a
 collision cost one forward pass and are not counted) over the wall time of the whole `execute`
 call. `--timestep 0.004` halves the steps (97 % of the outcomes agree with 2 ms in
-benchmarks/sim_calibration.py). Writes JSON beside the table
+experiments/sim_calibration.py). Writes JSON beside the table
 with the load average (from `os.getloadavg`) before and after, so a shared machine shows.
 """
 

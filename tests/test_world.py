@@ -292,9 +292,9 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
 
 
 def test_foreign_shapes_are_watertight_labelled_and_outside_the_generator():
-    """The generalisation probe's objects (benchmarks/foreign_shapes.py): valid part-labelled
+    """The generalisation probe's objects (experiments/foreign_shapes.py): valid part-labelled
     solids, with proportions the world's generator never draws (a mug wider than any generated)."""
-    from benchmarks.foreign_shapes import FOREIGN, make_foreign
+    from experiments.foreign_shapes import FOREIGN, make_foreign
     for name in FOREIGN:
         obj = make_foreign(name, np.random.default_rng(0))
         assert obj.mesh.is_watertight and obj.mesh.is_volume and obj.mesh.body_count == 1, name

@@ -38,7 +38,7 @@ from jaxgrasp.world import scene as world_scene
 
 #: Shape seeds of the proposal network's training instances (below the episodes' 2**31).
 TRAIN_SHAPE_SEEDS = 1 << 30
-#: Shape seeds of its held-out instances (benchmarks/bench_proposals.py); never trained on.
+#: Shape seeds of its held-out instances (experiments/proposals.py); never trained on.
 HELD_OUT_SHAPE_SEEDS = (1 << 30) + (1 << 24)
 KEYS = ("clouds", "counts", "poses", "contacts", "widths", "visible")
 

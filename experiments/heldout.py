@@ -1,7 +1,7 @@
 """The model on object instances no data set ever drew: per (class, task) AP against the base
 rate, and E_peak, on complete surface clouds and on single rendered views.
 
-    python -m benchmarks.bench_heldout [--checkpoint DIR] [--instances 3] [--points 4096] \
+    python -m experiments.heldout [--checkpoint DIR] [--instances 3] [--points 4096] \
         [--grasps 64] [--seed 1000] [--shapes generator|foreign] [--out results/heldout]
 
 For every class, `--instances` new shapes (`make_object(class, seed)` with seeds from a stream
@@ -13,7 +13,7 @@ AP, base rate (the positive fraction, a random ranking's expected AP) and lift
 (AP - base) / (1 - base). E_peak uses the docs/spec.md#5 representative point of each
 (instance, task)
 and the bounding box of the cloud the model saw. Writes `heldout.json`, prints the tables.
-`--shapes foreign` draws the six classes of `benchmarks/foreign_shapes.py` instead (built from
+`--shapes foreign` draws the six classes of `experiments/foreign_shapes.py` instead (built from
 other primitives, with part shapes and proportions the generator never draws).
 """
 
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks import foreign_shapes
+from experiments import foreign_shapes
 from benchmarks.common import machine_line
 from jaxgrasp import gripper
 from jaxgrasp.data.clouds import subsample_and_pad
@@ -39,7 +39,7 @@ from train.partial_views import random_eyes
 
 def instances(cls: str, count: int, seed: int, source: str = "generator"):
     """`count` new placed shapes of `cls`: the world's generator with seeds offset far from
-    make_dataset's 31-bit draws, or (source "foreign") `benchmarks.foreign_shapes`."""
+    make_dataset's 31-bit draws, or (source "foreign") `experiments.foreign_shapes`."""
     rng = np.random.default_rng([seed, catalog.CLASSES.index(catalog.get_class(cls))])
     for _ in range(count):
         shape_seed = (1 << 31) + int(rng.integers(1 << 30))
@@ -66,7 +66,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--shapes", choices=("generator", "foreign"), default="generator",
                    help="new seeds of the world's generator, or the foreign builders "
-                        "(benchmarks/foreign_shapes.py: other primitives and proportions)")
+                        "(experiments/foreign_shapes.py: other primitives and proportions)")
     p.add_argument("--out", default=None, help="default results/heldout (results/foreign)")
     args = p.parse_args()
     args.out = args.out or ("results/foreign" if args.shapes == "foreign" else "results/heldout")

@@ -10,7 +10,7 @@ ground-truth grasps (both APs of `planner.bench.scoring.ground_truth_ap`) of the
 episodes, with bootstrap intervals, and how often refine lowered the exact L_nbv (only then does
 the planner leave its recorded view, as the demo does).
 
-Run: python -m benchmarks.bench_refine [--pairs paper] [--episodes 5] [--protocol hidden]
+Run: python -m experiments.refine [--pairs paper] [--episodes 5] [--protocol hidden]
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ handle on a hammer with a round head) and proportions outside the generator's ra
 never used for training. Each object rests on z = 0, centred over the origin, as
 `shapes.make_object` leaves its objects.
 
-    from benchmarks.foreign_shapes import FOREIGN, make_foreign
+    from experiments.foreign_shapes import FOREIGN, make_foreign
     obj = make_foreign("mug", np.random.default_rng(0))
 """
 

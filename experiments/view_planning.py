@@ -6,7 +6,7 @@ time per episode and the estimate for the default build (4 pairs x 30 episodes x
 them. On a shared machine the CPU
 time is the honest measure (wall time includes waiting for the other processes).
 
-Run: python -m benchmarks.bench_view_planning --out runs/bench [--quick] [--pairs ...]
+Run: python -m experiments.view_planning --out runs/bench [--quick] [--pairs ...]
      [--episodes 2] [--views 48]
 """
 

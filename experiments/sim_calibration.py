@@ -1,7 +1,7 @@
 """Calibration of the analytic grasp labels against physics.
 
-    nice -n 10 .venv/bin/python benchmarks/sim_calibration.py             # ~3 min on 2 cores
-    .venv/bin/python benchmarks/sim_calibration.py --classes mug --per-group 16 --settings ref
+    python -m experiments.sim_calibration             # ~3 min on 2 cores
+    python -m experiments.sim_calibration --classes mug --per-group 16 --settings ref
 
 For each class (instance seed 0) three groups of grasps, `--per-group` of each drawn at random:
 

@@ -9,7 +9,7 @@ choice (argmax over the views but the initial one, ties at random) is looked up 
 and the seen-grasp AP after one planned view is printed, mean over pairs and per pair, beside the
 policies the build recorded. The terms are cached in FOLDER/task_nbv_terms.npz.
 
-Run: python -m benchmarks.task_nbv_ablation results/benchmark_hidden [--metric ap_gt_both]
+Run: python -m experiments.task_nbv_ablation results/benchmark_hidden [--metric ap_gt_both]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Our Tables I and II: GCNGrasp-v2 + affordance on every split (i, o, t) and fold (0-3), complete
 shapes and partial views, mean +- std over folds, with the random baseline.
 
-    python -m benchmarks.run_tables [--config configs/small.py] [--steps 1000]
+    python -m experiments.run_tables [--config configs/small.py] [--steps 1000]
         [--out results/tables] [--report-only]
 
 Each run trains `configs/small.py` with `--steps` steps (a per-run budget that fits all twelve runs

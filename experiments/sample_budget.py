@@ -1,7 +1,7 @@
 """GCNGrasp-v2 + affordance against GCNGrasp-v1 at an equal number of grasp samples, and the
 test mAP of both against samples seen and against training wall-clock (a figure).
 
-    python -m benchmarks.bench_sample_budget [--data data/world] [--split i] [--fold 0] \
+    python -m experiments.sample_budget [--data data/world] [--split i] [--fold 0] \
         [--samples 8000] [--v2-samples 256000] [--shared-pairs 4] [--shared-grasps 8] \
         [--long-grasps 64] [--skip-long] [--points 6] [--out results/sample_budget]
 

@@ -7,7 +7,7 @@ and the candidate AP); then the headline per pair after one planned view with it
 interval and the paper's number beside (the oracle on its redrawn view); then the paired
 differences of the headline. Markdown on stdout.
 
-Run: python -m benchmarks.benchmark_summary results/benchmark_paper results/benchmark_hidden ...
+Run: python -m experiments.benchmark_summary results/benchmark_paper results/benchmark_hidden ...
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ worst and the best setting of the grid on the reported episodes themselves (how 
 move the AP at all). Objective: each folder's headline AP (`outcomes.headline_table`) after one
 planned view, mean over pairs.
 
-Run: python -m benchmarks.tune_transfer --tune runs/bench/{}_s1 --report results/benchmark_{}
+Run: python -m experiments.tune_transfer --tune runs/bench/{}_s1 --report results/benchmark_{}
      [--tune-protocols paper]
 """
 

@@ -1,13 +1,13 @@
 r"""Quality and speed of the grasp-proposal network, beside the benchmark's two mesh rules.
 
-    python -m benchmarks.bench_proposals [--model DIR] [--instances 3] [--draws 2] \
+    python -m experiments.proposals [--model DIR] [--instances 3] [--draws 2] \
         [--out results/proposals]
-    python -m benchmarks.bench_proposals --noise 0 --no-timing --out results/proposals/noise0
-    python -m benchmarks.bench_proposals --table-scale --no-timing \
+    python -m experiments.proposals --noise 0 --no-timing --out results/proposals/noise0
+    python -m experiments.proposals --table-scale --no-timing \
         --out results/proposals/table_scale
 
 Objects: held-out generator shapes (`HELD_OUT_SHAPE_SEEDS`, never trained on; every class) and
-the foreign shapes (`benchmarks/foreign_shapes.py`: other primitives and proportions), each alone
+the foreign shapes (`experiments/foreign_shapes.py`: other primitives and proportions), each alone
 on the table at a random yaw. Settings: one noisy view, and two fused noisy views (the
 benchmark's depth noise; views from the planner's band, 0.6 m away). Per cloud:
 
@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from benchmarks.common import machine_line, time_call
-from benchmarks.foreign_shapes import FOREIGN, make_foreign
+from experiments.foreign_shapes import FOREIGN, make_foreign
 from jaxgrasp.models import load_proposal_model, propose_grasps
 from jaxgrasp.models.proposing import EXECUTION_OPENING
 from jaxgrasp.world import calibration, catalog, judge, proposals, shapes
