@@ -10,7 +10,7 @@ recompile.
 Internal API (documented, not in `planner.__all__`): `plan_unchecked` and `plan_batch_unchecked`
 are the traceable kernels of `plan` and `plan_batch`, without checks. `input_failures` states
 `plan`'s value conditions once (`INPUT_CONDITIONS`): traced, they make `PlanResult.valid`; on
-concrete arrays `check_values` raises the first that fails, naming the field.
+concrete arrays `check_scene_values` raises the first that fails, naming the field.
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ def _concrete(tree) -> bool:
     return all(validation.is_concrete(a) for a in jax.tree.leaves(tree))
 
 
-def check_values(scene: Scene, candidates) -> None:
+def check_scene_values(scene: Scene, candidates) -> None:
     """Raises ValueError with the first failing condition of one checked `scene` (obstacles
     given); a no-op on tracers (under jit/vmap, where `PlanResult.valid` flags it instead)."""
     if _concrete((scene, candidates)):
@@ -234,7 +234,7 @@ def plan(scene: Scene, candidates, config: PlannerConfig = PlannerConfig()) -> P
     """
     scene = check_scene(scene)
     candidates = _check_candidates(candidates)
-    check_values(scene, candidates)
+    check_scene_values(scene, candidates)
     return _plan_jit(scene, candidates, config)
 
 

@@ -111,8 +111,8 @@ ARRAYS = {
 }
 
 
-#: name -> (low, high, NaN allowed): the values an array may hold (`check_values`); counts and
-#: indices are checked in `check_values` itself, against each other and against R.
+#: name -> (low, high, NaN allowed): the values an array may hold (`check_table_values`); counts and
+#: indices are checked in `check_table_values` itself, against each other and against R.
 SHARES = {name: (0.0, 1.0, False) for name in (
     "ap", "ap_gt", "ap_gt_initial", "ap_gt_both", "ap_gt_both_initial", "ap_fixed", "ap_initial",
     "ap_fixed_initial", "visible", "visible_initial", "occluded_initial", "occluded",
@@ -131,7 +131,7 @@ FINITE = ("view_positions", "points", "obstacles", "region_points", "chosen_gras
 
 def check_tables(tables: dict, meta: dict, where: str = "outcomes") -> None:
     """ValueError naming the first missing array, one of the wrong shape or dtype, or one whose
-    values are out of range (`check_values`)."""
+    values are out of range (`check_table_values`)."""
     sizes: dict = {"P": len(meta.get("policies", ()))}
     for name, (shape, kind) in ARRAYS.items():
         if name not in tables:
@@ -152,7 +152,7 @@ def check_tables(tables: dict, meta: dict, where: str = "outcomes") -> None:
     if sizes.get("E", 0) == 0:
         raise ValueError(f"{where}: holds no episode (E = 0); rebuild it with `jaxgrasp "
                          "benchmark build`")
-    check_values(tables, meta, where)
+    check_table_values(tables, meta, where)
 
 
 def _range_error(where, name, what, values: np.ndarray) -> ValueError:
@@ -170,7 +170,7 @@ def _check_index(where, name, values, low, high) -> None:
                          f"expected {low}..{high - 1}")
 
 
-def check_values(tables: dict, meta: dict, where: str = "outcomes") -> None:
+def check_table_values(tables: dict, meta: dict, where: str = "outcomes") -> None:
     """ValueError naming the first array whose values a build cannot have written: a share or AP
     outside [0, 1], NaN or inf where a value is due, a view index outside 0..R-1 (-1 only where a
     policy took no second view), a negative count or more positives than candidates."""
@@ -304,7 +304,7 @@ def read_meta(directory) -> dict:
 
 def load_outcomes(directory) -> tuple[dict, dict]:
     """(tables: name -> array, meta) of a benchmark folder, every array checked (`ARRAYS`,
-    `check_values`).
+    `check_table_values`).
 
     Raises:
       FileNotFoundError: no meta.json or outcomes.npz; ValueError: a wrong format version, a

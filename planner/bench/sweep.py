@@ -123,7 +123,7 @@ def parse_grid(spec: str) -> tuple[str, np.ndarray]:
         raise ValueError(f"--grid {spec!r}: {count} values, more than the {MAX_GRID_SETTINGS} "
                          "settings a grid may hold")
     values = np.linspace(start, stop, count)
-    check_values(field, values)
+    check_field_range(field, values)
     return field, values
 
 
@@ -152,7 +152,7 @@ def setting_configs(fields, settings) -> PlannerConfig | TaskNBVConfig:
     return kind(**{config_field(f)[1]: settings[:, i] for i, f in enumerate(fields)})
 
 
-def check_values(field: str, values) -> None:
+def check_field_range(field: str, values) -> None:
     """Range checks of a sweep field's values, naming the field."""
     setting_configs([field], np.reshape(values, (-1, 1)))
 
@@ -419,7 +419,7 @@ def check_episodes(outcomes: Outcomes, index) -> None:
     """`plan`'s value checks on each listed episode, naming the first bad one."""
     for e in index:
         try:
-            pipeline.check_values(*episode_scenes(outcomes.arrays, e))
+            pipeline.check_scene_values(*episode_scenes(outcomes.arrays, e))
         except ValueError as err:
             raise ValueError(f"outcomes.npz: episode {e}: {err}") from None
 

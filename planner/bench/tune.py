@@ -57,7 +57,7 @@ def parse_params(spec: str) -> dict[str, tuple[float, float]]:
         check_range(f"--params {item!r}", np.array([low, high]))
         if not low < high:
             raise ValueError(f"--params {item!r}: empty or NaN range [{low}, {high}]")
-        sweep.check_values(name, np.array([low, high]))  # range checks, naming the field
+        sweep.check_field_range(name, np.array([low, high]))  # range checks, naming the field
         ranges[name] = (low, high)
     if not ranges:
         raise ValueError("--params: no fields given")
