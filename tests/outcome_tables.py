@@ -27,7 +27,8 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     cfg = planner.PlannerConfig(dbscan_eps=0.05)
-    ring = np.asarray(planner.candidate_views(views, 0.5, cfg.min_elevation_deg, cfg.max_elevation_deg))
+    ring = np.asarray(planner.candidate_views(views, 0.5, cfg.min_elevation_deg,
+                                              cfg.max_elevation_deg))
     points = rng.normal(scale=0.04, size=(episodes, n, 3))
     points -= points.mean(axis=1, keepdims=True)
     bump = points[np.arange(episodes), rng.integers(0, n, episodes)]
@@ -70,17 +71,22 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
         redraw_view=np.ones(episodes, np.int64), ap_redraw=f32(ap[:, 1]),
         ap_gt_redraw=f32(ap[:, 1]), ap_gt_both_redraw=f32(0.8 * ap[:, 1]),
         ap_net_redraw=f32(0.9 * ap[:, 1]),
-        task_gains=f32(rng.random((episodes, 2, views)) * (rng.random((episodes, 2, views)) > 0.3)), ap_fixed=f32(ap_fixed), top_correct_fixed=ap_fixed > 0.7,
+        task_gains=f32(rng.random((episodes, 2, views))
+                       * (rng.random((episodes, 2, views)) > 0.3)),
+        ap_fixed=f32(ap_fixed), top_correct_fixed=ap_fixed > 0.7,
         ap_initial=f32(rng.uniform(0.1, 0.4, episodes)),
         top_correct_initial=rng.random(episodes) > 0.7,
         ap_fixed_initial=f32(rng.uniform(0.1, 0.4, episodes)),
         visible=f32(rng.uniform(0, 1, (episodes, views))),
         pair=np.arange(episodes) % len(pairs), **inputs,
         # The build's own records, not read by sweeps: one policy that never ran a second view.
-        top_correct_fixed_initial=rng.random(episodes) > 0.7, visible_initial=f32(rng.uniform(0, 0.3, episodes)),
+        top_correct_fixed_initial=rng.random(episodes) > 0.7,
+        visible_initial=f32(rng.uniform(0, 0.3, episodes)),
         initial_index=np.zeros(episodes, np.int64), episode_seed=np.arange(episodes),
-        policy_choice=np.zeros((episodes, 1, 2), np.int64), policy_seconds=np.zeros((episodes, 1, 2), np.float32),
-        ap_step3=np.full((episodes, 1), np.nan, np.float32), top_correct_step3=np.zeros((episodes, 1), bool),
+        policy_choice=np.zeros((episodes, 1, 2), np.int64),
+        policy_seconds=np.zeros((episodes, 1, 2), np.float32),
+        ap_step3=np.full((episodes, 1), np.nan, np.float32),
+        top_correct_step3=np.zeros((episodes, 1), bool),
         visible_step3=np.full((episodes, 1), np.nan, np.float32),
         num_candidates=np.full((episodes, views), 128, np.int32),
         num_positive=np.rint(64 * ap).astype(np.int32),
@@ -98,9 +104,10 @@ def make_outcome_folder(folder, episodes=12, views=8, n=64, m=32, pairs=("pan:po
         chosen_grasp_labels=np.zeros((episodes, 1, 2), np.int32),
         chosen_grasp_seen=np.zeros((episodes, 1, 2), bool),
         chosen_grasp_mask=np.zeros((episodes, 1, 2), bool))
-    meta = dict(pairs=list(pairs), policies=["synthetic"], settings=dict(views=views, synthetic=True,
-                                                                   proposals="network"),
-                model="synthetic", seeds=dict(seed=seed), instances=[int(e // 2) for e in range(episodes)])
+    meta = dict(pairs=list(pairs), policies=["synthetic"],
+                settings=dict(views=views, synthetic=True, proposals="network"),
+                model="synthetic", seeds=dict(seed=seed),
+                instances=[int(e // 2) for e in range(episodes)])
     outcomes.save_outcomes(folder, arrays, meta)
     return folder
 
@@ -111,8 +118,6 @@ def random_tables(counts=(3, 1, 4), views=6, seed=0, network=True, proposals="ne
     accepts: `counts[i]` episodes of pair i (0: a pair without rows), every registry policy
     (`policies.POLICIES`) run, `views` recorded views; the network arrays NaN without `network`.
     Shares are drawn on a 0.1 grid, so that ties and exact 0s and 1s occur."""
-    from planner.bench import policies
-
     rng = np.random.default_rng(seed)
     names = list(policies.POLICIES)
     pairs = [f"class{i}:task{i}" for i in range(len(counts))]

@@ -68,7 +68,8 @@ def test_farthest_maximises_the_angle_to_the_nearest_view_taken(initial, visited
     choice = policies.farthest_view(jax.random.PRNGKey(1), obs, CONFIG)
     assert want[choice.index] == pytest.approx(want.max(), abs=1e-3)
     if initial == 0:     # the top view: every lowest-ring view but the two taken ties
-        picks = {policies.farthest_view(jax.random.PRNGKey(k), obs, CONFIG).index for k in range(20)}
+        picks = {policies.farthest_view(jax.random.PRNGKey(k), obs, CONFIG).index
+                 for k in range(20)}
         assert len(picks) > 3 and all(want[i] == pytest.approx(want.max(), abs=1e-3) for i in picks)
     np.testing.assert_allclose(np.degrees(choice.scores[np.isfinite(choice.scores)]),
                                want[np.isfinite(want)], atol=1e-3)

@@ -15,8 +15,8 @@ def test_unknown_config_key_names_itself(capsys):
 
 def test_missing_data_folder_is_reported_before_compiling(tmp_path, capsys):
     missing = tmp_path / "nowhere"
-    rc = cli.main(["train", "--config", str(CONFIGS / "ci_tiny.py"), "--set", f"data.root='{missing}'",
-                   "--workdir", str(tmp_path / "run")])
+    rc = cli.main(["train", "--config", str(CONFIGS / "ci_tiny.py"), "--set",
+                   f"data.root='{missing}'", "--workdir", str(tmp_path / "run")])
     assert rc == 1
     assert str(missing) in capsys.readouterr().err
 
@@ -30,8 +30,8 @@ def test_export_into_a_folder_of_other_files_is_refused_before_training(tmp_path
     target = tmp_path / "photos"
     target.mkdir()
     (target / "a.jpg").write_bytes(b"x")
-    rc = cli.main(["train", "--config", f"{CONFIGS / 'ci_tiny.py'}:v1", "--workdir", str(tmp_path / "run"),
-                   "--export", str(target), "--allow-config-change"])
+    rc = cli.main(["train", "--config", f"{CONFIGS / 'ci_tiny.py'}:v1", "--workdir",
+                   str(tmp_path / "run"), "--export", str(target), "--allow-config-change"])
     assert rc == 1
     assert f"--export {target}" in capsys.readouterr().err
     assert (target / "a.jpg").read_bytes() == b"x" and not (tmp_path / "run").exists()

@@ -19,7 +19,8 @@ def test_recorded_poses_top_view_then_rings_facing_the_centre(count):
     np.testing.assert_allclose(eyes[0], centre + [0, 0, 0.6], atol=1e-12)
     # Every camera's optical axis (column 2) points at the centre.
     axis = (centre - eyes) / 0.6
-    np.testing.assert_allclose(poses[:, :3, 2], axis, atol=1e-6)  # look-at is float32 (jaxgrasp.geometry)
+    # look-at is float32 (jaxgrasp.geometry)
+    np.testing.assert_allclose(poses[:, :3, 2], axis, atol=1e-6)
     elevation = np.degrees(np.arcsin((eyes[1:, 2] - centre[2]) / 0.6))
     rings = world_episode.RING_ELEVATIONS_DEG[:count - 1]
     assert set(np.round(elevation, 3)) == set(np.round(rings, 3))  # float32 look-at poses

@@ -33,7 +33,8 @@ def test_from_networkx_types_and_index():
 
 
 def test_explicit_lists_override_heuristics():
-    kg = graph.from_networkx(taskgrasp_like(), tasks=["drink", "pour", "pick up"], classes=["mug.n.01"])
+    kg = graph.from_networkx(taskgrasp_like(), tasks=["drink", "pour", "pick up"],
+                             classes=["mug.n.01"])
     assert kg.types[kg.index("pan.n.01")] == "hypernym"
     with pytest.raises(ValueError, match="not in the graph"):
         graph.from_networkx(taskgrasp_like(), tasks=["stir"])

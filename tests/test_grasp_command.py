@@ -32,7 +32,8 @@ def models(tmp_path_factory):
     config = proposal_tiny_config()
     net = ProposalNet(config)
     n = config.num_points
-    variables = net.init(jax.random.PRNGKey(1), jnp.zeros((1, n, 3)), jnp.ones((1, n), bool))
+    variables = jax.jit(net.init)(jax.random.PRNGKey(1), jnp.zeros((1, n, 3)),
+                                  jnp.ones((1, n), bool))
     folder = save_proposal_model(tmp_path_factory.mktemp("models") / "proposals", config, variables)
     model, model_vars, _, graph = load_model()
     return folder, load_proposal_model(folder)[:2], (model, model_vars, graph)
@@ -77,7 +78,8 @@ def _write_depth(tmp_path):
 
     depth = np.zeros((48, 64), np.uint16)
     yy, xx = np.mgrid[:48, :64]
-    depth[(abs(yy - 24) < 12) & (abs(xx - 32) < 16)] = 400 + xx[(abs(yy - 24) < 12) & (abs(xx - 32) < 16)]
+    box = (abs(yy - 24) < 12) & (abs(xx - 32) < 16)
+    depth[box] = 400 + xx[box]
     Image.fromarray(depth).save(tmp_path / "d.png")
     (tmp_path / "k.json").write_text(json.dumps({"fx": 60.0, "fy": 60.0, "cx": 31.5, "cy": 23.5}))
     return tmp_path / "d.png", ["--intrinsics", str(tmp_path / "k.json")]
@@ -117,15 +119,16 @@ def test_grasp_command_reads_each_format(models, tmp_path, fmt, capsys):
 def test_grasp_command_next_view_and_html(models, tmp_path, capsys):
     np.save(tmp_path / "c.npy", box_cloud())
     rc = cli.main(["grasp", "--cloud", str(tmp_path / "c.npy"), "--class", "mug", "--task", "drink",
-                   "--count", "8", "--proposal-model", str(models[0]), "--next-view", "--views", "8",
-                   "--html", str(tmp_path / "v.html"), "--out", str(tmp_path / "g.npz")])
+                   "--count", "8", "--proposal-model", str(models[0]), "--next-view", "--views",
+                   "8", "--html", str(tmp_path / "v.html"), "--out", str(tmp_path / "g.npz")])
     assert rc == 0, capsys.readouterr().err
     assert "next view: camera at" in capsys.readouterr().out
     page = (tmp_path / "v.html").read_text()
     assert "Plotly.newPlot" in page and '"view": [' in page
     saved = np.load(tmp_path / "g.npz")
     radius = PlannerConfig().view_radius
-    assert np.linalg.norm(saved["next_view_position"] - box_cloud().mean(0)) == pytest.approx(radius, abs=1e-3)
+    assert np.linalg.norm(saved["next_view_position"] - box_cloud().mean(0)) == pytest.approx(
+        radius, abs=1e-3)
 
 
 def _bad(tmp_path, kind):

@@ -30,7 +30,8 @@ def test_v1_points_repeat_left_base_and_centre_is_palm_tip_midpoint():
     np.testing.assert_allclose(v1[:, 2], v1[:, 3])
     np.testing.assert_allclose(v1[:, [0, 1, 2, 4, 5, 6]], six, atol=1e-7)
     tip_mid = (six[:, 3] + six[:, 5]) / 2
-    np.testing.assert_allclose(np.asarray(gripper.grasp_centres(poses)), (six[:, 1] + tip_mid) / 2, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(gripper.grasp_centres(poses)), (six[:, 1] + tip_mid) / 2,
+                               atol=1e-6)
     # Fingers are 0.14 m apart at the control points; palm lies on the approach axis.
     np.testing.assert_allclose(np.linalg.norm(six[:, 3] - six[:, 5], axis=-1), 0.14, atol=1e-6)
 

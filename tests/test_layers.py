@@ -6,6 +6,9 @@ by-string import counts as much as a top-level one.
 """
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -20,7 +23,9 @@ ALLOWED = {"jaxgrasp": set(), "train": {"jaxgrasp"}, "planner": {"jaxgrasp"},
 
 def layer_of(module: str) -> str:
     """The layer a module belongs to: `planner.bench...` or its top-level package."""
-    return "planner.bench" if module.split(".")[:2] == ["planner", "bench"] else module.split(".")[0]
+    if module.split(".")[:2] == ["planner", "bench"]:
+        return "planner.bench"
+    return module.split(".")[0]
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -45,13 +50,15 @@ def imported_modules(source: str, module: str, is_package: bool) -> set[str]:
             found |= {f"{base}.{a.name}" for a in node.names}
         elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
               and isinstance(node.args[0].value, str)
-              and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "__import__")):
+              and getattr(node.func, "attr", getattr(node.func, "id", None))
+              in ("import_module", "__import__")):
             found.add(node.args[0].value)
     return {m for m in found if m.split(".")[0] in PACKAGES}
 
 
 def import_graph(root: Path) -> dict[str, set[str]]:
-    """module -> the project modules (existing ones; `from pkg import name` counts as pkg) it imports."""
+    """module -> the project modules (existing ones; `from pkg import name` counts as pkg) it
+    imports."""
     files = {module_name(p, root): p for pkg in PACKAGES for p in (root / pkg).rglob("*.py")}
     graph = {}
     for mod, path in files.items():
@@ -64,7 +71,8 @@ def upward_imports(graph: dict[str, set[str]]) -> list[str]:
     out = []
     for mod, deps in graph.items():
         layer = layer_of(mod)
-        out += [f"{mod} imports {d}" for d in sorted(deps) if layer_of(d) not in ALLOWED[layer] | {layer}]
+        out += [f"{mod} imports {d}" for d in sorted(deps)
+                if layer_of(d) not in ALLOWED[layer] | {layer}]
     return out
 
 
@@ -101,9 +109,29 @@ def test_project_layers_hold():
     assert cycles(graph) == []
 
 
+_TRAIN_MODULES = """
+import sys
+def train_modules():
+    return sorted(m for m in sys.modules if m == "train" or m.startswith("train."))
+import jaxgrasp.models, planner.bench.demo, planner.bench.grasp_command
+print(train_modules())
+import train.checkpoint
+print(train_modules())
+"""
+
+
 def test_inference_needs_no_train_code():
-    graph = import_graph(ROOT)
-    assert not any(d.startswith("train") for d in graph["planner.bench.demo"])
+    """What the imports do when they run (an entry point, a plugin or a by-name import that `ast`
+    cannot follow would show here): loading a model, the demo and `jaxgrasp grasp` imports no
+    `train` module; importing one shows in the same probe."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", _TRAIN_MODULES], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    inference, control = done.stdout.splitlines()
+    assert inference == "[]"
+    assert "'train.checkpoint'" in control
 
 
 @pytest.fixture
@@ -132,7 +160,8 @@ def test_an_upward_import_is_caught(fake_project, source):
 
 
 def test_a_side_import_between_train_and_planner_is_caught(fake_project):
-    root = fake_project({"planner/demo.py": "from train.checkpoint import load_model\n", "train/checkpoint.py": ""})
+    root = fake_project({"planner/demo.py": "from train.checkpoint import load_model\n",
+                         "train/checkpoint.py": ""})
     assert upward_imports(import_graph(root)) == ["planner.demo imports train.checkpoint"]
 
 

@@ -14,7 +14,8 @@ def test_grouped_map_matches_sklearn_and_skips_groups_without_positives():
     objs = ["a", "a", "a", "b", "b", "c", "c", "d", "d"]  # 'c' has no positive
     aps = metrics.grouped_ap(scores, labels, objs)
     assert set(aps) == {"a", "b", "d"}
-    expect = {g: average_precision_score(labels[np.array(objs) == g], scores[np.array(objs) == g]) for g in "abd"}
+    expect = {g: average_precision_score(labels[np.array(objs) == g], scores[np.array(objs) == g])
+              for g in "abd"}
     for g in "abd":
         assert aps[g] == pytest.approx(expect[g])
     assert aps["a"] == pytest.approx(1.0)
@@ -32,7 +33,8 @@ def test_taskgrasp_map_three_groupings():
     y[task == "never"] = False
     out = metrics.taskgrasp_map(s, y, ins, cls, task)
     for name, groups in (("ins", ins), ("cls", cls), ("task", task)):
-        ref = [average_precision_score(y[groups == g], s[groups == g]) for g in np.unique(groups) if y[groups == g].any()]
+        ref = [average_precision_score(y[groups == g], s[groups == g]) for g in np.unique(groups)
+               if y[groups == g].any()]
         assert out[f"mAP_{name}"] == pytest.approx(np.mean(ref))
         assert out[f"groups_{name}"] == len(ref)
     assert out["groups_task"] == 2
@@ -45,7 +47,8 @@ def test_map_without_any_positive_is_nan():
 def test_e_peak_hand_made_field():
     # Pair 0: mass 0.5 / 0.5 on (0,0,0) and (1,0,0) -> centroid (0.5,0,0); u = (0.5,0,0.3):
     # error 0.3 over the bbox diagonal of X (a 1 x 1 x 1 cube corner set -> sqrt(3)).
-    # Pair 1: all mass on (0,2,0), u = (0,0,0): error 2 / sqrt(3). Pair 2 has no representative point.
+    # Pair 1: all mass on (0,2,0), u = (0,0,0): error 2 / sqrt(3). Pair 2 has no representative
+    # point.
     pts = np.array([[0, 0, 0], [1, 0, 0], [0, 2, 0]], np.float32)
     aff = np.array([[0.5, 0.5, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]], np.float32)
     rep = np.array([[0.5, 0, 0.3], [0, 0, 0], [9, 9, 9]], np.float32)

@@ -15,9 +15,14 @@ import orbax.checkpoint as ocp
 import pytest
 from fakes import tiny_config
 
-from jaxgrasp.models import CheckpointMismatchError, ModelConfig, build_model, init_variables, load_model
+from jaxgrasp.models import (
+    CheckpointMismatchError,
+    ModelConfig,
+    build_model,
+    init_variables,
+    load_model,
+)
 from train.checkpoint import CorruptCheckpointError, export_model, read_config
-
 
 # Damaged weights make orbax fail restores: what those leave is collected and silenced
 # (tests/conftest.py: `failed_restores`).
@@ -57,7 +62,8 @@ def _truncate(path):
 
 DAMAGES = {
     "zeroed manifest.ocdbt": lambda v: _zero(v / "manifest.ocdbt"),
-    "truncated data files": lambda v: [_truncate(p) for p in (v / "ocdbt.process_0" / "d").iterdir()],
+    "truncated data files":
+        lambda v: [_truncate(p) for p in (v / "ocdbt.process_0" / "d").iterdir()],
     "deleted ocdbt.process_0": lambda v: shutil.rmtree(v / "ocdbt.process_0"),
 }
 
@@ -70,8 +76,9 @@ def test_damaged_variables_name_the_folder_and_how_to_export_it_again(folder, ti
     assert not isinstance(err.value, CheckpointMismatchError)
     message = str(err.value)
     assert message.startswith(f"{folder}/variables is damaged")
-    assert f"jaxgrasp train --config <the config it was trained with> --workdir {tiny_run.workdir} " \
-           f"--export {folder}" in message  # the workdir named by the folder's export.json
+    # The workdir named by the folder's export.json.
+    assert (f"jaxgrasp train --config <the config it was trained with> --workdir "
+            f"{tiny_run.workdir} --export {folder}") in message
 
 
 def test_a_damaged_checkpoint_of_a_workdir_names_the_step(tiny_workdir):
@@ -96,7 +103,8 @@ def test_weights_of_another_model_name_the_first_array_that_differs(folder):
     other = build_model(config.model.replace(head_mlp=(7,)), 100)
     shapes = jax.eval_shape(lambda key: init_variables(other, key), jax.random.PRNGKey(0))
     _save_variables(folder, jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes))
-    with pytest.raises(CheckpointMismatchError, match=r"variables does not match config.json: .* has shape"):
+    with pytest.raises(CheckpointMismatchError,
+                       match=r"variables does not match config.json: .* has shape"):
         load_model(folder)
 
 
@@ -136,7 +144,8 @@ def test_a_json_file_missing_a_key_names_the_file_and_the_key(folder, name, keys
 
 def _entries(value, keys=()):
     """The key path of every entry of a JSON value, containers included."""
-    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    items = (value.items() if isinstance(value, dict)
+             else enumerate(value) if isinstance(value, list) else ())
     for key, child in items:
         yield keys + (key,)
         yield from _entries(child, keys + (key,))

@@ -13,8 +13,8 @@ from jaxgrasp.models import (
     GCNGraspV1,
     GCNGraspV2,
     ModelConfig,
-    check_input,
     SAConfig,
+    check_input,
     dummy_input,
     load_model,
     paper_config,
@@ -55,28 +55,42 @@ def _sa(layer: int, **changes):
 BAD_SIZES = [
     (dict(num_points=0), f"model.num_points: expected an integer in [1, {MAX_POINTS}], got 0"),
     (dict(num_points=-128), "model.num_points: expected an integer in [1, 524288], got -128"),
-    (dict(num_points=2_000_000_000), "model.num_points: expected an integer in [1, 524288], got 2000000000"),
-    (dict(num_points=2e9), "model.num_points: expected an integer in [1, 524288], got 2000000000.0"),
+    (dict(num_points=2_000_000_000),
+     "model.num_points: expected an integer in [1, 524288], got 2000000000"),
+    (dict(num_points=2e9),
+     "model.num_points: expected an integer in [1, 524288], got 2000000000.0"),
     (dict(num_points=128.0), "model.num_points: expected an integer in [1, 524288], got 128.0"),
     (dict(num_points=True), "model.num_points: expected an integer in [1, 524288], got True"),
-    (dict(num_points=float("nan")), "model.num_points: expected an integer in [1, 524288], got nan"),
+    (dict(num_points=float("nan")),
+     "model.num_points: expected an integer in [1, 524288], got nan"),
     (dict(num_points=16), "model.sa[0].npoint: expected an integer in [1, 16], got 32"),
-    (dict(sa=_sa(0, npoint=None)), "model.sa[0].npoint: expected an integer in [1, 128], got None (group-all)"),
+    (dict(sa=_sa(0, npoint=None)),
+     "model.sa[0].npoint: expected an integer in [1, 128], got None (group-all)"),
     (dict(sa=_sa(0, npoint=0)), "model.sa[0].npoint: expected an integer in [1, 128], got 0"),
     (dict(sa=_sa(0, radii=(0.3, 0.0))), "model.sa[0].radii[1]: expected a number in (0, 2], got 0"),
-    (dict(sa=_sa(0, radii=(0.3, float("nan")))), "model.sa[0].radii[1]: expected a number in (0, 2], got nan"),
-    (dict(sa=_sa(0, radii=(0.3, MAX_RADIUS + 1))), "model.sa[0].radii[1]: expected a number in (0, 2], got 3"),
-    (dict(sa=_sa(0, nsamples=(8, 129))), "model.sa[0].nsamples[1]: expected an integer in [1, 128], got 129"),
-    (dict(sa=_sa(0, nsamples=(8, 8.0))), "model.sa[0].nsamples[1]: expected an integer in [1, 128], got 8.0"),
-    (dict(sa=_sa(0, nsamples=(8,))), "model.sa[0]: radii, nsamples and mlps need one entry per scale"),
-    (dict(sa=_sa(0, mlps=((8,), ()))), "model.sa[0].mlps[1]: expected at least one layer width, got ()"),
-    (dict(sa=_sa(0, mlps=((8,), (8, -16)))), "model.sa[0].mlps[1][1]: expected an integer in [1, 16384], got -16"),
-    (dict(sa=_sa(1, mlps=((16, MAX_WIDTH + 1),))), "model.sa[1].mlps[0][1]: expected an integer in [1, 16384], got 16385"),
+    (dict(sa=_sa(0, radii=(0.3, float("nan")))),
+     "model.sa[0].radii[1]: expected a number in (0, 2], got nan"),
+    (dict(sa=_sa(0, radii=(0.3, MAX_RADIUS + 1))),
+     "model.sa[0].radii[1]: expected a number in (0, 2], got 3"),
+    (dict(sa=_sa(0, nsamples=(8, 129))),
+     "model.sa[0].nsamples[1]: expected an integer in [1, 128], got 129"),
+    (dict(sa=_sa(0, nsamples=(8, 8.0))),
+     "model.sa[0].nsamples[1]: expected an integer in [1, 128], got 8.0"),
+    (dict(sa=_sa(0, nsamples=(8,))),
+     "model.sa[0]: radii, nsamples and mlps need one entry per scale"),
+    (dict(sa=_sa(0, mlps=((8,), ()))),
+     "model.sa[0].mlps[1]: expected at least one layer width, got ()"),
+    (dict(sa=_sa(0, mlps=((8,), (8, -16)))),
+     "model.sa[0].mlps[1][1]: expected an integer in [1, 16384], got -16"),
+    (dict(sa=_sa(1, mlps=((16, MAX_WIDTH + 1),))),
+     "model.sa[1].mlps[0][1]: expected an integer in [1, 16384], got 16385"),
     (dict(sa=()), "model.sa: expected a tuple of at least one SAConfig, got ()"),
     (dict(embed_mlp=(16, 0)), "model.embed_mlp[1]: expected an integer in [1, 16384], got 0"),
     (dict(embed_mlp=16), "model.embed_mlp: expected a tuple of layer widths, got 16"),
-    (dict(embedding_dim=10**9), "model.embedding_dim: expected an integer in [1, 16384], got 1000000000"),
-    (dict(gcn_layers=(16, False)), "model.gcn_layers[1]: expected an integer in [1, 16384], got False"),
+    (dict(embedding_dim=10**9),
+     "model.embedding_dim: expected an integer in [1, 16384], got 1000000000"),
+    (dict(gcn_layers=(16, False)),
+     "model.gcn_layers[1]: expected an integer in [1, 16384], got False"),
     (dict(gcn_layers=()), "model.gcn_layers: expected at least one layer width, got ()"),
     (dict(gcn_dropout=1.0), "model.gcn_dropout: expected a number in [0, 1), got 1"),
     (dict(head_dropout=-0.1), "model.head_dropout: expected a number in [0, 1), got -0.1"),
@@ -89,7 +103,8 @@ BAD_SIZES = [
     (dict(head_mlp=(16.5,)), "model.head_mlp[0]: expected an integer in [1, 16384], got 16.5"),
     (dict(affordance_sa=SAConfig(65, (0.4,), (8,), ((8,),))),
      "model.affordance_sa.npoint: expected an integer in [1, 64], got 65"),
-    (dict(affordance_mlp=(-8,)), "model.affordance_mlp[0]: expected an integer in [1, 16384], got -8"),
+    (dict(affordance_mlp=(-8,)),
+     "model.affordance_mlp[0]: expected an integer in [1, 16384], got -8"),
     (dict(score_chunk=0), f"model.score_chunk: expected an integer in [1, {MAX_CHUNK}], got 0"),
     (dict(v1_chunk=MAX_CHUNK + 1), "model.v1_chunk: expected an integer in [1, 65536], got 65537"),
 ]
@@ -105,7 +120,8 @@ def test_model_sizes_out_of_range_name_the_field(changes, message):
 def test_a_config_json_with_an_absurd_size_is_refused_when_read():
     d = json.loads(json.dumps(CONFIG.to_dict()))
     d["num_points"] = 2e9
-    with pytest.raises(ValueError, match=r"model\.num_points: expected an integer in \[1, 524288\], got 2000000000.0"):
+    with pytest.raises(ValueError, match=r"model\.num_points: expected an integer in "
+                                         r"\[1, 524288\], got 2000000000.0"):
         ModelConfig.from_dict(d)
     d = json.loads(json.dumps(CONFIG.to_dict()))
     d["sa"][0]["nsamples"][0] = 8.5
@@ -117,14 +133,15 @@ def test_a_model_folder_asking_for_an_absurd_size_is_refused_before_building(tmp
     config = json.loads((DEFAULT_MODEL_DIR / "config.json").read_text())
     config["model"]["num_points"] = 2e9
     (tmp_path / "config.json").write_text(json.dumps(config))
-    with pytest.raises(ValueError, match=r"not a readable model config: model\.num_points: expected an integer"):
+    with pytest.raises(ValueError, match=r"not a readable model config: model\.num_points: "
+                                         r"expected an integer"):
         load_model(tmp_path)
 
 
 def test_the_largest_sizes_are_accepted():
     """Each bound is inclusive: a config at the limits builds (nothing is allocated)."""
-    CONFIG.replace(num_points=MAX_POINTS, embedding_dim=MAX_WIDTH, head_mlp=(MAX_WIDTH,), score_chunk=MAX_CHUNK,
-                   v1_chunk=MAX_CHUNK, dense_points=64, contact_k=64)
+    CONFIG.replace(num_points=MAX_POINTS, embedding_dim=MAX_WIDTH, head_mlp=(MAX_WIDTH,),
+                   score_chunk=MAX_CHUNK, v1_chunk=MAX_CHUNK, dense_points=64, contact_k=64)
     CONFIG.replace(sa=_sa(0, radii=(MAX_RADIUS, MAX_RADIUS), nsamples=(128, 128)))
 
 
@@ -132,7 +149,8 @@ def test_bad_config_and_input_raise():
     with pytest.raises(ValueError, match="fp_mlps"):
         CONFIG.replace(fp_mlps=((4,),))
     batch = dummy_input(CONFIG.num_points, K)
-    with pytest.raises(ValueError, match=r"points: expected shape \[\*, \*, 3\], got \[1, 128, 2\]"):
+    with pytest.raises(ValueError,
+                       match=r"points: expected shape \[\*, \*, 3\], got \[1, 128, 2\]"):
         check_input(batch.replace(points=batch.points[..., :2]), K, 32)
     with pytest.raises(ValueError, match="grasp_mask"):
         check_input(batch.replace(grasp_mask=batch.grasp_mask.astype(jnp.int32)), K, 32)
@@ -160,7 +178,8 @@ def test_v2_outputs_and_training_mode(v2):
 
     out_t, updates = jax.jit(train_step)(variables, batch, jax.random.key(2))
     assert np.isfinite(np.asarray(out_t.logits)).all()
-    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), updates["batch_stats"], variables["batch_stats"])
+    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), updates["batch_stats"],
+                           variables["batch_stats"])
     assert all(jax.tree.leaves(changed))
 
 
@@ -219,9 +238,11 @@ def test_v1_contract_chunking_and_padding():
     out = apply_fn(model)(variables, batch)
     assert out.logits.shape == (1, 5) and out.affordance is None and out.affordance_points is None
     assert np.isfinite(np.asarray(out.logits)).all()
-    padded = pad_with_garbage(batch, 8).replace(grasp_poses=batch.grasp_poses[:, :2], grasp_mask=batch.grasp_mask[:, :2])
+    padded = pad_with_garbage(batch, 8).replace(grasp_poses=batch.grasp_poses[:, :2],
+                                                grasp_mask=batch.grasp_mask[:, :2])
     direct = apply_fn(model)(variables, padded)  # 2 grasps: unchunked path, padded cloud
-    np.testing.assert_allclose(np.asarray(direct.logits), np.asarray(out.logits[:, :2]), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(direct.logits), np.asarray(out.logits[:, :2]),
+                               rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("model_cls", [GCNGraspV2, GCNGraspV1])
@@ -231,5 +252,6 @@ def test_paper_config_builds_and_its_shapes_flow(model_cls):
     config = paper_config()
     model = model_cls(config, num_nodes=K)
     batch = dummy_input(config.num_points, K, batch=1, grasps=2)
-    out = jax.eval_shape(lambda key, b: model.apply(model.init(key, b), b), jax.random.key(0), batch)
+    out = jax.eval_shape(lambda key, b: model.apply(model.init(key, b), b), jax.random.key(0),
+                         batch)
     assert out.logits.shape == (1, 2) and out.logits.dtype == np.float32

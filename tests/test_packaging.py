@@ -102,10 +102,11 @@ def test_every_import_is_declared_in_the_right_extra():
     assert not base & {"trimesh", "scikit-learn", "matplotlib", "orbax-checkpoint", "embreex"}
     world = base | _requirement_names(extras["world"])
     layers = {"train": world | _requirement_names(extras["train"]),
-              # `jaxgrasp tune` (planner/bench/tune.py) imports optuna only when it runs: its own extra.
-              # `--ray` (planner/bench/cluster.py) imports ray only when it runs: the cluster extra.
-              "planner": world | _requirement_names(extras["plan"]) | _requirement_names(extras["tune"])
-              | _requirement_names(extras["cluster"])}
+              # `jaxgrasp tune` (planner/bench/tune.py) imports optuna only when it runs: its own
+              # extra. `--ray` (planner/bench/cluster.py) imports ray only when it runs: the
+              # cluster extra.
+              "planner": world | _requirement_names(extras["plan"])
+              | _requirement_names(extras["tune"]) | _requirement_names(extras["cluster"])}
     dists = packages_distributions()
     # `jaxgrasp.sim` (MuJoCo, CoACD) is its own extra, beside the layers.
     sim = world | _requirement_names(extras["sim"])

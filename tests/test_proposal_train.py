@@ -31,8 +31,9 @@ def _labels(seed, g=12):
     visible = rng.random((g, 2)) < 0.7
     mask = np.arange(g) < g - 2
     widths = np.linalg.norm(contacts[:, 0] - contacts[:, 1], axis=-1)
+    arrays = (poses, contacts, widths, visible, mask)
     return GraspLabels(*(jnp.asarray(a, jnp.float32) if a.dtype != bool else jnp.asarray(a)
-                         for a in (poses, contacts, widths, visible, mask))), (poses, contacts, widths, visible, mask)
+                         for a in arrays)), arrays
 
 
 def test_point_labels_are_the_nearest_seen_contact_within_the_radius():
@@ -53,8 +54,8 @@ def test_point_labels_are_the_nearest_seen_contact_within_the_radius():
                 d = np.sum((p - contacts[g, f]) ** 2)
                 if d < best:
                     other = contacts[g, 1 - f]
-                    best, ref = d, ((other - contacts[g, f]) / np.linalg.norm(other - contacts[g, f]),
-                                    poses[g, :3, 0], widths[g])
+                    baseline = (other - contacts[g, f]) / np.linalg.norm(other - contacts[g, f])
+                    best, ref = d, (baseline, poses[g, :3, 0], widths[g])
         positive = pmask[i] and best <= 0.005**2
         assert bool(got.positive[i]) == positive
         if positive:
@@ -73,8 +74,9 @@ def test_control_distances_are_the_nearest_grasp_either_finger_order():
     appr = poses[:s, :3, 0]
     centre = np.array([0.01, -0.02, 0.03], np.float32)
     got = np.asarray(control_distances(jnp.asarray(pts), jnp.asarray(base, jnp.float32),
-                                       jnp.asarray(appr, jnp.float32), jnp.asarray(widths[:s], jnp.float32),
-                                       labels, jnp.asarray(centre)))
+                                       jnp.asarray(appr, jnp.float32),
+                                       jnp.asarray(widths[:s], jnp.float32), labels,
+                                       jnp.asarray(centre)))
     from jaxgrasp.models.proposer import CONTACT_DEPTH
     cp = gripper.CONTROL_POINTS.astype(np.float64)
     swap = [0, 1, 4, 5, 2, 3]
@@ -103,7 +105,8 @@ def test_seen_contacts_need_a_near_point_facing_its_camera():
     # a thin wall seen from above: its top contact is seen, the bottom one (facing away) is not;
     # the far contact of the second grasp has no point within 5 mm
     np.testing.assert_array_equal(got, [[False, True], [True, False]])
-    assert not proposal_data.seen_contacts(contacts, normals, points[:0], viewpoints[:0], 0.005).any()
+    assert not proposal_data.seen_contacts(contacts, normals, points[:0], viewpoints[:0],
+                                           0.005).any()
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +114,8 @@ def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("proposal_data")
     e = load_config("configs/proposals.py:tiny", ProposalExperiment)
     e = dataclasses.replace(e, data=dataclasses.replace(e.data, root=str(root)),
-                            train=dataclasses.replace(e.train, steps=6, eval_every=4, checkpoint_every=2))
+                            train=dataclasses.replace(e.train, steps=6, eval_every=4,
+                                                      checkpoint_every=2))
     return e, tmp_path_factory.mktemp("runs")
 
 
@@ -122,7 +126,8 @@ def test_training_resumes_exactly_and_exports(tiny):
     resumed = train(e, runs / "b", progress=False)
     assert straight["step"] == resumed["step"] == 6
     jax.tree.map(np.testing.assert_array_equal, straight["state"].params, resumed["state"].params)
-    steps = [json.loads(line)["step"] for line in (runs / "b" / "metrics.jsonl").read_text().splitlines()
+    steps = [json.loads(line)["step"]
+             for line in (runs / "b" / "metrics.jsonl").read_text().splitlines()
              if "event" not in json.loads(line)]
     assert steps == sorted(set(steps))             # no record repeated by the resume
     folder = export(runs / "b", runs / "model")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from jaxgrasp.world import camera, catalog, grasps, proposals, scene, shapes
+from jaxgrasp.world import camera, grasps, proposals, scene, shapes
 from jaxgrasp.world import episode as world_episode
 
 INTR = camera.Intrinsics().scaled(0.2)
@@ -81,6 +81,10 @@ def test_protocols_choose_their_initial_view_by_their_rule(protocol):
     assert pixels * 640 * 480 / (INTR.width * INTR.height) >= 200
     if protocol == "hidden":
         assert ep.visible([ep.initial]) < world_episode.MAX_VISIBLE
+        # Some view sees under MAX_VISIBLE of the region: the fallback changes nothing.
+        again = world_episode.make_episode("mug", "pour", 3, protocol=protocol, num_views=8,
+                                           intr=INTR, min_target_pixels=200, hidden_fallback=True)
+        assert (again.attempt, again.initial) == (ep.attempt, ep.initial)
     if protocol in ("paper", "hidden"):
         assert len(ep.scene.objects) == 1 and not ep.occluded.any()
         return
@@ -97,31 +101,18 @@ def test_protocols_choose_their_initial_view_by_their_rule(protocol):
     assert (ep.occluded >= world_episode.MIN_BLOCKED).mean() >= world_episode.MIN_BLOCKED_VIEWS
 
 
-def test_hidden_protocol_falls_back_to_the_least_seeing_views_only_when_asked_and_none_is_under():
-    rng = np.random.default_rng(0)
-    seen = rng.random((20, 50)) < 0.45          # every view sees about 45 % of the region
-    share = seen.mean(1)
-    assert share.min() >= world_episode.MAX_VISIBLE
-    assert len(world_episode._initial_candidates("hidden", seen, np.zeros(20))) == 0
-    got = world_episode._initial_candidates("hidden", seen, np.zeros(20), hidden_fallback=True)
-    want = np.flatnonzero(share <= np.quantile(share, world_episode.HIDDEN_FALLBACK))
-    np.testing.assert_array_equal(got, want)
-    rest = np.setdiff1d(np.arange(20), got)
-    assert len(got) >= 1 and share[got].max() < share[rest].min()   # the least-seeing ones
-    seen[[3, 11], :40] = False                  # two views now see under MAX_VISIBLE: only they
-    for fallback in (False, True):
-        np.testing.assert_array_equal(world_episode._initial_candidates(
-            "hidden", seen, np.zeros(20), hidden_fallback=fallback), [3, 11])
-
-
 def test_a_hidden_episode_that_no_draw_can_hide_is_refused_not_filled():
     """A pan's handle shows 39-53 % of itself from every view: no draw qualifies without the
-    fallback, and the error says so; with it, the least-seeing views are drawn from."""
+    fallback, and the error says so; with it, the least-seeing views are drawn from (those at or
+    under the `HIDDEN_FALLBACK` quantile of the share each view sees)."""
     kw = dict(protocol="hidden", num_views=8, intr=INTR, min_target_pixels=200, max_attempts=2)
     with pytest.raises(world_episode.NoQualifyingDraw, match="2 scene draws of pan"):
         world_episode.make_episode("pan", "pour", 0, **kw)
     ep = world_episode.make_episode("pan", "pour", 0, hidden_fallback=True, **kw)
-    assert ep.visible([ep.initial]) >= world_episode.MAX_VISIBLE
+    share = np.array([ep.visible([i]) for i in range(8)])
+    assert share.min() >= world_episode.MAX_VISIBLE
+    assert share[ep.initial] <= np.quantile(share, world_episode.HIDDEN_FALLBACK)
+    assert share[ep.initial] < share.max()          # not any view: one of the least seeing
 
 
 def test_episodes_are_deterministic_and_noise_keeps_the_true_surface():

@@ -145,8 +145,18 @@ def test_html_is_one_file_that_embeds_every_episode(built, episodes, tmp_path):
 
 
 def test_json_blocks_cannot_end_their_script():
-    text = report._json_block({"pair": "</script><!--x"})
-    assert "<" not in text and json.loads(text) == {"pair": "</script><!--x"}
+    from outcome_tables import random_tables
+
+    t, meta = random_tables(counts=(2, 1), views=5, seed=3)
+    name = "</script><!--x:task0"
+    meta = {**meta, "pairs": [name] + meta["pairs"][1:]}
+    html = report.render_html(report.benchmark_episodes(t, meta), "</script>", headline="ap_net")
+    blocks = dict(re.findall(r'<script type="application/json" id="([\w-]+)">(.*?)</script>',
+                             html, re.S))
+    assert len(blocks) == html.count('<script type="application/json"') == 1 + len(t["pair"])
+    assert not any("<" in text for text in blocks.values())
+    pairs = [e["pair"] for e in json.loads(blocks["index-data"])["episodes"]]
+    assert sorted(pairs) == sorted([name, name, "class1:task1"])   # the name is kept, as data
 
 
 def test_an_earlier_folder_or_one_without_the_report_arrays_says_rebuild(built, tmp_path):

@@ -5,8 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train.augment import (AugmentConfig, apply_similarity, augment, random_similarity,
-                           random_warp, warp_coordinate)
+from train.augment import (
+    AugmentConfig,
+    apply_similarity,
+    augment,
+    random_similarity,
+    random_warp,
+    warp_coordinate,
+)
 from train.losses import affordance_loss, masked_bce, representative_point
 
 
@@ -37,7 +43,8 @@ def test_similarity_is_a_rotation_scale_translation_and_consistent():
         np.testing.assert_allclose(d2, float(s) * d, rtol=1e-4, atol=1e-5)
         # Poses stay rigid, and points keep their place relative to each grasp (up to the scale).
         r2 = poses2[:, :3, :3]
-        np.testing.assert_allclose(np.einsum("bij,bkj->bik", r2, r2), np.tile(np.eye(3), (4, 1, 1)), atol=1e-5)
+        np.testing.assert_allclose(np.einsum("bij,bkj->bik", r2, r2), np.tile(np.eye(3), (4, 1, 1)),
+                                   atol=1e-5)
         local = jnp.einsum("bji,bnj->bni", poses[:, :3, :3], pts[None] - poses[:, None, :3, 3])
         local2 = jnp.einsum("bji,bnj->bni", r2, p2[None] - poses2[:, None, :3, 3])
         np.testing.assert_allclose(local2, float(s) * local, rtol=1e-4, atol=1e-5)
@@ -45,7 +52,8 @@ def test_similarity_is_a_rotation_scale_translation_and_consistent():
 
 
 def _object(rng, n=400, radius=0.12, offset=(0.4, -0.3, 0.05)):
-    """A metre-scale object away from the origin, with padding (the unit frame must use the mask)."""
+    """A metre-scale object away from the origin, with padding (the unit frame must use the
+    mask)."""
     pts = rng.normal(size=(n, 3)) * radius / 2.5 + np.asarray(offset)
     mask = np.ones(n, bool)
     mask[-50:] = False
@@ -64,8 +72,8 @@ def test_rotation_only_preserves_distances_and_disabled_is_identity():
     pts, mask = _object(rng)
     poses = _random_poses(rng, 3)
     rep = jnp.asarray([0.4, -0.3, 0.1])
-    rigid = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0, max_dropout=0.0,
-                          rotate_axes=(0, 1, 2))
+    rigid = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0,
+                          max_dropout=0.0, rotate_axes=(0, 1, 2))
     p2, m2, poses2, rep2 = augment(jax.random.PRNGKey(3), pts, mask, poses, rep, rigid)
     np.testing.assert_array_equal(np.asarray(m2), np.asarray(mask))
     v = np.asarray(mask)
@@ -78,7 +86,8 @@ def test_rotation_only_preserves_distances_and_disabled_is_identity():
     local = jnp.einsum("bji,bnj->bni", poses[:, :3, :3], pts[None] - poses[:, None, :3, 3])
     local2 = jnp.einsum("bji,bnj->bni", poses2[:, :3, :3], p2[None] - poses2[:, None, :3, 3])
     np.testing.assert_allclose(local2[:, v], local[:, v], atol=1e-5)
-    np.testing.assert_allclose(np.linalg.norm(p2[v] - rep2, axis=1), np.linalg.norm(pts[v] - rep, axis=1), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(p2[v] - rep2, axis=1),
+                               np.linalg.norm(pts[v] - rep, axis=1), atol=1e-5)
     out = augment(jax.random.PRNGKey(3), pts, mask, poses, rep, AugmentConfig(enabled=False))
     assert out[0] is pts and out[1] is mask and out[2] is poses
 
@@ -86,11 +95,12 @@ def test_rotation_only_preserves_distances_and_disabled_is_identity():
 def test_default_rotation_is_about_z_only():
     rng = np.random.default_rng(4)
     pts, mask = _object(rng)
-    cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0, max_dropout=0.0,
-                        perturb_sigma=0.0)
+    cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, translate=0.0, jitter_sigma=0.0,
+                        max_dropout=0.0, perturb_sigma=0.0)
     assert cfg.rotate_axes == (2,)
     p2, *_ = augment(jax.random.PRNGKey(5), pts, mask, _random_poses(rng, 1), jnp.zeros(3), cfg)
-    np.testing.assert_allclose(np.asarray(p2)[np.asarray(mask), 2], np.asarray(pts)[np.asarray(mask), 2], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(p2)[np.asarray(mask), 2],
+                               np.asarray(pts)[np.asarray(mask), 2], atol=1e-6)
 
 
 def test_jitter_is_relative_to_the_unit_radius():
@@ -100,14 +110,14 @@ def test_jitter_is_relative_to_the_unit_radius():
     for radius in (0.05, 0.3):
         pts, mask = _object(rng, n=2000, radius=radius)
         _, r = _unit_frame_numpy(pts, mask)
-        cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
-                            max_dropout=0.0)
+        cfg = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0,
+                            translate=0.0, max_dropout=0.0)
         p2, *_ = augment(jax.random.PRNGKey(1), pts, mask, _random_poses(rng, 1), jnp.zeros(3), cfg)
         delta = (np.asarray(p2, np.float64) - np.asarray(pts, np.float64))[np.asarray(mask)] / r
         assert np.std(delta) == pytest.approx(0.01, rel=0.05)
         assert np.abs(delta).max() <= 0.05 + 1e-4
-        big = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
-                            max_dropout=0.0, jitter_sigma=1.0, jitter_clip=0.05)
+        big = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0,
+                            translate=0.0, max_dropout=0.0, jitter_sigma=1.0, jitter_clip=0.05)
         p3, *_ = augment(jax.random.PRNGKey(2), pts, mask, _random_poses(rng, 1), jnp.zeros(3), big)
         delta = (np.asarray(p3, np.float64) - np.asarray(pts, np.float64))[np.asarray(mask)] / r
         assert np.abs(delta).max() == pytest.approx(0.05, rel=1e-3)
@@ -117,11 +127,12 @@ def test_dropout_masks_points_and_keeps_the_normalisation():
     rng = np.random.default_rng(3)
     pts, mask = _object(rng, n=1024)
     c, r = _unit_frame_numpy(pts, mask)
-    drop = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0, translate=0.0,
-                         jitter_sigma=0.0, max_dropout=0.875)
+    drop = AugmentConfig(scale_lo=1.0, scale_hi=1.0, rotate_axes=(), perturb_sigma=0.0,
+                         translate=0.0, jitter_sigma=0.0, max_dropout=0.875)
     fractions = []
     for seed in range(8):
-        p3, m3, _, _ = augment(jax.random.PRNGKey(seed), pts, mask, _random_poses(rng, 1), jnp.zeros(3), drop)
+        p3, m3, _, _ = augment(jax.random.PRNGKey(seed), pts, mask, _random_poses(rng, 1),
+                               jnp.zeros(3), drop)
         m3 = np.asarray(m3)
         np.testing.assert_allclose(np.asarray(p3), np.asarray(pts), atol=1e-5)  # nothing moves
         assert not (m3 & ~np.asarray(mask)).any() and m3[0]  # padding stays out, point 0 stays in
@@ -181,7 +192,8 @@ def test_losses_respect_masks():
     pts = jnp.array([[[0.0, 0, 0], [2, 0, 0]], [[0, 0, 0], [1, 1, 1]]])
     rep = jnp.array([[1.0, 1, 0], [5, 5, 5]])
     ones = jnp.ones(2)
-    assert float(affordance_loss(aff, pts, rep, jnp.array([True, False]), ones)) == pytest.approx(1.0)
+    assert float(affordance_loss(aff, pts, rep, jnp.array([True, False]), ones)) == pytest.approx(
+        1.0)
     assert float(affordance_loss(aff, pts, rep, jnp.array([False, False]), ones)) == 0.0
     # In the unit frame: squared distances scale with the cloud's 1 / radius, squared.
     scale = jnp.array([4.0, 1.0])

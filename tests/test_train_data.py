@@ -1,4 +1,5 @@
-"""`train.data`: the real TaskGrasp reader and the tests' fake implement the same source protocol."""
+"""`train.data`: the real TaskGrasp reader and the tests' fake implement the same source
+protocol."""
 
 import dataclasses
 import inspect
@@ -48,9 +49,11 @@ def test_real_and_fake_implement_the_whole_protocol(protocol, real, fake):
         have = _class_members(cls)
         for name, kind in wanted.items():
             assert name in have, f"{cls.__name__} lacks {name}"
-            assert (kind == "data") == (have[name] == "data"), f"{cls.__name__}.{name}: attribute vs method"
+            assert (kind == "data") == (have[name] == "data"), \
+                f"{cls.__name__}.{name}: attribute vs method"
             if kind != "data":
-                assert have[name] == kind, f"{cls.__name__}.{name}{tuple(have[name])} vs {tuple(kind)}"
+                assert have[name] == kind, \
+                    f"{cls.__name__}.{name}{tuple(have[name])} vs {tuple(kind)}"
 
 
 def test_fake_instances_pass_the_runtime_check():
@@ -68,7 +71,8 @@ def test_check_finite_names_the_objects_and_pairs():
     clouds[2, 3, 1] = np.inf
     mask[2, 3] = False  # a padded point may hold anything
     grasps = np.tile(np.eye(4, dtype=np.float32), (2, 2, 1, 1))
-    arrays = types.SimpleNamespace(clouds=clouds, cloud_mask=mask, grasps=grasps, grasp_mask=np.ones((2, 2), bool))
+    arrays = types.SimpleNamespace(clouds=clouds, cloud_mask=mask, grasps=grasps,
+                                   grasp_mask=np.ones((2, 2), bool))
     index = types.SimpleNamespace(objects=("a", "b", "c"), pairs=(("a", "pour"), ("c", "cut")))
     with pytest.raises(ValueError, match=r"val: the cloud of object\(s\) \['b'\]"):
         check_finite(arrays, index, "val")

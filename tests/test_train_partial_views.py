@@ -25,7 +25,8 @@ def _views(data, count):
 
 @pytest.mark.parametrize("elevation_deg", [(30.0, 30.0), (10.0, 80.0)])
 def test_random_eyes_take_elevations_in_degrees(elevation_deg):
-    eyes = random_eyes(np.random.default_rng(0), 200, radius=(0.45, 0.7), elevation_deg=elevation_deg)
+    eyes = random_eyes(np.random.default_rng(0), 200, radius=(0.45, 0.7),
+                       elevation_deg=elevation_deg)
     distance = np.linalg.norm(eyes, axis=1)
     elevation = np.degrees(np.arcsin(eyes[:, 2] / distance))
     assert eyes.shape == (200, 3)
@@ -61,12 +62,14 @@ def test_sampler_uses_views_at_the_configured_rate(arrays, prob):
         for i in range(len(obj)):
             valid = pts[i][mask[i]]
             complete = np.asarray(pairs.clouds[obj[i]])[np.asarray(pairs.cloud_mask[obj[i]])]
-            views = [np.asarray(pairs.views[obj[i], v])[np.asarray(pairs.view_mask[obj[i], v])] for v in range(2)]
+            views = [np.asarray(pairs.views[obj[i], v])[np.asarray(pairs.view_mask[obj[i], v])]
+                     for v in range(2)]
             member = lambda cloud: all((np.abs(cloud - p).sum(1) == 0).any() for p in valid)
             in_view = any(member(v) for v in views)
             assert in_view or member(complete)
             # A view sample is a subset of a view but not of the other half-space.
-            from_view.append(in_view and not (valid[:, 0] < 0).any() or in_view and not (valid[:, 1] < 0).any())
+            from_view.append(in_view and not (valid[:, 0] < 0).any()
+                             or in_view and not (valid[:, 1] < 0).any())
     rate = np.mean(from_view)
     if prob == 0.0:
         assert rate < 0.1  # a complete-cloud subset can fall in a half-space only by chance
@@ -84,7 +87,8 @@ def test_views_must_be_given_for_every_object():
         batches.build_pairs(data, data.split("i", 0)[0], graph_of(data), 256, views=views)
 
 
-@pytest.mark.parametrize("field, value", [("partial_views", -1), ("partial_prob", 1.5), ("partial_prob", float("nan"))])
+@pytest.mark.parametrize("field, value", [("partial_views", -1), ("partial_prob", 1.5),
+                                          ("partial_prob", float("nan"))])
 def test_partial_view_settings_are_range_checked(field, value):
     from train.config import DataConfig
 

@@ -31,7 +31,8 @@ def test_values_in_range_pass(value, low, high, kw):
     (np.array([0.5, 1.5, 2.0]), 0.0, 1.0, {}, "x: expected a number in [0, 1], got 1.5"),
     ("a", 0.0, 1.0, {}, "x: expected a number in [0, 1], got 'a'"),
     (True, 0.0, 1.0, {}, "x: expected a number in [0, 1], got True"),
-    (2 ** 21, 1, 2 ** 20, dict(integer=True), "x: expected an integer in [1, 1048576], got 2097152"),
+    (2 ** 21, 1, 2 ** 20, dict(integer=True),
+     "x: expected an integer in [1, 1048576], got 2097152"),
     # An int beyond float64 (`--set model.num_points=1000...0`), its digits cut in the message.
     (10 ** 400, 1, 2 ** 20, dict(integer=True),
      "x: expected an integer in [1, 1048576], got " + "1" + "0" * 79),

@@ -167,7 +167,9 @@ def test_mesh_grasps_are_antipodal_and_collision_free(mug_grasps):
     assert grasps.friction_cone_ok(gs.contacts.astype(np.float64), normals).all()
     assert not grasps.mesh_collisions(obj, gs.poses.astype(np.float64), gs.widths).any()
     # Independent check: dense points along every probe segment are outside the solid.
-    segs = grasps._world_segments(gs.poses.astype(np.float64), gs.widths)
+    poses = gs.poses.astype(np.float64)
+    segs = (np.einsum("gij,gsej->gsei", poses[:, :3, :3], grasps.probe_segments(gs.widths))
+            + poses[:, None, None, :3, 3])
     t = np.linspace(0, 1, 25)[:, None]
     pts = segs[:, :, None, 0] + t * (segs[:, :, None, 1] - segs[:, :, None, 0])
     assert not obj.contains(pts.reshape(-1, 3)).any()
@@ -287,7 +289,8 @@ def test_planner_field_of_view_uses_the_intrinsics_principal_point():
         intrinsics=intr))
     assert 0.05 < expected.mean() < 0.95
     # Points within float32 rounding of the image border may go either way.
-    near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]), 1) < 1e-3
+    near_border = np.min(np.abs(np.c_[uv + 0.5, uv - [intr.width - 0.5, intr.height - 0.5]]),
+                         1) < 1e-3
     assert (got == expected)[~near_border].all()
 
 
