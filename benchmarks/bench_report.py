@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.bench import report
+from planner.bench import outcomes, report
 
 
 def subset(tables: dict, meta: dict, pairs: int) -> tuple[dict, dict]:
@@ -64,7 +64,8 @@ def main() -> None:
     p.add_argument("--opens", type=int, default=5)
     p.add_argument("--screenshot", type=Path, default=None, help="PNG of the first open")
     args = p.parse_args()
-    tables, meta = subset(*report.load_report_tables(args.folder), args.pairs)
+    bench = outcomes.load_benchmark(args.folder)
+    tables, meta = subset(bench.tables, bench.meta, args.pairs)
     start = time.perf_counter()
     episodes = report.benchmark_episodes(tables, meta, args.folder.name)
     with tempfile.TemporaryDirectory() as tmp:

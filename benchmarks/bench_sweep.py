@@ -34,6 +34,7 @@ from outcome_tables import make_outcome_folder  # noqa: E402
 from benchmarks.common import machine_line  # noqa: E402
 from planner import PlannerConfig, pipeline
 from planner.bench import sweep, tune  # noqa: E402
+from planner.bench.outcomes import load_benchmark  # noqa: E402
 from planner.config import COMPILER_OPTIONS
 
 PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
@@ -84,7 +85,7 @@ def main():
     folder = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
     _, build_s = timed(lambda: make_outcome_folder(folder, opts.episodes, 48, 2048, 2048, PAIRS,
                                                    true_w1=0.45, true_w2=0.15))
-    outcomes = sweep.read_outcomes(folder)
+    outcomes = load_benchmark(folder)
     print(f"synthetic outcome folder: {opts.episodes} episodes x 48 views, N = M = 2048 "
           f"({build_s:.1f} s to build)")
     if opts.occlusion:
@@ -104,7 +105,7 @@ def main():
           f"w2={settings[k, 1]:.2f} ap {objective[k]:.4f}")
 
     # Memory: one sweep chunk (8 episodes) at 1,024 weight settings, and plan_batch on scenes.
-    a = outcomes.arrays
+    a = outcomes.tables
     episodes = sweep.episode_scenes(a, slice(0, 8))
     r = a["view_positions"].shape[1]
     weights_only = sweep.VPSettings(config, {}, jnp.zeros((1024, 2), jnp.float32),

@@ -51,7 +51,8 @@ def terms(folder: Path) -> dict:
     path = folder / CACHE
     if path.is_file():
         return dict(np.load(path))
-    tables, meta = outcomes.load_outcomes(folder)
+    bench = outcomes.load_benchmark(folder)
+    tables, meta = bench.tables, bench.meta
     s = build.settings_of(meta)
     out = {f"{k}_{v}": [] for k in ("rear", "unknown") for v in VARIANTS}
     out["rear_plain"] = []
@@ -95,7 +96,8 @@ def main() -> None:
     parser.add_argument("--metric", default="ap_gt_both")
     args = parser.parse_args()
     print(machine_line())
-    tables, meta = outcomes.load_outcomes(args.folder)
+    bench = outcomes.load_benchmark(args.folder)
+    tables, meta = bench.tables, bench.meta
     g = terms(args.folder)
     pair = tables["pair"]
     e = np.arange(len(pair))

@@ -22,6 +22,7 @@ import numpy as np
 
 from benchmarks.common import machine_line
 from planner.bench import sweep
+from planner.bench.outcomes import load_benchmark
 
 PROTOCOLS = ("paper", "hidden", "clutter")
 GRIDS = {"affordance_vp": ["w1=0:1:11", "w2=0:0.5:6"], "task_nbv": ["task_w_unknown=0:1:11"]}
@@ -33,14 +34,14 @@ OBJECTIVE = None
 
 def mean_over_pairs(outcomes, per_episode) -> np.ndarray:
     """[K] the mean over pairs of each setting's per-pair mean of `per_episode` [K, E]."""
-    pair = outcomes.arrays["pair"]
+    pair = outcomes.tables["pair"]
     return np.mean([per_episode[:, pair == p].mean(1) for p in np.unique(pair)], axis=0)
 
 
 def evaluate(outcomes, fields, settings) -> np.ndarray:
     settings = np.asarray(settings, np.float64).reshape(-1, len(fields))
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
-        fields, settings, outcomes.arrays["points"].shape[1])) if "w1" in fields \
+        fields, settings, outcomes.tables["points"].shape[1])) if "w1" in fields \
         else sweep.PlannerConfig()
     best = sweep.best_indices(outcomes, fields, settings, config)
     return mean_over_pairs(outcomes, sweep.score(outcomes, best, OBJECTIVE))
@@ -58,8 +59,8 @@ def main() -> None:
     print(machine_line())
     tuned_on = tuple(p for p in args.tune_protocols.split(",") if p)
     reported = tuple(p for p in args.report_protocols.split(",") if p)
-    tuning = {p: sweep.read_outcomes(args.tune.format(p)) for p in tuned_on}
-    report = {p: sweep.read_outcomes(args.report.format(p)) for p in reported}
+    tuning = {p: load_benchmark(args.tune.format(p)) for p in tuned_on}
+    report = {p: load_benchmark(args.report.format(p)) for p in reported}
     for planner_name, grid in GRIDS.items():
         fields, settings = sweep.grid_settings([sweep.parse_grid(g) for g in grid])
         best = {}
@@ -68,7 +69,7 @@ def main() -> None:
             k = int(np.argmax(scores))
             best[p] = settings[k]
             print(f"{planner_name} tuned on {p} ({len(settings)} settings, "
-                  f"{len(tuning[p].arrays['pair'])} tuning episodes): "
+                  f"{len(tuning[p].tables['pair'])} tuning episodes): "
                   + ", ".join(f"{f}={v:.3g}" for f, v in zip(fields, settings[k]))
                   + f" -> {100 * scores[k]:.1f} on the tuning episodes")
         names, values = DEFAULTS[planner_name]

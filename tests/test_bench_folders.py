@@ -171,11 +171,11 @@ def test_out_of_range_tables_are_refused_naming_the_array(fake, tmp_path, change
     shutil.copytree(fake, folder)
     _rewrite(folder, change)
     with pytest.raises(ValueError, match=message):
-        outcomes.load_outcomes(folder)
+        outcomes.load_benchmark(folder)
 
 
 def test_nan_where_no_second_view_was_taken_is_fine(fake):
-    tables, _ = outcomes.load_outcomes(fake)
+    tables = outcomes.load_benchmark(fake).tables
     assert np.isnan(tables["ap_step3"]).all()
 
 
@@ -203,7 +203,7 @@ def test_damaged_folders_give_errors_naming_the_file(fake, tmp_path, capsys, dam
     shutil.copytree(fake, folder)
     damage(folder)
     with pytest.raises(ValueError, match=message):
-        outcomes.load_outcomes(folder)
+        outcomes.load_benchmark(folder)
     assert cli.main(["benchmark", "run", str(folder)]) == 1
     assert str(folder) in capsys.readouterr().err
 

@@ -62,7 +62,8 @@ def test_judged_proposals_are_the_judges_labels(episode):
 def test_a_hidden_build_lists_what_it_excludes_and_resumes_and_merges_it(tmp_path):
     s = build.BuildSettings(**TINY)
     folder = build.build_benchmark(tmp_path / "b", s, progress=False)
-    tables, meta = outcomes.load_outcomes(folder)
+    bench = outcomes.load_benchmark(folder)
+    tables, meta = bench.tables, bench.meta
     excluded = meta["excluded"]
     assert [(x["pair"], x["episode"]) for x in excluded] == [("knife:cut", 0)]
     assert "2 scene draws of knife" in excluded[0]["reason"]
@@ -98,7 +99,8 @@ def test_the_build_writes_and_prints_its_instrument_checks(tmp_path, capsys, mon
     assert cli.main(args) == 0
     text = capsys.readouterr().out
     written = (out / instrument.INSTRUMENT_FILE).read_text()
-    tables, meta = outcomes.load_outcomes(out)
+    bench = outcomes.load_benchmark(out)
+    tables, meta = bench.tables, bench.meta
     assert written == instrument.instrument_checks(tables, meta).format() + "\n"
     assert written in text and meta["settings"]["proposals"] == "mesh"
     assert all(meta["settings"][k] == v for k, v in sizes.items())

@@ -399,7 +399,7 @@ def test_episode_seeds_keep_their_values_and_refuse_a_thousandth_episode():
 
 def test_a_sweep_beyond_the_memory_is_refused_before_any_work(fake, monkeypatch):
     monkeypatch.setattr(sweep, "memory_bytes", lambda: 1 << 20)
-    data = sweep.read_outcomes(fake)
+    data = outcomes.load_benchmark(fake)
     fields, settings = sweep.grid_settings([sweep.parse_grid("percentile=80:95:40")])
     started = time.monotonic()
     with pytest.raises(ValueError, match=r"--grid: one episode of this sweep needs an estimated "

@@ -30,7 +30,8 @@ def built(benchmark):
 
 
 def test_build_returns_the_tables_it_wrote(benchmark):
-    tables, meta = outcomes.load_outcomes(benchmark)
+    bench = outcomes.load_benchmark(benchmark)
+    tables, meta = bench.tables, bench.meta
     assert meta == benchmark.meta and set(tables) == set(benchmark.tables)
     for name, array in tables.items():
         np.testing.assert_array_equal(benchmark.tables[name], array)
@@ -39,7 +40,8 @@ def test_build_returns_the_tables_it_wrote(benchmark):
 
 
 def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built):
-    tables, meta = outcomes.load_outcomes(built)
+    bench = outcomes.load_benchmark(built)
+    tables, meta = bench.tables, bench.meta
     assert meta["format_version"] == outcomes.FORMAT_VERSION and meta["pairs"] == ["cup:drink"]
     assert meta["policies"] == list(planner.bench.policies.POLICIES)
     e, r = 2, 3
@@ -93,7 +95,8 @@ def test_build_writes_the_named_tables_and_they_score_a_planner_by_lookup(built)
 def test_run_prints_tables_whose_numbers_are_lookups(built, capsys):
     assert cli.main(["benchmark", "run", str(built), "--views-n", "3"]) == 0
     text = capsys.readouterr().out
-    tables, meta = outcomes.load_outcomes(built)
+    bench = outcomes.load_benchmark(built)
+    tables, meta = bench.tables, bench.meta
     summary = json.loads((built / "results.json").read_text())["results"]
     p = meta["policies"].index("affordance_vp")
     choice = tables["policy_choice"][:, p, 0]
@@ -169,16 +172,16 @@ def test_an_outcome_file_missing_an_array_is_named(built, tmp_path):
         kept = {k: data[k] for k in data.files if k != "top_correct_fixed"}
     np.savez(copy / "outcomes.npz", **kept)
     with pytest.raises(ValueError, match="missing array 'top_correct_fixed'"):
-        outcomes.load_outcomes(copy)
+        outcomes.load_benchmark(copy)
     kept["top_correct_fixed"] = np.zeros((2, 4), bool)
     np.savez(copy / "outcomes.npz", **kept)
     with pytest.raises(ValueError, match="'top_correct_fixed' axis 1 .R. has size 4, expected 3"):
-        outcomes.load_outcomes(copy)
+        outcomes.load_benchmark(copy)
     meta = json.loads((built / "meta.json").read_text())
     (copy / "meta.json").write_text(json.dumps({**meta, "format_version": 1}))
     with pytest.raises(ValueError, match=f"format_version 1, expected {outcomes.FORMAT_VERSION} "
                                          ".an earlier benchmark"):
-        outcomes.load_outcomes(copy)
+        outcomes.load_benchmark(copy)
     (copy / "meta.json").unlink()
     assert cli.main(["benchmark", "run", str(copy)]) == 1
 
@@ -220,7 +223,7 @@ def test_resume_and_overwrite(built, tmp_path):
     assert "ap_gt" in np.load(episode_file).files
     t = build.BuildSettings(**{**TINY, "episodes": 1, "seed": 5})
     build.build_benchmark(out, t, overwrite=True, progress=False)
-    assert outcomes.load_outcomes(out)[1]["settings"]["seed"] == 5
+    assert outcomes.load_benchmark(out).meta["settings"]["seed"] == 5
 
 
 @pytest.mark.parametrize("args, message", [
@@ -246,8 +249,10 @@ def test_bad_build_arguments_are_named_and_write_nothing(tmp_path, capsys, args,
 
 def _same_tables(a, b):
     """Every array of two outcome folders equal, but the decision times (wall clock)."""
-    ta, ma = outcomes.load_outcomes(a)
-    tb, mb = outcomes.load_outcomes(b)
+    bench = outcomes.load_benchmark(a)
+    ta, ma = bench.tables, bench.meta
+    bench = outcomes.load_benchmark(b)
+    tb, mb = bench.tables, bench.meta
     assert ma == mb
     for name in outcomes.ARRAYS:
         if name != "policy_seconds":

@@ -33,7 +33,8 @@ def folder(tmp_path_factory):
 
 
 def _tables(folder):
-    tables, meta = outcomes.load_outcomes(folder)
+    bench = outcomes.load_benchmark(folder)
+    tables, meta = bench.tables, bench.meta
     return tables, meta, build.settings_of(meta)
 
 

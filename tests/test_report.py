@@ -166,8 +166,7 @@ def test_an_earlier_folder_or_one_without_the_report_arrays_says_rebuild(built, 
     del tables["region_points"]
     np.savez(copy / outcomes.OUTCOMES, **tables)
     (copy / outcomes.META).write_text(json.dumps(built.meta))
-    with pytest.raises(ValueError, match="no array 'region_points', which the HTML report needs"
-                                         ".*rebuild the folder"):
+    with pytest.raises(ValueError, match="missing array 'region_points'.*rebuild the folder"):
         report.write_benchmark_report(copy)
     (copy / outcomes.META).write_text(json.dumps({**built.meta, "format_version": 3}))
     with pytest.raises(ValueError, match=f"format_version 3, expected {outcomes.FORMAT_VERSION} "

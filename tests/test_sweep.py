@@ -1,5 +1,6 @@
 """`jaxgrasp sweep` against per-setting `plan_batch` calls, its files, and bad input."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,7 +15,7 @@ from planner.bench import sweep
 def _plan_each(outcomes, fields, settings):
     """best_index [K, E] with one plain plan_batch call per setting (no re-weighting shortcut):
     the argmin of its L_nbv over the views but the episode's initial one."""
-    a = outcomes.arrays
+    a = outcomes.tables
     scenes = planner.Scene(a["points"], a["affordance"], a["mask"], a["obstacles"],
                            a["obstacle_mask"])
     e = np.arange(len(a["pair"]))
@@ -29,7 +30,7 @@ def _plan_each(outcomes, fields, settings):
 
 
 def test_sweep_equals_one_plan_per_setting(outcome_folder):
-    outcomes = sweep.read_outcomes(outcome_folder)
+    outcomes = outcome_format.load_benchmark(outcome_folder)
     fields, settings = sweep.grid_settings([sweep.parse_grid("w1=0:2:3"),
                                             sweep.parse_grid("percentile=80:95:2"),
                                             sweep.parse_grid("w2=0:0.4:2")])
@@ -39,7 +40,7 @@ def test_sweep_equals_one_plan_per_setting(outcome_folder):
     np.testing.assert_array_equal(got, _plan_each(outcomes, fields, settings))
     per = sweep.score(outcomes, got, "ap")
     e = np.arange(got.shape[1])
-    np.testing.assert_allclose(per[3], outcomes.arrays["ap"][e, got[3]])
+    np.testing.assert_allclose(per[3], outcomes.tables["ap"][e, got[3]])
 
 
 def test_sweep_command_files_and_table(outcome_folder, tmp_path, capsys):
@@ -51,10 +52,10 @@ def test_sweep_command_files_and_table(outcome_folder, tmp_path, capsys):
     assert list(data["fields"]) == ["w1", "w2"]
     np.testing.assert_allclose(data["settings"], [[0, 0], [0, .5], [.5, 0], [.5, .5], [1, 0],
                                                   [1, .5]])
-    outcomes = sweep.read_outcomes(outcome_folder)
+    outcomes = outcome_format.load_benchmark(outcome_folder)
     want = _plan_each(outcomes, ["w1", "w2"], data["settings"])
     np.testing.assert_array_equal(data["best_index"], want)
-    table = outcomes.arrays["top_correct"].astype(float)
+    table = outcomes.tables["top_correct"].astype(float)
     per = table[np.arange(want.shape[1])[None], want]
     np.testing.assert_allclose(data["per_episode"], per)
     np.testing.assert_allclose(data["objective"], per.mean(axis=1))
@@ -105,7 +106,7 @@ def test_sweep_refuses_other_benchmark_versions_and_missing_arrays(outcome_folde
 
 
 def test_sweep_results_do_not_depend_on_the_chunk(outcome_folder):
-    outcomes = sweep.read_outcomes(outcome_folder)
+    outcomes = outcome_format.load_benchmark(outcome_folder)
     fields, settings = sweep.grid_settings([sweep.parse_grid("w1=0:1:3"),
                                             sweep.parse_grid("w2=0:0.5:2")])
     # A chunk far beyond the table's 8 episodes used to be padded to its size (GiB of memory).
@@ -137,23 +138,23 @@ def test_sweep_and_tune_refuse_an_out_file_before_writing(outcome_folder, tmp_pa
 @pytest.mark.parametrize("proposals, headline", [(None, "ap_net"), ("network", "ap_net"),
                                                  ("mesh", "ap_gt"), ("mesh-both", "ap_gt_both")])
 def test_the_default_objective_is_the_folders_headline(outcome_folder, proposals, headline):
-    read = sweep.read_outcomes(outcome_folder)
+    read = outcome_format.load_benchmark(outcome_folder)
     settings = {k: v for k, v in read.meta["settings"].items() if k != "proposals"}
     if proposals is not None:
         settings["proposals"] = proposals
-    outcomes = read._replace(meta={**read.meta, "settings": settings})
+    outcomes = dataclasses.replace(read, meta={**read.meta, "settings": settings})
     assert sweep.objective_table(outcomes) == headline
     best = np.random.default_rng(0).integers(0, 6, (3, len(read.instance)))
     e = np.arange(best.shape[1])
     np.testing.assert_array_equal(sweep.score(outcomes, best),
-                                  outcomes.arrays[headline][e[None], best].astype(np.float64))
+                                  outcomes.tables[headline][e[None], best].astype(np.float64))
     assert sweep.objective_table(outcomes, "top_correct") == "top_correct"
 
 
 def test_the_network_objective_of_a_folder_without_the_network_is_refused(outcome_folder):
-    read = sweep.read_outcomes(outcome_folder)
-    arrays = {**read.arrays, "ap_net": np.full_like(read.arrays["ap_net"], np.nan)}
+    read = outcome_format.load_benchmark(outcome_folder)
+    arrays = {**read.tables, "ap_net": np.full_like(read.tables["ap_net"], np.nan)}
     with pytest.raises(ValueError, match="--objective ap_net: .* NaN throughout"):
-        sweep.objective_table(read._replace(arrays=arrays))
+        sweep.objective_table(dataclasses.replace(read, tables=arrays))
     with pytest.raises(ValueError, match="--objective 'visible': expected one of ap_net"):
         sweep.objective_table(read, "visible")

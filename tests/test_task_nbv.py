@@ -9,6 +9,7 @@ import pytest
 import planner
 from jaxgrasp.world import camera
 from planner import Scene, Views, task_nbv, voxels
+from planner.bench.outcomes import load_benchmark
 from planner.config import sweep_axes
 
 
@@ -160,11 +161,11 @@ def test_sweeps_of_task_nbv_weights_are_lookups_of_the_stored_terms(tmp_path):
 
     from planner.bench import sweep
 
-    outcomes = sweep.read_outcomes(make_outcome_folder(tmp_path / "o", episodes=6, views=8))
+    outcomes = load_benchmark(make_outcome_folder(tmp_path / "o", episodes=6, views=8))
     fields = ["task_w_rear", "task_w_unknown"]
     settings = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.5], [0.3, 2.0]])
     best = sweep.best_indices(outcomes, fields, settings)
-    gains, initial = outcomes.arrays["task_gains"], outcomes.arrays["initial_index"]
+    gains, initial = outcomes.tables["task_gains"], outcomes.tables["initial_index"]
     for k, (wr, wu) in enumerate(settings):
         for e in range(6):
             scaled = [g / g.max() if g.max() > 0 else 0 * g for g in gains[e].astype(np.float64)]

@@ -17,6 +17,7 @@ import pytest
 
 from jaxgrasp import cli
 from planner.bench import sweep, tune
+from planner.bench.outcomes import load_benchmark
 
 optuna = pytest.importorskip("optuna")
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def test_tune_resumes_the_sqlite_study_and_scores_trials_exactly(outcome_folder,
     assert len(trials) == 7
     # Every told value is the tuning-split objective of its setting, planned on its own (one
     # setting a call, as the held-out row is: no compile beyond the command's).
-    outcomes = sweep.read_outcomes(outcome_folder)
+    outcomes = load_benchmark(outcome_folder)
     tuning, _ = tune.split_by_instance(outcomes.instance, 0.3, 0)
     want = []
     for t in trials:

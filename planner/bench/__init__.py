@@ -13,8 +13,8 @@ so that `planner.bench.commands` (imported by `jaxgrasp --help`) stays light.
 import importlib
 
 _EXPORTS = {
-    "Benchmark": "build", "BuildSettings": "build", "build_benchmark": "build",
-    "load_benchmark": "build", "merge_shards": "build", "BenchmarkResults": "results",
+    "Benchmark": "outcomes", "BuildSettings": "build", "build_benchmark": "build",
+    "load_benchmark": "outcomes", "merge_shards": "build", "BenchmarkResults": "results",
     "run_benchmark": "results",
 }
 __all__ = list(_EXPORTS)

@@ -325,30 +325,6 @@ def _model_meta(s: BuildSettings, scorer) -> dict:
     return model
 
 
-@dataclasses.dataclass(frozen=True)
-class Benchmark:
-    """A built benchmark folder and its loaded outcome tables (a path-like: `Path(benchmark)`).
-
-    Attributes:
-      folder: the folder (meta.json, outcomes.npz, episodes/).
-      tables: name -> array, as `planner.bench.outcomes.ARRAYS` names them.
-      meta: meta.json (pairs, policies, settings, model, seeds).
-    """
-
-    folder: Path
-    tables: dict
-    meta: dict
-
-    def __fspath__(self) -> str:
-        return os.fspath(self.folder)
-
-
-def load_benchmark(folder) -> Benchmark:
-    """The `Benchmark` of a built folder, its tables checked (`outcomes.load_outcomes`)."""
-    tables, meta = outcomes.load_outcomes(folder)
-    return Benchmark(Path(folder), tables, meta)
-
-
 def episode_jobs(s: BuildSettings, shard: tuple[int, int] | None = None) -> list[tuple[str, int]]:
     """The (pair, k) episodes of a build, in table order; of shard (k, n) every n-th from k - 1."""
     jobs = [(p, k) for p in s.pairs for k in range(s.episodes)]
@@ -591,7 +567,7 @@ _TEMPS = OWN_FILES
 
 def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bool = True,
                     workers: int | None = None, shard: tuple[int, int] | None = None,
-                    wait: bool = False, ray: str | None = None) -> Benchmark:
+                    wait: bool = False, ray: str | None = None) -> outcomes.Benchmark:
     """Builds (or resumes) the benchmark folder `out`. See the module docstring.
 
     Args:
@@ -641,8 +617,8 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
             _build_in_workers(todo, s, workers, bar)
         bar.close()
         if not _assemble(out, jobs, meta):
-            return Benchmark(out, {}, outcomes.read_meta(out))   # a shard of excluded episodes
-        return load_benchmark(out)
+            return outcomes.Benchmark(out, {}, outcomes.read_meta(out))   # a shard of excluded episodes
+        return outcomes.load_benchmark(out)
 
 
 def _check_not_a_part(out: Path, parts) -> None:
@@ -654,7 +630,7 @@ def _check_not_a_part(out: Path, parts) -> None:
             raise ValueError(f"merge: OUT {out} is the part {part}; merge into another folder")
 
 
-def merge_shards(out, parts, overwrite: bool = False, wait: bool = False) -> Benchmark:
+def merge_shards(out, parts, overwrite: bool = False, wait: bool = False) -> outcomes.Benchmark:
     """Joins the shard folders `parts` (built with the same settings and model, `shard` 1..n each
     exactly once) into the benchmark folder `out`, as one build of all of them would be. Holds
     `out`'s lock alone and the parts' shared (no build writes them meanwhile).
@@ -677,7 +653,7 @@ def merge_shards(out, parts, overwrite: bool = False, wait: bool = False) -> Ben
         return _merge_locked(out, parts, overwrite, wait)
 
 
-def _merge_locked(out: Path, parts: list[Path], overwrite: bool, wait: bool) -> Benchmark:
+def _merge_locked(out: Path, parts: list[Path], overwrite: bool, wait: bool) -> outcomes.Benchmark:
     metas = [outcomes.read_meta(p) for p in parts]
     first = metas[0]
     for part, meta in zip(parts, metas):
@@ -710,7 +686,7 @@ def _merge_locked(out: Path, parts: list[Path], overwrite: bool, wait: bool) -> 
                 data = source.read_bytes()
                 write_atomic(target, lambda f, data=data: f.write(data))
         _assemble(out, jobs, meta)
-        return load_benchmark(out)
+        return outcomes.load_benchmark(out)
 
 
 def settings_of(meta: dict) -> BuildSettings:

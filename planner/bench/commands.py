@@ -220,7 +220,8 @@ def _benchmark_run(args: argparse.Namespace) -> int:
     written = (outcomes.RESULTS, outcomes.FIGURE, REPORT_FILE)
     with folder_lock(folder, "DIR", shared=True, wait=args.wait,
                      temps=[folder / name for name in written]):
-        results = summarize(*outcomes.load_outcomes(folder))
+        bench = outcomes.load_benchmark(folder)
+        results = summarize(bench.tables, bench.meta)
         print(results.format(args.views_n))
         _write_or_warn(folder / outcomes.RESULTS, lambda path: write_text_atomic(
             path, json.dumps(results.to_json(), indent=1)))

@@ -215,7 +215,8 @@ def table_iv(directory, top: int = 1, frontends=FRONTENDS) -> str:
     """Markdown: for each of `frontends` with executed episodes at `top`, Table IV of the top
     grasp (`_frontend_table`): task successes / trials per pair and policy at n = 1, 2, 3, the
     rates with bootstrap 95 % intervals, plain successes, and the outcome counts."""
-    tables, meta = outcomes.load_outcomes(directory)
+    bench = outcomes.load_benchmark(directory)
+    tables, meta = bench.tables, bench.meta
     parts = []
     for frontend in frontends:
         index, record = load_executed(directory, frontend, top, tables)

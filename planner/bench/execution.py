@@ -317,7 +317,8 @@ _ACTOR: dict = {}
 def _actor_start(directory: Path, frontend: str, top: int, threads: int | None) -> None:
     """Sets up a Ray actor's process: the tables of the build in `directory` (which every node
     sees at the same path) and the `Executor` of `frontend`."""
-    tables, meta = outcomes.load_outcomes(directory)
+    bench = outcomes.load_benchmark(directory)
+    tables, meta = bench.tables, bench.meta
     _ACTOR.update(tables=tables, meta=meta, ex=make_executor(meta, frontend), frontend=frontend,
                   top=top, threads=threads)
 
@@ -354,7 +355,8 @@ def execute_build(directory, frontend: str | None = None, top: int = 1,
         actors executing one episode died `cluster.MAX_TRIES` times.
     """
     check_options(frontend, top, limit, threads, ray, workers)
-    tables, meta = outcomes.load_outcomes(directory)
+    bench = outcomes.load_benchmark(directory)
+    tables, meta = bench.tables, bench.meta
     frontend = frontend or folder_frontend(meta)
     k = tables["chosen_grasp_poses"].shape[2]
     if frontend == "mesh" and top > k:

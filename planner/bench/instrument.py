@@ -99,7 +99,7 @@ def _share(mask, cells) -> float:
 
 
 def instrument_checks(tables: dict, meta: dict) -> InstrumentReport:
-    """The `InstrumentReport` of a folder's tables and meta (`outcomes.load_outcomes`)."""
+    """The `InstrumentReport` of a folder's tables and meta (`outcomes.load_benchmark`)."""
     pair = np.asarray(tables["pair"])
     network = bool(np.isfinite(tables["ap_net_initial"]).any())
     bounds = {}

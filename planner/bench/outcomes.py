@@ -3,7 +3,7 @@
 `DIR/outcomes.npz` holds one row per episode (E), one column per recorded view (R), so any planner
 or weight setting is scored by lookup:
 
-    tables, meta = load_outcomes(DIR)
+    tables = load_benchmark(DIR).tables       # .meta, .folder beside it
     scenes = planner.Scene(tables['points'], tables['affordance'], tables['mask'],
                            tables['obstacles'], tables['obstacle_mask'])
     best = planner.plan_batch(scenes, tables['view_positions'], config).best_index
@@ -23,8 +23,10 @@ The headline table is the AP of the build's frontend (`headline_table`): the pro
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import os
 import zipfile
 import zlib
 from pathlib import Path
@@ -136,7 +138,8 @@ def check_tables(tables: dict, meta: dict, where: str = "outcomes") -> None:
     for name, (shape, kind) in ARRAYS.items():
         if name not in tables:
             raise ValueError(f"{where}: missing array {name!r} (expected shape "
-                             f"[{', '.join(map(str, shape))}])")
+                             f"[{', '.join(map(str, shape))}]): rebuild the folder with "
+                             "`jaxgrasp benchmark build`")
         array = np.asarray(tables[name])
         if array.dtype.kind != kind and not (kind == "i" and array.dtype.kind == "u"):
             raise ValueError(f"{where}: array {name!r} has dtype {array.dtype}, expected kind "
@@ -302,14 +305,40 @@ def read_meta(directory) -> dict:
     return meta
 
 
-def load_outcomes(directory) -> tuple[dict, dict]:
-    """(tables: name -> array, meta) of a benchmark folder, every array checked (`ARRAYS`,
-    `check_table_values`).
+@dataclasses.dataclass(frozen=True)
+class Benchmark:
+    """A built benchmark folder, loaded and checked (`load_benchmark`): what every command reads
+    (run, sweep, tune, report, execute). A path-like: `Path(benchmark)` is its folder.
+
+    Attributes:
+      folder: the folder (meta.json, outcomes.npz, episodes/).
+      tables: name -> array, as `ARRAYS` names them (E episodes, R views).
+      meta: meta.json (pairs, policies, settings, model, seeds, excluded episodes).
+    """
+
+    folder: Path
+    tables: dict
+    meta: dict
+
+    def __fspath__(self) -> str:
+        return os.fspath(self.folder)
+
+    @property
+    def instance(self) -> np.ndarray:
+        """[E] the object instance of each episode (tuning and held-out splits): each episode
+        draws its own unless meta.json's "instances" says otherwise."""
+        return np.asarray(self.meta.get("instances", np.arange(len(self.tables["pair"]))))
+
+
+def load_benchmark(directory) -> Benchmark:
+    """The `Benchmark` of a built folder, every array checked (`ARRAYS`, `check_table_values`),
+    with at least one episode and view.
 
     Raises:
       FileNotFoundError: no meta.json or outcomes.npz; ValueError: a wrong format version, a
-        file that is no readable npz, or an array missing, of the wrong shape or dtype, or out of
-        range (the message names the file and the array).
+        file that is no readable npz, an array missing, of the wrong shape or dtype, or out of
+        range, no episode or view, or meta.json's "instances" not one per episode (the message
+        names the file and the array).
     """
     meta = read_meta(directory)
     path = Path(directory) / OUTCOMES
@@ -319,7 +348,14 @@ def load_outcomes(directory) -> tuple[dict, dict]:
     tables = read_npz(path, "rerun `jaxgrasp benchmark build` with the same settings: it "
                             "assembles the tables again from episodes/")
     check_tables(tables, meta, str(path))
-    return tables, meta
+    e, r = tables["ap"].shape
+    if e == 0 or r == 0:
+        raise ValueError(f"{path}: needs >= 1 episode and view, got {e} x {r}")
+    bench = Benchmark(Path(directory), tables, meta)
+    if bench.instance.shape != (e,):
+        raise ValueError(f"{Path(directory) / META}: 'instances' has {bench.instance.size} "
+                         f"entries, expected {e}")
+    return bench
 
 
 def read_npz(path: Path, remedy: str) -> dict:

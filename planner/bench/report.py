@@ -36,7 +36,6 @@ from __future__ import annotations
 import html
 import json
 import re
-import zipfile
 from importlib import resources
 from pathlib import Path
 
@@ -75,25 +74,6 @@ VIEW_TERMS = {
 _GLYPH = np.array([[0.03, 1, 0], [-0.03, 1, 0], [-0.03, -1, 0], [0.03, -1, 0],
                    [-0.03, 0, 0], [-0.06, 0, 0]], np.float32)
 _ASSETS = "report_assets"
-
-
-def load_report_tables(folder) -> tuple[dict, dict]:
-    """(tables, meta) of a benchmark folder (`outcomes.load_outcomes`), with a ValueError naming
-    the first report array the folder lacks and saying to rebuild it."""
-    meta = outcomes.read_meta(folder)
-    path = Path(folder) / outcomes.OUTCOMES
-    try:
-        with zipfile.ZipFile(path) as data:
-            stored = {Path(n).stem for n in data.namelist()}
-    except (OSError, zipfile.BadZipFile):
-        stored = None          # load_outcomes names what is wrong with the file
-    if stored is not None:
-        for name in REPORT_ARRAYS:
-            if name not in stored:
-                raise ValueError(f"{path}: no array {name!r}, which the HTML report needs (it "
-                                 "was built before they were recorded): rebuild the folder with "
-                                 "`jaxgrasp benchmark build`")
-    return outcomes.load_outcomes(folder)
 
 
 def _numbers(values, digits: int) -> list:
@@ -302,7 +282,8 @@ def write_benchmark_report(folder, path=None) -> Path:
     folder = Path(folder)
     path = folder / REPORT_FILE if path is None else Path(path)
     check_out_file(path, "--html", "report.html")
-    tables, meta = load_report_tables(folder)
+    bench = outcomes.load_benchmark(folder)
+    tables, meta = bench.tables, bench.meta
     model = meta.get("model")
     scores = (model.get("source") or model.get("path")) if isinstance(model, dict) else model
     settings = meta.get("settings", {})

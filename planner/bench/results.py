@@ -557,7 +557,8 @@ def run_benchmark(folder: str | os.PathLike, figure: bool = True,
       FileNotFoundError: no meta.json or outcomes.npz.
     """
     folder = Path(folder)
-    tables, meta = outcomes.load_outcomes(folder)
+    bench = outcomes.load_benchmark(folder)
+    tables, meta = bench.tables, bench.meta
     results = summarize(tables, meta, seed)
     write_text_atomic(folder / outcomes.RESULTS, json.dumps(results.to_json(), indent=1))
     if figure:

@@ -32,7 +32,6 @@ import itertools
 import math
 import os
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -42,8 +41,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxgrasp.files import write_atomic
 from planner import pipeline, task_nbv
-from planner.bench import outcomes
-from planner.bench.outcomes import headline_table
+from planner.bench.outcomes import Benchmark, headline_table
 from planner.bench.results import bootstrap_interval
 from planner.config import (
     COMPILER_OPTIONS,
@@ -70,35 +68,6 @@ SWEEP_FIELDS = TARGET_FIELDS + OCCLUSION_FIELDS + WEIGHT_FIELDS + tuple(
 MAX_GRID_SETTINGS = 1_000_000
 #: Estimated memory (bytes) one jitted sweep call may take (`chunk_size`).
 CALL_BYTES = 1 << 30
-
-
-class Outcomes(NamedTuple):
-    """An outcome folder, validated: `arrays` by the contract's names, `meta` from meta.json,
-    `instance` [E] the object instance of each episode (for tuning/held-out splits)."""
-
-    arrays: dict
-    meta: dict
-    instance: np.ndarray
-
-
-def read_outcomes(folder) -> Outcomes:
-    """The outcome folder through `planner.bench.outcomes.load_outcomes` (the benchmark's one reader of
-    its format: version, every array's name, shape and dtype), plus each episode's instance.
-
-    Raises:
-      FileNotFoundError: a file is missing.
-      ValueError: another format version, a missing array or inconsistent shapes (named), or no
-        episode / view.
-    """
-    tables, meta = outcomes.load_outcomes(folder)
-    e, r = tables["ap"].shape
-    if e == 0 or r == 0:
-        raise ValueError(f"{Path(folder) / outcomes.OUTCOMES}: needs >= 1 episode and view, got {e} x {r}")
-    # Every benchmark episode draws its own target instance; a folder may say otherwise.
-    instance = np.asarray(meta.get("instances", np.arange(e)))
-    if instance.shape != (e,):
-        raise ValueError(f"{Path(folder) / outcomes.META}: 'instances' has {instance.size} entries, expected {e}")
-    return Outcomes(tables, meta, instance)
 
 
 def parse_grid(spec: str) -> tuple[str, np.ndarray]:
@@ -321,11 +290,11 @@ class _Sweep(NamedTuple):
     what: str
 
 
-def _vp_sweep(outcomes: Outcomes, fields, settings, config: PlannerConfig,
+def _vp_sweep(outcomes: Benchmark, fields, settings, config: PlannerConfig,
               count: int) -> _Sweep:
     """Affordance-VP's part: the planner on each of `count` stored scenes, ties to the lowest
     view."""
-    a = outcomes.arrays
+    a = outcomes.tables
     n, m, r = a["points"].shape[1], a["obstacles"].shape[1], a["view_positions"].shape[1]
     loss_fields, loss_values, weights, loss_index = _split_settings(list(fields), settings)
     f32 = lambda x: jnp.asarray(x, jnp.float32)
@@ -340,11 +309,11 @@ def _vp_sweep(outcomes: Outcomes, fields, settings, config: PlannerConfig,
                   "settings")
 
 
-def _task_sweep(outcomes: Outcomes, configs: TaskNBVConfig, k: int, count: int,
+def _task_sweep(outcomes: Benchmark, configs: TaskNBVConfig, k: int, count: int,
                 seed: int) -> _Sweep:
     """Task-NBV's part: its stored terms looked up, ties at random (`tie_priority`); `configs`
     holds K settings."""
-    a = outcomes.arrays
+    a = outcomes.tables
     if "task_gains" not in a:
         raise ValueError("outcomes.npz: no 'task_gains' array (built before Task-NBV: rebuild it "
                          "with `jaxgrasp benchmark build`)")
@@ -356,7 +325,7 @@ def _task_sweep(outcomes: Outcomes, configs: TaskNBVConfig, k: int, count: int,
                   f"{k} settings")
 
 
-def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = PlannerConfig(),
+def best_indices(outcomes: Benchmark, fields, settings, config: PlannerConfig = PlannerConfig(),
                  chunk: int = 8, episodes=None, progress: bool = False,
                  seed: int = 0) -> np.ndarray:
     """best_index [K, E] of every setting [K, F] on every episode (or the listed episode indices).
@@ -371,7 +340,7 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
     """
     check_fields(fields)
     configs = setting_configs(fields, settings)
-    a = outcomes.arrays
+    a = outcomes.tables
     index = np.arange(len(a["ap"])) if episodes is None else np.asarray(episodes)
     if isinstance(configs, TaskNBVConfig):
         run = _task_sweep(outcomes, configs, len(settings), len(index), seed)
@@ -415,11 +384,11 @@ def best_indices(outcomes: Outcomes, fields, settings, config: PlannerConfig = P
     return out
 
 
-def check_episodes(outcomes: Outcomes, index) -> None:
+def check_episodes(outcomes: Benchmark, index) -> None:
     """`plan`'s value checks on each listed episode, naming the first bad one."""
     for e in index:
         try:
-            pipeline.check_scene_values(*episode_scenes(outcomes.arrays, e))
+            pipeline.check_scene_values(*episode_scenes(outcomes.tables, e))
         except ValueError as err:
             raise ValueError(f"outcomes.npz: episode {e}: {err}") from None
 
@@ -431,7 +400,7 @@ def default_target_capacity(fields, settings, n: int) -> int | None:
     return None if capacity >= n else capacity
 
 
-def objective_table(outcomes: Outcomes, objective: str | None = None) -> str:
+def objective_table(outcomes: Benchmark, objective: str | None = None) -> str:
     """The table a sweep scores by: `objective` (one of `OBJECTIVES`), or the folder's headline
     (`planner.bench.outcomes.headline_table`) when None; ValueError naming --objective when it is
     unknown, or absent or all NaN in the folder (the network's AP of a folder built without the
@@ -439,29 +408,29 @@ def objective_table(outcomes: Outcomes, objective: str | None = None) -> str:
     name = headline_table(outcomes.meta) if objective is None else objective
     if name not in OBJECTIVES:
         raise ValueError(f"--objective {name!r}: expected one of {', '.join(OBJECTIVES)}")
-    if name not in outcomes.arrays:
+    if name not in outcomes.tables:
         raise ValueError(f"outcomes.npz: no '{name}' array for --objective {name}")
-    if not np.isfinite(outcomes.arrays[name]).any():
+    if not np.isfinite(outcomes.tables[name]).any():
         raise ValueError(f"--objective {name}: the folder's {name!r} is NaN throughout (built "
                          "without the network frontend); choose ap_gt_both or ap_gt")
     return name
 
 
-def score(outcomes: Outcomes, best_index: np.ndarray, objective: str | None = None,
+def score(outcomes: Benchmark, best_index: np.ndarray, objective: str | None = None,
           episodes=None):
     """per_episode [K, E]: the objective's table (`objective_table`: the folder's headline by
     default) at each setting's chosen view."""
-    table = outcomes.arrays[objective_table(outcomes, objective)].astype(np.float64)
+    table = outcomes.tables[objective_table(outcomes, objective)].astype(np.float64)
     index = np.arange(len(table)) if episodes is None else np.asarray(episodes)
     return table[index[None, :], best_index]
 
 
-def top_settings_table(outcomes: Outcomes, fields, settings, per_episode, top: int = 5,
+def top_settings_table(outcomes: Benchmark, fields, settings, per_episode, top: int = 5,
                        episodes=None) -> str:
     """The `top` settings by mean objective, with per-pair means and 95 % bootstrap intervals."""
     pairs = outcomes.meta["pairs"]
-    index = np.arange(len(outcomes.arrays["pair"])) if episodes is None else np.asarray(episodes)
-    pair = outcomes.arrays["pair"][index]
+    index = np.arange(len(outcomes.tables["pair"])) if episodes is None else np.asarray(episodes)
+    pair = outcomes.tables["pair"][index]
     objective = per_episode.mean(axis=1)
     order = np.argsort(-objective, kind="stable")[:top]
     names = [str(p) if not isinstance(p, (list, tuple)) else ":".join(map(str, p)) for p in pairs]

@@ -77,11 +77,11 @@ def run_sweep(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace, fields, settings, out: Path) -> int:
-    outcomes = sweep.read_outcomes(args.dir)
+    outcomes = folder.load_benchmark(args.dir)
     tables = folder.tables_fingerprint(args.dir)
     objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
-        fields, settings, outcomes.arrays["points"].shape[1]))
+        fields, settings, outcomes.tables["points"].shape[1]))
     best = sweep.best_indices(outcomes, fields, settings, config, args.chunk, progress=True)
     per_episode = sweep.score(outcomes, best, objective)
     means = per_episode.mean(axis=1)
@@ -112,7 +112,7 @@ def run_tune(args: argparse.Namespace) -> int:
 def _tune(args: argparse.Namespace, ranges: dict, out: Path) -> int:
     """`jaxgrasp tune` holding DIR's lock shared (no build replaces its tables meanwhile); the
     study records the tables' fingerprint and refuses to resume on others."""
-    outcomes = sweep.read_outcomes(args.dir)
+    outcomes = folder.load_benchmark(args.dir)
     objective = sweep.objective_table(outcomes, args.objective)   # default: the headline
     out.mkdir(parents=True, exist_ok=True)
     storage = args.storage or tune.sqlite_url(out / folder.STUDY)
@@ -122,7 +122,7 @@ def _tune(args: argparse.Namespace, ranges: dict, out: Path) -> int:
     tuning, held = tune.split_by_instance(outcomes.instance, args.held_out, args.seed)
     config = sweep.PlannerConfig(target_capacity=sweep.default_target_capacity(
         list(ranges), np.array([[lo for lo, _ in ranges.values()]]),
-        outcomes.arrays["points"].shape[1]))
+        outcomes.tables["points"].shape[1]))
     told = tune.run_trials(study, outcomes, ranges, tuning, objective, args.trials,
                            args.batch, args.chunk, config)
     trials = tune.completed(study)
