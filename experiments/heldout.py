@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from experiments import foreign_shapes
 from benchmarks.common import machine_line
+from experiments import foreign_shapes
 from jaxgrasp import gripper
 from jaxgrasp.data.clouds import subsample_and_pad
 from jaxgrasp.models import load_model, score_grasps

@@ -213,8 +213,9 @@ def folder_lock(folder: str | os.PathLike, argument: str = "folder", *, shared: 
             if shared:
                 fcntl.flock(fd, fcntl.LOCK_SH)
         with contextlib.suppress(OSError):   # a read-only folder: no note, the flock still holds
+            # errors="surrogateescape": an argument's non-UTF-8 bytes as they are.
             note.write_text(shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]) + "\n",
-                            errors="surrogateescape")     # an argument's non-UTF-8 bytes as they are
+                            errors="surrogateescape")
         yield
     finally:
         with contextlib.suppress(OSError):

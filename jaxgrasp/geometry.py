@@ -14,8 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import validation
-from jaxgrasp import ops
+from jaxgrasp import ops, validation
 
 __all__ = [
     "TOP_DOWN_TOLERANCE", "band_directions", "fibonacci_sphere", "look_at_rotation",

@@ -54,7 +54,10 @@ class KnowledgeGraph:
             raise ValueError(f"types: expected entries in {NODE_TYPES}, got {bad}")
         edges = np.asarray(self.edges, np.int32).reshape(-1, 2)
         if edges.size and (edges.min() < 0 or edges.max() >= len(self.names)):
-            raise ValueError(f"edges: expected indices in [0, {len(self.names)}), got {edges.min()}..{edges.max()}")
+            raise ValueError(
+                f"edges: expected indices in [0, {len(self.names)}), "
+                f"got {edges.min()}..{edges.max()}"
+            )
         edges.setflags(write=False)
         object.__setattr__(self, "edges", edges)
         object.__setattr__(self, "_index", {n: i for i, n in enumerate(self.names)})
@@ -91,11 +94,15 @@ class KnowledgeGraph:
         """
         missing = [n for n in self.names if n not in vectors]
         if missing:
-            raise ValueError(f"vectors: no embedding for {len(missing)} node(s), e.g. {missing[:5]}")
+            raise ValueError(
+                f"vectors: no embedding for {len(missing)} node(s), e.g. {missing[:5]}"
+            )
         return np.stack([np.asarray(vectors[n], np.float32) for n in self.names])
 
 
-def from_edges(names: Sequence[str], types: Sequence[str], edges: Iterable[tuple[str, str]]) -> KnowledgeGraph:
+def from_edges(
+    names: Sequence[str], types: Sequence[str], edges: Iterable[tuple[str, str]]
+) -> KnowledgeGraph:
     """Builds a graph from node names, their types and (name, name) edges."""
     index = {n: i for i, n in enumerate(names)}
     pairs = []
@@ -106,7 +113,9 @@ def from_edges(names: Sequence[str], types: Sequence[str], edges: Iterable[tuple
     return KnowledgeGraph(tuple(names), tuple(types), np.asarray(pairs, np.int32).reshape(-1, 2))
 
 
-def from_networkx(digraph, tasks: Iterable[str] | None = None, classes: Iterable[str] | None = None) -> KnowledgeGraph:
+def from_networkx(
+    digraph, tasks: Iterable[str] | None = None, classes: Iterable[str] | None = None
+) -> KnowledgeGraph:
     """Builds a graph from TaskGrasp's `graph_data.pkl` DiGraph (IsA class -> parent, UsedForTask
     class -> task).
 

@@ -102,7 +102,9 @@ class MLPHead(nn.Module):
     dropout: float = 0.0
 
     @nn.compact
-    def __call__(self, x: jax.Array, mask: jax.Array | None = None, train: bool = False) -> jax.Array:
+    def __call__(
+        self, x: jax.Array, mask: jax.Array | None = None, train: bool = False
+    ) -> jax.Array:
         """x: [..., C] -> [..., out]; mask as in `SharedMLP`."""
         for width in self.hidden:
             x = nn.Dense(width, use_bias=False)(x)
@@ -113,7 +115,11 @@ class MLPHead(nn.Module):
 
 
 def group_points(
-    xyz: jax.Array, features: jax.Array | None, centres: jax.Array, idx: jax.Array, use_xyz: bool = True
+    xyz: jax.Array,
+    features: jax.Array | None,
+    centres: jax.Array,
+    idx: jax.Array,
+    use_xyz: bool = True,
 ) -> jax.Array:
     """Grouped features `[xyz - centre, features]` (docs/spec.md#2) for one cloud.
 
@@ -186,12 +192,16 @@ class SetAbstraction(nn.Module):
             pooled = masked_max(h, mask, axis=1)[:, None, :]
             return jnp.zeros_like(xyz[:, :1]), pooled, jnp.any(mask, axis=1, keepdims=True)
 
-        centre_idx = jax.vmap(lambda p, m: ops.farthest_point_sampling_unchecked(p, self.npoint, m))(xyz, mask)
+        centre_idx = jax.vmap(
+            lambda p, m: ops.farthest_point_sampling_unchecked(p, self.npoint, m)
+        )(xyz, mask)
         new_xyz = ops.batched_gather_unchecked(xyz, centre_idx)
         new_mask = ops.batched_gather_unchecked(mask, centre_idx)
         outputs = []
         for radius, k, widths in zip(self.radii, self.nsamples, self.mlps, strict=True):
-            idx = jax.vmap(lambda p, c, m: ops.ball_query_unchecked(p, c, radius, k, m))(xyz, new_xyz, mask)
+            idx = jax.vmap(lambda p, c, m: ops.ball_query_unchecked(p, c, radius, k, m))(
+                xyz, new_xyz, mask
+            )
             if features is None:
                 grouped = jax.vmap(lambda p, c, i: group_points(p, None, c, i))(xyz, new_xyz, idx)
             else:
@@ -214,7 +224,9 @@ class FeaturePropagation(nn.Module):
     mlp: Sequence[int]
 
     @nn.compact
-    def __call__(self, xyz, coarse_xyz, skip, coarse_features, mask, coarse_mask, train: bool = False):
+    def __call__(
+        self, xyz, coarse_xyz, skip, coarse_features, mask, coarse_mask, train: bool = False
+    ):
         """Propagates coarse features to the fine points.
 
         Args:
@@ -232,7 +244,9 @@ class FeaturePropagation(nn.Module):
                 coarse_features, xyz.shape[:2] + coarse_features.shape[-1:]
             )
         else:
-            interpolated = jax.vmap(ops.three_nn_interpolate_unchecked)(xyz, coarse_xyz, coarse_features, coarse_mask)
+            interpolated = jax.vmap(ops.three_nn_interpolate_unchecked)(
+                xyz, coarse_xyz, coarse_features, coarse_mask
+            )
         h = interpolated if skip is None else jnp.concatenate([interpolated, skip], axis=-1)
         return SharedMLP(self.mlp)(h, mask, train)
 
@@ -282,7 +296,9 @@ class GCN(nn.Module):
         for i, width in enumerate(self.features):
             x = GraphConv(width)(x, adj_norm)
             if i + 1 < len(self.features):
-                x = _batch_norm()(x, use_running_average=not train, mask=_broadcast_mask(graph_mask, x))
+                x = _batch_norm()(
+                    x, use_running_average=not train, mask=_broadcast_mask(graph_mask, x)
+                )
                 x = nn.relu(x)
                 x = nn.Dropout(self.dropout, deterministic=not train)(x)
         return x
@@ -340,13 +356,19 @@ class ContactGraspHead(nn.Module):
         # it runs once per point of X' and once per control point, not once per (grasp,
         # neighbour) pair, and only the grouped outputs are formed per grasp.
         control_rows = jnp.concatenate(
-            [control.reshape(bt, 6 * b, 3), jnp.zeros((bt, 6 * b, features.shape[-1]), features.dtype)], axis=-1
+            [
+                control.reshape(bt, 6 * b, 3),
+                jnp.zeros((bt, 6 * b, features.shape[-1]), features.dtype),
+            ],
+            axis=-1,
         )
         rows = jnp.concatenate([jnp.concatenate([xyz, features], axis=-1), control_rows], axis=1)
 
         def regroup(y):  # [Bt, N' + 6B, W] -> [Bt, B, 6, k, W]
             per_point, per_control = y[:, :n], y[:, n:]
-            grouped = ops.batched_gather_unchecked(per_point, idx.reshape(bt, -1)).reshape(idx.shape + y.shape[-1:])
+            grouped = ops.batched_gather_unchecked(per_point, idx.reshape(bt, -1)).reshape(
+                idx.shape + y.shape[-1:]
+            )
             return grouped - per_control.reshape(bt, b, 6, 1, -1)
 
         h = SharedMLP(self.mlp)(rows, grasp_mask, train, regroup=regroup)  # [Bt, B, 6, k, C'']

@@ -68,7 +68,9 @@ def batched_gather_unchecked(values: jax.Array, idx: jax.Array) -> jax.Array:
 
 def _check_indices(name: str, idx, count: int, lead=()) -> jax.Array:
     """`idx` as int32 with leading axes `lead`, every entry in [0, count) when concrete."""
-    idx = validation.check_array(name, idx, lead + (None,) * (jnp.ndim(idx) - len(lead)), kind="int")
+    idx = validation.check_array(
+        name, idx, lead + (None,) * (jnp.ndim(idx) - len(lead)), kind="int"
+    )
     if validation.is_concrete(idx) and idx.size:
         host = np.asarray(idx)
         if host.min() < 0 or host.max() >= count:
@@ -87,7 +89,9 @@ def gather_points(values, idx) -> jax.Array:
     Returns:
       [*idx.shape, ...] of `values`' dtype.
     """
-    values = validation.check_array("values", values, (None,) * max(jnp.ndim(values), 1), kind="any")
+    values = validation.check_array(
+        "values", values, (None,) * max(jnp.ndim(values), 1), kind="any"
+    )
     return gather_points_unchecked(values, _check_indices("idx", idx, values.shape[0]))
 
 
@@ -101,7 +105,9 @@ def batched_gather(values, idx) -> jax.Array:
     Returns:
       [Bt, *idx.shape[1:], ...] of `values`' dtype.
     """
-    values = validation.check_array("values", values, (None,) * max(jnp.ndim(values), 2), kind="any")
+    values = validation.check_array(
+        "values", values, (None,) * max(jnp.ndim(values), 2), kind="any"
+    )
     idx = _check_indices("idx", idx, values.shape[1], lead=(values.shape[0],))
     return batched_gather_unchecked(values, idx)
 

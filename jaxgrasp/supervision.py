@@ -29,7 +29,9 @@ def representative_point(centres: jax.Array, labels: jax.Array, mask: jax.Array)
     n_pos, n_neg = pos.sum(), neg.sum()
     mean_pos = jnp.sum(centres * pos[:, None], 0) / jnp.maximum(n_pos, 1)
     mean_neg = jnp.sum(centres * neg[:, None], 0) / jnp.maximum(n_neg, 1)
-    cost = jnp.linalg.norm(centres - mean_pos, axis=-1) - jnp.linalg.norm(centres - mean_neg, axis=-1)
+    cost = jnp.linalg.norm(centres - mean_pos, axis=-1) - jnp.linalg.norm(
+        centres - mean_neg, axis=-1
+    )
     j = jnp.argmin(jnp.where(mask, cost, jnp.inf))
     has_rep = (n_pos > 0) & (n_neg > 0)
     return jnp.where(has_rep, centres[j], 0.0), has_rep

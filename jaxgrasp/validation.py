@@ -54,9 +54,13 @@ def check_array(
     try:
         arr = np.asarray(x) if host else x
     except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}") from err
+        raise ValueError(
+            f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}"
+        ) from err
     if host and arr.dtype == object:
-        raise ValueError(f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}")
+        raise ValueError(
+            f"{name}: expected an array of shape {_shape_str(shape)}, got {type(x).__name__}"
+        )
     xp = np if host else jnp
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise ValueError(f"{name}: expected shape {_shape_str(shape)}, got {list(arr.shape)}")
@@ -181,5 +185,8 @@ def check_range(name: str, value, low=None, high=None, *, low_open: bool = False
         bad |= (values >= high) if high_open else (values > high)
     if bad.any():
         shown = value if np.ndim(value) == 0 and isinstance(value, (int, float)) else values[bad][0]
-        raise ValueError(f"{name}: expected {expected}, got {float(shown):g}"
-                         if not isinstance(shown, int) else f"{name}: expected {expected}, got {shown}")
+        raise ValueError(
+            f"{name}: expected {expected}, got {float(shown):g}"
+            if not isinstance(shown, int)
+            else f"{name}: expected {expected}, got {shown}"
+        )

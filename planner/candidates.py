@@ -13,7 +13,6 @@ from jaxgrasp import validation
 from jaxgrasp.geometry import band_directions
 from jaxgrasp.world.camera import Intrinsics
 
-
 #: Views `candidate_views` spreads at most: the farthest point sampling costs n x density * n
 #: (quadratic in n: 32768 views took 102 s; 4096 take 4 s, compile included, on the 2-core
 #: machine under load).

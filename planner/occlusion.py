@@ -35,7 +35,8 @@ reaches by 0.1 % + 1e-5 (times the scale for lengths), and the dot product test 
 
 Devices: XLA:CPU runs the loops on one core, so `planner.sharding.split_views`
 (`PlannerConfig.view_devices`) spreads one scene's views over the local devices (on a CPU host,
-one JAX device per core), and the planner's jits ask XLA:CPU for 512-bit vectors (`planner.config.COMPILER_OPTIONS`).
+one JAX device per core), and the planner's jits ask XLA:CPU for 512-bit vectors
+(`planner.config.COMPILER_OPTIONS`).
 `docs/occlusion.md` has the measurements behind these choices and the designs that were slower.
 
 Internal API: `frustum_keep`, level 1's bound, is documented for its test (it must keep every
@@ -55,7 +56,6 @@ import numpy as np
 from jax import lax
 
 from jaxgrasp import chunking
-
 
 _REL, _ABS = 1e-3, 1e-5      # relative and absolute (unit-vector chord) float-error margins
 _RADIUS_SLACK = 1e-3         # times the coordinate scale, added to r in quadrature
@@ -154,7 +154,7 @@ def _kd_groups(points, group: int) -> jax.Array:
 
 
 def _chord(sin_angle):
-    """2 sin(a/2) = |n - u| for unit vectors at angle a = asin(s) <= 90 deg, without cancellation."""
+    """2 sin(a/2) = |n - u| for unit vectors at angle a = asin(s) <= 90 deg, no cancellation."""
     s2 = jnp.square(sin_angle)
     return jnp.sqrt(2.0 * s2 / (1.0 + jnp.sqrt(1.0 - s2)))
 
@@ -171,8 +171,9 @@ def _group_keep(p, u, length, obstacles, valid, radius):
     axis = jnp.sum(jnp.where(ray_ok[..., None], u, 0.0), axis=2)                  # [Vg, Gt, 3]
     norm = jnp.linalg.norm(axis, axis=-1, keepdims=True)
     axis = jnp.where(norm > 0, axis / jnp.where(norm > 0, norm, 1.0), jnp.array([1.0, 0.0, 0.0]))
+    # The chord, [Vg, Gt].
     spread = jnp.max(jnp.where(ray_ok, jnp.linalg.norm(u - axis[:, :, None], axis=-1), -1.0),
-                     axis=2)                                                        # chord, [Vg, Gt]
+                     axis=2)
     reach = jnp.max(jnp.where(ray_ok, length, 0.0), axis=2)                         # [Vg, Gt]
     # Float-error allowances (module docstring): offsets of coordinates of size `scale` carry
     # absolute errors ~1e-7 scale, so the brute force's perp^2 < r^2 can hold for a true perp up
@@ -360,8 +361,9 @@ def min_perp_distance(positions, target_points, obstacles, obstacle_mask, radius
     groups = _kd_groups(target_points, min(target_group, t))                        # [Gt, Tg]
     targets = target_points[groups]
     first_level = v >= first_level_views
+    # [Gv, Vg, Gt, Tg]
     best = lax.map(lambda idx: _pruned_group(positions[idx], targets, obstacles, valid, radius,
-                                             slab, chunk, first_level), views)      # [Gv, Vg, Gt, Tg]
+                                             slab, chunk, first_level), views)
     best = best.reshape(views.size, groups.size)
     # The first V (T) grouped indices are a permutation; the padding copies come after them.
     best = best[jnp.argsort(views.reshape(-1)[:v])][:, jnp.argsort(groups.reshape(-1)[:t])]

@@ -89,7 +89,9 @@ def resolve_class(name: str, argument: str = "class_name") -> str:
 def check_task(task: str, argument: str = "task") -> str:
     """`task` when the knowledge graph knows it; ValueError naming `argument` otherwise."""
     if not isinstance(task, str) or task not in catalog.TASKS:
-        raise ValueError(f"{argument}: unknown task {task!r}; expected one of {list(catalog.TASKS)}")
+        raise ValueError(
+            f"{argument}: unknown task {task!r}; expected one of {list(catalog.TASKS)}"
+        )
     return task
 
 
@@ -141,7 +143,9 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
     centre = points.mean(0)
     shifted = poses.copy()
     shifted[:, :3, 3] -= centre
-    scored = score_grasps(model, variables, graph, [points - centre], [shifted], node, task, seed=seed)[0]
+    scored = score_grasps(
+        model, variables, graph, [points - centre], [shifted], node, task, seed=seed
+    )[0]
     task_scores = 1 / (1 + np.exp(-np.asarray(scored.logits, np.float64)))
     # Proposals that the observed points rule out (proposal score 0) come after every other.
     ruled_out = np.asarray(props.scores)[keep] <= 0
@@ -149,10 +153,14 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
     view = None
     if next_view:
         view = _next_view(points, scored, centre, num_views, planner_config or PlannerConfig())
-    return TaskGrasps(poses[order], np.asarray(props.widths)[keep][order],
-                      task_scores[order].astype(np.float32),
-                      np.asarray(props.scores)[keep][order], np.asarray(props.contacts)[keep][order],
-                      view)
+    return TaskGrasps(
+        poses[order],
+        np.asarray(props.widths)[keep][order],
+        task_scores[order].astype(np.float32),
+        np.asarray(props.scores)[keep][order],
+        np.asarray(props.contacts)[keep][order],
+        view,
+    )
 
 
 def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) -> NextView:
@@ -165,5 +173,10 @@ def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) ->
     views = np.asarray(candidate_views(num_views, config.view_radius, config.min_elevation_deg,
                                        config.max_elevation_deg)) + centre
     result = plan(Scene(points, affordance, np.ones(len(points), bool)), views, config)
-    return NextView(np.asarray(result.position), np.asarray(result.rotation), int(result.best_index),
-                    views, np.asarray(result.losses.total))
+    return NextView(
+        np.asarray(result.position),
+        np.asarray(result.rotation),
+        int(result.best_index),
+        views,
+        np.asarray(result.losses.total),
+    )

@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxgrasp import chunking
-from jaxgrasp.validation import check_range
 from jaxgrasp.geometry import look_at_rotation
+from jaxgrasp.validation import check_range
 from planner import sharding
 from planner.config import COMPILER_OPTIONS
 

@@ -341,16 +341,20 @@ def test_refine_descends_its_smoothed_loss_and_reports_the_numpy_exact_loss():
 
 
 def test_plan_config_range_checks_name_the_field():
-    for kwargs, field in [(dict(percentile=150.0), "percentile"), (dict(percentile=np.nan), "percentile"),
-                          (dict(dbscan_eps=-1.0), "dbscan_eps"), (dict(w1=np.nan), "w1"),
-                          (dict(w2=-0.1), "w2"), (dict(view_chunk=0), "view_chunk"),
-                          (dict(view_devices=0), "view_devices"),
-                          (dict(target_capacity=-3), "target_capacity"),
-                          (dict(cylinder_radius=0.0), "cylinder_radius"),
-                          (dict(w1=np.array([0.1, -1.0])), "w1"),
-                          (dict(min_elevation_deg=60.0, max_elevation_deg=30.0),
-                           "min_elevation_deg"),
-                          (dict(max_elevation_deg=91.0), "max_elevation_deg")]:
+    for kwargs, field in [
+        (dict(percentile=150.0), "percentile"),
+        (dict(percentile=np.nan), "percentile"),
+        (dict(dbscan_eps=-1.0), "dbscan_eps"),
+        (dict(w1=np.nan), "w1"),
+        (dict(w2=-0.1), "w2"),
+        (dict(view_chunk=0), "view_chunk"),
+        (dict(view_devices=0), "view_devices"),
+        (dict(target_capacity=-3), "target_capacity"),
+        (dict(cylinder_radius=0.0), "cylinder_radius"),
+        (dict(w1=np.array([0.1, -1.0])), "w1"),
+        (dict(min_elevation_deg=60.0, max_elevation_deg=30.0), "min_elevation_deg"),
+        (dict(max_elevation_deg=91.0), "max_elevation_deg"),
+    ]:
         with pytest.raises(ValueError, match=f"PlannerConfig.{field}"):
             planner.PlannerConfig(**kwargs)
     with pytest.raises(ValueError, match="PlannerConfig.percentile"):

@@ -40,7 +40,8 @@ SCRIPT = textwrap.dedent(
     sharded = planner.plan_batch(jax.device_put(scenes, by_scene), candidates, config)
     assert len(sharded.best_index.sharding.device_set) == 4, sharded.best_index.sharding
     np.testing.assert_array_equal(np.asarray(sharded.best_index), np.asarray(expected.best_index))
-    np.testing.assert_allclose(np.asarray(sharded.losses.total), np.asarray(expected.losses.total), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(sharded.losses.total),
+                               np.asarray(expected.losses.total), rtol=1e-5, atol=1e-6)
     print("ok")
     """
 )
@@ -149,7 +150,9 @@ VOXEL_SPLIT = textwrap.dedent(
 
 
 def _run_on_four_host_devices(script):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
+    )
     root = Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")])
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,

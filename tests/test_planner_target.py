@@ -94,7 +94,9 @@ def test_percentile_matches_numpy(seed, q, ties):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
     # What matters downstream is the thresholded set (values within that error of it aside).
     clear = np.abs(values[mask] - want) > 1e-5
-    np.testing.assert_array_equal((values[mask] >= np.float32(got))[clear], (values[mask] >= want)[clear])
+    np.testing.assert_array_equal(
+        (values[mask] >= np.float32(got))[clear], (values[mask] >= want)[clear]
+    )
 
 
 def test_target_region_matches_reference_and_falls_back():
@@ -107,7 +109,9 @@ def test_target_region_matches_reference_and_falls_back():
     np.testing.assert_array_equal(high, want_high)
     np.testing.assert_array_equal(target, want_target)
     # No cluster (min_samples larger than H): C* = H.
-    high, target = jax.jit(planner.target.target_region)(pts, aff, mask, cfg.replace(dbscan_min_samples=N))
+    high, target = jax.jit(planner.target.target_region)(
+        pts, aff, mask, cfg.replace(dbscan_min_samples=N)
+    )
     np.testing.assert_array_equal(target, high)
     assert high.sum() > 0
 

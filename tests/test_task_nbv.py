@@ -215,6 +215,8 @@ def test_more_view_devices_than_the_host_has_are_named():
                            Views(positions, np.zeros(3), lo, hi, cam),
                            planner.TaskNBVConfig(view_devices=too_many))
     with pytest.raises(ValueError, match="view_gains.devices.*jax_num_cpu_devices"):
-        planner.view_gains(grid, positions, np.zeros(3), lo, hi, cam, np.zeros(64), devices=too_many)
+        planner.view_gains(
+            grid, positions, np.zeros(3), lo, hi, cam, np.zeros(64), devices=too_many
+        )
     with pytest.raises(ValueError, match="view_gains.devices: expected an integer >= 1"):
         planner.view_gains(grid, positions, np.zeros(3), lo, hi, cam, np.zeros(64), devices=0)

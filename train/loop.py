@@ -295,5 +295,10 @@ def train(config: ExperimentConfig, workdir: str | Path, *, data=None, graph=Non
         finally:
             run.log.close()
             run.ckpts.close()
-    return {"step": int(run.state.step), "best_step": run.best.step, "best_val_mAP": run.best.val_map,
-            "state": run.state, **result}
+    return {
+        "step": int(run.state.step),
+        "best_step": run.best.step,
+        "best_val_mAP": run.best.val_map,
+        "state": run.state,
+        **result,
+    }

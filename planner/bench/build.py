@@ -411,9 +411,15 @@ def _episode_done(path: Path, meta: dict, pair: str, k: int) -> bool:
 
 def _meta(s: BuildSettings, model: dict, jobs, shard) -> dict:
     seeds = {p: [episode_seed(s.seed, p, k) for q, k in jobs if q == p] for p in s.pairs}
-    meta = {"kind": outcomes.KIND, "format_version": outcomes.FORMAT_VERSION, "pairs": list(s.pairs),
-            "policies": list(policies.POLICIES), "settings": _settings_json(s), "model": model,
-            "seeds": {"seed": s.seed, "episodes": seeds}}
+    meta = {
+        "kind": outcomes.KIND,
+        "format_version": outcomes.FORMAT_VERSION,
+        "pairs": list(s.pairs),
+        "policies": list(policies.POLICIES),
+        "settings": _settings_json(s),
+        "model": model,
+        "seeds": {"seed": s.seed, "episodes": seeds},
+    }
     return meta if shard is None else {**meta, "shard": list(shard)}
 
 
@@ -617,7 +623,8 @@ def build_benchmark(out, s: BuildSettings, overwrite: bool = False, progress: bo
             _build_in_workers(todo, s, workers, bar)
         bar.close()
         if not _assemble(out, jobs, meta):
-            return outcomes.Benchmark(out, {}, outcomes.read_meta(out))   # a shard of excluded episodes
+            # A shard of excluded episodes only.
+            return outcomes.Benchmark(out, {}, outcomes.read_meta(out))
         return outcomes.load_benchmark(out)
 
 

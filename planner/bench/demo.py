@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -113,9 +112,10 @@ class DemoResult:
         'total' -> [R]; best_index: the planner's argmin.
       refined: None, or dict position [3], total, improved, snapped (recorded view index).
       latency: stage -> seconds; figure: the PNG written, or None.
-      row: None unless `options.report`; then the episode as a benchmark outcome row (`planner.bench.outcomes.ARRAYS` names without
-        the E axis, P = the policies above; the per-view APs NaN but at the chosen views), for
-        the HTML report (`planner.bench.report.demo_episode`).
+      row: None unless `options.report`; then the episode as a benchmark outcome row
+        (`planner.bench.outcomes.ARRAYS` names without the E axis, P = the policies above; the
+        per-view APs NaN but at the chosen views), for the HTML report
+        (`planner.bench.report.demo_episode`).
     """
 
     options: DemoOptions

@@ -35,7 +35,9 @@ def draw_demo(result, path) -> Path:
         pick = (lambda a: [a[..., d] for d in dims])
         ax.scatter(*pick(r.obstacles), s=1, c="tan", alpha=0.4, label="obstacles (other objects)")
         ax.scatter(*pick(r.new_points), s=1, c="0.8", alpha=0.5, label="seen from the planned view")
-        cloud = ax.scatter(*pick(r.points), s=2, c=r.affordance, cmap="magma", label="cloud (affordance)")
+        cloud = ax.scatter(
+            *pick(r.points), s=2, c=r.affordance, cmap="magma", label="cloud (affordance)"
+        )
         ax.scatter(*pick(r.points[r.target_mask]), s=14, facecolors="none", edgecolors="red",
                    linewidths=0.6, label="target cluster C*")
         views = ax.scatter(*pick(r.candidates), s=18, c=total, cmap="viridis_r", edgecolors="k",

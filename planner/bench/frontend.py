@@ -22,8 +22,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp.models import load_proposal_model
-from jaxgrasp.models.proposing import (EXECUTION_OPENING, MIN_SCORE, check_cloud, cut_cloud,
-                                       propose_unchecked)
+from jaxgrasp.models.proposing import (
+    EXECUTION_OPENING,
+    MIN_SCORE,
+    check_cloud,
+    cut_cloud,
+    propose_unchecked,
+)
 from jaxgrasp.world import judge
 from jaxgrasp.world.shapes import PartMesh
 

@@ -28,10 +28,17 @@ def register(subparsers) -> None:
                    help="also choose Affordance-VP's next view (the cloud's frame must have z up)")
     p.add_argument("--views", type=int, default=256,
                    help="candidate views Affordance-VP scores for --next-view (default 256)")
-    p.add_argument("--html", default=None, metavar="view.html", help="an offline 3D page of the answer")
+    p.add_argument(
+        "--html", default=None, metavar="view.html", help="an offline 3D page of the answer"
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing --out / --html files")
-    p.add_argument("--table-z", type=float, default=None, metavar="Z",
-                   help="the table's height in the cloud's frame, if known: grasps below it are ruled out")
+    p.add_argument(
+        "--table-z",
+        type=float,
+        default=None,
+        metavar="Z",
+        help="the table's height in the cloud's frame, if known: grasps below it are ruled out",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--proposal-model", default=None, metavar="DIR",
                    help="proposal model folder (default: jaxgrasp/assets/models/proposals)")
@@ -44,7 +51,10 @@ def check_outputs(args: argparse.Namespace) -> None:
     """Before any work: --out / --html writable, of a known kind, never over a file unasked."""
     from jaxgrasp.files import check_out_file
 
-    for flag, path, example in (("--out", args.out, "grasps.npz"), ("--html", args.html, "view.html")):
+    for flag, path, example in (
+        ("--out", args.out, "grasps.npz"),
+        ("--html", args.html, "view.html"),
+    ):
         if path is None:
             continue
         if flag == "--out" and Path(path).suffix.lower() not in OUT_SUFFIXES:
@@ -78,7 +88,10 @@ def save_grasps(path: str, result) -> None:
 
 def print_grasps(result, out=None) -> None:
     out = out or sys.stdout
-    print(f"{'rank':>4} {'task':>6} {'prop':>6} {'width mm':>8}  {'centre (m)':<26} approach", file=out)
+    print(
+        f"{'rank':>4} {'task':>6} {'prop':>6} {'width mm':>8}  {'centre (m)':<26} approach",
+        file=out,
+    )
     for i in range(len(result.poses)):
         c, a = result.poses[i, :3, 3], result.poses[i, :3, 0]
         print(f"{i + 1:>4} {result.task_scores[i]:6.3f} {result.proposal_scores[i]:6.3f} "
@@ -86,8 +99,11 @@ def print_grasps(result, out=None) -> None:
               f"[{a[0]:6.3f} {a[1]:6.3f} {a[2]:6.3f}]", file=out)
     if result.next_view is not None:
         p = result.next_view.position
-        print(f"next view: camera at [{p[0]:.3f} {p[1]:.3f} {p[2]:.3f}] "
-              f"(candidate {result.next_view.index} of {len(result.next_view.candidates)})", file=out)
+        print(
+            f"next view: camera at [{p[0]:.3f} {p[1]:.3f} {p[2]:.3f}] "
+            f"(candidate {result.next_view.index} of {len(result.next_view.candidates)})",
+            file=out,
+        )
 
 
 def _grasp(args: argparse.Namespace) -> int:

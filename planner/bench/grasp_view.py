@@ -4,7 +4,8 @@
 
 One self-contained file (the report's vendored plotly.js gl3d bundle inlined; nothing fetched):
 the cloud (at most `DISPLAY_POINTS`, evenly strided), each grasp as a gripper glyph coloured by
-its task score with its rank and scores on hover, and an arrow toward Affordance-VP's next camera when asked for.
+its task score with its rank and scores on hover, and an arrow toward Affordance-VP's next camera
+when asked for.
 """
 
 from __future__ import annotations
@@ -39,8 +40,10 @@ d.grasps.forEach((g, i) => traces.push({{type: 'scatter3d', mode: 'lines', name:
   hovertext: g.label, hoverinfo: 'text', showlegend: i < 10}}));
 if (d.view) traces.push({{type: 'scatter3d', mode: 'lines+markers+text', name: 'next view',
   x: d.view[0], y: d.view[1], z: d.view[2], text: ['', 'next view (toward the camera)'],
-  line: {{width: 5, color: '#d62728'}}, marker: {{size: [0, 6], color: '#d62728', symbol: 'diamond'}}}});
-Plotly.newPlot('plot', traces, {{scene: {{aspectmode: 'data'}}, margin: {{l: 0, r: 0, t: 0, b: 0}}}});
+  line: {{width: 5, color: '#d62728'}},
+  marker: {{size: [0, 6], color: '#d62728', symbol: 'diamond'}}}});
+Plotly.newPlot('plot', traces,
+  {{scene: {{aspectmode: 'data'}}, margin: {{l: 0, r: 0, t: 0, b: 0}}}});
 </script></body></html>
 """
 

@@ -6,17 +6,18 @@ Every policy is a pure function of its inputs that picks one of the episode's re
 taken yet (except those that take no view, which keep the initial one): the score of each view is
 in `ViewChoice.scores` (higher is better; -inf for views already taken) and ties between the
 best views are broken at random with the policy's key (the recorded views are listed top view
-first, so a lowest-index rule would favour it). A `Policy` entry of the registry says what the harness must know about a policy (its title,
-whether it reads the tabulated view outcomes, whether it takes a view), so the harness never asks
-for a policy by name; the harness also times each decision.
+first, so a lowest-index rule would favour it). A `Policy` entry of the registry says what the
+harness must know about a policy (its title, whether it reads the tabulated view outcomes,
+whether it takes a view), so the harness never asks for a policy by name; the harness also times
+each decision.
 
 Policies: 'initial' (no new view), the blind baselines 'random', 'top' (the recorded view nearest
 straight above the cloud), 'opposite' (the initial view's ring, opposite azimuth) and 'farthest'
-(the direction farthest from every view taken), 'affordance_vp' (`planner.plan`, score -L_nbv), 'entropy_ig' (occupancy-entropy gain,
-Isler et al. 2016), 'rear_side_ig' (rear-side voxel gain, as in active_grasp), 'affordance_ig'
-(ours: the entropy gain weighted by the affordance field), 'task_nbv' (ours: the rear side of the
-seen task part, `planner.task_nbv`) and 'oracle' (the best recorded view by its tabulated outcome;
-an upper bound, not a planner).
+(the direction farthest from every view taken), 'affordance_vp' (`planner.plan`, score -L_nbv),
+'entropy_ig' (occupancy-entropy gain, Isler et al. 2016), 'rear_side_ig' (rear-side voxel gain,
+as in active_grasp), 'affordance_ig' (ours: the entropy gain weighted by the affordance field),
+'task_nbv' (ours: the rear side of the seen task part, `planner.task_nbv`) and 'oracle' (the best
+recorded view by its tabulated outcome; an upper bound, not a planner).
 """
 
 from __future__ import annotations

@@ -442,8 +442,12 @@ def top_settings_table(outcomes: Benchmark, fields, settings, per_episode, top: 
         for p in range(len(names)):
             sel = per_episode[k, pair == p]
             cells.append(f"{sel.mean():.3f}±{_half_width(sel):.3f}" if len(sel) else "-")
-        lines.append(f"{rank:4}  " + "  ".join(f"{v:10.4g}" for v in settings[k])
-                     + f"   {mean:.4f} [{lo:.4f}, {hi:.4f}]  " + "  ".join(f"{c:>14}" for c in cells))
+        lines.append(
+            f"{rank:4}  "
+            + "  ".join(f"{v:10.4g}" for v in settings[k])
+            + f"   {mean:.4f} [{lo:.4f}, {hi:.4f}]  "
+            + "  ".join(f"{c:>14}" for c in cells)
+        )
     return "\n".join(lines)
 
 

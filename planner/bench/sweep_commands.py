@@ -1,4 +1,4 @@
-"""`jaxgrasp sweep` and `jaxgrasp tune`: parse arguments, call `planner.bench.sweep` / `planner.bench.tune`."""
+"""`jaxgrasp sweep` and `jaxgrasp tune`: parse arguments, call `planner.bench.sweep` / `.tune`."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgrasp.validation import check_range
 from jaxgrasp.files import folder_lock, write_atomic
+from jaxgrasp.validation import check_range
 from planner.bench import outcomes as folder
 from planner.bench import sweep, tune
 from planner.bench.results import bootstrap_interval

@@ -14,9 +14,9 @@ headline AP by default, the network frontend's `ap_net`) and a held-out part (re
 A study records what its values mean (`study_setup`: the objective, the tuned fields and their
 ranges, the split, and the fingerprint of the tables, `outcomes.tables_fingerprint`) as user
 attributes when it is created, and `open_study` refuses to resume it with another setup: its
-trials would mix two objectives, lie outside the ranges, or score tables that were rebuilt. Workers started
-together on a fresh storage race to create its schema; all but one fail once, so opening retries
-(`OPEN_ATTEMPTS`, with a short random backoff).
+trials would mix two objectives, lie outside the ranges, or score tables that were rebuilt.
+Workers started together on a fresh storage race to create its schema; all but one fail once, so
+opening retries (`OPEN_ATTEMPTS`, with a short random backoff).
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import time
 
 import numpy as np
 
-from jaxgrasp.validation import check_range
 from jaxgrasp.files import write_atomic
+from jaxgrasp.validation import check_range
 from planner.bench import sweep
 
 # Search ranges of the sweepable fields (the sweep's default grid for w1 and w2).
