@@ -40,6 +40,7 @@ from planner import voxels
 from planner.bench import outcomes, policies
 from planner.bench.frontend import judge_proposed
 from planner.bench.scoring import ScoringTask, average_precision, ground_truth_ap, top_correct
+from planner.bench.settings import BuildSettings
 
 #: Q, the ground-truth task region points kept per episode (`task_region_points` gives <= 500).
 REGION_POINTS = 512
@@ -122,7 +123,9 @@ class Candidates:
     fixed: np.ndarray
 
 
-def episode_candidates(ep: world_episode.Episode, s, rng: np.random.Generator) -> Candidates:
+def episode_candidates(
+    ep: world_episode.Episode, s: BuildSettings, rng: np.random.Generator
+) -> Candidates:
     """The `Candidates` of an episode (`s`: the `BuildSettings`)."""
     pool = proposals.make_pool(ep.scene.target, rng, contacts=s.pool_contacts)
     labels = grasps.task_labels(pool, ep.scene.target.part_names,
@@ -140,7 +143,7 @@ def episode_candidates(ep: world_episode.Episode, s, rng: np.random.Generator) -
     return Candidates(pool, labels, centres, np.sort(truth), np.sort(fixed))
 
 
-def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng, seed: int,
+def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s: BuildSettings, rng, seed: int,
                     frontend=None) -> list[CloudOutcome]:
     """The `CloudOutcome` of the fused target cloud of each set of recorded views: its anchored
     candidates, the fixed grasps and (with a `frontend.NetworkFrontend`) the network's proposals,
@@ -149,7 +152,7 @@ def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s, rng, seed:
                                                 for views in view_sets], s, rng, seed, frontend)
 
 
-def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng, seed: int,
+def score_views(ep, scorer, candidates: Candidates, view_lists, s: BuildSettings, rng, seed: int,
                 frontend=None) -> list[CloudOutcome]:
     """As `score_view_sets`, of lists of rendered `View`s (recorded or not: a redrawn one's)."""
     clouds, chosen, poses, contacts, both_seen = [], [], [], [], []
@@ -200,7 +203,7 @@ def score_views(ep, scorer, candidates: Candidates, view_lists, s, rng, seed: in
     return rows
 
 
-def observation(ep, visited, origin, affordance_at, s, rng, view_outcomes=None):
+def observation(ep, visited, origin, affordance_at, s: BuildSettings, rng, view_outcomes=None):
     """The `policies.Observation` after the recorded views `visited` (object frame at `origin`),
     the affordance from `affordance_at` (world points [Q, 3] -> [Q])."""
     cloud = ep.fused(visited)
@@ -276,7 +279,7 @@ def chosen_grasps(outcome: CloudOutcome, candidates: Candidates, origin) -> dict
             "chosen_grasp_mask": np.arange(CHOSEN_GRASPS) < k}
 
 
-def make_episode(pair: str, seed: int, s, hidden_fallback: bool = False
+def make_episode(pair: str, seed: int, s: BuildSettings, hidden_fallback: bool = False
                  ) -> world_episode.Episode:
     """The episode of `pair` ('class:task') and `seed` under the settings `s`, its views
     calibrated when `s.calibrate` (`calibrate_view`); the hidden protocol draws at most
@@ -289,7 +292,9 @@ def make_episode(pair: str, seed: int, s, hidden_fallback: bool = False
     return dataclasses.replace(ep, views=tuple(calibrate_view(ep, v, s) for v in ep.views))
 
 
-def calibrate_view(ep: world_episode.Episode, view: world_scene.View, s) -> world_scene.View:
+def calibrate_view(
+    ep: world_episode.Episode, view: world_scene.View, s: BuildSettings
+) -> world_scene.View:
     """`view` with its depth scale taken from the table (`world.calibration.rescale_view`) when
     `s.calibrate` and the view is noisy, as a robot that knows its table's height would; else
     as it is."""
@@ -298,7 +303,7 @@ def calibrate_view(ep: world_episode.Episode, view: world_scene.View, s) -> worl
     return calibration.rescale_view(view, ep.scene.table_z)
 
 
-def redrawn_outcome(ep, scorer, candidates: Candidates, view: int, s, seed: int,
+def redrawn_outcome(ep, scorer, candidates: Candidates, view: int, s: BuildSettings, seed: int,
                     frontend=None) -> CloudOutcome:
     """The outcome of recorded view `view` drawn again (`REDRAW_STREAM`: new depth noise; new
     candidates and proposals from their own streams), fused with the recorded initial view."""
@@ -341,7 +346,7 @@ class Decisions(NamedTuple):
     seconds: np.ndarray
 
 
-def score_recorded(ep, s, scorer, frontend, seed: int, rng) -> Recorded:
+def score_recorded(ep, s: BuildSettings, scorer, frontend, seed: int, rng) -> Recorded:
     """Draws the episode's candidates and scores the initial view and every recorded view fused
     with it (from `rng`, the `CANDIDATE_STREAM`)."""
     candidates = episode_candidates(ep, s, rng)
@@ -363,7 +368,7 @@ def first_decisions(obs, seed: int, config: policies.PolicyConfig) -> Decisions:
     return Decisions(choice, seconds)
 
 
-def second_decisions(ep, recorded: Recorded, first: Decisions, origin, s, seed: int,
+def second_decisions(ep, recorded: Recorded, first: Decisions, origin, s: BuildSettings, seed: int,
                      config: policies.PolicyConfig) -> Decisions:
     """`first` with each policy's second view after fusing its first, but for those that read
     the tabulated outcomes (the n = 3 table would need R^2 renders)."""
@@ -435,7 +440,7 @@ def scene_arrays(ep, obs, origin, seed: int) -> dict:
     }
 
 
-def build_row(pair: str, seed: int, s, scorer, config: policies.PolicyConfig,
+def build_row(pair: str, seed: int, s: BuildSettings, scorer, config: policies.PolicyConfig,
               frontend=None) -> dict:
     """The outcome row of one episode: name -> array (as `outcomes.ARRAYS`, without the E axis;
     `pair` is left to the caller, which knows the pair's column). `frontend`: the
