@@ -32,8 +32,9 @@ def models(tmp_path_factory):
     config = proposal_tiny_config()
     net = ProposalNet(config)
     n = config.num_points
-    variables = jax.jit(net.init)(jax.random.PRNGKey(1), jnp.zeros((1, n, 3)),
-                                  jnp.ones((1, n), bool))
+    # Eager, as train/proposal_train.py initialises this model: the ops it compiles one by one
+    # are cached for the proposal training tests that follow.
+    variables = net.init(jax.random.PRNGKey(1), jnp.zeros((1, n, 3)), jnp.ones((1, n), bool))
     folder = save_proposal_model(tmp_path_factory.mktemp("models") / "proposals", config, variables)
     model, model_vars, _, graph = load_model()
     return folder, load_proposal_model(folder)[:2], (model, model_vars, graph)

@@ -123,8 +123,8 @@ def tiny_model():
     config = proposal_tiny_config()
     model = ProposalNet(config)
     n = config.num_points
-    variables = jax.jit(model.init)(jax.random.PRNGKey(0), jnp.zeros((1, n, 3)),
-                                    jnp.ones((1, n), bool))
+    # Eager, as train/proposal_train.py initialises this model (see tests/test_grasp_command.py).
+    variables = model.init(jax.random.PRNGKey(0), jnp.zeros((1, n, 3)), jnp.ones((1, n), bool))
     return model, variables
 
 
