@@ -55,7 +55,7 @@ VIEWS_PER_STEP = 32
 #: lookup of the terms (`planner.bench.sweep`).
 WEIGHT_FIELDS = ("w_rear", "w_unknown")
 
-__all__ = ["TaskGains", "TaskNBVConfig", "task_gains", "task_nbv_scores"]
+__all__ = ["TaskGains", "TaskNBVConfig", "task_gains", "task_nbv_scores", "view_terms"]
 
 # (low, high, low_open) of each traced field: `validation.check_range`'s interval.
 _RANGES = {"w_rear": (0.0, None, False), "w_unknown": (0.0, None, False),
@@ -118,8 +118,8 @@ class TaskGains(NamedTuple):
     unknown: jax.Array
 
 
-def _view_terms(rays: voxels.Rays, log_odds_flat, weight_flat, target_flat=None,
-                rear_weight=None):
+def view_terms(rays: voxels.Rays, log_odds_flat, weight_flat, target_flat=None,
+               rear_weight=None):
     """(rear, unknown) of one view's rays (see the module docstring).
 
     Args:
@@ -174,7 +174,7 @@ def _terms_of_views(positions, grid, target, box_lo, box_hi, cam, surface, weigh
             return voxels.field_at(centres[index], kernels, z, sigma) * box[index]
 
     def one(position):
-        return _view_terms(voxels.view_rays(position, target, box_lo, box_hi, grid, cam, rays),
+        return view_terms(voxels.view_rays(position, target, box_lo, box_hi, grid, cam, rays),
                            log_odds, weight, surface, rear_weight)
 
     return TaskGains(*voxels.per_view(one, positions, chunk=VIEWS_PER_STEP))

@@ -9,6 +9,7 @@ task.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import networkx as nx
@@ -113,3 +114,27 @@ def tiny_config():
 TINY_BENCHMARK = dict(pairs=("cup:drink",), episodes=1, views=3, oracle=True, image_scale=0.25,
                       proposals="mesh", proposal_count=16, candidates=8, pool_contacts=600,
                       fixed_grasps=4, cloud_points=256, obstacle_points=64, grid_size=8)
+
+
+#: jax.monitoring's event of one trace of a jitted function (each new signature is traced once;
+#: a cached call is not).
+TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
+
+
+@contextlib.contextmanager
+def count_traces():
+    """A list that gains one entry per JAX trace while the block runs (any jitted function's,
+    through `jax.monitoring`, JAX's public event API): empty after a block of cached calls."""
+    import jax
+
+    seen = []
+
+    def listener(event, duration, **kwargs):
+        if event == TRACE_EVENT:
+            seen.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield seen
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)

@@ -228,7 +228,7 @@ def test_placement_recovers_the_episode_transform():
     c, s = np.cos(1.1), np.sin(1.1)
     move[:2, :2] = [[c, -s], [s, c]]
     move[:3, 3] = [0.01, -0.02, 0.0]
-    np.testing.assert_allclose(execution._placement(obj.transformed(move), obj), move, atol=1e-9)
+    np.testing.assert_allclose(execution.placement(obj.transformed(move), obj), move, atol=1e-9)
 
 
 def test_bad_options_are_named(folder, capsys):

@@ -138,7 +138,7 @@ def test_candidate_views_band_and_spread():
     np.testing.assert_array_equal(views, planner.candidate_views(32, 0.4, lo, hi))
     gaps = np.linalg.norm(views[:, None] - views[None], axis=-1) + np.eye(32)
     assert gaps.min() > 0.5 * 0.4 * math.sqrt(4 * math.pi * 0.42 / 32)  # about even spread
-    with pytest.raises(ValueError, match="n"):
+    with pytest.raises(ValueError, match="^n: expected a positive int, got 0"):
         planner.candidate_views(0, 0.4, lo, hi)
 
 
@@ -241,18 +241,18 @@ def test_new_settings_do_not_retrace():
 def test_bad_inputs():
     scene, cand = _object(5)
     pts, aff, mask = scene.points, scene.affordance, scene.mask
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match=r"^scene.points: the cloud is empty \(N = 0\)"):
         planner.plan(scene._replace(points=pts[:0], affordance=aff[:0], mask=mask[:0]), cand, CFG)
-    with pytest.raises(ValueError, match="scene.mask"):
+    with pytest.raises(ValueError, match="^scene.mask: all entries are masked"):
         planner.plan(scene._replace(mask=np.zeros(N, bool)), cand, CFG)
-    with pytest.raises(ValueError, match="scene.affordance.*NaN"):
+    with pytest.raises(ValueError, match=r"^scene.affordance: contains NaN or inf \(first at"):
         planner.plan(scene._replace(affordance=np.where(mask, np.nan, aff).astype(np.float32)),
                      cand, CFG)
-    with pytest.raises(ValueError, match="scene.affordance.*0"):
+    with pytest.raises(ValueError, match="^scene.affordance: every valid entry is 0"):
         planner.plan(scene._replace(affordance=np.zeros(N, np.float32)), cand, CFG)
-    with pytest.raises(ValueError, match="inside the object"):
+    with pytest.raises(ValueError, match="^candidates: a view lies inside the object"):
         planner.plan(scene, cand * 0.01, CFG)
-    with pytest.raises(ValueError, match="V = 0"):
+    with pytest.raises(ValueError, match=r"^candidates: got 0 candidate views \(V = 0\)"):
         planner.plan(scene, cand[:0], CFG)
     # Under jit (the kernel, as in a caller's jit) the checks cannot raise: finite losses, and
     # the scene is flagged invalid with index -1 rather than a plausible-looking view.

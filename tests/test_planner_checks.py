@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fakes import count_traces
 
 import planner
 from planner import target
@@ -26,9 +27,12 @@ def test_dbscan_rejects_bad_eps_and_min_samples(eps, min_samples, name):
 def test_dbscan_traced_settings_compile_once():
     run = jax.jit(planner.dbscan)
     first = run(POINTS, MASK, 0.03, 2)
-    size = run._cache_size()
-    run(POINTS, MASK, 0.05, 3)
-    assert run._cache_size() == size
+    with count_traces() as traces:
+        run(POINTS, MASK, 0.05, 3)
+    assert not traces
+    with count_traces() as traces:          # the control: a new shape is traced
+        run(POINTS[:6], MASK[:6], 0.03, 2)
+    assert traces
     np.testing.assert_array_equal(first, planner.dbscan(POINTS, MASK, 0.03, 2))
 
 
@@ -41,10 +45,14 @@ def test_masked_percentile_rejects_q_outside_0_100(q):
 def test_masked_percentile_traced_q_compiles_once():
     # Other jit wrappers of masked_percentile share its cache: count from the first call.
     run = jax.jit(target.masked_percentile)
-    got = [float(run(jnp.arange(5.0), jnp.ones(5, bool), 0.0))]
-    size = run._cache_size()
-    got += [float(run(jnp.arange(5.0), jnp.ones(5, bool), q)) for q in (50.0, 100.0)]
-    assert got == [0.0, 2.0, 4.0] and run._cache_size() == size
+    values, mask = jnp.arange(5.0), jnp.ones(5, bool)
+    got = [float(run(values, mask, 0.0))]
+    with count_traces() as traces:
+        got += [float(run(values, mask, q)) for q in (50.0, 100.0)]
+    assert got == [0.0, 2.0, 4.0] and not traces
+    with count_traces() as traces:          # the control: a new shape is traced
+        run(values[:4], mask[:4], 50.0)
+    assert traces
 
 
 @pytest.mark.parametrize("field", ["w1", "w2"])
@@ -75,13 +83,17 @@ def test_view_losses_rejects_negative_valid_target_weights():
 
 def test_view_losses_new_weights_do_not_recompile():
     # view_losses jits its kernel with config and weights as traced arguments.
-    kernel = planner.losses._view_losses_jit
-    runs = []
-    for w1, scale in ((0.6, 1.0), (0.1, 2.0), (0.3, 0.5)):
-        got = planner.view_losses(*_losses_args(np.full(8, scale)), planner.PlannerConfig(w1=w1))
-        assert np.isfinite(got.total).all()
-        runs.append(kernel._cache_size())
-    assert runs[0] == runs[-1]
+    calls = [(_losses_args(np.full(8, scale)), planner.PlannerConfig(w1=w1))
+             for w1, scale in ((0.6, 1.0), (0.1, 2.0), (0.3, 0.5))]
+    planner.view_losses(*calls[0][0], calls[0][1])
+    with count_traces() as traces:
+        for args, config in calls[1:]:
+            assert np.isfinite(planner.view_losses(*args, config).total).all()
+    assert not traces
+    fewer = planner.Scene(POINTS[:6], np.ones(6, np.float32), MASK[:6])
+    with count_traces() as traces:          # the control: fewer target points are traced
+        planner.view_losses(fewer, np.zeros(3), calls[0][0][2], planner.PlannerConfig())
+    assert traces
 
 
 def test_upsample_affordance_names_its_own_arguments():

@@ -136,14 +136,23 @@ VOXEL_SPLIT = textwrap.dedent(
                 got = planner.task_gains(scene, grid, views, config, unknown)
                 for a, b in zip(got, t):
                     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    # New grids, weights and fields reuse the split programs: nothing is compiled per call.
-    sizes = voxels.view_gains._cache_size(), task_nbv._gains._cache_size()
+    # New grids, weights and fields reuse the split programs: nothing is traced per call
+    # (jax.monitoring's trace events, JAX's public API).
+    traces = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, duration, **kw: traces.append(event)
+        if event == "/jax/core/compile/jaxpr_trace_duration" else None)
     grid = grid._replace(log_odds=grid.log_odds[::-1])
-    voxels.view_gains(grid, positions, np.ones(3, np.float32) * 0.01, lo, hi, cam, weight[::-1],
-                      devices=3)
-    planner.task_gains(planner.Scene(points[::-1], z[::-1], scene.mask), grid, views,
-                       planner.TaskNBVConfig(rays=(6, 5), view_devices=3, sigma=0.05), True)
-    assert (voxels.view_gains._cache_size(), task_nbv._gains._cache_size()) == sizes
+    new = (np.ones(3, np.float32) * 0.01, weight[::-1],
+           planner.Scene(points[::-1], z[::-1], scene.mask),
+           planner.TaskNBVConfig(rays=(6, 5), view_devices=3, sigma=0.05))
+    jax.block_until_ready(new[2])
+    del traces[:]
+    voxels.view_gains(grid, positions, new[0], lo, hi, cam, new[1], devices=3)
+    planner.task_gains(new[2], grid, views, new[3], True)
+    assert not traces, traces
+    voxels.view_gains(grid, positions[:7], new[0], lo, hi, cam, new[1], devices=3)   # R = 7: new
+    assert traces                            # the control: new shapes are traced
     print("ok")
     """
 )

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fakes import count_traces
 
 import planner
 from jaxgrasp.world import camera
@@ -52,8 +53,8 @@ def test_terms_match_loops_over_rays(seed):
     for target in (None, rng.random(cells) < 0.5):
         want_rear, want_unknown = _terms_numpy(np.where(valid, index, 0), valid, log_odds,
                                                weight, target)
-        rear, unknown = task_nbv._view_terms(rays, jnp.asarray(log_odds), jnp.asarray(weight),
-                                             None if target is None else jnp.asarray(target))
+        rear, unknown = task_nbv.view_terms(rays, jnp.asarray(log_odds), jnp.asarray(weight),
+                                            None if target is None else jnp.asarray(target))
         assert float(rear) == pytest.approx(want_rear, rel=1e-5, abs=1e-7)
         assert float(unknown) == pytest.approx(want_unknown, rel=1e-4, abs=1e-7)
 
@@ -130,12 +131,18 @@ def test_after_one_depth_view_the_far_side_of_the_task_part_wins():
 
 def test_weights_are_traced_and_scores_scale_each_term_to_one():
     gains = planner.TaskGains(jnp.array([[0.0, 2.0, 4.0]]), jnp.array([[3.0, 0.0, 1.5]]))
-    before = planner.task_nbv_scores._cache_size()
     ws = (0.0, 0.3, 1.0)
-    for w in ws:
-        got = np.asarray(planner.task_nbv_scores(gains, planner.TaskNBVConfig(w_unknown=w)))
-        np.testing.assert_allclose(got, [[w * 1.0, 0.5, 1.0 + 0.5 * w]], rtol=1e-6)
-    assert planner.task_nbv_scores._cache_size() <= before + 1
+    configs = [planner.TaskNBVConfig(w_unknown=w) for w in ws]
+    planner.task_nbv_scores(gains, configs[0])
+    with count_traces() as traces:
+        for w, config in zip(ws, configs):
+            got = np.asarray(planner.task_nbv_scores(gains, config))
+            np.testing.assert_allclose(got, [[w * 1.0, 0.5, 1.0 + 0.5 * w]], rtol=1e-6)
+    assert not traces
+    with count_traces() as traces:          # the control: new shapes are traced
+        planner.task_nbv_scores(planner.TaskGains(gains.rear[:, :2], gains.unknown[:, :2]),
+                                configs[0])
+    assert traces
     # A pytree like PlannerConfig: settings of a weight vmap as PlannerConfig's do.
     configs = planner.TaskNBVConfig(w_unknown=np.array(ws, np.float32))
     swept = jax.vmap(planner.task_nbv_scores, in_axes=(None, sweep_axes(configs, "w_unknown")))(

@@ -71,7 +71,7 @@ from planner.bench.scoring import ScoringTask
 
 __all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "Redrawn", "TopGrasps",
            "check_options", "cloud_keys", "episode_execution", "execute_build", "folder_frontend",
-           "make_executor", "policy_views", "top_grasps"]
+           "make_executor", "placement", "policy_views", "top_grasps"]
 
 #: The offset of the network's proposal and scoring seed from the episode's (the build's own
 #: seeds are the episode's and the oracle's redraw, `rows.REDRAW_SEED_OFFSET`, above it).
@@ -201,7 +201,7 @@ def top_grasps(tables: dict, meta: dict, e: int, ep, ex: Executor, frontend: str
     return views, {**grasps, **mesh_top(ep, fresh + redrawn, ex, seed, top)}
 
 
-def _placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray:
+def placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray:
     """The rigid 4x4 transform taking `original` onto `placed` (the same mesh moved)."""
     a, b = original.mesh.vertices, placed.mesh.vertices
     ca, cb = a.mean(0), b.mean(0)
@@ -226,7 +226,7 @@ def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: 
     keys = list(grasps)
     world = np.concatenate([grasps[v].poses for v in keys]).reshape(-1, 4, 4)
     obj, body = sim.world_object(class_name, ep.shape_seed)
-    to_object = np.linalg.inv(_placement(ep.scene.target, obj))
+    to_object = np.linalg.inv(placement(ep.scene.target, obj))
     out = sim.execute(sim.build_scene(body), to_object @ world,
                       widths=np.full(len(world), EXECUTION_OPENING),
                       allowed=catalog.allowed_parts(class_name, task), threads=threads)
