@@ -9,6 +9,7 @@
     remove_own_file(folder / 'meta.json')                 # a file or a link, never followed
     read_json(folder / 'meta.json')                       # a JSON object, or a ValueError
     read_config_file(folder, ModelConfig.from_dict, 'model config')   # folder/config.json
+    read_folder_json(folder, 'graph.json', graph_from_dict, 'knowledge graph')
 
 Each write goes to a fresh temp file in the target's folder, created with O_EXCL under a random
 name (`tempfile.mkstemp`), so a planted symlink or a user's file of a fixed name (`.write_test`,
@@ -302,20 +303,28 @@ def read_json(path: str | os.PathLike) -> dict:
     return value
 
 
-def read_config_file(directory: str | os.PathLike, parse: Callable[[dict], Any],
-                     what: str = "config") -> Any:
-    """`parse` of the JSON object in `directory`/config.json (a model folder's or a workdir's).
+def read_folder_json(directory: str | os.PathLike, name: str, parse: Callable[[dict], Any],
+                     what: str, missing: str = "") -> Any:
+    """`parse` of the JSON object in the file `name` of `directory` (a model folder's or a
+    workdir's config.json, graph.json...).
 
     Raises:
-      FileNotFoundError: no config.json, naming `directory`.
+      FileNotFoundError: no such file, naming `directory` (and `missing`, a hint).
       ValueError: the file does not read (`read_json`), or `parse` refuses it: naming the file
         and `what` it should hold.
     """
-    path = Path(directory) / "config.json"
+    path = Path(directory) / name
     if not path.is_file():
-        raise FileNotFoundError(f"{directory}: no config.json (not a jaxgrasp model or workdir)")
-    config = read_json(path)
+        raise FileNotFoundError(f"{directory}: no {name}{missing}")
+    value = read_json(path)
     try:
-        return parse(config)
+        return parse(value)
     except ValueError as err:
         raise ValueError(f"{path}: not a readable {what}: {err}") from None
+
+
+def read_config_file(directory: str | os.PathLike, parse: Callable[[dict], Any],
+                     what: str = "config") -> Any:
+    """`parse` of `directory`/config.json (`read_folder_json`)."""
+    return read_folder_json(directory, "config.json", parse, what,
+                            " (not a jaxgrasp model or workdir)")

@@ -18,7 +18,7 @@ from typing import Any
 
 import jax
 
-from jaxgrasp.files import read_config_file, read_json
+from jaxgrasp.files import read_config_file, read_folder_json, read_json
 from jaxgrasp.graph import KnowledgeGraph
 from jaxgrasp.models.config import ModelConfig
 from jaxgrasp.models.types import dummy_input
@@ -108,14 +108,7 @@ def read_graph(directory: str | Path) -> KnowledgeGraph:
     Raises:
       FileNotFoundError: no graph.json; ValueError: one that does not hold a graph, naming it.
     """
-    path = Path(directory) / "graph.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{directory}: no graph.json")
-    graph = read_json(path)
-    try:
-        return graph_from_dict(graph)
-    except ValueError as err:
-        raise ValueError(f"{path}: not a readable knowledge graph: {err}") from None
+    return read_folder_json(directory, "graph.json", graph_from_dict, "knowledge graph")
 
 
 def abstract(tree):
