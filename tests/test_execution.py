@@ -270,3 +270,22 @@ def test_the_report_draws_the_executed_grasps_without_errors(folder):
     assert errors == []
     assert any(n.startswith("executed (affordance_vp): ") for n in names)
     assert set(colours) <= {colour for _, colour in executed.OUTCOME_CLASSES} and colours
+
+
+def test_a_clutter_episode_executes_among_its_occluders_in_the_targets_frame():
+    from jaxgrasp import sim
+    from jaxgrasp.world import camera
+
+    ep = world_episode.make_episode("mug", "pour", 3, protocol="clutter", num_views=8,
+                                    intr=camera.Intrinsics().scaled(0.1), min_target_pixels=200)
+    obj, _ = sim.world_object("mug", ep.shape_seed)
+    to_world = execution.placement(ep.scene.target, obj)
+    pieces = execution.obstacle_pieces(ep, np.linalg.inv(to_world))
+    want = [p for placed in ep.scene.occluders for p in sim.placed_pieces(placed)]
+    assert len(ep.scene.occluders) >= 2 and len(pieces) == len(want)
+    for got, world in zip(pieces, want):
+        np.testing.assert_allclose(got @ to_world[:3, :3].T + to_world[:3, 3], world, atol=1e-9)
+    alone = world_episode.make_episode("mug", "pour", 3, num_views=8,
+                                       intr=camera.Intrinsics().scaled(0.1),
+                                       min_target_pixels=200)
+    assert execution.obstacle_pieces(alone, np.eye(4)) == []

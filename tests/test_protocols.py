@@ -90,6 +90,7 @@ def test_protocols_choose_their_initial_view_by_their_rule(protocol):
         return
     # clutter: recompute the blocked share with the target standing alone, one pose at a time.
     assert 3 <= len(ep.scene.objects) <= 5
+    assert len(ep.scene.occluders) == len(ep.scene.objects) - 1
     alone = scene.Scene(ep.scene.objects[:1])
     for i in range(8):
         by_self = scene.visible_mask(alone, ep.poses[i], ep.region, INTR)
@@ -156,5 +157,14 @@ def test_occluders_placed_toward_a_camera_stand_between_it_and_the_target():
         assert abs(azimuth) <= 30.0 + 1e-6
         assert occ.mesh.bounds[1, 2] >= 0.25 - 1e-6                   # scaled up to min_height
         assert target_xy.query(occ.mesh.vertices[:, :2])[0].min() > 0.0
+    # Each occluder's source is the instance that, moved by its transform, is the placed mesh.
+    assert len(sc.occluders) == 3 and not alone.occluders
+    heights = []
+    for occ, placed in zip(sc.objects[1:], sc.occluders):
+        again = shapes.make_object(placed.class_name, placed.shape_seed)
+        heights.append(again.mesh.bounds[1, 2])
+        np.testing.assert_allclose(again.transformed(placed.transform).mesh.vertices,
+                                   occ.mesh.vertices, atol=1e-9)
+    assert min(heights) < 0.25                                  # one of them was scaled up
     with pytest.raises(ValueError, match="toward and near"):
         scene.add_occluders(alone, rng, 1, toward=camera_at)

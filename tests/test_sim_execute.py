@@ -108,6 +108,12 @@ def test_outcomes_do_not_depend_on_threads_chunks_or_process(box_scene, tmp_path
     one = _flat(sim.execute(box_scene, _grasps(), threads=1))
     two = _flat(sim.execute(box_scene, _grasps(), threads=2, chunk=4))
     np.testing.assert_array_equal(one, two)
+    # A scene reuses its MjData from call to call: a different batch in between, then the first
+    # again, on the reused data and on a fresh scene, is the same.
+    sim.execute(box_scene, _grasps()[::-1] @ _top(0.0), threads=2)
+    np.testing.assert_array_equal(_flat(sim.execute(box_scene, _grasps(), threads=2)), one)
+    fresh = _scene(_box([0.04, 0.03, 0.05]))
+    np.testing.assert_array_equal(_flat(sim.execute(fresh, _grasps(), threads=1)), one)
     script = (
         "import numpy as np, sys; sys.path.insert(0, %r)\n"
         "import test_sim_execute as t\n"
@@ -136,3 +142,60 @@ def test_bad_input_names_the_argument(box_scene):
         sim.build_scene(box_scene.sim, sim.Physics(friction=float("nan")))
     with pytest.raises(ValueError, match="sim: expected a SimObject"):
         sim.build_scene(object())
+
+
+def _cube(centre, half=0.005):
+    """The 8 corners [8, 3] of a cube: a convex obstacle piece."""
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    return np.asarray(centre, float) + half * corners
+
+
+def test_an_obstacle_in_a_finger_is_a_collision_and_one_far_away_changes_nothing():
+    box = _box([0.04, 0.03, 0.05])
+    body = sim.sim_object(PartMesh(box, np.zeros(len(box.faces), np.int32), ("body",), "test"))
+    grasp = _top(0.035)                   # the open +y finger spans y in [0.04, 0.05]
+    alone = sim.execute(sim.build_scene(body), [grasp])
+    blocked = sim.execute(sim.build_scene(body, obstacles=[_cube([0.0, 0.045, 0.035])]), [grasp])
+    far = sim.execute(sim.build_scene(body, obstacles=[_cube([0.0, 0.3, 0.05])]), [grasp])
+    assert alone.outcome.tolist() == [sim.HELD]
+    assert blocked.outcome.tolist() == [sim.COLLISION]
+    assert blocked.collider_obstacle.tolist() == [True] and not blocked.collider_table[0]
+    assert sim.execution.GRIPPER_BOXES[blocked.collider[0]] == "finger_left"
+    assert blocked.penetration[0] > 0.004
+    for name in ("outcome", "slip", "slip_angle", "force", "touched_parts"):
+        np.testing.assert_array_equal(getattr(far, name), getattr(alone, name))
+    assert not far.collider_obstacle.any()
+
+
+@pytest.mark.parametrize("piece, message", [
+    (np.zeros((3, 3)), r"obstacles\[0\]: expected \[V >= 4, 3\]"),
+    (np.full((8, 3), np.nan), r"obstacles\[0\]: expected \[V >= 4, 3\] finite"),
+    (np.zeros((8, 2)), r"obstacles\[0\]: expected \[V >= 4, 3\]"),
+])
+def test_bad_obstacles_are_named(box_scene, piece, message):
+    with pytest.raises(ValueError, match=message):
+        sim.build_scene(box_scene.sim, obstacles=[piece])
+
+
+def test_placed_pieces_stand_where_the_occluder_was_placed():
+    from jaxgrasp.world import scene as world_scene
+    from jaxgrasp.world import shapes
+
+    rng = np.random.default_rng(2)
+    alone = world_scene.make_scene(shapes.make_object("cup", 1), rng)
+    sc = world_scene.add_occluders(alone, rng, 1, ("mug",), min_height=0.2)
+    placed, occ = sc.occluders[0], sc.objects[1]
+    pieces = sim.placed_pieces(placed)
+    verts = np.concatenate(pieces)
+    # Every piece vertex lies on or in the placed mesh (a hull of its solid's points), and the
+    # pieces span the mesh's bounds.
+    _, dist, _ = trimesh.proximity.closest_point(occ.mesh, verts)
+    inside = occ.contains(verts)
+    assert (inside | (dist < 2e-3)).all()
+    np.testing.assert_allclose(verts.min(0), occ.mesh.bounds[0], atol=3e-3)
+    np.testing.assert_allclose(verts.max(0), occ.mesh.bounds[1], atol=3e-3)
+    # In another frame: the same pieces moved by it.
+    frame = np.eye(4)
+    frame[:3, 3] = [0.1, -0.2, 0.0]
+    moved = sim.placed_pieces(placed, frame)
+    np.testing.assert_allclose(np.concatenate(moved), verts + frame[:3, 3], atol=1e-12)

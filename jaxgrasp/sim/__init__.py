@@ -12,7 +12,14 @@ outcomes, `execution` the batched rollouts. Needs the `[sim]` extra (mujoco, coa
 """
 
 from jaxgrasp.sim.execution import Outcomes, Scene, build_scene, execute
-from jaxgrasp.sim.objects import DENSITY, Decomposition, SimObject, sim_object, world_object
+from jaxgrasp.sim.objects import (
+    DENSITY,
+    Decomposition,
+    SimObject,
+    placed_pieces,
+    sim_object,
+    world_object,
+)
 from jaxgrasp.sim.protocol import (
     COLLISION,
     DROPPED,
@@ -40,6 +47,7 @@ __all__ = [
     "SimObject",
     "build_scene",
     "execute",
+    "placed_pieces",
     "sim_object",
     "world_object",
 ]

@@ -33,6 +33,8 @@ GRIPPER_BOXES = ("finger_left", "finger_right", "palm", "wrist")
 _CONTROL = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
             | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: What the open hand penetrates (`_hand_penetration`).
+_OBJECT, _TABLE, _OBSTACLE = range(3)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -48,6 +50,7 @@ class Scene:
       finger_geoms: (left, right) geom ids.
       gripper_geoms: [4] geom ids of `GRIPPER_BOXES`.
       table_geom: the table plane's geom id.
+      obstacle_geoms: [O] geom ids of the static obstacles (`build_scene`'s `obstacles`).
     """
 
     model: mujoco.MjModel
@@ -58,6 +61,9 @@ class Scene:
     finger_geoms: tuple
     gripper_geoms: np.ndarray
     table_geom: int
+    obstacle_geoms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
+    # What every `execute` on the scene reuses (state layouts, MjData): see `_scratch`.
+    _scratch: dict = dataclasses.field(default_factory=dict, repr=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +78,7 @@ class Outcomes:
       collider: [G] int8, the gripper box of that penetration, an index into `GRIPPER_BOXES`
         (-1 where nothing touches).
       collider_table: [G] bool, that penetration is into the table (not the object).
+      collider_obstacle: [G] bool, that penetration is into a static obstacle.
       slip: [G] float32, sliding at the grasp centre relative to the hand after closing (m; NaN
         when not simulated).
       slip_angle: [G] float32, rotation relative to the hand after closing (rad; NaN likewise).
@@ -86,6 +93,7 @@ class Outcomes:
     penetration: np.ndarray
     collider: np.ndarray
     collider_table: np.ndarray
+    collider_obstacle: np.ndarray
     slip: np.ndarray
     slip_angle: np.ndarray
     force: np.ndarray
@@ -97,10 +105,18 @@ class Outcomes:
         return {n: int((self.outcome == i).sum()) for i, n in enumerate(proto.OUTCOME_NAMES)}
 
 
-def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()) -> Scene:
-    """Compiles the scene of `sim` under `physics`."""
+def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics(),
+                obstacles=()) -> Scene:
+    """Compiles the scene of `sim` under `physics`.
+
+    Args:
+      obstacles: static convex pieces [V, 3] in the object's frame, fixed to the table (the
+        occluders of a cluttered scene: `objects.placed_pieces`); the hand that starts inside
+        one by more than the protocol's `max_penetration` is a collision, as with the object.
+    """
     if not isinstance(sim, objects.SimObject):
         raise ValueError(f"sim: expected a SimObject, got {type(sim).__name__}")
+    obstacles = tuple(obstacles)
     for field, low, high in (("timestep", 0.0, 0.01), ("friction", 0.0, 10.0),
                              ("torsional", -1e-12, 1.0), ("impratio", 1.0 - 1e-12, 1e3),
                              ("contact_timeconst", 0.0, 1.0)):
@@ -110,15 +126,17 @@ def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()
                              f"got {value}")
     assets, body = objects.object_xml(sim, physics.friction, physics.torsional)
     hand, blocks = gripper.gripper_xml(physics.friction, physics.torsional)
+    obstacle_assets, obstacle_geoms = objects.obstacle_xml(obstacles, physics.friction,
+                                                           physics.torsional)
     xml = (
         '<mujoco model="grasp"><compiler angle="radian" inertiafromgeom="false"/>'
         f'<option timestep="{physics.timestep:g}" cone="elliptic" impratio="{physics.impratio:g}"'
         ' integrator="implicitfast"/>'
         f'<default><geom solref="{physics.contact_timeconst:g} 1"/></default>'
-        f'<asset>{assets}</asset><worldbody>'
+        f'<asset>{assets}{obstacle_assets}</asset><worldbody>'
         f'<geom name="table" type="plane" size="2 2 0.1" pos="0 0 {physics.table_z:.9g}"'
         f' contype="1" conaffinity="1" friction="{physics.friction:g} 0.005 0.0001"/>'
-        f'{body}{hand}</worldbody>{blocks}</mujoco>')
+        f'{obstacle_geoms}{body}{hand}</worldbody>{blocks}</mujoco>')
     model = mujoco.MjModel.from_xml_string(xml)
     obj_body = model.body("object").id
     geom_part = np.full(model.ngeom, -1, np.int32)
@@ -126,14 +144,34 @@ def build_scene(sim: objects.SimObject, physics: proto.Physics = proto.Physics()
     geom_part[first:first + len(sim.pieces)] = sim.piece_part
     fingers = (model.geom("finger_left").id, model.geom("finger_right").id)
     grip = np.array([model.geom(name).id for name in GRIPPER_BOXES])
-    return Scene(model, sim, physics, xml, geom_part, fingers, grip, model.geom("table").id)
+    blocking = np.array([model.geom(f"obstacle{k}").id for k in range(len(obstacles))], int)
+    return Scene(model, sim, physics, xml, geom_part, fingers, grip, model.geom("table").id,
+                 blocking)
+
+
+def _datas(scene: Scene, count: int) -> list:
+    """`count` MjData of the scene's model, made once per scene and reused: each rollout starts
+    from a full state and a zero warm start, and `_final_contacts` resets its own, so what an
+    earlier call left in them changes nothing."""
+    datas = scene._scratch.setdefault("datas", [])
+    datas.extend(mujoco.MjData(scene.model) for _ in range(count - len(datas)))
+    return datas[:count]
+
+
+def _layout(scene: Scene, spec: int, fields) -> dict:
+    """`_indices` of the scene's model, computed once per scene, spec and fields."""
+    key = ("layout", int(spec), tuple(fields))
+    if key not in scene._scratch:
+        scene._scratch[key] = _indices(scene.model, spec, fields)
+    return scene._scratch[key]
 
 
 def _indices(model: mujoco.MjModel, spec: int, fields) -> dict:
     """Where each named MjData field lands in a state vector of `spec`: name -> index array."""
     out = {}
+    data = mujoco.MjData(model)
     for name in fields:
-        data = mujoco.MjData(model)
+        mujoco.mj_resetData(model, data)
         size = 1 if name == "time" else getattr(data, name).size
         # Markers no default value takes (quaternions hold 1, everything else 0).
         marker = 1000.5 + np.arange(size)
@@ -179,7 +217,9 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
 
     travel = gripper.opening_travel(widths)
     quat = proto.matrix_to_quat(poses[:, :3, :3])
-    initial, penetration, collider, collider_table = _start_states(scene, poses, quat, travel)
+    datas = _datas(scene, threads + 1)
+    datas, final = datas[:threads], datas[threads]
+    initial, penetration, collider, into = _start_states(scene, final, poses, quat, travel)
     outcome = np.full(g, proto.COLLISION, np.int8)
     slip = np.full(g, np.nan)
     slip_angle = np.full(g, np.nan)
@@ -187,7 +227,6 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
     finger_contact = np.zeros((g, 2), bool)
     touched = np.zeros(g, np.int32)
     run = np.flatnonzero(penetration <= protocol.max_penetration)
-    datas = [mujoco.MjData(scene.model) for _ in range(threads)]
     for start in range(0, len(run), chunk):
         idx = run[start:start + chunk]
         control = _controls(scene, protocol, poses[idx], quat[idx], travel[idx])
@@ -199,7 +238,8 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
             if unstable[j]:
                 outcome[i] = proto.UNSTABLE
                 continue
-            finger_contact[i], touched[i], force[i] = _final_contacts(scene, states[j, -1],
+            finger_contact[i], touched[i], force[i] = _final_contacts(scene, final,
+                                                                      states[j, -1],
                                                                       control[j, -1])
             slip[i], slip_angle[i] = s[j], a[j]
             if not finger_contact[i].all():
@@ -211,8 +251,8 @@ def execute(scene: Scene, poses, widths=None, *, allowed=(),
     success = outcome == proto.HELD
     on_allowed = (touched & ~allowed_mask) == 0
     return Outcomes(outcome, success, success & on_allowed & (allowed_mask != 0),
-                    penetration.astype(np.float32), collider, collider_table,
-                    slip.astype(np.float32),
+                    penetration.astype(np.float32), collider, into == _TABLE,
+                    into == _OBSTACLE, slip.astype(np.float32),
                     slip_angle.astype(np.float32), force.astype(np.float32), finger_contact,
                     touched)
 
@@ -221,15 +261,14 @@ def _qpos_address(model: mujoco.MjModel) -> dict:
     return {n: model.jnt_qposadr[model.joint(n).id] for n in ("hand", "left", "right", "object")}
 
 
-def _start_states(scene: Scene, poses, quat, travel):
+def _start_states(scene: Scene, data: mujoco.MjData, poses, quat, travel):
     """The open hand at each pose: full physics states [G, S] and the hand's penetration [G]
-    (m), its box [G] int8 and whether that is the table [G] bool (`_hand_penetration`)."""
+    (m), its box [G] int8 and what it penetrates [G] int8 (`_hand_penetration`)."""
     model = scene.model
     qadr = _qpos_address(model)
-    data = mujoco.MjData(model)
     g = len(poses)
     initial = np.zeros((g, mujoco.mj_stateSize(model, _STATE)))
-    penetration, collider, table = np.zeros(g), np.full(g, -1, np.int8), np.zeros(g, bool)
+    penetration, collider, table = np.zeros(g), np.full(g, -1, np.int8), np.zeros(g, np.int8)
     for i in range(g):
         mujoco.mj_resetData(model, data)
         data.qpos[qadr["hand"]:qadr["hand"] + 7] = np.r_[poses[i, :3, 3], quat[i]]
@@ -246,7 +285,7 @@ def _controls(scene: Scene, protocol: proto.Protocol, poses, quat, travel) -> np
     model = scene.model
     target, lift, tug = protocol.schedule(scene.physics.timestep, travel,
                                           gripper.CLOSED_TARGET, scene.sim.mass)
-    layout = _indices(model, _CONTROL, ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat"))
+    layout = _layout(scene, _CONTROL, ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat"))
     control = np.zeros((len(poses), len(lift), mujoco.mj_stateSize(model, _CONTROL)))
     control[:, :, layout["ctrl"][0]] = target
     control[:, :, layout["mocap_pos"][0]] = poses[:, None, :3, 3] + lift[None, :, None] * \
@@ -262,8 +301,8 @@ def _trajectories(scene: Scene, protocol: proto.Protocol, states, control):
     Unstable: a non-finite state, a reset (MuJoCo restarts the clock), the object faster than
     `protocol.max_speed`, or the hand 5 cm from its mocap target."""
     model, dt = scene.model, scene.physics.timestep
-    index = _indices(model, _STATE, ("time", "qpos", "qvel"))
-    layout = _indices(model, _CONTROL, ("mocap_pos",))
+    index = _layout(scene, _STATE, ("time", "qpos", "qvel"))
+    layout = _layout(scene, _CONTROL, ("mocap_pos",))
     qadr = _qpos_address(model)
     qpos = states[..., index["qpos"]]
     hand = qpos[..., qadr["hand"]:qadr["hand"] + 7]
@@ -282,9 +321,10 @@ def _trajectories(scene: Scene, protocol: proto.Protocol, states, control):
     return unstable, s, a
 
 
-def _final_contacts(scene: Scene, state, control):
-    """`_finger_contacts` at a final state [S] under its last inputs [C]."""
-    data = mujoco.MjData(scene.model)
+def _final_contacts(scene: Scene, data: mujoco.MjData, state, control):
+    """`_finger_contacts` at a final state [S] under its last inputs [C], computed in `data`
+    (reset first, so it is as a fresh MjData)."""
+    mujoco.mj_resetData(scene.model, data)
     mujoco.mj_setState(scene.model, data, state, _STATE)
     mujoco.mj_setState(scene.model, data, control, _CONTROL)
     mujoco.mj_forward(scene.model, data)
@@ -305,19 +345,21 @@ def _part_mask(allowed, part_names) -> int:
 
 
 def _hand_penetration(scene: Scene, data: mujoco.MjData):
-    """(deepest penetration (m) of a gripper box into the object or the table, 0 if none; that
-    box's index in `GRIPPER_BOXES`, -1 if none; whether it is the table)."""
+    """(deepest penetration (m) of a gripper box into the object, the table or an obstacle, 0
+    if none; that box's index in `GRIPPER_BOXES`, -1 if none; what it penetrates: `_OBJECT`,
+    `_TABLE` or `_OBSTACLE`)."""
     n = data.ncon
     geom = data.contact.geom[:n]
     box = np.full(n, -1)
     for k, gid in enumerate(scene.gripper_geoms):
         box[(geom == gid).any(1)] = k
     if not (box >= 0).any():
-        return 0.0, -1, False
+        return 0.0, -1, _OBJECT
     depth = np.where(box >= 0, -data.contact.dist[:n], -np.inf)
     worst = int(np.argmax(depth))
-    table = bool((geom[worst] == scene.table_geom).any())
-    return float(max(0.0, depth[worst])), int(box[worst]), table
+    into = _TABLE if (geom[worst] == scene.table_geom).any() else \
+        _OBSTACLE if np.isin(geom[worst], scene.obstacle_geoms).any() else _OBJECT
+    return float(max(0.0, depth[worst])), int(box[worst]), into
 
 
 def _finger_contacts(scene: Scene, data: mujoco.MjData):

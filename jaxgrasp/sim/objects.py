@@ -43,7 +43,9 @@ __all__ = [
     "DENSITY",
     "Decomposition",
     "SimObject",
+    "obstacle_xml",
     "object_xml",
+    "placed_pieces",
     "sim_object",
     "world_object",
 ]
@@ -359,3 +361,43 @@ def object_xml(sim: SimObject, friction: float, torsional: float) -> tuple[str, 
             f'<inertial pos="{vec(sim.com)}" mass="{sim.mass:.9g}" fullinertia="'
             f'{vec([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])}"/>{geoms}</body>')
     return assets, body
+
+
+def placed_pieces(placed, to_frame=None) -> tuple:
+    """The convex pieces of a placed world instance (a `jaxgrasp.world.scene.Placed`: an
+    occluder), in the frame `to_frame` [4, 4] takes the world to (None: the world frame).
+
+    The pieces are those of `world_object(placed.class_name, placed.shape_seed)` moved by the
+    placement (a yaw, a uniform scale and a translation keep a piece convex).
+    """
+    transform = np.asarray(placed.transform, np.float64)
+    if to_frame is not None:
+        transform = np.asarray(to_frame, np.float64) @ transform
+    _, body = world_object(placed.class_name, placed.shape_seed)
+    return tuple(p @ transform[:3, :3].T + transform[:3, 3] for p in body.pieces)
+
+
+def obstacle_xml(pieces, friction: float, torsional: float) -> tuple[str, str]:
+    """MJCF of static obstacles: (<mesh> assets, geoms `obstacle{k}` of the world body).
+
+    Each piece [V, 3] (V >= 4, the frame of the scene) is one convex mesh geom fixed to the
+    table, contype 1 / conaffinity 1: the hand and the object collide with it; it does not move
+    (a pushed occluder is not modelled).
+
+    Raises:
+      ValueError: naming `obstacles[k]`, a piece that is not [V >= 4, 3] finite points.
+    """
+    def vec(v):
+        return " ".join(f"{float(x):.9g}" for x in np.ravel(v))
+
+    assets, geoms = [], []
+    for k, piece in enumerate(pieces):
+        piece = np.asarray(piece, np.float64)
+        if piece.ndim != 2 or piece.shape[1] != 3 or len(piece) < 4 \
+                or not np.isfinite(piece).all():
+            raise ValueError(f"obstacles[{k}]: expected [V >= 4, 3] finite vertices of a convex "
+                             f"piece, got shape {list(piece.shape)}")
+        assets.append(f'<mesh name="obstacle{k}" vertex="{vec(piece)}"/>')
+        geoms.append(f'<geom name="obstacle{k}" type="mesh" mesh="obstacle{k}" contype="1" '
+                     f'conaffinity="1" condim="4" friction="{friction:g} {torsional:g} 0.0001"/>')
+    return "".join(assets), "".join(geoms)

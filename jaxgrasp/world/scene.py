@@ -30,6 +30,7 @@ from jaxgrasp.world.render import TABLE
 
 __all__ = [
     "Cloud",
+    "Placed",
     "Scene",
     "View",
     "candidate_eyes",
@@ -46,6 +47,17 @@ __all__ = [
 ]
 
 
+@dataclasses.dataclass(frozen=True)
+class Placed:
+    """Where a world instance stands: `transform` [4, 4] (a yaw, a uniform scale, a translation)
+    takes `shapes.make_object(class_name, shape_seed)` onto the placed mesh, so whatever is
+    built from the instance (its simulated pieces, `jaxgrasp.sim`) can be placed alike."""
+
+    class_name: str
+    shape_seed: int
+    transform: np.ndarray
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scene:
     """Objects in the world frame; `objects[0]` is the target.
@@ -54,11 +66,14 @@ class Scene:
       objects: placed PartMeshes.
       table_z: table height (0).
       table_half_extent: the table is the square |x|, |y| <= this.
+      occluders: a `Placed` for each of `objects[1:]` (those `add_occluders` placed; empty
+        for a scene made otherwise).
     """
 
     objects: tuple
     table_z: float = 0.0
     table_half_extent: float = 0.5
+    occluders: tuple = ()
 
     @property
     def target(self) -> shapes.PartMesh:
@@ -117,17 +132,21 @@ def add_occluders(scene: Scene, rng: np.random.Generator, count: int, occluder_c
     if (toward is None) != (near is None):
         raise ValueError("toward and near: give both (occluders between them) or neither")
     names = occluder_classes or [c.name for c in catalog.CLASSES]
-    objs = list(scene.objects)
+    objs, placed = list(scene.objects), list(scene.occluders)
     # The target stands at the world origin (`make_scene`).
     target_r = _footprint(objs[0])
     circles = []
     for _ in range(count):
         for _ in range(8):
-            occ = shapes.make_object(str(rng.choice(names)), int(rng.integers(1 << 31)))
+            name, seed = str(rng.choice(names)), int(rng.integers(1 << 31))
+            occ = shapes.make_object(name, seed)
             height = occ.mesh.bounds[1, 2] - occ.mesh.bounds[0, 2]
+            scale = np.eye(4)
             if min_height and height < min_height:
-                occ = occ.transformed(np.diag([*[min(min_height / height, 2.0)] * 3, 1.0]))
-            occ = place(occ, rng.uniform(0, 2 * np.pi))
+                scale = np.diag([*[min(min_height / height, 2.0)] * 3, 1.0])
+                occ = occ.transformed(scale)
+            yaw = rng.uniform(0, 2 * np.pi)
+            occ = place(occ, yaw)
             r = _footprint(occ)
             if toward is None:
                 ang = rng.uniform(0, 2 * np.pi, 25)
@@ -142,10 +161,13 @@ def add_occluders(scene: Scene, rng: np.random.Generator, count: int, occluder_c
             if len(free):
                 circles.append((free[0], r))
                 objs.append(place(occ, 0.0, free[0]))
+                transform = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]) @ scale
+                transform[:2, 3] = free[0]
+                placed.append(Placed(name, seed, transform))
                 break
         else:
             raise RuntimeError("could not place the occluders without overlap")
-    return Scene(tuple(objs), scene.table_z, scene.table_half_extent)
+    return Scene(tuple(objs), scene.table_z, scene.table_half_extent, tuple(placed))
 
 
 def _unit(angles) -> np.ndarray:

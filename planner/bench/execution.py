@@ -25,7 +25,10 @@ on. Per frontend (`top_grasps`):
 
 Each grasp executes from the full opening (`EXECUTION_OPENING`, 8 cm) with `jaxgrasp.sim`
 (default protocol and physics) on the target as its `sim.world_object`, in its own frame (the
-episode's placement is recovered from the meshes). Every seed derives from the episode's, so a
+episode's placement is recovered from the meshes). The occluders of a `clutter` episode stand
+where the episode placed them (`world.scene.Scene.occluders`), fixed to the table
+(`sim.placed_pieces`): a grasp that starts inside one is a collision, and the hand and the
+object collide with them while it runs. Every seed derives from the episode's, so a
 rerun writes the same files; one file per episode (`executed.episode_file`, written
 atomically: a killed run resumes where it stopped; a shard's files merge by copying them).
 
@@ -71,7 +74,7 @@ from planner.bench.scoring import ScoringTask
 
 __all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "Redrawn", "TopGrasps",
            "check_options", "cloud_keys", "episode_execution", "execute_build", "folder_frontend",
-           "make_executor", "placement", "policy_views", "top_grasps"]
+           "make_executor", "obstacle_pieces", "placement", "policy_views", "top_grasps"]
 
 #: The offset of the network's proposal and scoring seed from the episode's (the build's own
 #: seeds are the episode's and the oracle's redraw, `rows.REDRAW_SEED_OFFSET`, above it).
@@ -213,6 +216,14 @@ def placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray:
     return out
 
 
+def obstacle_pieces(ep, to_object: np.ndarray) -> list:
+    """The convex pieces [V, 3] of the episode's occluders (none outside `clutter`), each where
+    the episode placed it, in the target's object frame (`to_object` [4, 4] takes the world
+    there): the static obstacles of its simulated scene."""
+    return [piece for placed in ep.scene.occluders
+            for piece in sim.placed_pieces(placed, to_object)]
+
+
 def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: str,
                       top: int = 1, threads: int | None = None) -> dict:
     """Executes the top `top` grasps of every policy of episode `e` after n = 1, 2, 3 views (each
@@ -227,7 +238,8 @@ def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: 
     world = np.concatenate([grasps[v].poses for v in keys]).reshape(-1, 4, 4)
     obj, body = sim.world_object(class_name, ep.shape_seed)
     to_object = np.linalg.inv(placement(ep.scene.target, obj))
-    out = sim.execute(sim.build_scene(body), to_object @ world,
+    out = sim.execute(sim.build_scene(body, obstacles=obstacle_pieces(ep, to_object)),
+                      to_object @ world,
                       widths=np.full(len(world), EXECUTION_OPENING),
                       allowed=catalog.allowed_parts(class_name, task), threads=threads)
     start = dict(zip(keys, np.cumsum([0] + [len(grasps[v].poses) for v in keys])))
