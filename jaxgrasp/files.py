@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
 import shlex
@@ -279,6 +280,23 @@ def remove_own_file(path: str | os.PathLike) -> bool:
         return False
     return True
 
+
+
+def folder_digest(folder: str | os.PathLike) -> str:
+    """The SHA-256 (hex, first 16 digits) of a folder's files: their relative paths and bytes, in
+    sorted order. The same for a copy of the folder anywhere; another for any changed file.
+
+    Raises:
+      FileNotFoundError: naming the folder, when it is not one.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: not a folder")
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        digest.update(path.relative_to(folder).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 def read_json(path: str | os.PathLike) -> dict:

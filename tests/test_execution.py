@@ -289,3 +289,45 @@ def test_a_clutter_episode_executes_among_its_occluders_in_the_targets_frame():
                                        intr=camera.Intrinsics().scaled(0.1),
                                        min_target_pixels=200)
     assert execution.obstacle_pieces(alone, np.eye(4)) == []
+
+
+def test_folder_digest_names_the_bytes_and_paths_not_the_place(tmp_path):
+    import hashlib
+    import shutil
+
+    from jaxgrasp.files import folder_digest
+
+    a = tmp_path / "a"
+    (a / "sub").mkdir(parents=True)
+    (a / "x.bin").write_bytes(b"\x00\x01")
+    (a / "sub" / "y.txt").write_text("y")
+    want = hashlib.sha256(b"sub/y.txt\0y" + b"x.bin\0\x00\x01").hexdigest()[:16]
+    assert folder_digest(a) == want
+    shutil.copytree(a, tmp_path / "b")
+    assert folder_digest(tmp_path / "b") == want
+    (tmp_path / "b" / "x.bin").write_bytes(b"\x00\x02")
+    assert folder_digest(tmp_path / "b") != want
+    (tmp_path / "b" / "x.bin").rename(tmp_path / "b" / "z.bin")
+    assert folder_digest(tmp_path / "b") != want
+    with pytest.raises(FileNotFoundError, match="not a folder"):
+        folder_digest(tmp_path / "missing")
+
+
+def test_a_build_of_another_proposal_model_is_not_executed_with_this_one(folder, tmp_path):
+    import json
+    import shutil
+
+    from jaxgrasp.files import folder_digest
+    from jaxgrasp.models.proposing import DEFAULT_PROPOSAL_DIR
+
+    meta = outcomes.load_benchmark(folder).meta
+    assert meta["model"]["proposals_digest"] == folder_digest(DEFAULT_PROPOSAL_DIR)
+    other = tmp_path / "other"
+    shutil.copytree(folder, other, ignore=shutil.ignore_patterns("executed"))
+    meta["model"]["proposals_digest"] = "0" * 16
+    (other / outcomes.META).write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"other: built with the proposal model of digest 0{16}, "
+                                         r"but the one at .* is [0-9a-f]{16}; rebuild"):
+        execution.execute_build(other, "network", progress=False)
+    # The mesh frontend does not read the network.
+    assert execution.execute_build(other, "mesh", progress=False) == 1

@@ -40,6 +40,7 @@ from tqdm import tqdm
 
 from jaxgrasp.files import (
     check_writable,
+    folder_digest,
     folder_lock,
     is_lock_note,
     read_json,
@@ -48,6 +49,7 @@ from jaxgrasp.files import (
     write_atomic,
     write_text_atomic,
 )
+from jaxgrasp.models.proposing import DEFAULT_PROPOSAL_DIR
 from jaxgrasp.validation import check_range
 from jaxgrasp.world import catalog
 from jaxgrasp.world import episode as world_episode
@@ -216,7 +218,16 @@ def _model_meta(s: BuildSettings, scorer) -> dict:
                  "export": read_json(export) if export.is_file() else None}
     if s.proposals == "network":
         model["proposals"] = s.proposal_checkpoint or "jaxgrasp/assets/models/proposals (shipped)"
+        model["proposals_digest"] = proposal_digest(s)
     return model
+
+
+def proposal_digest(s: BuildSettings) -> str:
+    """`files.folder_digest` of the settings' proposal model folder (default: the shipped one),
+    recorded in a network build's meta.json so that its episodes are resumed and executed only
+    with the model that built them."""
+    return folder_digest(Path(s.proposal_checkpoint) if s.proposal_checkpoint
+                         else DEFAULT_PROPOSAL_DIR)
 
 
 def episode_jobs(s: BuildSettings, shard: tuple[int, int] | None = None) -> list[tuple[str, int]]:

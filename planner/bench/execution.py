@@ -73,8 +73,9 @@ from planner.bench.frontend import NetworkFrontend
 from planner.bench.scoring import ScoringTask
 
 __all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "Redrawn", "TopGrasps",
-           "check_options", "cloud_keys", "episode_execution", "execute_build", "folder_frontend",
-           "make_executor", "obstacle_pieces", "placement", "policy_views", "top_grasps"]
+           "check_options", "check_proposal_model", "cloud_keys", "episode_execution",
+           "execute_build", "folder_frontend", "make_executor", "obstacle_pieces", "placement",
+           "policy_views", "top_grasps"]
 
 #: The offset of the network's proposal and scoring seed from the episode's (the build's own
 #: seeds are the episode's and the oracle's redraw, `rows.REDRAW_SEED_OFFSET`, above it).
@@ -102,9 +103,26 @@ class Executor(NamedTuple):
     frontend: NetworkFrontend | None
 
 
+def check_proposal_model(meta: dict, directory=None) -> None:
+    """ValueError naming the folder when its network build was made with another proposal model
+    than the one now at its `proposal_checkpoint` (`build.proposal_digest`): the network's
+    grasps would not be those the build scored. A folder that recorded no digest passes."""
+    recorded = meta.get("model", {}).get("proposals_digest")
+    if recorded is None:
+        return
+    now = build.proposal_digest(build.settings_of(meta))
+    if now != recorded:
+        where = f"{directory}: " if directory is not None else ""
+        raise ValueError(f"{where}built with the proposal model of digest {recorded}, but the "
+                         f"one at {meta['model'].get('proposals')} is {now}; rebuild the "
+                         "benchmark, or restore the model it was built with")
+
+
 def make_executor(meta: dict, frontend: str) -> Executor:
     """The `Executor` of a folder's `meta` for `frontend` (the network is loaded only for it)."""
     s = build.settings_of(meta)
+    if frontend == "network":
+        check_proposal_model(meta)
     network = NetworkFrontend(s.proposal_checkpoint, s.proposal_count) \
         if frontend == "network" else None
     return Executor(s, build.make_scorer(s), network)
@@ -370,6 +388,8 @@ def execute_build(directory, frontend: str | None = None, top: int = 1,
     bench = outcomes.load_benchmark(directory)
     tables, meta = bench.tables, bench.meta
     frontend = frontend or folder_frontend(meta)
+    if frontend == "network":
+        check_proposal_model(meta, directory)
     k = tables["chosen_grasp_poses"].shape[2]
     if frontend == "mesh" and top > k:
         raise ValueError(f"--top: expected 1 to {k} (the grasps a build keeps), got {top}")
