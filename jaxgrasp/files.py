@@ -282,9 +282,12 @@ def remove_own_file(path: str | os.PathLike) -> bool:
 
 
 
-def folder_digest(folder: str | os.PathLike) -> str:
+def folder_digest(folder: str | os.PathLike, include=None) -> str:
     """The SHA-256 (hex, first 16 digits) of a folder's files: their relative paths and bytes, in
     sorted order. The same for a copy of the folder anywhere; another for any changed file.
+
+    Args:
+      include: the names (files or subfolders) directly in `folder` to hash; None: all.
 
     Raises:
       FileNotFoundError: naming the folder, when it is not one.
@@ -293,7 +296,9 @@ def folder_digest(folder: str | os.PathLike) -> str:
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: not a folder")
     digest = hashlib.sha256()
-    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+    files = (p for p in folder.rglob("*") if p.is_file()
+             and (include is None or p.relative_to(folder).parts[0] in include))
+    for path in sorted(files):
         digest.update(path.relative_to(folder).as_posix().encode() + b"\0")
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]

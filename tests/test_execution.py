@@ -311,6 +311,11 @@ def test_folder_digest_names_the_bytes_and_paths_not_the_place(tmp_path):
     assert folder_digest(tmp_path / "b") != want
     with pytest.raises(FileNotFoundError, match="not a folder"):
         folder_digest(tmp_path / "missing")
+    # Only the names included: another file beside them changes nothing.
+    only_sub = folder_digest(a, include=("sub",))
+    assert only_sub == hashlib.sha256(b"sub/y.txt\0y").hexdigest()[:16]
+    (a / "README.md").write_text("notes")
+    assert folder_digest(a, include=("sub",)) == only_sub
 
 
 def test_a_build_of_another_proposal_model_is_not_executed_with_this_one(folder, tmp_path):
@@ -321,7 +326,8 @@ def test_a_build_of_another_proposal_model_is_not_executed_with_this_one(folder,
     from jaxgrasp.models.proposing import DEFAULT_PROPOSAL_DIR
 
     meta = outcomes.load_benchmark(folder).meta
-    assert meta["model"]["proposals_digest"] == folder_digest(DEFAULT_PROPOSAL_DIR)
+    assert meta["model"]["proposals_digest"] == folder_digest(
+        DEFAULT_PROPOSAL_DIR, include=("config.json", "variables"))
     other = tmp_path / "other"
     shutil.copytree(folder, other, ignore=shutil.ignore_patterns("executed"))
     meta["model"]["proposals_digest"] = "0" * 16

@@ -164,3 +164,41 @@ def test_a_resume_with_another_config_is_refused_naming_the_field(tiny, tmp_path
     (tmp_path / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="config.json"):
         check_resume(tmp_path, e, allow_change=False)
+
+
+def test_a_data_root_made_with_other_settings_is_refused_naming_them(tiny, tmp_path):
+    e, _ = tiny
+    proposal_data.build(e.data, progress=False)
+    raw = dataclasses.replace(e.data, calibrate=False)
+    with pytest.raises(ValueError, match=r"data.root .*calibrate: True there, False now"):
+        proposal_data.build(raw, progress=False)
+    # More instances or classes grow the root: their files depend on the same settings.
+    proposal_data.check_root(dataclasses.replace(e.data, instances_per_class=5,
+                                                 classes=("mug", "knife", "cup")))
+    # Files without the record of their settings are not taken for these settings either.
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "mug-000.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"data.root .*old: holds instance files but no "
+                                         r"data.json"):
+        proposal_data.build(dataclasses.replace(e.data, root=str(old)), progress=False)
+
+
+def test_calibrated_training_views_lie_on_the_object_and_raw_ones_do_not():
+    from jaxgrasp.world import scene as world_scene
+    from jaxgrasp.world import shapes
+
+    e = load_config("configs/proposals.py:tiny", ProposalExperiment)
+    data = dataclasses.replace(e.data, occluder_share=0.0, fused_views=0, single_views=2)
+    seed = proposal_data.shape_seed("mug", 0)
+    target = world_scene.make_scene(shapes.make_object("mug", seed),
+                                    np.random.default_rng([data.seed, seed])).target
+    gaps = {}
+    for calibrate in (True, False):
+        arrays = proposal_data.make_instance("mug", 0, dataclasses.replace(data,
+                                                                           calibrate=calibrate))
+        points = np.concatenate([c[:n] for c, n in zip(arrays["clouds"], arrays["counts"])])
+        gaps[calibrate] = np.median(target.mesh.nearest.on_surface(points)[1])
+    # The same draws: the raw views carry the per-image depth scale (centimetres off), the
+    # calibrated ones only the smooth noise (millimetres).
+    assert gaps[True] < 0.004 < gaps[False]

@@ -12,17 +12,21 @@ one file `<root>/<class>-<k>.npz`:
     visible   [C, G, 2] bool      contact seen in cloud c (the visibility rule below)
 
 Observations: single noisy views and fused 2-3 views (the benchmark's depth noise, scaled by a
-random factor), of the object alone or beside 1-2 occluders (which hide parts of it; its grasps
-are checked against it and the table only, as the network sees only the segmented object).
+random factor; with `calibrate`, each view's depth scale is first recovered from the table, as
+the benchmark's are, `jaxgrasp.world.calibration`), of the object alone or beside 1-2 occluders
+(which hide parts of it; its grasps are checked against it and the table only, as the network
+sees only the segmented object).
 A contact is seen when an observed point lies within `label_radius` of it and the contact's
 outward normal faces that point's camera, so a contact on the far side of a thin wall is not
 moved onto the near side. Files are written atomically; a run that is stopped resumes where it
-stopped, and a damaged file is made again.
+stopped, and a damaged file is made again. `<root>/data.json` records the settings the files were
+made with; a root made with other settings is refused, not mixed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import zipfile
 from pathlib import Path
 
@@ -30,10 +34,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from jaxgrasp.files import write_atomic
+from jaxgrasp.files import read_json, write_atomic, write_text_atomic
 from jaxgrasp.models.proposer import CONTACT_DEPTH
 from jaxgrasp.validation import check_range
-from jaxgrasp.world import catalog, grasps, proposals, shapes
+from jaxgrasp.world import calibration, catalog, grasps, proposals, shapes
 from jaxgrasp.world import scene as world_scene
 
 #: Shape seeds of the proposal network's training instances (below the episodes' 2**31).
@@ -57,12 +61,14 @@ class ProposalDataConfig:
       max_grasps: G, grasps kept per object (farthest point sampling of their centres).
       pool_contacts: mesh contacts sampled for the object's pool.
       label_radius: how far an observed point may lie from a contact it stands for (m).
+      calibrate: recover each noisy view's depth scale from the table (z = 0) before fusing, as
+        the benchmark's views are (`planner.bench.settings.BuildSettings.calibrate`).
       val_instances: instances per class (the last ones) kept for validation.
       seed: the generator's seed.
     """
 
     SECTION = "data"
-    root: str = "data/proposals"
+    root: str = "data/proposals_calibrated"
     classes: tuple[str, ...] = ()
     instances_per_class: int = 16
     single_views: int = 4
@@ -72,6 +78,7 @@ class ProposalDataConfig:
     max_grasps: int = 768
     pool_contacts: int = 8000
     label_radius: float = 0.005
+    calibrate: bool = True
     val_instances: int = 2
     seed: int = 0
 
@@ -132,6 +139,8 @@ def _observations(scene, config: ProposalDataConfig, rng: np.random.Generator):
         picked = rng.choice(len(poses), n_views, replace=False)
         views = [world_scene.observe(scene, poses[j], noise_rng=rng, noise=rng.uniform(0.5, 1.5))
                  for j in picked]
+        if config.calibrate:
+            views = [calibration.rescale_view(v, scene.table_z) for v in views]
         clouds.append(world_scene.fuse(views).target())
     return clouds
 
@@ -178,10 +187,48 @@ def read_instance(path: Path) -> dict[str, np.ndarray] | None:
     return arrays
 
 
+def data_settings(config: ProposalDataConfig) -> dict:
+    """What each instance file depends on (`make_instance`): the config but its root, the
+    validation split and which instances there are (so a root can grow by classes and
+    instances)."""
+    settings = dataclasses.asdict(config)
+    for name in ("root", "val_instances", "classes", "instances_per_class"):
+        settings.pop(name)
+    return settings
+
+
+def check_root(config: ProposalDataConfig) -> None:
+    """Records the settings in `<root>/data.json`, or checks them against the recorded ones.
+
+    Raises:
+      ValueError naming the root and the settings that differ.
+    """
+    root, wanted = Path(config.root), data_settings(config)
+    manifest = root / "data.json"
+    if not manifest.is_file():
+        if any(root.glob("*.npz")):
+            raise ValueError(f"data.root {root}: holds instance files but no data.json, made by "
+                             "another version; choose another data.root or remove them")
+        root.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(manifest, json.dumps(wanted, indent=1))
+        return
+    recorded = read_json(manifest)
+    differ = sorted(k for k in set(wanted) | set(recorded) if wanted.get(k) != recorded.get(k))
+    if differ:
+        changes = ", ".join(f"{k}: {recorded.get(k)!r} there, {wanted.get(k)!r} now"
+                            for k in differ)
+        raise ValueError(f"data.root {root}: its files were made with other settings "
+                         f"({changes}); choose another data.root")
+
+
 def build(config: ProposalDataConfig, progress: bool = True) -> list[Path]:
-    """Makes every instance file that is missing or damaged; returns all the files, in order."""
+    """Makes every instance file that is missing or damaged; returns all the files, in order.
+
+    Raises:
+      ValueError: the root was made with other settings (`check_root`).
+    """
     root = Path(config.root)
-    root.mkdir(parents=True, exist_ok=True)
+    check_root(config)
     jobs = [(c, k) for c in config.class_names for k in range(config.instances_per_class)]
     paths = [root / f"{instance_name(c, k)}.npz" for c, k in jobs]
     todo = [(job, path) for job, path in zip(jobs, paths) if read_instance(path) is None]

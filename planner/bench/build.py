@@ -223,11 +223,12 @@ def _model_meta(s: BuildSettings, scorer) -> dict:
 
 
 def proposal_digest(s: BuildSettings) -> str:
-    """`files.folder_digest` of the settings' proposal model folder (default: the shipped one),
-    recorded in a network build's meta.json so that its episodes are resumed and executed only
-    with the model that built them."""
+    """`files.folder_digest` of the settings' proposal model (default: the shipped one): its
+    config.json and variables/, what `load_proposal_model` reads (a README may change). Recorded
+    in a network build's meta.json so that its episodes are resumed and executed only with the
+    model that built them."""
     return folder_digest(Path(s.proposal_checkpoint) if s.proposal_checkpoint
-                         else DEFAULT_PROPOSAL_DIR)
+                         else DEFAULT_PROPOSAL_DIR, include=("config.json", "variables"))
 
 
 def episode_jobs(s: BuildSettings, shard: tuple[int, int] | None = None) -> list[tuple[str, int]]:
