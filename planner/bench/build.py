@@ -205,7 +205,7 @@ def make_frontend(s: BuildSettings) -> NetworkFrontend | None:
     """The proposal network of a 'network' build; None for the mesh frontends."""
     if s.proposals != "network":
         return None
-    return NetworkFrontend(s.proposal_checkpoint, s.proposal_count)
+    return NetworkFrontend(s.proposal_checkpoint, s.proposal_count, batch=s.proposal_batch)
 
 
 def _model_meta(s: BuildSettings, scorer) -> dict:

@@ -123,7 +123,7 @@ def make_executor(meta: dict, frontend: str) -> Executor:
     s = build.settings_of(meta)
     if frontend == "network":
         check_proposal_model(meta)
-    network = NetworkFrontend(s.proposal_checkpoint, s.proposal_count) \
+    network = NetworkFrontend(s.proposal_checkpoint, s.proposal_count, batch=s.proposal_batch) \
         if frontend == "network" else None
     return Executor(s, build.make_scorer(s), network)
 

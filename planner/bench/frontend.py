@@ -9,7 +9,8 @@ As in the paper's pipeline, a task-agnostic network proposes grasps on the obser
 after each view and GCNGrasp-v2 ranks them for the task; here the judge
 (`jaxgrasp.world.judge`) says which of them would hold (valid) and whether they hold the task
 part (TaskGrasp label 1). The clouds go through the network in fixed batches of `batch` (one
-compile per frontend), each cut to the model's `num_points` from its own key.
+compile per frontend; 1 by default: on the 2-core CPU a cloud took 17 ms alone and 21 ms in a
+batch of 8, so batching only pads), each cut to the model's `num_points` from its own key.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class NetworkFrontend:
     """The proposal network of `directory` (None: the shipped one), `count` proposals per cloud,
     the table at `table_z` (grasps reaching below it are ruled out)."""
 
-    def __init__(self, directory=None, count: int = 128, batch: int = 8,
+    def __init__(self, directory=None, count: int = 128, batch: int = 1,
                  table_z: float = 0.0):
         self.model, self.variables, self.config = load_proposal_model(directory)
         self.count = min(count, self.config.num_predictions)

@@ -47,7 +47,9 @@ class BuildSettings:
         proposal network of `proposal_checkpoint`, None: the shipped one, `proposal_count` per
         cloud), or one of the mesh rules that bound it, 'mesh' (one observed contact) and
         'mesh-both' (both); the mesh rules are tabulated in every build, the network only
-        with 'network'.
+        with 'network'. proposal_batch: clouds per call of the network (`NetworkFrontend`; 1:
+        on the 2-core CPU a batch only pads, and a cloud's proposals depend on it in the last
+        bits, so a build records it).
       calibrate: take each noisy view's depth scale from the table (`rows.calibrate_view`).
       hidden_draws: the scene draws a hidden episode may take to find an initial view that sees
         under 30 % of the task region; an episode without one is excluded (meta.json lists it).
@@ -72,6 +74,7 @@ class BuildSettings:
     proposals: str = "network"
     proposal_checkpoint: str | None = None
     proposal_count: int = 128
+    proposal_batch: int = 1
     calibrate: bool = True
     hidden_draws: int = 16
     candidates: int = 128
@@ -121,7 +124,7 @@ def check_settings(s: BuildSettings) -> None:
         raise ValueError(f"--proposals: expected one of {list(outcomes.HEADLINES)}, got "
                          f"{s.proposals!r}")
     for name in ("candidates", "pool_contacts", "cloud_points", "obstacle_points", "grid_size",
-                 "proposal_count", "hidden_draws"):
+                 "proposal_count", "proposal_batch", "hidden_draws"):
         check_range(f"BuildSettings.{name}", getattr(s, name), 1, integer=True)
     check_range("BuildSettings.fixed_grasps", s.fixed_grasps, 0, integer=True)
     check_range("BuildSettings.truth_grasps", s.truth_grasps, 1, integer=True)
