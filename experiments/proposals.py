@@ -3,6 +3,7 @@ r"""Quality and speed of the grasp-proposal network, beside the benchmark's two 
     python -m experiments.proposals [--model DIR] [--instances 3] [--draws 2] \
         [--out results/proposals]
     python -m experiments.proposals --noise 0 --no-timing --out results/proposals/noise0
+    python -m experiments.proposals --timing-only --out results/proposals   # timing.json
     python -m experiments.proposals --table-scale --no-timing \
         --out results/proposals/table_scale
 
@@ -220,10 +221,19 @@ def main(argv=None) -> int:
     parser.add_argument("--table-scale", action="store_true",
                         help="recover each view's depth scale from the table before fusing")
     parser.add_argument("--no-timing", action="store_true", help="skip the timing section")
+    parser.add_argument("--timing-only", action="store_true",
+                        help="only the timings, into OUT/timing.json (run it on a quiet machine)")
     parser.add_argument("--out", default="results/proposals")
     args = parser.parse_args(argv)
     net, variables, _ = load_proposal_model(args.model)
     machine = machine_line()
+    if args.timing_only:
+        times = timings(net, variables)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "timing.json").write_text(json.dumps({"machine": machine, **times}, indent=1))
+        print(machine, json.dumps(times, indent=1))
+        return 0
     records = []
     objs = list(objects(args.instances))
     for i, (subset, obj) in enumerate(tqdm(objs, desc="objects", dynamic_ncols=True)):
