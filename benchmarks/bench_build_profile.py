@@ -6,14 +6,22 @@ the grasp pool and its labels, scoring (the model's share apart), the observatio
 grids, and the policies' decisions, with the number of XLA compilations that happened after the
 warm-up (each one a shape seen for the first time). Run it on a quiet machine.
 
+cProfile's overhead falls on Python calls, so it inflates the stages made of many small ones
+(the mesh judge, the pool); `--timers` measures the same stages by wall-clock timers around
+their functions instead, without the profiler (the stages' sum is not the total: the rest is
+bookkeeping between them).
+
 Run: python -m benchmarks.bench_build_profile [--pair pan:pour] [--episodes 3]
-     [--protocol hidden] [--views 48] [--proposals network|mesh]
+     [--protocol hidden] [--views 48] [--proposals network|mesh] [--timers]
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import cProfile
+import functools
+import importlib
 import logging
 import pstats
 import time
@@ -37,6 +45,42 @@ STAGES = {
 }
 
 
+#: stage -> (module, attribute) where the build looks the stage's function up: `--timers` wraps it
+#: there ("Class.method" for a method).
+TIMERS = {
+    "episode (scene, 48 renders, visibility)": ("jaxgrasp.world.episode", "make_episode"),
+    "grasp pool and labels": ("planner.bench.rows", "episode_candidates"),
+    "scoring, all of it": ("planner.bench.rows", "score_view_sets"),
+    "  of which the model": ("planner.bench.scoring", "score_grasps"),
+    "  of which anchoring candidates": ("jaxgrasp.world.proposals", "anchored"),
+    "  of which the proposal network": ("planner.bench.frontend", "NetworkFrontend.propose"),
+    "  of which judging proposals": ("planner.bench.rows", "judge_proposed"),
+    "oracle's redrawn view": ("planner.bench.rows", "redrawn_outcome"),
+    "observations and occupancy grids": ("planner.bench.rows", "observation"),
+    "policy decisions": ("planner.bench.rows", "decide"),
+}
+
+
+def _install_timers(seconds: dict) -> None:
+    """Wraps each `TIMERS` function where it is looked up, adding its wall time to `seconds`."""
+    for stage, (module, attribute) in TIMERS.items():
+        owner = importlib.import_module(module)
+        *path, name = attribute.split(".")
+        for part in path:
+            owner = getattr(owner, part)
+        inner = getattr(owner, name)
+
+        @functools.wraps(inner)
+        def timed(*args, _inner=inner, _stage=stage, **kwargs):
+            start = time.perf_counter()
+            try:
+                return _inner(*args, **kwargs)
+            finally:
+                seconds[_stage] += time.perf_counter() - start
+
+        setattr(owner, name, timed)
+
+
 class _CompileCounter(logging.Handler):
     def __init__(self):
         super().__init__()
@@ -54,6 +98,8 @@ def main() -> None:
     parser.add_argument("--protocol", default="hidden")
     parser.add_argument("--views", type=int, default=48)
     parser.add_argument("--proposals", default="network", choices=("network", "mesh"))
+    parser.add_argument("--timers", action="store_true",
+                        help="wall-clock timers around the stages instead of cProfile")
     args = parser.parse_args()
     print(machine_line())
     s = build.BuildSettings(protocol=args.protocol, views=args.views, seed=101,
@@ -69,22 +115,32 @@ def main() -> None:
     counter = _CompileCounter()
     logging.getLogger("jax").addHandler(counter)
     jax.config.update("jax_log_compiles", True)
+    timed = collections.defaultdict(float)
+    if args.timers:
+        _install_timers(timed)
     profile = cProfile.Profile()
     wall = time.perf_counter()
-    profile.enable()
+    if not args.timers:
+        profile.enable()
     for k in range(args.episodes):
         rows.build_row(args.pair, build.episode_seed(s.seed, args.pair, k), s, scorer, config,
                        frontend)
     profile.disable()
     wall = (time.perf_counter() - wall) / args.episodes
     jax.config.update("jax_log_compiles", False)
-    stats = pstats.Stats(profile).stats
+    how = "wall-clock timers" if args.timers else "under cProfile"
     print(f"{args.pair}, protocol {args.protocol}, {args.views} views, {args.episodes} episodes "
-          f"(warm, one process): {wall:.2f} s per episode (under cProfile), "
+          f"(warm, one process): {wall:.2f} s per episode ({how}), "
           f"{counter.count / args.episodes:.1f} compilations per episode")
-    for stage, (where, name) in STAGES.items():
-        seconds = sum(v[3] for (path, _, func), v in stats.items()
-                      if func == name and path.endswith(where))
+    if args.timers:
+        seconds_of = timed
+    else:
+        stats = pstats.Stats(profile).stats
+        seconds_of = {stage: sum(v[3] for (path, _, func), v in stats.items()
+                                 if func == name and path.endswith(where))
+                      for stage, (where, name) in STAGES.items()}
+    for stage in (TIMERS if args.timers else STAGES):
+        seconds = seconds_of[stage]
         print(f"  {stage:<42} {seconds / args.episodes:6.2f} s  "
               f"{100 * seconds / args.episodes / wall:5.1f} %")
 

@@ -7,7 +7,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from jaxgrasp.world import catalog, grasps, proposals, render, shapes
-from jaxgrasp.world.judge import PAD_X, judge_grasps, task_labels_judged
+from jaxgrasp.world.judge import PAD_X, judge_grasps, judge_task_labels, task_labels_judged
 
 COS = np.cos(np.arctan(grasps.FRICTION))
 TRACERS = [None] + ([False] if render.HAS_EMBREE else [])
@@ -270,3 +270,26 @@ def test_the_pool_agrees_with_the_judge():
     print(f"valid {valid.mean():.4f}, parts agree {parts.mean():.4f}, labels {labels.mean():.4f}")
     assert len(valid) > 500
     assert valid.mean() >= 0.99 and parts.mean() >= 0.99 and labels.mean() >= 0.99
+
+
+def test_task_labels_alone_are_the_full_verdicts():
+    """`judge_task_labels` (collision first, lines and centre parts only where they matter) gives
+    the full verdict's labels and validity: pool grasps (valid), jittered ones (colliding, not
+    closing, on other parts), every class task, and no grasps at all."""
+    obj = shapes.make_object("mug", 3)
+    rng = np.random.default_rng(7)
+    pool = proposals.make_pool(obj, rng, contacts=300)
+    poses = np.concatenate([pool.poses, pool.poses]).astype(np.float64)
+    poses[len(pool):, :3, 3] += rng.normal(0.0, 0.01, (len(pool), 3))
+    widths = np.concatenate([pool.widths, rng.uniform(0.01, grasps.MAX_OPENING, len(pool))])
+    j = judge_grasps(obj, poses, widths)
+    assert 0.1 < j.valid.mean() < 0.9 and j.collision.any() and (~j.collision & ~j.closes).any()
+    for task in catalog.TASKS:
+        allowed = catalog.allowed_parts("mug", task)
+        labels, valid = judge_task_labels(obj, poses, widths, allowed)
+        np.testing.assert_array_equal(valid, j.valid)
+        np.testing.assert_array_equal(labels, task_labels_judged(j, obj.part_names, allowed))
+    labels, valid = judge_task_labels(obj, np.zeros((0, 4, 4)), np.zeros(0), ("body",))
+    assert labels.shape == valid.shape == (0,)
+    with pytest.raises(ValueError, match="widths"):
+        judge_task_labels(obj, poses[:1], [0.5], ("body",))

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 from np_reference import np_fps
+from scipy.spatial.transform import Rotation
 
 from jaxgrasp import geometry
 from jaxgrasp.world import camera, catalog, grasps, render, scene, shapes
@@ -309,3 +310,34 @@ def test_foreign_shapes_are_watertight_labelled_and_outside_the_generator():
     assert body(make_foreign("mug", np.random.default_rng(1))) > generated
     with pytest.raises(ValueError, match="class_name"):
         make_foreign("kettle", np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("name", ["mug", "kettle", "spoon"])
+def test_mesh_collisions_inside_by_face_orientation_is_inside_by_parity(name):
+    """On a closed mesh a probe segment starts inside where its first hit is a back face; that
+    rule gives the collisions of the parity rule (`PartMesh.contains`) on random grasps about
+    the surface (most of them in collision)."""
+    obj = shapes.make_object(name, 2)
+    rng = np.random.default_rng(11)
+    points = obj.sample_surface(600, rng)[0]
+    poses = np.tile(np.eye(4), (600, 1, 1))
+    poses[:, :3, :3] = Rotation.random(600, random_state=3).as_matrix()
+    poses[:, :3, 3] = points + rng.normal(0.0, 0.02, (600, 3))
+    widths = rng.uniform(0.005, grasps.MAX_OPENING, 600)
+    segs = (np.einsum("gij,gsej->gsei", poses[:, :3, :3], grasps.probe_segments(widths))
+            + poses[:, None, None, :3, 3])
+    start, vec = segs[:, :, 0].reshape(-1, 3), (segs[:, :, 1] - segs[:, :, 0]).reshape(-1, 3)
+    length = np.linalg.norm(vec, axis=-1)
+    hit_t = render.first_hits(obj.mesh, start, vec / length[:, None])[0]
+    parity = ((hit_t < length) | obj.contains(start)).reshape(600, -1).any(1)
+    got = grasps.mesh_collisions(obj, poses, widths, table_z=None)
+    assert 0.2 < parity.mean() < 0.97
+    np.testing.assert_array_equal(got, parity)
+    # An open mesh (one face removed) is asked by parity.
+    open_mesh = obj.mesh.copy()
+    open_mesh.update_faces(np.arange(1, len(open_mesh.faces)))
+    holed = shapes.PartMesh(open_mesh, obj.face_part[1:], obj.part_names, obj.class_name)
+    assert not open_mesh.is_watertight
+    hit_t = render.first_hits(open_mesh, start, vec / length[:, None])[0]
+    parity = ((hit_t < length) | holed.contains(start)).reshape(600, -1).any(1)
+    np.testing.assert_array_equal(grasps.mesh_collisions(holed, poses, widths, None), parity)

@@ -4,6 +4,6 @@ import importlib
 
 
 def __getattr__(name):  # the judge's names on first use: an eager import would be a module cycle
-    if name in ("Judgement", "judge_grasps", "task_labels_judged"):
+    if name in ("Judgement", "judge_grasps", "judge_task_labels", "task_labels_judged"):
         return getattr(importlib.import_module("jaxgrasp.world.judge"), name)
     raise AttributeError(f"module 'jaxgrasp.world' has no attribute {name!r}")

@@ -48,7 +48,7 @@ import numpy as np
 from jaxgrasp.world import grasps, render
 from jaxgrasp.world.shapes import PartMesh
 
-__all__ = ["PAD_X", "Judgement", "judge_grasps", "task_labels_judged"]
+__all__ = ["PAD_X", "Judgement", "judge_grasps", "judge_task_labels", "task_labels_judged"]
 
 #: Gripper-frame x of the closing lines: the fingers span x in [-0.03, 0.03], sampled every 1 mm
 #: (every 5 mm left 82-94 % of the pool's spoon, spatula and kettle grasps valid: their thin or
@@ -148,6 +148,27 @@ def _middle(lines):
     return np.argmin(np.where(lines, np.abs(PAD_X - middle[:, None]), np.inf), -1)
 
 
+def _line_verdicts(obj: PartMesh, poses, widths, friction, use_embree):
+    """The closing lines' verdict on each of G grasps: closes [G], antipodal [G], the reported
+    line's contacts [G, 2, 3] (NaN where no line closes) and their parts [G, 2] (-1 there)."""
+    g = len(poses)
+    if g == 0:
+        return (np.zeros(0, bool), np.zeros(0, bool), np.zeros((0, 2, 3)),
+                np.zeros((0, 2), np.int64))
+    contacts, faces, hit = _closing_lines(obj, poses, widths, use_embree)
+    closing = hit.all(-1)
+    normals = obj.mesh.face_normals[np.maximum(faces, 0)]
+    antipodal = closing & grasps.friction_cone_ok(
+        contacts.reshape(-1, 2, 3), normals.reshape(-1, 2, 3), friction).reshape(closing.shape)
+    # The reported contacts: those of an antipodal line where there is one, else of a closing line.
+    pick = _middle(np.where(antipodal.any(1, keepdims=True), antipodal, closing))
+    take = (np.arange(g), pick)
+    closes = closing.any(1)
+    parts = np.where(closes[:, None], obj.face_part[np.maximum(faces[take], 0)], -1)
+    return (closes, antipodal.any(1), np.where(closes[:, None, None], contacts[take], np.nan),
+            parts)
+
+
 def judge_grasps(obj: PartMesh, poses, widths, *, table_z: float | None = 0.0,
                  friction: float = grasps.FRICTION, use_embree: bool | None = None) -> Judgement:
     """Judges G grasps on `obj` by the module's rules.
@@ -165,26 +186,42 @@ def judge_grasps(obj: PartMesh, poses, widths, *, table_z: float | None = 0.0,
       ValueError: bad `poses` or `widths` (see the module docstring).
     """
     poses, widths = _check_inputs(poses, widths)
-    g = len(poses)
-    if g == 0:
+    if len(poses) == 0:
         no = np.zeros(0, bool)
         return Judgement(no, no, no, no, np.zeros((0, 2, 3), np.float32),
                          np.zeros((0, 2), np.int32), np.zeros(0, np.int32))
-    contacts, faces, hit = _closing_lines(obj, poses, widths, use_embree)
-    closing = hit.all(-1)
-    normals = obj.mesh.face_normals[np.maximum(faces, 0)]
-    antipodal = closing & grasps.friction_cone_ok(
-        contacts.reshape(-1, 2, 3), normals.reshape(-1, 2, 3), friction).reshape(closing.shape)
-    # The reported contacts: those of an antipodal line where there is one, else of a closing line.
-    pick = _middle(np.where(antipodal.any(1, keepdims=True), antipodal, closing))
-    take = (np.arange(g), pick)
-    closes, good = closing.any(1), antipodal.any(1)
+    closes, good, contacts, parts = _line_verdicts(obj, poses, widths, friction, use_embree)
     collision = grasps.mesh_collisions(obj, poses, widths, table_z, use_embree)
-    parts = np.where(closes[:, None], obj.face_part[np.maximum(faces[take], 0)], -1)
-    return Judgement(~collision & good, collision, closes, good,
-                     np.where(closes[:, None, None], contacts[take], np.nan).astype(np.float32),
+    return Judgement(~collision & good, collision, closes, good, contacts.astype(np.float32),
                      parts.astype(np.int32),
-                     np.asarray(obj.nearest_part(poses[:, :3, 3]), np.int32))
+                     np.asarray(obj.nearest_part(poses[:, :3, 3]), np.int32).reshape(-1))
+
+
+def judge_task_labels(obj: PartMesh, poses, widths, allowed, *, table_z: float | None = 0.0,
+                      friction: float = grasps.FRICTION,
+                      use_embree: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """`task_labels_judged(judge_grasps(obj, poses, widths, ...), obj.part_names, allowed)` and
+    the verdict's `valid`, [G] int32 and [G] bool, computing only what they need: the closing
+    lines of the grasps free of collision, the centre part of the valid ones (the same answer,
+    tested; about half the time of the whole verdict on a network's proposals).
+
+    Raises:
+      ValueError: bad `poses` or `widths` (as `judge_grasps`).
+    """
+    poses, widths = _check_inputs(poses, widths)
+    if len(poses) == 0:
+        return np.zeros(0, np.int32), np.zeros(0, bool)
+    valid = ~grasps.mesh_collisions(obj, poses, widths, table_z, use_embree)
+    free = np.flatnonzero(valid)
+    _, good, _, parts = _line_verdicts(obj, poses[free], widths[free], friction, use_embree)
+    valid[free] = good
+    labels = np.full(len(poses), -1, np.int32)
+    if good.any():
+        held = grasps.GraspSet(poses[free[good]], np.zeros((int(good.sum()), 2, 3)),
+                               widths[free[good]], parts[good],
+                               np.asarray(obj.nearest_part(poses[free[good], :3, 3])).reshape(-1))
+        labels[free[good]] = grasps.task_labels(held, obj.part_names, allowed)
+    return labels, valid
 
 
 def task_labels_judged(judgement: Judgement, part_names, allowed) -> np.ndarray:

@@ -16,7 +16,7 @@ import manifold3d
 import numpy as np
 import trimesh
 
-from jaxgrasp.world import catalog, render
+from jaxgrasp.world import catalog, nearest, render
 
 __all__ = [
     "BUILDERS",
@@ -100,9 +100,13 @@ class PartMesh:
         return pts, self.mesh.face_normals[face], self.face_part[face], face
 
     def nearest_part(self, points: np.ndarray) -> np.ndarray:
-        """[P, 3] -> [P] int32: part of the nearest surface point."""
-        _, _, face = self.mesh.nearest.on_surface(np.asarray(points).reshape(-1, 3))
-        return self.face_part[face]
+        """[P, 3] -> [P] int32: part of the nearest surface point (trimesh's `closest_point`
+        answer, by `nearest.SurfaceIndex`, built on first use)."""
+        index = self.__dict__.get("_surface_index")
+        if index is None:
+            index = nearest.SurfaceIndex(self.mesh, self.face_part)
+            self.__dict__["_surface_index"] = index
+        return index.nearest_values(points)
 
 
 #: Longest triangle edge after refinement (metres): face labels are decided per face.

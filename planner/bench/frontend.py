@@ -116,6 +116,6 @@ def judge_proposed(proposed: ProposedGrasps, target: PartMesh, allowed,
     """Judges one cloud's proposals on the target's mesh, each executed from the full opening
     (`EXECUTION_OPENING`), and labels them for the task whose parts are `allowed`."""
     widths = np.full(len(proposed.poses), EXECUTION_OPENING, np.float32)
-    verdict = judge.judge_grasps(target, proposed.poses, widths, table_z=table_z)
-    labels = judge.task_labels_judged(verdict, target.part_names, allowed)
-    return JudgedProposals(labels, np.asarray(verdict.valid, bool))
+    labels, valid = judge.judge_task_labels(target, proposed.poses, widths, allowed,
+                                            table_z=table_z)
+    return JudgedProposals(labels, valid)
