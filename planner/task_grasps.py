@@ -5,13 +5,16 @@
     result.poses[0], result.task_scores[0]                             # the best task grasp
     result = planner.grasps_for_task(cloud, "mug", "drink", next_view=True)
     result.next_view.position                                          # Affordance-VP's view
+    result = planner.grasps_for_task(cloud, "mug", "drink", obstacles=others)   # in clutter
 
 The proposal network (`jaxgrasp.models.propose_grasps`) proposes task-agnostic grasps on the
 segmented object's points; GCNGrasp-v2 (`jaxgrasp.models.score_grasps`) scores each for the
 (class, task) pair and predicts the affordance field; the grasps come back sorted by task score.
 With `next_view=True`, Affordance-VP (`planner.plan`) picks the next camera among candidate views
 on the planner's spherical band around the cloud's centroid; the band assumes the cloud's frame
-has z up (the table's normal), so a cloud in a camera's frame must be moved first.
+has z up (the table's normal), so a cloud in a camera's frame must be moved first. With
+`obstacles` (the scene's other observed points), grasps that would meet them are ruled out and
+they occlude the candidate views.
 """
 
 from __future__ import annotations
@@ -22,8 +25,15 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from jaxgrasp import validation
 from jaxgrasp.models import load_model, score_grasps
-from jaxgrasp.models.proposing import check_cloud, load_proposal_model, propose_grasps
+from jaxgrasp.models.proposing import (
+    GRIPPER_REACH,
+    check_cloud,
+    load_proposal_model,
+    obstacle_collisions,
+    propose_grasps,
+)
 from jaxgrasp.world import catalog
 from planner.candidates import candidate_views
 from planner.config import PlannerConfig
@@ -31,11 +41,17 @@ from planner.pipeline import plan
 from planner.scene import Scene
 from planner.target import upsample_affordance
 
-__all__ = ["NextView", "TaskGrasps", "grasps_for_task", "resolve_class"]
+__all__ = ["NextView", "TaskGrasps", "check_obstacles", "grasps_for_task", "obstacle_ruled_out",
+           "resolve_class"]
 
 #: Affordance-VP plans on at most this many of the cloud's points (an even stride over them): its
 #: cylinder queries grow with the points, and the benchmark's clouds are of this size.
 PLAN_POINTS = 2048
+#: ... and against at most this many of the scene's other points (an even stride; padded, so one
+#: compile with obstacles or without).
+PLAN_OBSTACLES = 4096
+#: Scene points wider than this (m) are taken for millimetres.
+MAX_SCENE_EXTENT = 20.0
 
 
 class NextView(NamedTuple):
@@ -101,7 +117,7 @@ def _shipped_models():
 
 
 def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: int = 128,
-                    mask=None, seed: int = 0, table_z: float | None = None,
+                    mask=None, obstacles=None, seed: int = 0, table_z: float | None = None,
                     next_view: bool = False, num_views: int = 256,
                     proposal_model=None, grasp_model=None,
                     planner_config: PlannerConfig | None = None) -> TaskGrasps:
@@ -114,6 +130,10 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
       top: grasps returned (at most the proposals the cloud yields).
       count: proposals scored.
       mask: optional [P] bool, True = real point.
+      obstacles: optional [M, 3] the scene's other observed points (other objects, clutter), in
+        the cloud's frame: a grasp whose open hand meets one, or that would close on one, is
+        ruled out (`jaxgrasp.models.proposing.obstacle_collisions`), and with `next_view` they
+        occlude Affordance-VP's views (at most `PLAN_OBSTACLES` of them, an even stride).
       seed: the random subsets of the cloud (proposals and scoring).
       table_z: the table's height in the cloud's frame, if known (grasps below it are ruled out).
       next_view: also run Affordance-VP over `num_views` candidate views (z-up frame).
@@ -122,8 +142,8 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
       planner_config: Affordance-VP's settings (default `PlannerConfig()`).
 
     Raises:
-      ValueError naming the argument: a bad cloud (empty, NaN, millimetres, too sparse), an
-      unknown class or task, `top` < 1.
+      ValueError naming the argument: a bad cloud (empty, NaN, millimetres, too sparse), bad
+      obstacles (not [M, 3], NaN, millimetres), an unknown class or task, `top` < 1.
     """
     if proposal_model is None or grasp_model is None:
         shipped = _shipped_models()
@@ -136,6 +156,7 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
     if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or top < 1:
         raise ValueError(f"top: expected a positive int, got {top!r}")
     points = check_cloud("cloud", cloud, mask)
+    others = check_obstacles(obstacles)
     props = propose_grasps(net, net_variables, points, count=count, key=jax.random.PRNGKey(seed),
                            table_z=table_z)
     keep = np.flatnonzero(np.asarray(props.mask))
@@ -147,23 +168,71 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
         model, variables, graph, [points - centre], [shifted], node, task, seed=seed
     )[0]
     task_scores = 1 / (1 + np.exp(-np.asarray(scored.logits, np.float64)))
+    proposal_scores = np.asarray(props.scores)[keep].copy()
+    proposal_scores[obstacle_ruled_out(poses, others)] = 0.0
     # Proposals that the observed points rule out (proposal score 0) come after every other.
-    ruled_out = np.asarray(props.scores)[keep] <= 0
+    ruled_out = proposal_scores <= 0
     order = np.lexsort((-task_scores, ruled_out))[:top]
     view = None
     if next_view:
-        view = _next_view(points, scored, centre, num_views, planner_config or PlannerConfig())
+        view = _next_view(points, others, scored, centre, num_views,
+                          planner_config or PlannerConfig())
     return TaskGrasps(
         poses[order],
         np.asarray(props.widths)[keep][order],
         task_scores[order].astype(np.float32),
-        np.asarray(props.scores)[keep][order],
+        proposal_scores[order],
         np.asarray(props.contacts)[keep][order],
         view,
     )
 
 
-def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) -> NextView:
+def check_obstacles(obstacles, argument: str = "obstacles") -> np.ndarray:
+    """The scene's other points [M, 3] float32 (M may be 0; None: none), checked.
+
+    Raises:
+      ValueError naming `argument`: not [M, 3], NaN or inf, or wider than `MAX_SCENE_EXTENT`
+      (a scene in millimetres).
+    """
+    if obstacles is None:
+        return np.zeros((0, 3), np.float32)
+    others = np.asarray(validation.check_array(argument, obstacles, (None, 3)), np.float32)
+    bad = ~np.isfinite(others).all(1)
+    if bad.any():
+        raise ValueError(f"{argument}: {int(bad.sum())} of {len(others)} points are NaN or inf")
+    if len(others):
+        extent = float(np.linalg.norm(others.max(0) - others.min(0)))
+        if extent > MAX_SCENE_EXTENT:
+            raise ValueError(f"{argument}: the points are {extent:.1f} m across, expected a "
+                             f"scene in metres (at most {MAX_SCENE_EXTENT} m); millimetres? "
+                             "divide by 1000")
+    return others
+
+
+def obstacle_ruled_out(poses, obstacles) -> np.ndarray:
+    """[K] bool: the grasps [K, 4, 4] that the points `obstacles` [M, 3] rule out
+    (`obstacle_collisions` on each grasp's points within `GRIPPER_REACH`, padded to a power of
+    two so that a few sizes compile)."""
+    poses = np.asarray(poses, np.float32).reshape(-1, 4, 4)
+    if len(obstacles) == 0 or len(poses) == 0:
+        return np.zeros(len(poses), bool)
+    from scipy.spatial import cKDTree  # the [world] extra's; `import planner` needs no scipy
+
+    near = cKDTree(obstacles).query_ball_point(poses[:, :3, 3], GRIPPER_REACH)
+    size = max(1, max(len(n) for n in near))
+    size = 1 << (size - 1).bit_length()
+    points = np.zeros((len(poses), size, 3), np.float32)
+    mask = np.zeros((len(poses), size), bool)
+    for k, n in enumerate(near):
+        points[k, :len(n)], mask[k, :len(n)] = obstacles[n], True
+    return np.asarray(_obstacle_collisions(poses, points, mask))
+
+
+_obstacle_collisions = jax.jit(obstacle_collisions)
+
+
+def _next_view(points, obstacles, scored, centre, num_views: int,
+               config: PlannerConfig) -> NextView:
     if scored.affordance is None:
         raise ValueError("grasp_model: the next view needs GCNGrasp-v2's affordance field "
                          "(a v2 model)")
@@ -172,7 +241,13 @@ def _next_view(points, scored, centre, num_views: int, config: PlannerConfig) ->
                                      np.asarray(scored.affordance))
     views = np.asarray(candidate_views(num_views, config.view_radius, config.min_elevation_deg,
                                        config.max_elevation_deg)) + centre
-    result = plan(Scene(points, affordance, np.ones(len(points), bool)), views, config)
+    others = obstacles[np.linspace(0, len(obstacles) - 1,
+                                   min(len(obstacles), PLAN_OBSTACLES)).astype(int)]
+    padded = np.zeros((PLAN_OBSTACLES, 3), np.float32)
+    padded[:len(others)] = others
+    scene = Scene(points, affordance, np.ones(len(points), bool), padded,
+                  np.arange(PLAN_OBSTACLES) < len(others))
+    result = plan(scene, views, config)
     return NextView(
         np.asarray(result.position),
         np.asarray(result.rotation),

@@ -181,3 +181,130 @@ def test_grasp_command_never_writes_over_a_file_unasked(models, tmp_path, capsys
     assert ".npz or .json" in capsys.readouterr().err
     assert cli.main(base + ["--out", str(tmp_path / "g.npz"), "--overwrite"]) == 0
     assert np.load(tmp_path / "g.npz")["poses"].shape[1:] == (4, 4)
+
+
+# ---------------------------------------------------------------------------------------------
+# The scene's other points (`obstacles`).
+
+
+def np_obstacle_collisions(poses, points, mask):
+    """The definition, in NumPy: a masked point within 3 mm of a finger, the palm or the wrist at
+    the 8 cm opening, or between the fingers, rules the grasp out."""
+    from jaxgrasp.models.proposing import CLOUD_CLEARANCE as c
+    out = []
+    for pose, pts, m in zip(poses.astype(np.float64), points.astype(np.float64), mask):
+        x, y, z = ((pts - pose[:3, 3]) @ pose[:3, :3]).T
+        ay, az = np.abs(y), np.abs(z)
+        finger = (abs(x) <= 0.03 + c) & (az <= 0.01 + c) & (ay >= 0.04 - c) & (ay <= 0.05 + c)
+        palm = (x >= -0.04 - c) & (x <= -0.03 + c) & (ay <= 0.05 + c) & (az <= 0.01 + c)
+        wrist = (x >= -0.10) & (x < -0.04) & (ay <= 0.01 + c) & (az <= 0.01 + c)
+        between = (abs(x) <= 0.03) & (az <= 0.01) & (ay < 0.04 - c)
+        out.append(bool(((finger | palm | wrist | between) & m).any()))
+    return np.array(out)
+
+
+def random_poses(rng, k, spread=0.05):
+    from scipy.spatial.transform import Rotation
+
+    poses = np.tile(np.eye(4, dtype=np.float32), (k, 1, 1))
+    poses[:, :3, :3] = Rotation.random(k, random_state=int(rng.integers(1 << 30))).as_matrix()
+    poses[:, :3, 3] = rng.normal(0.0, spread, (k, 3))
+    return poses
+
+
+def test_obstacle_collisions_match_the_definition_and_the_neighbourhood_cut():
+    from jaxgrasp.models.proposing import obstacle_collisions
+    from planner.task_grasps import obstacle_ruled_out
+
+    rng = np.random.default_rng(3)
+    poses = random_poses(rng, 64)
+    points = rng.normal(0.0, 0.06, (64, 300, 3)).astype(np.float32)
+    # Points on the boxes' faces (0.5 mm inside and outside the clearance), in the grasp frames.
+    faces = np.array([[0.0, 0.04 - 0.0025, 0.0], [0.0, 0.04 - 0.0035, 0.0], [0.0335, 0.045, 0.0],
+                      [0.0325, 0.045, 0.0], [-0.07, 0.0, 0.0125], [-0.07, 0.0, 0.0135]])
+    for k in range(0, 64, 4):
+        points[k, :6] = faces @ poses[k, :3, :3].T + poses[k, :3, 3]
+    mask = rng.random((64, 300)) < 0.1
+    mask[:, :6] |= np.arange(64)[:, None] % 8 == 0
+    mask[5] = False                                         # an empty neighbourhood
+    got = np.asarray(obstacle_collisions(poses, points, mask))
+    want = np_obstacle_collisions(poses, points, mask)
+    np.testing.assert_array_equal(got, want)
+    assert 0.2 < want.mean() < 0.9 and not got[5]
+    # The cut to each grasp's points within GRIPPER_REACH changes nothing.
+    scene = points[mask]
+    full = np.asarray(obstacle_collisions(poses, np.broadcast_to(scene, (64,) + scene.shape),
+                                          np.ones((64, len(scene)), bool)))
+    np.testing.assert_array_equal(obstacle_ruled_out(poses, scene), full)
+    assert not obstacle_ruled_out(poses, np.zeros((0, 3), np.float32)).any()
+
+
+def test_grasps_for_task_rules_out_grasps_into_the_obstacles(models):
+    """With the shipped proposal model (the tiny random one rules out nearly all it proposes)."""
+    _, _, grasp = models
+    proposal = load_proposal_model()[:2]
+    cloud = box_cloud()
+    plain = grasps_for_task(cloud, "mug", "drink", top=16, count=16, seed=2,
+                            proposal_model=proposal, grasp_model=grasp)
+    # Far away: nothing changes.
+    far = grasps_for_task(cloud, "mug", "drink", top=16, count=16, seed=2,
+                          obstacles=np.full((50, 3), 2.0, np.float32),
+                          proposal_model=proposal, grasp_model=grasp)
+    for a, b in zip(plain[:5], far[:5]):
+        np.testing.assert_array_equal(a, b)
+    # A point between the fingers of the three best free grasps, and one in a finger's box of
+    # the next: those four are ruled out (proposal score 0) and move behind every free grasp.
+    free = np.flatnonzero(plain.proposal_scores > 0)
+    assert len(free) >= 5
+    hit = plain.poses[free[:4]]
+    inside = np.array([[0.0, 0.0, 0.0]] * 3 + [[0.0, 0.045, 0.0]])
+    wall = np.einsum("kij,kj->ki", hit[:, :3, :3], inside) + hit[:, :3, 3]
+    got = grasps_for_task(cloud, "mug", "drink", top=16, count=16, seed=2,
+                          obstacles=wall.astype(np.float32),
+                          proposal_model=proposal, grasp_model=grasp)
+    ruled = np_obstacle_collisions(got.poses, np.broadcast_to(wall, (16, 4, 3)),
+                                   np.ones((16, 4), bool))
+    np.testing.assert_array_equal(got.proposal_scores[ruled], 0.0)
+    assert ruled.sum() >= 4
+    assert np.all(np.diff((got.proposal_scores > 0).astype(int)) <= 0)
+    for pose in hit:
+        k = np.argmin(np.abs(got.poses - pose).reshape(16, -1).max(1))
+        assert np.abs(got.poses[k] - pose).max() < 1e-6 and got.proposal_scores[k] == 0
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((4, 2)), r"obstacles: expected shape \[N, 3\]|obstacles.*\[.*3\]"),
+    (np.array([[0.0, 0.0, np.nan]] * 3), "obstacles: 3 of 3 points are NaN"),
+    (np.array([[0.0, 0.0, 0.0], [2000.0, 0.0, 0.0]]), "obstacles: .*millimetres"),
+])
+def test_bad_obstacles_name_the_argument(models, bad, message):
+    _, proposal, grasp = models
+    with pytest.raises(ValueError, match=message):
+        grasps_for_task(box_cloud(), "mug", "drink", count=8, obstacles=bad,
+                        proposal_model=proposal, grasp_model=grasp)
+
+
+def test_grasp_command_reads_obstacles_and_plans_around_them(models, tmp_path, capsys):
+    np.save(tmp_path / "c.npy", box_cloud())
+    rng = np.random.default_rng(0)
+    wall = (rng.uniform(-1, 1, (400, 3)) * [0.005, 0.08, 0.08] + [0.12, 0.0, 0.08])
+    np.save(tmp_path / "o.npy", wall.astype(np.float32))
+    base = ["grasp", "--cloud", str(tmp_path / "c.npy"), "--class", "mug", "--task", "drink",
+            "--count", "8", "--proposal-model", str(models[0]), "--next-view", "--views", "8"]
+    assert cli.main(base + ["--out", str(tmp_path / "plain.npz")]) == 0
+    rc = cli.main(base + ["--obstacles", str(tmp_path / "o.npy"), "--out", str(tmp_path / "o.npz")])
+    assert rc == 0, capsys.readouterr().err
+    assert "400 other points in the scene" in capsys.readouterr().out
+    # The wall stands between the object and the +x views: their occlusion term grows.
+    from planner.task_grasps import grasps_for_task as call
+    _, proposal, grasp = models
+    kwargs = dict(count=8, next_view=True, num_views=8, proposal_model=proposal, grasp_model=grasp)
+    plain = call(box_cloud(), "mug", "drink", **kwargs).next_view
+    walled = call(box_cloud(), "mug", "drink", obstacles=wall, **kwargs).next_view
+    facing = plain.candidates[:, 0] > box_cloud().mean(0)[0] + 0.1
+    assert facing.any()
+    assert np.all(walled.losses[facing] >= plain.losses[facing] - 1e-6)
+    assert np.any(walled.losses[facing] > plain.losses[facing] + 1e-3)
+    np.save(tmp_path / "mm.npy", (wall * 1000).astype(np.float32))
+    assert cli.main(base + ["--obstacles", str(tmp_path / "mm.npy")]) == 1
+    assert "--obstacles" in capsys.readouterr().err

@@ -32,7 +32,9 @@ __all__ = [
     "EXECUTION_OPENING",
     "Proposals",
     "load_proposal_model",
+    "GRIPPER_REACH",
     "cloud_collisions",
+    "obstacle_collisions",
     "opening_widths",
     "propose_grasps",
     "propose_unchecked",
@@ -82,6 +84,26 @@ def opening_widths(widths) -> jax.Array:
     return jnp.full(jnp.shape(widths), EXECUTION_OPENING, jnp.float32)
 
 
+def _gripper_boxes(local: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Gripper-frame points [..., 3] at the execution opening -> (in the hand [...] bool: within
+    `CLOUD_CLEARANCE` of a finger, the palm or the wrist; between [...] bool: in the closing
+    region between the fingers)."""
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    c, half = CLOUD_CLEARANCE, EXECUTION_OPENING / 2
+    ay, az = jnp.abs(y), jnp.abs(z)
+    finger = (jnp.abs(x) <= 0.03 + c) & (az <= 0.01 + c) & (ay >= half - c) \
+        & (ay <= half + FINGER_THICKNESS + c)
+    palm = ((x >= -0.04 - c) & (x <= -0.03 + c) & (ay <= half + FINGER_THICKNESS + c)
+            & (az <= 0.01 + c))
+    wrist = (x >= -0.10) & (x < -0.04) & (ay <= 0.01 + c) & (az <= 0.01 + c)
+    between = (jnp.abs(x) <= 0.03) & (az <= 0.01) & (ay < half - c)
+    return finger | palm | wrist, between
+
+
+#: Every point `_gripper_boxes` can flag lies within this distance (m) of the grasp's origin.
+GRIPPER_REACH = 0.12
+
+
 def cloud_collisions(poses: jax.Array, points: jax.Array, mask: jax.Array,
                      table_z: float | jax.Array | None = None) -> jax.Array:
     """Which grasps [S, 4, 4] the observed points [N, 3] (mask [N]) rule out: [S] bool.
@@ -95,25 +117,33 @@ def cloud_collisions(poses: jax.Array, points: jax.Array, mask: jax.Array,
     """
     rot, trans = poses[:, :3, :3], poses[:, :3, 3]
     local = jnp.einsum("sji,snj->sni", rot, points[None] - trans[:, None])
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
-    c, half = CLOUD_CLEARANCE, EXECUTION_OPENING / 2
-    ay, az = jnp.abs(y), jnp.abs(z)
-    finger = (jnp.abs(x) <= 0.03 + c) & (az <= 0.01 + c) & (ay >= half - c) \
-        & (ay <= half + FINGER_THICKNESS + c)
-    palm = ((x >= -0.04 - c) & (x <= -0.03 + c) & (ay <= half + FINGER_THICKNESS + c)
-            & (az <= 0.01 + c))
-    wrist = (x >= -0.10) & (x < -0.04) & (ay <= 0.01 + c) & (az <= 0.01 + c)
-    between = (jnp.abs(x) <= 0.03) & (az <= 0.01) & (ay < half - c)
-    hits = jnp.sum((finger | palm | wrist) & mask[None], axis=1)
+    hand, between = _gripper_boxes(local)
+    hits = jnp.sum(hand & mask[None], axis=1)
     inside = jnp.sum(between & mask[None], axis=1)
     ruled_out = (hits > 0) | (inside < MIN_POINTS_BETWEEN)
     if table_z is not None:
+        half = EXECUTION_OPENING / 2
         corners = jnp.array([[sx * 0.03, sy * (half + FINGER_THICKNESS), sz * 0.01]
                              for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
                             + [[-0.10, 0.0, 0.0]])
         lowest = jnp.min(jnp.einsum("sij,cj->sci", rot, corners)[..., 2], axis=1) + trans[:, 2]
         ruled_out = ruled_out | (lowest < table_z)
     return ruled_out
+
+
+def obstacle_collisions(poses: jax.Array, points: jax.Array, mask: jax.Array) -> jax.Array:
+    """Which grasps [S, 4, 4] other objects' points rule out: [S] bool.
+
+    `points` [S, N, 3] (mask [S, N]) are the scene's points besides the object's, per grasp (all
+    of them, or those within `GRIPPER_REACH` of its origin). A grasp is ruled out when one lies
+    within `CLOUD_CLEARANCE` of its fingers, palm or wrist at the execution opening (the boxes of
+    `cloud_collisions`), or between its fingers (closing would take it too). Pure, jit- and
+    vmap-safe.
+    """
+    rot, trans = poses[:, :3, :3], poses[:, :3, 3]
+    local = jnp.einsum("sji,snj->sni", rot, points - trans[:, None])
+    hand, between = _gripper_boxes(local)
+    return jnp.any((hand | between) & mask, axis=1)
 
 
 def select_proposals(points: jax.Array, scores: jax.Array, mask: jax.Array, count: int,

@@ -23,6 +23,9 @@ def register(subparsers) -> None:
     p.add_argument("--count", type=int, default=128, help="proposals scored (default 128)")
     p.add_argument("--intrinsics", default=None, metavar="JSON",
                    help="for a depth PNG: fx, fy, cx, cy (and depth_scale, metres per unit)")
+    p.add_argument("--obstacles", default=None, metavar="FILE",
+                   help="the scene's other points (other objects; same formats and frame): grasps "
+                        "that would meet them are ruled out, and they occlude --next-view's views")
     p.add_argument("--out", default=None, metavar="grasps.npz|grasps.json", help="save the grasps")
     p.add_argument("--next-view", action="store_true",
                    help="also choose Affordance-VP's next view (the cloud's frame must have z up)")
@@ -110,20 +113,27 @@ def _grasp(args: argparse.Namespace) -> int:
     from jaxgrasp.data.cloud_files import read_cloud
     from jaxgrasp.models import load_model, load_proposal_model
     from jaxgrasp.models.proposing import MIN_CLOUD_POINTS
-    from planner.task_grasps import check_task, grasps_for_task, resolve_class
+    from planner.task_grasps import MAX_SCENE_EXTENT, check_task, grasps_for_task, resolve_class
 
     check_outputs(args)
     resolve_class(args.class_name, "--class")
     check_task(args.task, "--task")
     cloud = read_cloud(args.cloud, intrinsics=args.intrinsics, min_points=MIN_CLOUD_POINTS).points
+    obstacles = None
+    if args.obstacles:
+        obstacles = read_cloud(args.obstacles, argument="--obstacles", min_points=1,
+                               intrinsics=args.intrinsics
+                               if args.obstacles.lower().endswith(".png") else None,
+                               max_extent=MAX_SCENE_EXTENT).points
     proposal = load_proposal_model(args.proposal_model)[:2]
     model, variables, _, graph = load_model(args.model)
     result = grasps_for_task(cloud, args.class_name, args.task, top=args.top, count=args.count,
-                             seed=args.seed, table_z=args.table_z, next_view=args.next_view,
-                             num_views=args.views,
+                             obstacles=obstacles, seed=args.seed, table_z=args.table_z,
+                             next_view=args.next_view, num_views=args.views,
                              proposal_model=proposal, grasp_model=(model, variables, graph))
-    print(f"{args.cloud}: {len(cloud)} points; {args.class_name} / {args.task}: "
-          f"{len(result.poses)} grasps, best first")
+    print(f"{args.cloud}: {len(cloud)} points"
+          + (f" ({len(obstacles)} other points in the scene)" if obstacles is not None else "")
+          + f"; {args.class_name} / {args.task}: {len(result.poses)} grasps, best first")
     print_grasps(result)
     if args.out:
         save_grasps(args.out, result)
