@@ -58,6 +58,9 @@ def register_benchmark(subparsers) -> None:
                         "rules are tabulated in every build")
     b.add_argument("--proposal-checkpoint", default=None, metavar="DIR",
                    help="proposal model folder (default: jaxgrasp/assets/models/proposals)")
+    b.add_argument("--judge", default="mesh", choices=("mesh", "physics"),
+                   help="what makes a grasp task-correct: the mesh judge (default), or the mesh "
+                        "judge and a task success in MuJoCo (the [sim] extra; slower)")
     b.add_argument("--oracle", action="store_true", help="oracle scores instead of a model")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--quick", action="store_true", help="2 episodes per pair, 12 views")
@@ -168,7 +171,7 @@ def _benchmark_build(args: argparse.Namespace) -> int:
     common = dict(pairs=parse_pairs(args.pairs), seed=args.seed, checkpoint=args.checkpoint,
                   oracle=args.oracle, protocol=args.protocol, noise=args.noise,
                   proposals=args.proposals, proposal_checkpoint=args.proposal_checkpoint,
-                  **given)
+                  judge=args.judge, **given)
     settings = BuildSettings.quick(**common) if args.quick else BuildSettings(**common)
     benchmark = build_benchmark(args.out, settings, overwrite=args.overwrite,
                                 workers=args.workers, shard=parse_shard(args.shard),

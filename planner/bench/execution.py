@@ -23,8 +23,8 @@ on. Per frontend (`top_grasps`):
   (`MESH_STREAM`): the top of a fresh draw of candidates from the episode's pool, not
   necessarily the build's.
 
-Each grasp executes from the full opening (`EXECUTION_OPENING`, 8 cm) with `jaxgrasp.sim`
-(default protocol and physics) on the target as its `sim.world_object`, in its own frame (the
+Each grasp executes from the full opening (8 cm) with `jaxgrasp.sim` (`physics.PhysicsJudge`:
+the default protocol and physics) on the target as its `sim.world_object`, in its own frame (the
 episode's placement is recovered from the meshes). The occluders of a `clutter` episode stand
 where the episode placed them (`world.scene.Scene.occluders`), fixed to the table
 (`sim.placed_pieces`): a grasp that starts inside one is a collision, and the hand and the
@@ -51,8 +51,6 @@ from tqdm import tqdm
 
 from jaxgrasp import sim
 from jaxgrasp.files import write_atomic
-from jaxgrasp.models.proposing import EXECUTION_OPENING
-from jaxgrasp.world import catalog, shapes
 from jaxgrasp.world import episode as world_episode
 from jaxgrasp.world import scene as world_scene
 from planner.bench import build, cluster, outcomes, rows
@@ -70,6 +68,7 @@ from planner.bench.executed import (
     write_table_iv,
 )
 from planner.bench.frontend import NetworkFrontend
+from planner.bench.physics import PhysicsJudge, obstacle_pieces, placement  # noqa: F401
 from planner.bench.scoring import ScoringTask
 
 __all__ = ["EXECUTED", "MESH_STREAM", "PROPOSAL_SEED_OFFSET", "Executor", "Redrawn", "TopGrasps",
@@ -222,26 +221,6 @@ def top_grasps(tables: dict, meta: dict, e: int, ep, ex: Executor, frontend: str
     return views, {**grasps, **mesh_top(ep, fresh + redrawn, ex, seed, top)}
 
 
-def placement(placed: shapes.PartMesh, original: shapes.PartMesh) -> np.ndarray:
-    """The rigid 4x4 transform taking `original` onto `placed` (the same mesh moved)."""
-    a, b = original.mesh.vertices, placed.mesh.vertices
-    ca, cb = a.mean(0), b.mean(0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = rot, cb - rot @ ca
-    return out
-
-
-def obstacle_pieces(ep, to_object: np.ndarray) -> list:
-    """The convex pieces [V, 3] of the episode's occluders (none outside `clutter`), each where
-    the episode placed it, in the target's object frame (`to_object` [4, 4] takes the world
-    there): the static obstacles of its simulated scene."""
-    return [piece for placed in ep.scene.occluders
-            for piece in sim.placed_pieces(placed, to_object)]
-
-
 def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: str,
                       top: int = 1, threads: int | None = None) -> dict:
     """Executes the top `top` grasps of every policy of episode `e` after n = 1, 2, 3 views (each
@@ -249,17 +228,11 @@ def episode_execution(tables: dict, meta: dict, e: int, ex: Executor, frontend: 
     if frontend not in FRONTENDS:
         raise ValueError(f"--frontend: expected one of {list(FRONTENDS)}, got {frontend!r}")
     pair = meta["pairs"][int(tables["pair"][e])]
-    class_name, task = pair.split(":")
     ep = rows.make_episode(pair, int(tables["episode_seed"][e]), ex.settings)
     views, grasps = top_grasps(tables, meta, e, ep, ex, frontend, top)
     keys = list(grasps)
     world = np.concatenate([grasps[v].poses for v in keys]).reshape(-1, 4, 4)
-    obj, body = sim.world_object(class_name, ep.shape_seed)
-    to_object = np.linalg.inv(placement(ep.scene.target, obj))
-    out = sim.execute(sim.build_scene(body, obstacles=obstacle_pieces(ep, to_object)),
-                      to_object @ world,
-                      widths=np.full(len(world), EXECUTION_OPENING),
-                      allowed=catalog.allowed_parts(class_name, task), threads=threads)
+    out = PhysicsJudge(ep, threads).execute(world)
     start = dict(zip(keys, np.cumsum([0] + [len(grasps[v].poses) for v in keys])))
     shape = (len(views), NUM_VIEWS, top)
     record = {"outcome": np.full(shape, NOT_RUN, np.int8), "success": np.zeros(shape, bool),

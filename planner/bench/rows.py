@@ -114,6 +114,8 @@ class Candidates:
       truth: [T] int indices into the pool: task-correct grasps spread over the whole task region,
         hidden parts included (the ground truths of `scoring.ground_truth_ap`).
       fixed: [F] int indices into the pool, spread over the whole object.
+      physics: the episode's `physics.PhysicsJudge` with `--judge physics` (its labels are
+        confirmed in simulation, and the network's proposals' too), else None.
     """
 
     pool: grasps.GraspSet
@@ -121,6 +123,7 @@ class Candidates:
     centres: np.ndarray
     truth: np.ndarray
     fixed: np.ndarray
+    physics: object = None
 
 
 def episode_candidates(
@@ -130,6 +133,16 @@ def episode_candidates(
     pool = proposals.make_pool(ep.scene.target, rng, contacts=s.pool_contacts)
     labels = grasps.task_labels(pool, ep.scene.target.part_names,
                                 catalog.allowed_parts(ep.class_name, ep.task))
+    judge = None
+    if s.judge == "physics":
+        from planner.bench.physics import NoTaskGraspHolds, PhysicsJudge  # [sim], when asked
+
+        judge = PhysicsJudge(ep, threads=1)
+        mesh_correct = int(np.sum(labels == 1))
+        labels = judge.confirmed(labels, pool.poses)
+        if not np.any(labels == 1):
+            raise NoTaskGraspHolds(f"none of the pool's {mesh_correct} task-correct grasps of "
+                                   f"{ep.class_name}:{ep.task} holds in simulation")
     # A pose's origin is the grasp centre (`jaxgrasp.gripper.grasp_centres`), read on the host.
     centres = pool.poses[:, :3, 3].astype(np.float64)
     correct = np.flatnonzero(labels == 1)
@@ -140,7 +153,7 @@ def episode_candidates(
     count = min(s.fixed_grasps, len(pool))
     fixed = grasps.spread(pool.poses[:, :3, 3], count, start=int(rng.integers(len(pool)))) \
         if count else np.zeros(0, np.int64)
-    return Candidates(pool, labels, centres, np.sort(truth), np.sort(fixed))
+    return Candidates(pool, labels, centres, np.sort(truth), np.sort(fixed), judge)
 
 
 def score_view_sets(ep, scorer, candidates: Candidates, view_sets, s: BuildSettings, rng, seed: int,
@@ -188,12 +201,14 @@ def score_views(ep, scorer, candidates: Candidates, view_lists, s: BuildSettings
         net = {}
         if p is not None:
             judged = judge_proposed(p, ep.scene.target, allowed, ep.scene.table_z)
+            net_labels = judged.labels if candidates.physics is None \
+                else candidates.physics.confirmed(judged.labels, p.poses)
             net_scores = scores[len(index) + len(fixed):]
             k = len(p.poses)
-            net = dict(ap_net=ground_truth_ap(judged.labels, net_scores, p.poses[:, :3, 3], truth,
+            net = dict(ap_net=ground_truth_ap(net_labels, net_scores, p.poses[:, :3, 3], truth,
                                               s.match_radius),
                        net_valid=float(judged.valid.mean()) if k else 0.0,
-                       net_task=float(np.mean(judged.labels == 1)) if k else 0.0,
+                       net_task=float(np.mean(net_labels == 1)) if k else 0.0,
                        num_proposals=k)
         rows.append(CloudOutcome(average_precision(labels, own), top_correct(labels, own), ap_gt,
                                  ap_gt_both,

@@ -15,8 +15,8 @@ from jaxgrasp.validation import check_range
 from jaxgrasp.world import episode as world_episode
 from planner.bench import outcomes
 
-__all__ = ["MAX_EPISODES", "MAX_SEED", "MAX_VIEWS", "PAIR_SETS", "PAPER_PAIRS", "SMALL_PART_PAIRS",
-           "BuildSettings", "check_settings", "parse_pairs"]
+__all__ = ["JUDGES", "MAX_EPISODES", "MAX_SEED", "MAX_VIEWS", "PAIR_SETS", "PAPER_PAIRS",
+           "SMALL_PART_PAIRS", "BuildSettings", "check_settings", "parse_pairs"]
 
 PAPER_PAIRS = ("pan:pour", "watering_can:dispense", "brush:brush", "cup:drink")
 SMALL_PART_PAIRS = ("mug:pour", "kettle:pour", "knife:cut", "hammer:hammer")
@@ -29,6 +29,8 @@ MAX_EPISODES = 1000
 MAX_VIEWS = 256
 #: --seed: the tuning sampler's range; every episode seed then fits the tables' int64.
 MAX_SEED = 2**32 - 1
+#: --judge: what makes a grasp task-correct (`BuildSettings.judge`).
+JUDGES = ("mesh", "physics")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +53,11 @@ class BuildSettings:
         on the 2-core CPU a batch only pads, and a cloud's proposals depend on it in the last
         bits, so a build records it).
       calibrate: take each noisy view's depth scale from the table (`rows.calibrate_view`).
+      judge: what makes a grasp task-correct (label 1), for the pool, the ground truths drawn
+        from it and the network's proposals: 'mesh', the mesh judge's parts and validity (the
+        pool's analytic labels, `jaxgrasp.world.judge` for proposals); 'physics', those and a
+        task success in MuJoCo (`physics.PhysicsJudge`: each label-1 grasp executed; one that
+        fails becomes -1; an episode none of whose pool grasps holds is excluded).
       hidden_draws: the scene draws a hidden episode may take to find an initial view that sees
         under 30 % of the task region; an episode without one is excluded (meta.json lists it).
       candidates: grasps anchored at observed contacts per scored cloud (at most);
@@ -76,6 +83,7 @@ class BuildSettings:
     proposal_count: int = 128
     proposal_batch: int = 1
     calibrate: bool = True
+    judge: str = "mesh"
     hidden_draws: int = 16
     candidates: int = 128
     both_contacts: bool = False
@@ -120,6 +128,8 @@ def check_settings(s: BuildSettings) -> None:
     check_range("--seed", s.seed, 0, MAX_SEED, integer=True)
     check_range("--noise", s.noise, 0)
     world_episode.check_protocol(s.protocol)
+    if s.judge not in JUDGES:
+        raise ValueError(f"--judge: expected one of {list(JUDGES)}, got {s.judge!r}")
     if s.proposals not in outcomes.HEADLINES:
         raise ValueError(f"--proposals: expected one of {list(outcomes.HEADLINES)}, got "
                          f"{s.proposals!r}")
