@@ -48,7 +48,7 @@ __all__ = ["NextView", "TaskGrasps", "check_obstacles", "grasps_for_task", "obst
 #: cylinder queries grow with the points, and the benchmark's clouds are of this size.
 PLAN_POINTS = 2048
 #: ... and against at most this many of the scene's other points (an even stride; padded, so one
-#: compile with obstacles or without).
+#: compile however many there are).
 PLAN_OBSTACLES = 4096
 #: Scene points wider than this (m) are taken for millimetres.
 MAX_SCENE_EXTENT = 20.0
@@ -241,12 +241,14 @@ def _next_view(points, obstacles, scored, centre, num_views: int,
                                      np.asarray(scored.affordance))
     views = np.asarray(candidate_views(num_views, config.view_radius, config.min_elevation_deg,
                                        config.max_elevation_deg)) + centre
-    others = obstacles[np.linspace(0, len(obstacles) - 1,
-                                   min(len(obstacles), PLAN_OBSTACLES)).astype(int)]
-    padded = np.zeros((PLAN_OBSTACLES, 3), np.float32)
-    padded[:len(others)] = others
-    scene = Scene(points, affordance, np.ones(len(points), bool), padded,
-                  np.arange(PLAN_OBSTACLES) < len(others))
+    scene = Scene(points, affordance, np.ones(len(points), bool))
+    if len(obstacles):
+        others = obstacles[np.linspace(0, len(obstacles) - 1,
+                                       min(len(obstacles), PLAN_OBSTACLES)).astype(int)]
+        padded = np.zeros((PLAN_OBSTACLES, 3), np.float32)
+        padded[:len(others)] = others
+        scene = scene._replace(obstacles=padded,
+                               obstacle_mask=np.arange(PLAN_OBSTACLES) < len(others))
     result = plan(scene, views, config)
     return NextView(
         np.asarray(result.position),
