@@ -203,7 +203,7 @@ def judge_task_labels(obj: PartMesh, poses, widths, allowed, *, table_z: float |
     """`task_labels_judged(judge_grasps(obj, poses, widths, ...), obj.part_names, allowed)` and
     the verdict's `valid`, [G] int32 and [G] bool, computing only what they need: the closing
     lines of the grasps free of collision, the centre part of the valid ones (the same answer,
-    tested; about half the time of the whole verdict on a network's proposals).
+    tested).
 
     Raises:
       ValueError: bad `poses` or `widths` (as `judge_grasps`).

@@ -94,6 +94,9 @@ class SurfaceIndex:
         order = np.lexsort((face, dist2, row))
         row, face, dist2 = row[order], face[order], dist2[order]
         first = np.flatnonzero(np.r_[True, row[1:] != row[:-1]])
+        if len(first) != len(query):  # the face of each query's nearest sample always passes
+            raise RuntimeError(f"nearest: {len(query) - len(first)} of {len(query)} queries kept "
+                               "no candidate face (a degenerate mesh?)")
         best_value, best = self.face_value[face[first]], dist2[first]
         counts = np.diff(np.r_[first, len(row)])
         other = self.face_value[face] != np.repeat(best_value, counts)
