@@ -29,30 +29,16 @@ import time
 from benchmarks.common import machine_line
 from planner.bench import build, policies, rows
 
-#: stage -> (file fragment, function name) whose cumulative time is the stage's.
+#: stage -> (module, attribute) where the build looks the stage's function up ("Class.method" for
+#: a method): cProfile's cumulative time of that function is the stage's, and `--timers` wraps it
+#: there.
 STAGES = {
-    "episode (scene, 48 renders, visibility)": ("world/episode.py", "make_episode"),
-    "grasp pool and labels": ("bench/rows.py", "episode_candidates"),
-    "scoring, all of it": ("bench/rows.py", "score_view_sets"),
-    "  of which the model": ("models/scoring.py", "score_grasps"),
-    "  of which anchoring candidates": ("world/proposals.py", "anchored"),
-    "  of which fusing clouds": ("world/episode.py", "fused"),
-    "  of which the proposal network": ("bench/frontend.py", "propose"),
-    "  of which judging proposals": ("bench/frontend.py", "judge_proposed"),
-    "oracle's redrawn view": ("bench/rows.py", "redrawn_outcome"),
-    "observations and occupancy grids": ("bench/rows.py", "observation"),
-    "policy decisions": ("bench/rows.py", "decide"),
-}
-
-
-#: stage -> (module, attribute) where the build looks the stage's function up: `--timers` wraps it
-#: there ("Class.method" for a method).
-TIMERS = {
     "episode (scene, 48 renders, visibility)": ("jaxgrasp.world.episode", "make_episode"),
     "grasp pool and labels": ("planner.bench.rows", "episode_candidates"),
     "scoring, all of it": ("planner.bench.rows", "score_view_sets"),
     "  of which the model": ("planner.bench.scoring", "score_grasps"),
     "  of which anchoring candidates": ("jaxgrasp.world.proposals", "anchored"),
+    "  of which fusing clouds": ("jaxgrasp.world.episode", "Episode.fused"),
     "  of which the proposal network": ("planner.bench.frontend", "NetworkFrontend.propose"),
     "  of which judging proposals": ("planner.bench.rows", "judge_proposed"),
     "oracle's redrawn view": ("planner.bench.rows", "redrawn_outcome"),
@@ -61,14 +47,19 @@ TIMERS = {
 }
 
 
+def _lookup(module: str, attribute: str):
+    """(the object holding the stage's function, its name there, the function)."""
+    owner = importlib.import_module(module)
+    *path, name = attribute.split(".")
+    for part in path:
+        owner = getattr(owner, part)
+    return owner, name, getattr(owner, name)
+
+
 def _install_timers(seconds: dict) -> None:
-    """Wraps each `TIMERS` function where it is looked up, adding its wall time to `seconds`."""
-    for stage, (module, attribute) in TIMERS.items():
-        owner = importlib.import_module(module)
-        *path, name = attribute.split(".")
-        for part in path:
-            owner = getattr(owner, part)
-        inner = getattr(owner, name)
+    """Wraps each stage's function where it is looked up, adding its wall time to `seconds`."""
+    for stage, (module, attribute) in STAGES.items():
+        owner, name, inner = _lookup(module, attribute)
 
         @functools.wraps(inner)
         def timed(*args, _inner=inner, _stage=stage, **kwargs):
@@ -79,6 +70,16 @@ def _install_timers(seconds: dict) -> None:
                 seconds[_stage] += time.perf_counter() - start
 
         setattr(owner, name, timed)
+
+
+def _profiled_seconds(stats: dict) -> dict:
+    """stage -> cProfile's cumulative seconds of its function (matched by its code object)."""
+    out = {}
+    for stage, (module, attribute) in STAGES.items():
+        code = _lookup(module, attribute)[2].__code__
+        key = (code.co_filename, code.co_firstlineno, code.co_name)
+        out[stage] = stats[key][3] if key in stats else 0.0
+    return out
 
 
 class _CompileCounter(logging.Handler):
@@ -132,14 +133,8 @@ def main() -> None:
     print(f"{args.pair}, protocol {args.protocol}, {args.views} views, {args.episodes} episodes "
           f"(warm, one process): {wall:.2f} s per episode ({how}), "
           f"{counter.count / args.episodes:.1f} compilations per episode")
-    if args.timers:
-        seconds_of = timed
-    else:
-        stats = pstats.Stats(profile).stats
-        seconds_of = {stage: sum(v[3] for (path, _, func), v in stats.items()
-                                 if func == name and path.endswith(where))
-                      for stage, (where, name) in STAGES.items()}
-    for stage in (TIMERS if args.timers else STAGES):
+    seconds_of = timed if args.timers else _profiled_seconds(pstats.Stats(profile).stats)
+    for stage in STAGES:
         seconds = seconds_of[stage]
         print(f"  {stage:<42} {seconds / args.episodes:6.2f} s  "
               f"{100 * seconds / args.episodes / wall:5.1f} %")

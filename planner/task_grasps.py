@@ -20,12 +20,13 @@ they occlude the candidate views.
 from __future__ import annotations
 
 import functools
+import itertools
 from typing import NamedTuple
 
 import jax
 import numpy as np
 
-from jaxgrasp import validation
+from jaxgrasp.data.cloud_files import check_cloud_points
 from jaxgrasp.models import load_model, score_grasps
 from jaxgrasp.models.proposing import (
     GRIPPER_REACH,
@@ -143,7 +144,7 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
 
     Raises:
       ValueError naming the argument: a bad cloud (empty, NaN, millimetres, too sparse), bad
-      obstacles (not [M, 3], NaN, millimetres), an unknown class or task, `top` < 1.
+      obstacles (not floating [M, 3], NaN, millimetres), an unknown class or task, `top` < 1.
     """
     if proposal_model is None or grasp_model is None:
         shipped = _shipped_models()
@@ -188,25 +189,17 @@ def grasps_for_task(cloud, class_name: str, task: str, *, top: int = 10, count: 
 
 
 def check_obstacles(obstacles, argument: str = "obstacles") -> np.ndarray:
-    """The scene's other points [M, 3] float32 (M may be 0; None: none), checked.
+    """The scene's other points [M, 3] float32 (M may be 0; None: none), checked as a cloud file's
+    points are (`jaxgrasp.data.cloud_files.check_cloud_points`).
 
     Raises:
-      ValueError naming `argument`: not [M, 3], NaN or inf, or wider than `MAX_SCENE_EXTENT`
-      (a scene in millimetres).
+      ValueError naming `argument`: not floating [M, 3], NaN or inf, or wider than
+      `MAX_SCENE_EXTENT` (a scene in millimetres).
     """
-    if obstacles is None:
+    if obstacles is None or np.shape(obstacles) == (0, 3):
         return np.zeros((0, 3), np.float32)
-    others = np.asarray(validation.check_array(argument, obstacles, (None, 3)), np.float32)
-    bad = ~np.isfinite(others).all(1)
-    if bad.any():
-        raise ValueError(f"{argument}: {int(bad.sum())} of {len(others)} points are NaN or inf")
-    if len(others):
-        extent = float(np.linalg.norm(others.max(0) - others.min(0)))
-        if extent > MAX_SCENE_EXTENT:
-            raise ValueError(f"{argument}: the points are {extent:.1f} m across, expected a "
-                             f"scene in metres (at most {MAX_SCENE_EXTENT} m); millimetres? "
-                             "divide by 1000")
-    return others
+    return check_cloud_points(obstacles, argument=argument, min_points=1,
+                              max_extent=MAX_SCENE_EXTENT)
 
 
 def obstacle_ruled_out(poses, obstacles) -> np.ndarray:
@@ -219,12 +212,14 @@ def obstacle_ruled_out(poses, obstacles) -> np.ndarray:
     from scipy.spatial import cKDTree  # the [world] extra's; `import planner` needs no scipy
 
     near = cKDTree(obstacles).query_ball_point(poses[:, :3, 3], GRIPPER_REACH)
-    size = max(1, max(len(n) for n in near))
-    size = 1 << (size - 1).bit_length()
+    counts = np.array([len(n) for n in near])
+    size = 1 << (max(1, int(counts.max())) - 1).bit_length()
+    row = np.repeat(np.arange(len(poses)), counts)
+    col = np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
+    index = np.fromiter(itertools.chain.from_iterable(near), np.int64, len(row))
     points = np.zeros((len(poses), size, 3), np.float32)
     mask = np.zeros((len(poses), size), bool)
-    for k, n in enumerate(near):
-        points[k, :len(n)], mask[k, :len(n)] = obstacles[n], True
+    points[row, col], mask[row, col] = obstacles[index], True
     return np.asarray(_obstacle_collisions(poses, points, mask))
 
 

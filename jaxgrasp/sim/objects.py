@@ -37,6 +37,7 @@ import manifold3d
 import numpy as np
 import trimesh
 
+from jaxgrasp.sim.gripper import _vec as vec  # the MJCF number format, one for every model
 from jaxgrasp.world import shapes
 
 __all__ = [
@@ -347,9 +348,6 @@ def object_xml(sim: SimObject, friction: float, torsional: float) -> tuple[str, 
     Geom k (named `piece{k}`) is piece k, part `sim.piece_part[k]`; contype 1 / conaffinity 1.
     The inertial is explicit, so the pieces' overlaps do not count twice.
     """
-    def vec(v):
-        return " ".join(f"{float(x):.9g}" for x in np.ravel(v))
-
     assets = "".join(f'<mesh name="piece{k}" vertex="{vec(p)}"/>'
                      for k, p in enumerate(sim.pieces))
     i = sim.inertia
@@ -387,9 +385,6 @@ def obstacle_xml(pieces, friction: float, torsional: float) -> tuple[str, str]:
     Raises:
       ValueError: naming `obstacles[k]`, a piece that is not [V >= 4, 3] finite points.
     """
-    def vec(v):
-        return " ".join(f"{float(x):.9g}" for x in np.ravel(v))
-
     assets, geoms = [], []
     for k, piece in enumerate(pieces):
         piece = np.asarray(piece, np.float64)

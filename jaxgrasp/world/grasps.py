@@ -35,6 +35,7 @@ __all__ = [
     "friction_cone_ok",
     "mesh_candidates",
     "mesh_collisions",
+    "part_labels",
     "poses_from_contacts",
     "probe_segments",
     "sample_grasps",
@@ -389,7 +390,14 @@ def task_labels(grasps: GraspSet, part_names, allowed) -> np.ndarray:
     they straddle allowed and other parts. An empty `allowed` (the class does not afford the task)
     makes every grasp -1.
     """
+    return part_labels(grasps.contact_parts, grasps.centre_parts, part_names, allowed)
+
+
+def part_labels(contact_parts, centre_parts, part_names, allowed) -> np.ndarray:
+    """`task_labels`' rule on the parts alone: contact parts [G, 2] and centre parts [G] int ->
+    [G] int32 in {1, 0, -1}."""
     ids = np.array([part_names.index(p) for p in allowed], np.int32)
-    parts = np.concatenate([grasps.contact_parts, grasps.centre_parts[:, None]], 1)
+    parts = np.concatenate([np.asarray(contact_parts).reshape(-1, 2),
+                            np.asarray(centre_parts).reshape(-1, 1)], 1)
     on = np.isin(parts, ids)
     return np.where(on.all(1), 1, np.where(on.any(1), UNCLEAR, -1)).astype(np.int32)

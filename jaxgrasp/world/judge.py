@@ -216,11 +216,10 @@ def judge_task_labels(obj: PartMesh, poses, widths, allowed, *, table_z: float |
     _, good, _, parts = _line_verdicts(obj, poses[free], widths[free], friction, use_embree)
     valid[free] = good
     labels = np.full(len(poses), -1, np.int32)
-    if good.any():
-        held = grasps.GraspSet(poses[free[good]], np.zeros((int(good.sum()), 2, 3)),
-                               widths[free[good]], parts[good],
-                               np.asarray(obj.nearest_part(poses[free[good], :3, 3])).reshape(-1))
-        labels[free[good]] = grasps.task_labels(held, obj.part_names, allowed)
+    held = free[good]
+    if len(held):
+        labels[held] = grasps.part_labels(parts[good], obj.nearest_part(poses[held, :3, 3]),
+                                          obj.part_names, allowed)
     return labels, valid
 
 
